@@ -1,0 +1,177 @@
+"""Time-varying formation vectors h_i(t), condition (7) and compensation (8).
+
+Every component of h_i is a :class:`gcs.expr.Formula`, so dh_i/dt is exact.
+A user may give
+
+* all n state components of h_i (checked against (7) as given);
+* only the position components: they are completed through the flat outputs
+  y = C x of (A, B) when the positions are flat outputs (for the ``uav`` preset
+  this gives h_v = dh_p/dt); otherwise the user is told which combination to give;
+* the flat outputs y_i(t) directly: h_i = sum_k M_k y_i^(k) satisfies (7) by
+  construction.
+
+Shapes: ``h(t)`` is (M, n) for a scalar t and (T, M, n) for an array of T times.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from .dynamics import Dynamics, flat_outputs, input_transform
+from .expr import Formula, T, parse_formula
+
+__all__ = [
+    "FormationError", "AgentFormation", "Formation", "from_state", "from_positions",
+    "from_flat_output", "polygon_positions", "residual_7", "compensation",
+]
+
+
+class FormationError(ValueError):
+    """A formation that cannot be built as asked; the message says what to give instead."""
+
+
+@dataclass(frozen=True)
+class AgentFormation:
+    """h_i(t): n component formulas, their exact derivatives, and how they were obtained."""
+
+    name: str
+    h: tuple[Formula, ...]
+    hdot: tuple[Formula, ...]
+    source: str  # "state", "positions (completed)", "flat output (completed)"
+
+
+def _mk(name: str, exprs: list[sp.Expr], source: str) -> AgentFormation:
+    h = tuple(Formula(text=str(e), expr=e) for e in exprs)
+    return AgentFormation(name=name, h=h, hdot=tuple(f.derivative(1) for f in h), source=source)
+
+
+def _clean(c: float) -> sp.Expr:
+    """A matrix coefficient as an exact rational (2/3, not 0.6666666666666666)."""
+    return sp.nsimplify(float(c), tolerance=1e-10, rational=True) if abs(c) > 1e-12 else sp.Integer(0)
+
+
+def _state_from_flat(fo, dyn: Dynamics, ys: list[sp.Expr]) -> list[sp.Expr]:
+    """x = sum_k M_k y^(k), one exact expression per state component."""
+    exprs = []
+    for r in range(dyn.n):
+        e = sp.Integer(0)
+        for k, Mk in enumerate(fo.M):
+            for j in range(dyn.m):
+                if abs(Mk[r, j]) > 1e-12:
+                    e += _clean(Mk[r, j]) * sp.diff(ys[j], T, k)
+        exprs.append(sp.expand(e))
+    return exprs
+
+
+def from_state(name: str, texts: list) -> AgentFormation:
+    """h_i given component by component (n formulas)."""
+    return _mk(name, [parse_formula(s).expr for s in texts], "state")
+
+
+def from_flat_output(name: str, dyn: Dynamics, texts: list) -> AgentFormation:
+    """h_i = sum_k M_k y^(k) from m flat-output formulas y(t) (satisfies (7) exactly)."""
+    fo = flat_outputs(dyn.A, dyn.B)
+    if fo is None:
+        raise FormationError("(A, B) is not controllable, so it has no flat outputs")
+    if len(texts) != dyn.m:
+        raise FormationError(f"expected {dyn.m} flat-output formulas (y = C x, C = {fo.C.tolist()}), got {len(texts)}")
+    ys = [parse_formula(s).expr for s in texts]
+    exprs = _state_from_flat(fo, dyn, ys)
+    return _mk(name, exprs, "flat output (completed)")
+
+
+def from_positions(name: str, dyn: Dynamics, texts: list) -> AgentFormation:
+    """Complete h_i from its position components so that (7) holds.
+
+    Works when the position components are the flat outputs of (A, B) up to an
+    invertible map (true for the ``uav`` preset: h_v = dh_p/dt).
+    """
+    if len(texts) != len(dyn.position_index):
+        raise FormationError(f"expected {len(dyn.position_index)} position formulas, got {len(texts)}")
+    fo = flat_outputs(dyn.A, dyn.B)
+    S = np.eye(dyn.n)[list(dyn.position_index)]
+    if fo is None:
+        raise FormationError(f"(A, B) is not controllable: give all {dyn.n} state components of h")
+    # S = F C needed: positions are an invertible map of the flat outputs
+    F, *_ = np.linalg.lstsq(fo.C.T, S.T, rcond=None)
+    F = F.T
+    if (S.shape[0] != dyn.m or np.abs(F @ fo.C - S).max() > 1e-9
+            or abs(np.linalg.det(F)) < 1e-12):
+        raise FormationError(
+            "the position components are not flat outputs of (A, B), so they cannot be completed; "
+            f"give all {dyn.n} state components, or `flat_output` formulas for y = C x with C = "
+            f"{np.round(fo.C, 6).tolist()}")
+    Finv = np.linalg.inv(F)
+    ys = []
+    ps = [parse_formula(s).expr for s in texts]
+    for j in range(dyn.m):
+        ys.append(sum((_clean(Finv[j, q]) * ps[q] for q in range(len(ps)) if abs(Finv[j, q]) > 1e-12),
+                      sp.Integer(0)))
+    exprs = _state_from_flat(fo, dyn, ys)
+    return _mk(name, exprs, "positions (completed)")
+
+
+def polygon_positions(dyn: Dynamics, index: int, count: int, radius: float, rate: float, phase: float,
+                      plane: tuple[int, int] = (0, 1), center: list[float] | None = None) -> list[str]:
+    """Position formulas of vertex ``index`` of a regular ``count``-gon rotating at ``rate`` rad/s.
+
+    Vertex angle theta = rate*t + phase + 2*pi*index/count, measured from the first
+    plane axis toward the second; the other position axes are ``center`` (metres).
+    """
+    npos = len(dyn.position_index)
+    c = list(center) if center is not None else [0.0] * npos
+    ang = f"({rate!r}*t + {phase!r} + 2*pi*{index}/{count})"
+    out = [repr(float(v)) for v in c]
+    out[plane[0]] = f"{c[plane[0]]!r} + {radius!r}*cos{ang}"
+    out[plane[1]] = f"{c[plane[1]]!r} + {radius!r}*sin{ang}"
+    return out
+
+
+class Formation:
+    """The formation vectors of all M followers, vectorised over time."""
+
+    def __init__(self, agents: list[AgentFormation]):
+        self.agents = tuple(agents)
+        self.M = len(agents)
+        self.n = len(agents[0].h) if agents else 0
+
+    def _eval(self, attr: str, t) -> np.ndarray:
+        t_arr = np.asarray(t, dtype=float)
+        out = np.empty(t_arr.shape + (self.M, self.n))
+        for i, a in enumerate(self.agents):
+            for c, f in enumerate(getattr(a, attr)):
+                out[..., i, c] = f.value(t_arr)
+        return out
+
+    def h(self, t) -> np.ndarray:
+        """h(t): (M, n) for scalar t, (T, M, n) for an array of times."""
+        return self._eval("h", t)
+
+    def hdot(self, t) -> np.ndarray:
+        """dh/dt, exact, same shapes as :meth:`h`."""
+        return self._eval("hdot", t)
+
+    def subset(self, index) -> "Formation":
+        return Formation([self.agents[i] for i in index])
+
+
+def residual_7(dyn: Dynamics, formation: Formation, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Condition (7): max over ``times`` of ||Bhat (A h_i - dh_i/dt)|| per follower.
+
+    Returns (residual (M,), time of the maximum (M,)). The residual is zero for
+    a feasible formation; units are those of dx/dt.
+    """
+    _, Bhat = input_transform(dyn.B)
+    H, Hd = formation.h(times), formation.hdot(times)          # (T, M, n)
+    v = np.einsum("ij,tmj->tmi", Bhat, np.einsum("ij,tmj->tmi", dyn.A, H) - Hd)
+    norms = np.linalg.norm(v, axis=2) if v.shape[2] else np.zeros(H.shape[:2])
+    k = np.argmax(norms, axis=0)
+    return norms[k, np.arange(formation.M)], np.asarray(times)[k]
+
+
+def compensation(dyn: Dynamics, h: np.ndarray, hdot: np.ndarray) -> np.ndarray:
+    """r_i(t) = -Bbar (A h_i(t) - dh_i/dt) of eq. (8); h, hdot (..., n) -> (..., m)."""
+    Bbar, _ = input_transform(dyn.B)
+    return -np.einsum("ij,...j->...i", Bbar, np.einsum("ij,...j->...i", dyn.A, h) - hdot)
