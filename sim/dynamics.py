@@ -1,0 +1,323 @@
+"""Vectorised point-mass multicopter dynamics for a whole fleet.
+
+Every array has one row per vehicle (``n`` vehicles).  Frames and units:
+
+* positions ``pos`` (n, 3): metres, local NED (North, East, Down) relative to
+  each vehicle's OWN local origin (its home, on the ground: D = 0 is ground,
+  D < 0 is above ground);
+* velocities ``vel`` (n, 3): m/s NED;  accelerations ``acc`` (n, 3): m/s^2 NED,
+  the *net* acceleration of the point mass (thrust minus gravity already
+  summed: hovering is acc = 0);
+* yaw (n,): rad, clockwise from North;  yaw rate (n,): rad/s.
+
+Setpoints (``sp_pos``, ``sp_vel``, ``sp_acc`` (n, 3), ``sp_yaw``,
+``sp_yawrate`` (n,)) use NaN for "not controlled", per axis, like PX4's
+trajectory_setpoint.
+
+Two models, chosen once for the fleet:
+
+``px4``
+    A PX4-like cascade (mc_pos_control PositionControl):
+    ``v_cmd = K_p (p_sp - p) + v_ff`` (P, per axis gains MPC_XY_P / MPC_Z_P),
+    velocity limits (horizontal norm <= MPC_XY_VEL_MAX, climb <=
+    MPC_Z_VEL_MAX_UP, descent <= MPC_Z_VEL_MAX_DN), then a velocity PI
+    ``a_cmd = K_v (v_cmd - v) + K_i int(v_cmd - v) dt + a_ff``
+    (MPC_*_VEL_P_ACC / _I_ACC), vertical acceleration clamped to
+    [-MPC_ACC_UP_MAX, MPC_ACC_DOWN_MAX], horizontal acceleration limited by the
+    tilt MPC_TILTMAX_AIR: ``|a_h| <= (g - a_d) tan(tilt_max)``.  The achieved
+    acceleration follows ``a_cmd`` with a first-order lag ``PX4_ACC_TAU``.
+    If an axis has only an acceleration setpoint, ``a_cmd = a_sp``.
+
+``ideal``
+    The double integrator  p' = v, v' = a  followed exactly:
+    an acceleration-only setpoint is applied instantly and unlimited
+    (p += v dt + a dt^2/2, v += a dt, exact for piecewise-constant a);
+    a velocity-only setpoint is tracked by the first-order law
+    ``v' = (v_sp - v) / IDEAL_VEL_TAU`` integrated exactly (exponential);
+    position (+ feed-forward) setpoints use
+    ``a = a_ff + (v_ff + K_p (p_sp - p) - v) / IDEAL_VEL_TAU`` held constant
+    over one step.  No velocity/acceleration/tilt limits, no lag.
+
+Both models have ground contact (D is clamped to 0, vehicles on the ground do
+not slide), disarmed vehicles get no thrust (they fall at g if in the air),
+and an optional wind disturbance ``a_wind = WIND_DRAG (w - v)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+GRAVITY = 9.80665  # m/s^2
+PX4_ACC_TAU = 0.08  # s, first-order lag of achieved vs commanded acceleration (px4 model)
+IDEAL_VEL_TAU = 0.1  # s, velocity tracking time constant of the ideal model
+WIND_DRAG = 0.15  # 1/s, linear drag coefficient of air-relative velocity (a = k (w - v))
+INT_LIMIT = 3.0  # m/s^2, clamp on the velocity integrator's contribution (anti-windup)
+GROUND_EPS = 1e-3  # m, "on ground" tolerance
+
+MODELS = ("px4", "ideal")
+
+
+def wrap_pi(angle):
+    """Wrap angle(s) in rad to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@dataclass
+class Limits:
+    """Per-vehicle limits and gains (arrays of shape (n,)), PX4 param names."""
+
+    xy_vel_max: np.ndarray  # MPC_XY_VEL_MAX, m/s
+    z_vel_up: np.ndarray  # MPC_Z_VEL_MAX_UP, m/s
+    z_vel_dn: np.ndarray  # MPC_Z_VEL_MAX_DN, m/s
+    acc_up: np.ndarray  # MPC_ACC_UP_MAX, m/s^2
+    acc_dn: np.ndarray  # MPC_ACC_DOWN_MAX, m/s^2
+    tilt_max: np.ndarray  # MPC_TILTMAX_AIR, rad
+    xy_p: np.ndarray  # MPC_XY_P, 1/s
+    z_p: np.ndarray  # MPC_Z_P, 1/s
+    xy_vel_p: np.ndarray  # MPC_XY_VEL_P_ACC, 1/s
+    xy_vel_i: np.ndarray  # MPC_XY_VEL_I_ACC, 1/s^2
+    z_vel_p: np.ndarray  # MPC_Z_VEL_P_ACC, 1/s
+    z_vel_i: np.ndarray  # MPC_Z_VEL_I_ACC, 1/s^2
+    yaw_p: np.ndarray  # MC_YAW_P, 1/s
+    yawrate_max: np.ndarray  # MPC_YAWRAUTO_MAX, rad/s
+
+    @classmethod
+    def defaults(cls, n: int) -> "Limits":
+        from .params import ParamStore
+
+        p = ParamStore()
+        lim = cls(*[np.zeros(n) for _ in range(14)])
+        for i in range(n):
+            lim.set_from_params(i, p)
+        return lim
+
+    def set_from_params(self, i: int, p) -> None:
+        """Copy vehicle ``i``'s values from a :class:`sim.params.ParamStore`."""
+        self.xy_vel_max[i] = p["MPC_XY_VEL_MAX"]
+        self.z_vel_up[i] = p["MPC_Z_VEL_MAX_UP"]
+        self.z_vel_dn[i] = p["MPC_Z_VEL_MAX_DN"]
+        self.acc_up[i] = p["MPC_ACC_UP_MAX"]
+        self.acc_dn[i] = p["MPC_ACC_DOWN_MAX"]
+        self.tilt_max[i] = math.radians(p["MPC_TILTMAX_AIR"])
+        self.xy_p[i] = p["MPC_XY_P"]
+        self.z_p[i] = p["MPC_Z_P"]
+        self.xy_vel_p[i] = p["MPC_XY_VEL_P_ACC"]
+        self.xy_vel_i[i] = p["MPC_XY_VEL_I_ACC"]
+        self.z_vel_p[i] = p["MPC_Z_VEL_P_ACC"]
+        self.z_vel_i[i] = p["MPC_Z_VEL_I_ACC"]
+        self.yaw_p[i] = p["MC_YAW_P"]
+        self.yawrate_max[i] = math.radians(p["MPC_YAWRAUTO_MAX"])
+
+
+class FleetDynamics:
+    """State and setpoints of ``n`` point-mass multicopters, stepped together.
+
+    Parameters
+    ----------
+    n : number of vehicles
+    model : "px4" or "ideal" (see module docstring)
+    wind : (3,) m/s NED constant wind, or None
+    gust : m/s, standard deviation of a random gust (first-order filtered, 2 s)
+    rng : numpy Generator for gusts
+    """
+
+    def __init__(self, n: int, model: str = "px4", wind: Optional[np.ndarray] = None,
+                 gust: float = 0.0, rng: Optional[np.random.Generator] = None):
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+        self.n = n
+        self.model = model
+        self.pos = np.zeros((n, 3))
+        self.vel = np.zeros((n, 3))
+        self.acc = np.zeros((n, 3))
+        self.yaw = np.zeros(n)
+        self.yawrate = np.zeros(n)
+        self.vel_int = np.zeros((n, 3))  # velocity-error integral, m
+        self.sp_pos = np.full((n, 3), np.nan)
+        self.sp_vel = np.full((n, 3), np.nan)
+        self.sp_acc = np.full((n, 3), np.nan)
+        self.sp_yaw = np.full(n, np.nan)
+        self.sp_yawrate = np.full(n, np.nan)
+        self.armed = np.zeros(n, dtype=bool)
+        self.on_ground = np.ones(n, dtype=bool)
+        self.limits = Limits.defaults(n)
+        self.wind = np.zeros(3) if wind is None else np.asarray(wind, dtype=float).reshape(3)
+        self.gust_sigma = float(gust)
+        self.gust = np.zeros((n, 3))
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.wind_enabled = wind is not None or gust > 0.0
+
+    # ------------------------------------------------------------------ setpoints
+    def clear_setpoint(self, i: int) -> None:
+        """Vehicle ``i``: nothing controlled (hold velocity zero in px4 model)."""
+        self.sp_pos[i] = np.nan
+        self.sp_vel[i] = np.nan
+        self.sp_acc[i] = np.nan
+        self.sp_yaw[i] = np.nan
+        self.sp_yawrate[i] = np.nan
+
+    def set_setpoint(self, i: int, pos=None, vel=None, acc=None, yaw=None, yawrate=None) -> None:
+        """Set vehicle ``i``'s setpoint; None or NaN components are not controlled."""
+        nan3 = (np.nan, np.nan, np.nan)
+        self.sp_pos[i] = nan3 if pos is None else pos
+        self.sp_vel[i] = nan3 if vel is None else vel
+        self.sp_acc[i] = nan3 if acc is None else acc
+        self.sp_yaw[i] = np.nan if yaw is None else yaw
+        self.sp_yawrate[i] = np.nan if yawrate is None else yawrate
+
+    def reset_vehicle(self, i: int, pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
+        """Put vehicle ``i`` at rest at ``pos`` (NED m), disarmed, no setpoint."""
+        self.pos[i] = pos
+        self.vel[i] = 0.0
+        self.acc[i] = 0.0
+        self.vel_int[i] = 0.0
+        self.yaw[i] = yaw
+        self.yawrate[i] = 0.0
+        self.armed[i] = False
+        self.on_ground[i] = pos[2] >= -GROUND_EPS
+        self.clear_setpoint(i)
+
+    # ---------------------------------------------------------------------- step
+    def step(self, dt: float) -> None:
+        """Advance all vehicles by ``dt`` seconds."""
+        if self.model == "ideal":
+            self._step_ideal(dt)
+        else:
+            self._step_px4(dt)
+        self._yaw_step(dt)
+        self._ground_contact()
+
+    def _disturbance(self, dt: float) -> np.ndarray:
+        if not self.wind_enabled:
+            return 0.0
+        if self.gust_sigma > 0.0:
+            tau = 2.0
+            a = math.exp(-dt / tau)
+            self.gust = a * self.gust + self.gust_sigma * math.sqrt(1.0 - a * a) * \
+                self.rng.standard_normal(self.gust.shape)
+        air = (self.wind + self.gust) - self.vel
+        return WIND_DRAG * air * (~self.on_ground)[:, None]
+
+    def _velocity_command(self, kp_xy, kp_z):
+        """v_cmd (n, 3) = K_p (p_sp - p) + v_ff where a position is set, else
+        v_sp; NaN where neither is set."""
+        pos_ok = ~np.isnan(self.sp_pos)
+        vel_ok = ~np.isnan(self.sp_vel)
+        kp = np.empty((self.n, 3))
+        kp[:, 0] = kp_xy
+        kp[:, 1] = kp_xy
+        kp[:, 2] = kp_z
+        v_ff = np.where(vel_ok, self.sp_vel, 0.0)
+        v_cmd = np.where(pos_ok, kp * (np.where(pos_ok, self.sp_pos, 0.0) - self.pos) + v_ff,
+                         np.where(vel_ok, self.sp_vel, np.nan))
+        return v_cmd
+
+    def _step_px4(self, dt: float) -> None:
+        L = self.limits
+        v_cmd = self._velocity_command(L.xy_p, L.z_p)
+        vcmd_ok = ~np.isnan(v_cmd)
+        acc_ok = ~np.isnan(self.sp_acc)
+        # Axes with nothing set: damp velocity to zero (PX4 would not accept
+        # such a setpoint; this only matters for partially filled setpoints).
+        none_ok = ~vcmd_ok & ~acc_ok
+        v_cmd = np.where(none_ok, 0.0, v_cmd)
+        vcmd_ok = vcmd_ok | none_ok
+        # velocity limits
+        vh = np.hypot(v_cmd[:, 0], v_cmd[:, 1])
+        scale = np.where(vh > L.xy_vel_max, L.xy_vel_max / np.maximum(vh, 1e-9), 1.0)
+        v_cmd[:, 0] *= scale
+        v_cmd[:, 1] *= scale
+        v_cmd[:, 2] = np.clip(v_cmd[:, 2], -L.z_vel_up, L.z_vel_dn)
+        # velocity PI + acceleration feed-forward
+        kv = np.stack([L.xy_vel_p, L.xy_vel_p, L.z_vel_p], axis=1)
+        ki = np.stack([L.xy_vel_i, L.xy_vel_i, L.z_vel_i], axis=1)
+        err = np.where(vcmd_ok, v_cmd - self.vel, 0.0)
+        flying = (self.armed & ~self.on_ground)[:, None]
+        self.vel_int = np.where(vcmd_ok & flying, self.vel_int + err * dt, 0.0)
+        i_term = np.clip(ki * self.vel_int, -INT_LIMIT, INT_LIMIT)
+        self.vel_int = np.where(ki > 0, i_term / np.where(ki > 0, ki, 1.0), 0.0)
+        a_ff = np.where(acc_ok, self.sp_acc, 0.0)
+        a_cmd = np.where(vcmd_ok, kv * err + i_term + a_ff, a_ff)
+        # acceleration / tilt limits
+        a_cmd[:, 2] = np.clip(a_cmd[:, 2], -L.acc_up, L.acc_dn)
+        ah = np.hypot(a_cmd[:, 0], a_cmd[:, 1])
+        ah_max = (GRAVITY - a_cmd[:, 2]) * np.tan(L.tilt_max)
+        s = np.where(ah > ah_max, ah_max / np.maximum(ah, 1e-9), 1.0)
+        a_cmd[:, 0] *= s
+        a_cmd[:, 1] *= s
+        # no thrust when disarmed: free fall (the ground holds it)
+        a_cmd = np.where(self.armed[:, None], a_cmd, np.array([0.0, 0.0, GRAVITY]))
+        alpha = 1.0 - math.exp(-dt / PX4_ACC_TAU)
+        self.acc += (a_cmd - self.acc) * alpha
+        a = self.acc + self._disturbance(dt)
+        self.pos += self.vel * dt + 0.5 * a * dt * dt
+        self.vel += a * dt
+
+    def _step_ideal(self, dt: float) -> None:
+        L = self.limits
+        pos_ok = ~np.isnan(self.sp_pos)
+        vel_ok = ~np.isnan(self.sp_vel)
+        acc_ok = ~np.isnan(self.sp_acc)
+        v_cmd = self._velocity_command(L.xy_p, L.z_p)
+        a_ff = np.where(acc_ok, self.sp_acc, 0.0)
+        tau = IDEAL_VEL_TAU
+        # generic law: a = a_ff + (v_cmd - v)/tau (a_ff only where no v_cmd)
+        a = np.where(np.isnan(v_cmd), a_ff, a_ff + (np.nan_to_num(v_cmd) - self.vel) / tau)
+        a = np.where(self.armed[:, None], a, np.array([0.0, 0.0, GRAVITY]))
+        a = a + self._disturbance(dt)
+        new_pos = self.pos + self.vel * dt + 0.5 * a * dt * dt
+        new_vel = self.vel + a * dt
+        # exact exponential solution for velocity-only axes (no disturbance)
+        vonly = vel_ok & ~pos_ok & ~acc_ok & self.armed[:, None]
+        if vonly.any() and not self.wind_enabled:
+            e = math.exp(-dt / tau)
+            vs = np.where(vonly, self.sp_vel, 0.0)
+            exp_vel = vs + (self.vel - vs) * e
+            exp_pos = self.pos + vs * dt + (self.vel - vs) * tau * (1.0 - e)
+            new_vel = np.where(vonly, exp_vel, new_vel)
+            new_pos = np.where(vonly, exp_pos, new_pos)
+        self.acc = a
+        self.pos = new_pos
+        self.vel = new_vel
+
+    def _yaw_step(self, dt: float) -> None:
+        L = self.limits
+        yaw_ok = ~np.isnan(self.sp_yaw)
+        rate_ok = ~np.isnan(self.sp_yawrate)
+        rate = np.where(yaw_ok, L.yaw_p * wrap_pi(np.nan_to_num(self.sp_yaw) - self.yaw),
+                        np.where(rate_ok, self.sp_yawrate, 0.0))
+        if self.model == "px4":
+            rate = np.clip(rate, -L.yawrate_max, L.yawrate_max)
+        rate = np.where(self.armed & ~self.on_ground, rate, 0.0)
+        self.yawrate = rate
+        self.yaw = wrap_pi(self.yaw + rate * dt)
+
+    def _ground_contact(self) -> None:
+        below = self.pos[:, 2] >= -GROUND_EPS
+        pushing = self.acc[:, 2] >= 0.0  # not accelerating upwards
+        contact = below & (pushing | (self.vel[:, 2] > 0.0))
+        if contact.any():
+            self.pos[contact, 2] = np.minimum(self.pos[contact, 2], 0.0)
+            self.pos[contact, 2] = np.where(self.pos[contact, 2] > -GROUND_EPS, 0.0,
+                                            self.pos[contact, 2])
+            self.vel[contact] = 0.0
+            self.acc[contact] = np.minimum(self.acc[contact], 0.0) * np.array([0.0, 0.0, 1.0])
+            self.vel_int[contact] = 0.0
+        self.on_ground = below & ~(self.vel[:, 2] < -1e-6)
+
+    # ------------------------------------------------------------------ outputs
+    def attitude(self):
+        """(roll, pitch) rad (n,) each, from the achieved acceleration and yaw
+        (thrust vector along -z body: tilt = atan(a_h / (g - a_d)))."""
+        a = self.acc
+        cy, sy = np.cos(self.yaw), np.sin(self.yaw)
+        a_fwd = cy * a[:, 0] + sy * a[:, 1]
+        a_right = -sy * a[:, 0] + cy * a[:, 1]
+        lift = np.maximum(GRAVITY - a[:, 2], 0.1)
+        pitch = -np.arctan2(a_fwd, lift)
+        roll = np.arctan2(a_right, lift)
+        return roll, pitch

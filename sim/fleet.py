@@ -1,0 +1,660 @@
+"""A fleet of simulated PX4 multicopters in one process and one event loop.
+
+One ``selectors`` loop (no thread per vehicle) serves every UDP socket, steps
+the vectorised physics (:mod:`sim.dynamics`) at a fixed rate, runs each
+vehicle's commander at ``commander_rate`` and sends telemetry streams from a
+time-ordered heap.  Ports follow PX4 SITL multi-vehicle conventions:
+
+============  ===========================  =========================
+link          vehicle sends to             vehicle listens on
+============  ===========================  =========================
+API           127.0.0.1:(api_port_base+i)  127.0.0.1:(listen_port_base+i)
+GCS (option)  127.0.0.1:gcs_port (14550)   127.0.0.1:(gcs_listen_base+i)
+============  ===========================  =========================
+
+With ``shared_link`` all vehicles use ONE socket per link (listen_port_base,
+sending to api_port_base), distinct sysids, incoming messages routed by
+``target_system`` (0 = all), like a radio network.
+
+Python API::
+
+    from sim.fleet import Fleet, FleetOptions, grid_specs
+    fleet = Fleet(grid_specs(3), FleetOptions(api_port_base=24540, ...))
+    fleet.run(duration=10.0)        # or fleet.run() until fleet.stop()
+
+CLI: ``python -m sim.fleet --count 3`` (see :func:`add_arguments`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import itertools
+import math
+import os
+import random
+import selectors
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import pymap3d
+
+from .dynamics import MODELS, FleetDynamics
+from .errors import FleetInputError
+from .faults import FaultSpec, load_fault_file
+from .link import Endpoint, FaultGate, VehicleLink, make_encoder
+from .vehicle import Vehicle, default_streams
+
+DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 default SITL home (lat deg, lon deg, alt m AMSL)
+GRID_SPACING = 5.0  # m between vehicles in the default placement
+PX4_SITL_API_PORT = 14540
+PX4_SITL_LISTEN_PORT = 14580
+PX4_SITL_GCS_PORT = 14550
+PX4_SITL_GCS_LISTEN_PORT = 18570
+
+
+@dataclass
+class VehicleSpec:
+    """Where one vehicle starts.
+
+    name, sysid; home = (lat_deg, lon_deg, alt_m AMSL) of its start point on
+    the ground (= its local NED origin); start_ned = (3,) start point in
+    metres NED relative to the mission/fleet origin (for display only)."""
+
+    name: str
+    sysid: int
+    home: Tuple[float, float, float]
+    start_ned: Tuple[float, float, float] = (0.0, 0.0, 0.0)
+    params: Dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class FleetOptions:
+    """Fleet configuration.  Rates in Hz, times in s, ports are UDP ports on 127.0.0.1."""
+
+    api_port_base: int = PX4_SITL_API_PORT
+    listen_port_base: int = PX4_SITL_LISTEN_PORT
+    gcs_link: bool = True
+    gcs_port: int = PX4_SITL_GCS_PORT
+    gcs_listen_base: int = PX4_SITL_GCS_LISTEN_PORT
+    shared_link: bool = False
+    position_rate: float = 30.0
+    model: str = "px4"
+    wind: Optional[Tuple[float, float, float]] = None  # m/s NED
+    gust: float = 0.0  # m/s std
+    noise: float = 0.0  # m std, white noise on reported positions
+    gps_offset: float = 0.0  # m std of a constant horizontal bias per vehicle on global positions
+    signing_key: Optional[bytes] = None
+    boot_delay: float = 1.5
+    arm_delay: float = 3.0
+    reboot_duration: float = 3.0
+    physics_rate: float = 100.0
+    commander_rate: float = 20.0
+    seed: int = 0
+    faults: Optional[List[FaultSpec]] = None  # one per vehicle
+    default_fault: FaultSpec = field(default_factory=FaultSpec)
+
+
+def grid_specs(count: int, base_sysid: int = 1,
+               origin: Tuple[float, float, float] = DEFAULT_ORIGIN,
+               spacing: float = GRID_SPACING) -> List[VehicleSpec]:
+    """``count`` vehicles on a square grid ``spacing`` m apart, centred on ``origin``."""
+    cols = max(1, math.ceil(math.sqrt(count)))
+    rows = max(1, math.ceil(count / cols))
+    specs = []
+    for k in range(count):
+        n = (k // cols - (rows - 1) / 2.0) * spacing
+        e = (k % cols - (cols - 1) / 2.0) * spacing
+        lat, lon, alt = pymap3d.ned2geodetic(n, e, 0.0, *origin)
+        specs.append(VehicleSpec(f"uav{base_sysid + k}", base_sysid + k,
+                                 (float(lat), float(lon), float(alt)), (n, e, 0.0)))
+    return specs
+
+
+def mission_specs(path: str) -> List[VehicleSpec]:
+    """Vehicles where the mission's initial states put them (gcs.mission)."""
+    try:
+        from gcs.mission import load_mission  # lazy: sim works without gcs.mission
+    except ImportError as exc:
+        raise FleetInputError(f"{path}: cannot load missions: gcs.mission unavailable ({exc})") from None
+    try:
+        mission = load_mission(path)
+    except FleetInputError:
+        raise
+    except OSError as exc:
+        raise FleetInputError(f"{path}: cannot read mission: {exc.strerror or exc}") from None
+    except Exception as exc:  # the mission loader's own validation errors
+        raise FleetInputError(f"{path}: invalid mission: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    return specs_from_mission(mission, path)
+
+
+def specs_from_mission(mission, where: str = "mission") -> List[VehicleSpec]:
+    """Build specs from an object with ``origin`` (lat, lon, alt) and
+    ``vehicle_placements()`` -> objects with ``name``, ``sysid``, ``ned`` (3,)."""
+    try:
+        lat0, lon0, alt0 = (float(x) for x in mission.origin)
+    except Exception:
+        raise FleetInputError(f"{where}: origin: expected (lat_deg, lon_deg, alt_m)") from None
+    specs = []
+    seen = set()
+    for k, pl in enumerate(mission.vehicle_placements()):
+        ned = np.asarray(pl.ned, dtype=float).reshape(3)
+        sysid = int(pl.sysid)
+        if not 1 <= sysid <= 255 or sysid in seen:
+            raise FleetInputError(f"{where}: vehicle {pl.name!r}: sysid {sysid} invalid or duplicate (expected unique 1..255)")
+        seen.add(sysid)
+        lat, lon, alt = pymap3d.ned2geodetic(ned[0], ned[1], 0.0, lat0, lon0, alt0)  # home on the ground
+        specs.append(VehicleSpec(str(pl.name), sysid, (float(lat), float(lon), float(alt)),
+                                 (float(ned[0]), float(ned[1]), float(ned[2]))))
+    if not specs:
+        raise FleetInputError(f"{where}: no vehicles in mission")
+    return specs
+
+
+class Fleet:
+    """N simulated vehicles, their sockets and physics, on one selectors loop."""
+
+    def __init__(self, specs: Sequence[VehicleSpec], options: Optional[FleetOptions] = None):
+        self.opt = opt = options or FleetOptions()
+        if opt.model not in MODELS:
+            raise FleetInputError(f"model: expected one of {', '.join(MODELS)}, got {opt.model!r}")
+        n = len(specs)
+        if n == 0:
+            raise FleetInputError("count: expected at least one vehicle")
+        self.specs = list(specs)
+        self.rng = np.random.default_rng(opt.seed)
+        self.dyn = FleetDynamics(n, opt.model, wind=opt.wind, gust=opt.gust, rng=self.rng)
+        self.noise_sigma = opt.noise
+        self.reboot_duration = opt.reboot_duration
+        self.t0 = time.monotonic()
+        self._now = self.t0
+        self._delayed: List = []  # heap (due, seq, callback)
+        self._streams: List = []  # heap (due, seq, vehicle idx, link k, msgid, gen)
+        self._seq = itertools.count()
+        self._gen: Dict[Tuple[int, int, int], int] = {}
+        self._geo_tick = -1
+        self._att_tick = -1
+        self.tick = 0
+        self._running = False
+        self.sel = selectors.DefaultSelector()
+        self.endpoints: List[Endpoint] = []
+        self.errors = 0
+        homes = np.array([s.home for s in specs], dtype=float)
+        self.home_lat, self.home_lon, self.home_alt = homes[:, 0], homes[:, 1], homes[:, 2]
+        off = self.rng.normal(0.0, opt.gps_offset, (n, 2)) if opt.gps_offset > 0 else np.zeros((n, 2))
+        self.gps_offset_ne = off
+        faults = opt.faults or [opt.default_fault] * n
+        pyrng = random.Random(opt.seed)
+        self.vehicles: List[Vehicle] = []
+        self.by_sysid: Dict[int, Vehicle] = {}
+        for i, s in enumerate(specs):
+            v = Vehicle(self, i, s.sysid, s.name, s.home, faults[i], opt.boot_delay, opt.arm_delay,
+                        opt.position_rate, s.params)
+            self.vehicles.append(v)
+            self.by_sysid[s.sysid] = v
+        try:
+            self._make_links(pyrng)
+        except OSError as exc:
+            self.close()
+            raise FleetInputError(f"ports: cannot bind UDP port on 127.0.0.1: {exc.strerror or exc} "
+                                  "(choose other --listen-port-base/--gcs-listen-base)") from None
+
+    # ------------------------------------------------------------------ links
+    def _endpoint(self, bind_port: int, remote_port: int, owner: Optional[Vehicle], link_k: int) -> Endpoint:
+        ep = Endpoint(bind_port, remote_port, self.opt.signing_key)
+        ep.owner = owner
+        ep.link_k = link_k
+        self.endpoints.append(ep)
+        self.sel.register(ep.sock, selectors.EVENT_READ, ep)
+        return ep
+
+    def _make_links(self, pyrng: random.Random) -> None:
+        opt = self.opt
+        key = opt.signing_key
+        channels = [("api", opt.listen_port_base, opt.api_port_base, True)]
+        if opt.gcs_link:
+            channels.append(("gcs", opt.gcs_listen_base, opt.gcs_port, False))
+        shared_eps = {}
+        if opt.shared_link:
+            for k, (name, listen, remote, per_i) in enumerate(channels):
+                shared_eps[k] = self._endpoint(listen, remote, None, k)
+        for i, v in enumerate(self.vehicles):
+            v.in_gates = []
+            for k, (name, listen, remote, per_i) in enumerate(channels):
+                if opt.shared_link:
+                    ep = shared_eps[k]
+                else:
+                    ep = self._endpoint(listen + i, remote + i if per_i else remote, v, k)
+                out_gate = FaultGate(v.faults, self.elapsed, random.Random(pyrng.random()))
+                v.in_gates.append(FaultGate(v.faults, self.elapsed, random.Random(pyrng.random())))
+                enc = make_encoder(v.sysid, v.compid, key, link_id=k)
+                v.links.append(VehicleLink(name, ep, enc, out_gate, self.schedule, self.now))
+                v.stream_hz.append(default_streams(opt.position_rate, name == "gcs"))
+
+    # ------------------------------------------------------------------ clock
+    def now(self) -> float:
+        """Monotonic time (s) of the current loop iteration."""
+        return self._now
+
+    def elapsed(self) -> float:
+        """Seconds since the fleet started."""
+        return self._now - self.t0
+
+    def schedule(self, due: float, callback: Callable[[], None]) -> None:
+        heapq.heappush(self._delayed, (due, next(self._seq), callback))
+
+    # ------------------------------------------------------------- geometry
+    def geodetic(self, i: int) -> Tuple[float, float, float]:
+        """(lat_deg, lon_deg, alt_m AMSL) of vehicle i now; vectorised over the
+        fleet once per physics tick."""
+        if self._geo_tick != self.tick:
+            p = self.dyn.pos
+            n = p[:, 0] + self.gps_offset_ne[:, 0]
+            e = p[:, 1] + self.gps_offset_ne[:, 1]
+            if self.noise_sigma > 0:
+                n = n + self.rng.normal(0.0, self.noise_sigma, n.shape)
+                e = e + self.rng.normal(0.0, self.noise_sigma, e.shape)
+            lat, lon, alt = pymap3d.ned2geodetic(n, e, p[:, 2], self.home_lat, self.home_lon, self.home_alt)
+            self._geo = (np.asarray(lat), np.asarray(lon), np.asarray(alt))
+            self._geo_tick = self.tick
+        g = self._geo
+        return float(g[0][i]), float(g[1][i]), float(g[2][i])
+
+    def ned_of(self, i: int, lat: float, lon: float, alt: float) -> Tuple[float, float, float]:
+        """Geodetic (deg, deg, m AMSL) -> vehicle i's local NED (m)."""
+        n, e, d = pymap3d.geodetic2ned(lat, lon, alt, self.home_lat[i], self.home_lon[i], self.home_alt[i])
+        return float(n), float(e), float(d)
+
+    def attitude(self, i: int) -> Tuple[float, float]:
+        if self._att_tick != self.tick:
+            self._att = self.dyn.attitude()
+            self._att_tick = self.tick
+        return float(self._att[0][i]), float(self._att[1][i])
+
+    # ------------------------------------------------------------ streams
+    def start_streams(self, v: Vehicle, now: float) -> None:
+        for k, rates in enumerate(v.stream_hz):
+            for msgid in rates:
+                self.reschedule(v, k, msgid, first=True)
+
+    def stop_streams(self, v: Vehicle) -> None:
+        for k, rates in enumerate(v.stream_hz):
+            for msgid in rates:
+                key = (v.i, k, msgid)
+                self._gen[key] = self._gen.get(key, 0) + 1
+
+    def reschedule(self, v: Vehicle, k: int, msgid: int, first: bool = False) -> None:
+        key = (v.i, k, msgid)
+        gen = self._gen.get(key, 0) + 1
+        self._gen[key] = gen
+        hz = v.stream_hz[k].get(msgid, 0.0)
+        if hz <= 0.0:
+            return
+        interval = 1.0 / hz
+        if first and msgid == 0:  # HEARTBEAT: right away at boot
+            due = self._now
+        else:  # align to a fleet-wide grid so vehicles' streams coincide (vectorised geodesy)
+            due = self.t0 + math.ceil((self._now - self.t0) / interval + 1e-9) * interval
+        heapq.heappush(self._streams, (due, next(self._seq), v.i, k, msgid, gen, interval))
+
+    def _run_streams(self, now: float) -> None:
+        h = self._streams
+        vehicles = self.vehicles
+        gens = self._gen
+        while h and h[0][0] <= now:
+            due, _, i, k, msgid, gen, interval = heapq.heappop(h)
+            if gens.get((i, k, msgid)) != gen:
+                continue
+            try:
+                vehicles[i].emit(k, msgid)
+            except Exception as exc:  # never let one bad message stop the fleet
+                self._report(exc)
+            due += interval
+            if due < now:  # fell behind: skip missed slots, stay on the grid
+                due += math.ceil((now - due) / interval) * interval
+            heapq.heappush(h, (due, next(self._seq), i, k, msgid, gen, interval))
+
+    # ------------------------------------------------------------- input
+    def _on_datagram(self, ep: Endpoint, data: bytes, addr) -> None:
+        msgs = ep.parse(data)
+        if not msgs:
+            return
+        ep.learn(addr)
+        k = ep.link_k
+        for m in msgs:
+            if ep.owner is not None:
+                targets = (ep.owner,)
+            else:
+                ts = getattr(m, "target_system", 0)
+                if ts:
+                    v = self.by_sysid.get(ts)
+                    if v is None:
+                        continue
+                    targets = (v,)
+                else:
+                    targets = self.vehicles
+            for v in targets:
+                gate = v.in_gates[k]
+                if not gate.passes():
+                    continue
+                link = v.links[k]
+                if gate.spec.latency_ms > 0.0:
+                    self.schedule(self._now + gate.delay_s, (lambda v=v, m=m, link=link: self._deliver(v, m, link)))
+                else:
+                    self._deliver(v, m, link)
+
+    def _deliver(self, v: Vehicle, m, link) -> None:
+        try:
+            v.handle(m, link)
+        except Exception as exc:
+            self._report(exc)
+
+    def _report(self, exc: Exception) -> None:
+        self.errors += 1
+        if self.errors <= 5:
+            print(f"sim.fleet: internal error handled ({type(exc).__name__}: {exc})", file=sys.stderr)
+
+    # -------------------------------------------------------------- loop
+    def stop(self) -> None:
+        self._running = False
+
+    def run(self, duration: Optional[float] = None) -> None:
+        """Run the loop until :meth:`stop` (or a signal) or ``duration`` s."""
+        dt = 1.0 / self.opt.physics_rate
+        cmd_div = max(1, int(round(self.opt.physics_rate / self.opt.commander_rate)))
+        self._running = True
+        self._now = time.monotonic()
+        end = self._now + duration if duration is not None else math.inf
+        next_phys = self._now
+        for v in self.vehicles:
+            v.update(self._now)
+        eps = self.endpoints
+        while self._running:
+            now = time.monotonic()
+            wake = min(next_phys, end)
+            if self._delayed:
+                wake = min(wake, self._delayed[0][0])
+            if self._streams:
+                wake = min(wake, self._streams[0][0])
+            timeout = max(0.0, wake - now)
+            for key, _ in self.sel.select(timeout):
+                ep = key.data
+                for data, addr in ep.recv_batch():
+                    self._now = time.monotonic()
+                    self._on_datagram(ep, data, addr)
+            now = self._now = time.monotonic()
+            if now >= end:
+                break
+            while self._delayed and self._delayed[0][0] <= now:
+                _, _, cb = heapq.heappop(self._delayed)
+                try:
+                    cb()
+                except Exception as exc:
+                    self._report(exc)
+            steps = 0
+            while next_phys <= now:
+                self.dyn.step(dt)
+                self.tick += 1
+                next_phys += dt
+                steps += 1
+                if self.tick % cmd_div == 0:
+                    for v in self.vehicles:
+                        try:
+                            v.update(now)
+                        except Exception as exc:
+                            self._report(exc)
+                if steps >= 20:  # overloaded: drop physics time rather than spiral
+                    next_phys = now + dt
+                    break
+            self._run_streams(now)
+            for ep in eps:
+                ep.flush()
+        for ep in eps:
+            try:
+                ep.flush()
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        for ep in self.endpoints:
+            try:
+                self.sel.unregister(ep.sock)
+            except (KeyError, ValueError):
+                pass
+            ep.close()
+        self.endpoints = []
+        self.sel.close()
+
+    # ------------------------------------------------------------- table
+    def table(self) -> str:
+        opt = self.opt
+        rows = [f"{'sysid':>5} {'name':<12} {'api send->listen':<19} {'gcs send->listen':<19} "
+                f"{'home lat':>12} {'home lon':>12} {'alt m':>8}  start NED m"]
+        for i, v in enumerate(self.vehicles):
+            if opt.shared_link:
+                api = f"{opt.api_port_base}<-{opt.listen_port_base}*"
+                gcs = f"{opt.gcs_port}<-{opt.gcs_listen_base}*" if opt.gcs_link else "-"
+            else:
+                api = f"{opt.api_port_base + i}<-{opt.listen_port_base + i}"
+                gcs = f"{opt.gcs_port}<-{opt.gcs_listen_base + i}" if opt.gcs_link else "-"
+            s = self.specs[i]
+            ned = ", ".join(f"{x:.1f}" for x in s.start_ned)
+            rows.append(f"{v.sysid:>5} {v.name:<12} {api:<19} {gcs:<19} {v.home[0]:12.7f} "
+                        f"{v.home[1]:12.7f} {v.home[2]:8.2f}  ({ned})")
+        if opt.shared_link:
+            rows.append("* shared link: one socket for all vehicles, routed by target_system")
+        return "\n".join(rows)
+
+
+# ====================================================================== CLI
+def parse_signing_key(text: str) -> bytes:
+    """'HEX' (64 hex digits) or '@FILE' (file with 64 hex digits, or 32 raw bytes)."""
+    where = "--signing-key"
+    raw = text
+    if text.startswith("@"):
+        path = text[1:]
+        where = path
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read()
+        except OSError as exc:
+            raise FleetInputError(f"{path}: cannot read signing key file: {exc.strerror or exc}") from None
+        if len(data) == 32:
+            try:
+                data.decode("ascii").strip()
+                if not all(c in "0123456789abcdefABCDEF" for c in data.decode("ascii").strip()):
+                    return data
+            except UnicodeDecodeError:
+                return data
+        try:
+            raw = data.decode("ascii").strip()
+        except UnicodeDecodeError:
+            raise FleetInputError(f"{path}: signing key: expected 64 hex digits or 32 raw bytes") from None
+    raw = raw.strip()
+    if raw.lower().startswith("0x"):
+        raw = raw[2:]
+    try:
+        key = bytes.fromhex(raw)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise FleetInputError(f"{where}: signing key: expected 64 hex digits (32 bytes), got {len(raw)} characters")
+    return key
+
+
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a UDP port number 1..65535, got {text!r}")
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a UDP port number 1..65535, got {v}")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    if not v >= 0 or math.isinf(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
+
+
+def _positive(text: str) -> float:
+    v = _nonneg(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _wind(text: str) -> Tuple[float, float, float, float]:
+    """'N,E[,D[,GUST]]' m/s."""
+    try:
+        parts = [float(x) for x in text.split(",")]
+    except ValueError:
+        parts = []
+    if not 2 <= len(parts) <= 4 or not all(math.isfinite(x) for x in parts):
+        raise argparse.ArgumentTypeError(f"expected N,E[,D[,GUST]] in m/s, got {text!r}")
+    while len(parts) < 4:
+        parts.append(0.0)
+    return tuple(parts)  # type: ignore[return-value]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the fleet's options to ``parser`` (used by ``tvgf fleet``)."""
+    g = parser.add_argument_group("fleet")
+    src = g.add_mutually_exclusive_group()
+    src.add_argument("--count", type=int, default=None, metavar="N",
+                     help="number of vehicles on a 5 m grid around the default origin (default 1)")
+    src.add_argument("--mission", metavar="PATH", help="place vehicles at a mission's initial states")
+    g.add_argument("--base-sysid", type=int, default=1, help="sysid of instance 0 (default 1)")
+    g.add_argument("--api-port-base", type=_port, default=PX4_SITL_API_PORT,
+                   help="instance i sends API traffic to 127.0.0.1:(this+i) (default 14540)")
+    g.add_argument("--listen-port-base", type=_port, default=PX4_SITL_LISTEN_PORT,
+                   help="instance i listens on 127.0.0.1:(this+i) (default 14580)")
+    g.add_argument("--gcs-link", action=argparse.BooleanOptionalAction, default=True,
+                   help="also send to the GCS port and listen on --gcs-listen-base+i (default on)")
+    g.add_argument("--gcs-port", type=_port, default=PX4_SITL_GCS_PORT, help="GCS port (default 14550)")
+    g.add_argument("--gcs-listen-base", type=_port, default=PX4_SITL_GCS_LISTEN_PORT,
+                   help="GCS-link listen port base (default 18570)")
+    g.add_argument("--shared-link", action="store_true",
+                   help="all vehicles on one socket per link (listen-port-base -> api-port-base)")
+    g.add_argument("--position-rate", type=_positive, default=30.0, metavar="HZ",
+                   help="LOCAL_POSITION_NED rate on the API link (default 30)")
+    g.add_argument("--physics-rate", type=_positive, default=100.0, metavar="HZ",
+                   help="physics integration rate (default 100)")
+    g.add_argument("--model", choices=MODELS, default="px4", help="dynamics model (default px4)")
+    g.add_argument("--wind", type=_wind, default=None, metavar="N,E[,D[,GUST]]",
+                   help="constant wind m/s NED and optional gust std m/s")
+    g.add_argument("--noise", type=_nonneg, default=0.0, metavar="M",
+                   help="std of white noise on reported positions, m")
+    g.add_argument("--gps-offset", type=_nonneg, default=0.0, metavar="M",
+                   help="std of a constant horizontal bias per vehicle on global positions, m")
+    g.add_argument("--faults", metavar="FILE", help="YAML fault file (see sim/faults.py)")
+    g.add_argument("--loss", type=_nonneg, default=0.0, metavar="PCT", help="packet loss %% on every vehicle")
+    g.add_argument("--latency", type=_nonneg, default=0.0, metavar="MS", help="added one-way latency on every vehicle")
+    g.add_argument("--signing-key", metavar="HEX|@FILE", help="MAVLink 2 signing key (32 bytes)")
+    g.add_argument("--boot-delay", type=_nonneg, default=1.5, metavar="S", help="first heartbeat after (default 1.5)")
+    g.add_argument("--arm-delay", type=_nonneg, default=3.0, metavar="S",
+                   help="arming refused until this long after boot (default 3)")
+    g.add_argument("--reboot-duration", type=_nonneg, default=3.0, metavar="S",
+                   help="silence during an injected reboot (default 3)")
+    g.add_argument("--duration", type=_positive, default=None, metavar="S", help="exit after S seconds")
+    g.add_argument("--seed", type=int, default=0, help="random seed (noise, loss, gusts)")
+    g.add_argument("--quiet", action="store_true", help="do not print the vehicle table")
+    return parser
+
+
+def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
+    """Validate parsed CLI args into (specs, options); FleetInputError if bad."""
+    if args.mission:
+        specs = mission_specs(args.mission)
+    else:
+        count = 1 if args.count is None else args.count
+        if not 1 <= count <= 255:
+            raise FleetInputError(f"--count: expected 1..255 vehicles, got {count}")
+        if not 1 <= args.base_sysid or args.base_sysid + count - 1 > 255:
+            raise FleetInputError(f"--base-sysid: expected sysids within 1..255, got {args.base_sysid}..{args.base_sysid + count - 1}")
+        specs = grid_specs(count, args.base_sysid)
+    n = len(specs)
+    if args.loss > 100:
+        raise FleetInputError(f"--loss: expected a percentage 0..100, got {args.loss:g}")
+    base = FaultSpec(loss_pct=args.loss, latency_ms=args.latency)
+    faults = None
+    if args.faults:
+        faults = load_fault_file(args.faults, [s.sysid for s in specs], [s.name for s in specs], base)
+    if not args.shared_link:
+        top = max(args.listen_port_base, args.api_port_base) + n - 1
+        if top > 65535 or (args.gcs_link and args.gcs_listen_base + n - 1 > 65535):
+            raise FleetInputError("ports: port base + count exceeds 65535")
+        a = set(range(args.api_port_base, args.api_port_base + n))
+        lset = set(range(args.listen_port_base, args.listen_port_base + n))
+        if a & lset:
+            raise FleetInputError(f"ports: with {n} vehicles API ports {args.api_port_base}+i and listen ports "
+                                  f"{args.listen_port_base}+i collide; use --shared-link or other port bases")
+    key = parse_signing_key(args.signing_key) if args.signing_key else None
+    wind, gust = None, 0.0
+    if args.wind is not None:
+        wind, gust = tuple(args.wind[:3]), float(args.wind[3])
+    opt = FleetOptions(
+        api_port_base=args.api_port_base, listen_port_base=args.listen_port_base,
+        gcs_link=args.gcs_link, gcs_port=args.gcs_port, gcs_listen_base=args.gcs_listen_base,
+        shared_link=args.shared_link, position_rate=args.position_rate, model=args.model,
+        wind=wind, gust=gust, noise=args.noise, gps_offset=args.gps_offset, signing_key=key,
+        boot_delay=args.boot_delay, arm_delay=args.arm_delay, reboot_duration=args.reboot_duration,
+        physics_rate=args.physics_rate, seed=args.seed, faults=faults, default_fault=base)
+    return specs, opt
+
+
+def run(args) -> int:
+    """Run the fleet from parsed args; returns the exit code (0 ok, 2 bad input)."""
+    try:
+        specs, opt = options_from_args(args)
+        fleet = Fleet(specs, opt)
+    except FleetInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    stop_reason = []
+
+    def on_signal(signum, frame):
+        stop_reason.append(signum)
+        fleet.stop()
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, on_signal)
+        except ValueError:  # not the main thread
+            pass
+    try:
+        if not getattr(args, "quiet", False):
+            print(f"tvgf fleet: {len(specs)} vehicle(s), model {opt.model}, "
+                  f"position {opt.position_rate:g} Hz, physics {opt.physics_rate:g} Hz"
+                  f"{', signing on' if opt.signing_key else ''}")
+            print(fleet.table(), flush=True)
+        try:
+            fleet.run(args.duration)
+        except KeyboardInterrupt:
+            pass
+    finally:
+        fleet.close()
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sim.fleet",
+                                     description="Simulated PX4 multicopter fleet over MAVLink/UDP on 127.0.0.1")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,234 @@
+"""UDP endpoints on 127.0.0.1 and the per-vehicle fault gate.
+
+An :class:`Endpoint` is one non-blocking UDP socket bound to
+``127.0.0.1:bind_port`` that sends to ``127.0.0.1:remote_port`` plus every
+address it has heard from (like PX4, which answers whoever talks to it).
+Outgoing MAVLink frames are *bundled*: queued bytes are sent as one datagram
+per remote at the end of a fleet tick (or earlier when the MTU is reached),
+as PX4's UDP link does.  Receivers (MAVSDK, pymavlink) parse several
+messages per datagram.
+
+In per-vehicle mode each vehicle owns its endpoints; in shared-link mode all
+vehicles use one endpoint (one port, distinct sysids) and incoming messages
+are routed by ``target_system``.
+
+Sending to a port nobody listens on gives ECONNREFUSED on Linux: it is
+counted and ignored.
+"""
+
+from __future__ import annotations
+
+import errno
+import random
+import socket
+from typing import Callable, List, Optional, Tuple
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from .faults import FaultSpec
+
+LOOPBACK = "127.0.0.1"
+MTU = 1400  # bytes per bundled datagram
+RECV_BATCH = 512  # max datagrams read per readiness event
+
+Addr = Tuple[str, int]
+
+
+def make_parser(signing_key: Optional[bytes]) -> mavlink.MAVLink:
+    """A robust MAVLink 2 parser; with a key it rejects unsigned/badly signed
+    messages (they come out as MAVLink_bad_data)."""
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    if signing_key is not None:
+        p.signing.secret_key = signing_key
+        p.signing.sign_outgoing = False
+        p.signing.allow_unsigned_callback = None
+    return p
+
+
+def make_encoder(sysid: int, compid: int, signing_key: Optional[bytes], link_id: int = 0) -> mavlink.MAVLink:
+    """A MAVLink 2 encoder with this vehicle's ids; signs when given a key."""
+    e = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if signing_key is not None:
+        import time
+
+        e.signing.secret_key = signing_key
+        e.signing.sign_outgoing = True
+        e.signing.link_id = link_id
+        # 10 us units since 2015-01-01, as the MAVLink signing spec says
+        e.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+    return e
+
+
+class Endpoint:
+    """One UDP socket on loopback.
+
+    bind_port: local port we listen on; remote_port: default destination.
+    """
+
+    def __init__(self, bind_port: int, remote_port: int, signing_key: Optional[bytes] = None,
+                 max_peers: int = 4):
+        self.bind_port = bind_port
+        self.default_remote: Addr = (LOOPBACK, remote_port)
+        self.remotes: List[Addr] = [self.default_remote]
+        self.max_peers = max_peers
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 21)
+        except OSError:
+            pass
+        try:
+            self.sock.bind((LOOPBACK, bind_port))
+        except OSError:
+            self.sock.close()
+            raise
+        self.sock.setblocking(False)
+        self.parser = make_parser(signing_key)
+        self._out = bytearray()
+        self.sent_datagrams = 0
+        self.send_errors = 0
+        self.recv_datagrams = 0
+        self.rx_bad = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def learn(self, addr: Addr) -> None:
+        """Remember a sender so replies and telemetry reach it."""
+        if addr not in self.remotes:
+            if len(self.remotes) > self.max_peers:
+                del self.remotes[1]  # drop the oldest learned peer, keep default
+            self.remotes.append(addr)
+
+    # ------------------------------------------------------------------ output
+    def queue(self, data: bytes) -> None:
+        """Queue one MAVLink frame for the next bundled datagram."""
+        if len(self._out) + len(data) > MTU:
+            self.flush()
+        self._out += data
+
+    def flush(self) -> None:
+        if not self._out:
+            return
+        data = bytes(self._out)
+        self._out.clear()
+        for addr in self.remotes:
+            self.sendto(data, addr)
+
+    def sendto(self, data: bytes, addr: Addr) -> None:
+        try:
+            self.sock.sendto(data, addr)
+            self.sent_datagrams += 1
+        except OSError as exc:  # ECONNREFUSED (nobody listening), ENOBUFS, EAGAIN...
+            self.send_errors += 1
+            if exc.errno not in (errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN,
+                                 errno.EWOULDBLOCK, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                raise
+
+    # ------------------------------------------------------------------- input
+    def recv_batch(self) -> List[Tuple[bytes, Addr]]:
+        out = []
+        for _ in range(RECV_BATCH):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:  # ICMP from an earlier send
+                continue
+            except OSError:
+                break
+            out.append((data, addr))
+        self.recv_datagrams += len(out)
+        return out
+
+    def parse(self, data: bytes) -> list:
+        """Decode one datagram into MAVLink messages; never raises.
+        Bad/unsigned/garbage frames are dropped (counted in rx_bad)."""
+        p = self.parser
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:  # malformed beyond what robust_parsing catches
+            msgs = []
+            self.rx_bad += 1
+        # a datagram holds whole frames: never carry partial bytes over
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        good = []
+        for m in msgs:
+            if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
+                self.rx_bad += 1
+                continue
+            good.append(m)
+        return good
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        except OSError:
+            pass
+        self.sock.close()
+
+
+class FaultGate:
+    """Decides, for one vehicle, whether a datagram passes and how late.
+
+    ``clock()`` returns seconds since fleet start.
+    """
+
+    def __init__(self, spec: FaultSpec, clock: Callable[[], float], rng: random.Random):
+        self.spec = spec
+        self.clock = clock
+        self.rng = rng
+        self.dropped = 0
+
+    @property
+    def delay_s(self) -> float:
+        return self.spec.latency_ms / 1000.0
+
+    def passes(self) -> bool:
+        s = self.spec
+        if s.link_cuts and s.link_cut_at(self.clock()):
+            self.dropped += 1
+            return False
+        if s.loss_pct > 0.0 and self.rng.random() * 100.0 < s.loss_pct:
+            self.dropped += 1
+            return False
+        return True
+
+
+class VehicleLink:
+    """One vehicle's channel ("api" or "gcs") over an endpoint: its own
+    encoder (sysid, compid 1, sequence numbers, signing) and fault gates."""
+
+    def __init__(self, name: str, endpoint: Endpoint, encoder: mavlink.MAVLink,
+                 gate: FaultGate, schedule: Callable[[float, Callable[[], None]], None],
+                 now: Callable[[], float]):
+        self.name = name
+        self.endpoint = endpoint
+        self.mav = encoder
+        self.gate = gate
+        self._schedule = schedule
+        self._now = now
+        self.tx = 0
+
+    def send(self, msg) -> None:
+        """Encode and send one pymavlink message object (through the faults)."""
+        try:
+            data = msg.pack(self.mav)
+        except Exception:  # a value out of range for its field: skip, keep flying
+            return
+        self.send_bytes(data)
+
+    def send_bytes(self, data: bytes) -> None:
+        g = self.gate
+        if not g.passes():
+            return
+        self.tx += 1
+        d = g.spec.latency_ms
+        if d > 0.0:
+            ep = self.endpoint
+            self._schedule(self._now() + d / 1000.0, lambda: ep.queue(data))
+        else:
+            self.endpoint.queue(data)
