@@ -114,15 +114,19 @@ def from_positions(name: str, dyn: Dynamics, texts: list) -> AgentFormation:
 
 
 def polygon_positions(dyn: Dynamics, index: int, count: int, radius: float, rate: float, phase: float,
-                      plane: tuple[int, int] = (0, 1), center: list[float] | None = None) -> list[str]:
+                      plane: tuple[int, int] = (0, 1), center: list[float] | None = None,
+                      spin_up: float = 0.0) -> list[str]:
     """Position formulas of vertex ``index`` of a regular ``count``-gon rotating at ``rate`` rad/s.
 
-    Vertex angle theta = rate*t + phase + 2*pi*index/count, measured from the first
+    Vertex angle theta = rate*s(t) + phase + 2*pi*index/count, measured from the first
     plane axis toward the second; the other position axes are ``center`` (metres).
+    s(t) = t, or with ``spin_up`` tau > 0 seconds s(t) = t - tau (1 - exp(-t/tau)), so the
+    polygon starts at rest (ds/dt = 0 at t = 0) and reaches ``rate`` smoothly.
     """
     npos = len(dyn.position_index)
     c = list(center) if center is not None else [0.0] * npos
-    ang = f"({rate!r}*t + {phase!r} + 2*pi*{index}/{count})"
+    s_t = f"(t - {spin_up!r}*(1 - exp(-t/{spin_up!r})))" if spin_up > 0 else "t"
+    ang = f"({rate!r}*{s_t} + {phase!r} + 2*pi*{index}/{count})"
     out = [repr(float(v)) for v in c]
     out[plane[0]] = f"{c[plane[0]]!r} + {radius!r}*cos{ang}"
     out[plane[1]] = f"{c[plane[1]]!r} + {radius!r}*sin{ang}"

@@ -1,0 +1,273 @@
+"""Collision certificates: Assumptions 1-2, Theorem 1's condition (10), and beyond it.
+
+Three figures per group, and they mean different things:
+
+``paper``      Theorem 1 / eq. (10) as published: ||e_k(0)|| < (gamma_k - r_min) / (k_e sqrt(g_k)),
+               k_e = sqrt(lmax(S) lmax(P) / (lmin(S) lmin(P))), S = D L1 + L1^T D.
+               It does NOT follow from the Lyapunov function (14): V = delta^T (D (x) P) delta
+               with delta = (L1 (x) I) e is bounded by the eigenvalues of L1^T D L1, not of S,
+               and group k's errors are driven by upstream groups, which (10) ignores.
+``rigorous``   what (14) really gives. For group k let U be k plus its upstream groups (the
+               errors of U form a closed system because L1 is block triangular). With D_U, P
+               and L_U = L1[U, U], V_U(t) = e_U^T (L_U^T D_U L_U (x) P) e_U is non-increasing
+               (gamma lmin(S_U) >= lmax(D_U) by interlacing), so for all t >= 0
+                   ||e_U(t)|| <= E_k := sqrt(V_U(0) / (lmin(L_U^T D_U L_U) lmin(P)))
+               and two followers of group k are never closer than gamma_k - sqrt(2) E_k.
+               A guarantee for the nominal linear closed loop.
+``predicted``  the nominal closed loop e' = (I (x) A + L1 (x) B K) e is linear and autonomous, so
+               e(t) = expm(A_cl t) e(0) exactly; positions x_i = e_i + x_0k + h_i on a grid over
+               the horizon, minima refined on a fine local grid. A prediction, not a guarantee:
+               real vehicles deviate from the model.
+
+Distances are between position components (metres) unless ``full_state`` is set, in which case
+they use the whole state vector as the paper's norm does.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sps
+from scipy.sparse.linalg import expm_multiply
+
+from .design import Design
+from .topology import Topology
+
+__all__ = [
+    "MinDistance", "leader_states", "formation_separation", "reference_separation",
+    "paper_bound", "rigorous_bound", "predict", "Prediction",
+]
+
+
+@dataclass(frozen=True)
+class MinDistance:
+    """A smallest distance (metres) between agents ``a`` and ``b`` at time ``t`` (s)."""
+
+    value: float
+    a: str
+    b: str
+    t: float
+
+    def as_dict(self) -> dict:
+        return {"value": self.value, "a": self.a, "b": self.b, "t": self.t}
+
+
+def leader_states(A: np.ndarray, x0: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Virtual leaders of eq. (2): x_0k(t) = expm(A t) x_0k(0); x0 (N, n) -> (T, N, n)."""
+    times = np.asarray(times, dtype=float)
+    if len(times) > 1 and np.allclose(np.diff(times), times[1] - times[0]):
+        Phi = sla.expm(A * (times[1] - times[0]))
+        out = np.empty((len(times),) + x0.shape)
+        out[0] = x0 @ sla.expm(A * times[0]).T
+        for k in range(1, len(times)):
+            out[k] = out[k - 1] @ Phi.T
+        return out
+    return np.stack([x0 @ sla.expm(A * t).T for t in times])
+
+
+def _group_min_over_time(Pt: np.ndarray, idx: np.ndarray, times: np.ndarray):
+    """Min over time of pairwise distances among rows ``idx`` of Pt (T, M, d): (value, i, j, t)."""
+    sub = Pt[:, idx, :]
+    g = len(idx)
+    if g < 2:
+        return np.inf, -1, -1, float("nan")
+    iu = np.triu_indices(g, 1)
+    d = np.linalg.norm(sub[:, iu[0], :] - sub[:, iu[1], :], axis=2)   # (T, pairs)
+    flat = int(np.argmin(d))
+    ti, pi = divmod(flat, d.shape[1])
+    return float(d[ti, pi]), int(idx[iu[0][pi]]), int(idx[iu[1][pi]]), float(times[ti])
+
+
+def formation_separation(Hpos: np.ndarray, top: Topology, times: np.ndarray) -> list[MinDistance]:
+    """Assumption 2: gamma_k = min over t and over pairs i != j of group k of ||h_i(t) - h_j(t)||.
+
+    Hpos (T, M, d) formation components used for distances. One MinDistance per group
+    (value inf for a group with a single follower).
+    """
+    out = []
+    for k in range(top.N):
+        v, i, j, t = _group_min_over_time(Hpos, top.members(k), times)
+        names = (top.follower_names[i], top.follower_names[j]) if i >= 0 else ("-", "-")
+        out.append(MinDistance(v, names[0], names[1], t))
+    return out
+
+
+def _inter_group_min(Pt: np.ndarray, labels: np.ndarray, names: list[str], times: np.ndarray) -> MinDistance:
+    """Smallest distance between points of different labels over all times; Pt (T, K, d).
+
+    Branch and bound: each label's points at time t lie in a ball (centre c, radius rho),
+    so ||c_k - c_s|| - rho_k - rho_s bounds the pair (k, s) at t from below. Candidate
+    (k, s, t) are examined in increasing order of that bound until it exceeds the best
+    exact distance found, so well-separated groups cost almost nothing.
+    """
+    labs = np.unique(labels)
+    if len(labs) < 2:
+        return MinDistance(np.inf, "-", "-", float("nan"))
+    idx = [np.flatnonzero(labels == lab) for lab in labs]
+    C = np.stack([Pt[:, ix, :].mean(axis=1) for ix in idx], axis=1)             # (T, G, d)
+    rho = np.stack([np.linalg.norm(Pt[:, ix, :] - C[:, q:q + 1, :], axis=2).max(axis=1)
+                    for q, ix in enumerate(idx)], axis=1)                      # (T, G)
+    ga, gb = np.triu_indices(len(labs), 1)
+    lb = np.linalg.norm(C[:, ga, :] - C[:, gb, :], axis=2) - rho[:, ga] - rho[:, gb]   # (T, pairs)
+    order = np.argsort(lb, axis=None)
+    best = (np.inf, -1, -1, float("nan"))
+    for flat in order:
+        ti, pi = divmod(int(flat), lb.shape[1])
+        if lb[ti, pi] >= best[0]:
+            break
+        ia, ib = idx[ga[pi]], idx[gb[pi]]
+        d = np.linalg.norm(Pt[ti, ia][:, None, :] - Pt[ti, ib][None, :, :], axis=2)
+        q = int(np.argmin(d))
+        a, b = divmod(q, d.shape[1])
+        if d[a, b] < best[0]:
+            best = (float(d[a, b]), int(ia[a]), int(ib[b]), float(times[ti]))
+    v, i, j, t = best
+    return MinDistance(v, names[i], names[j], t)
+
+
+def reference_separation(Rpos: np.ndarray, labels: np.ndarray, names: list[str],
+                         times: np.ndarray) -> MinDistance:
+    """Assumption 1: smallest distance between reference positions (x_0k + h_i) of different groups.
+
+    Rpos (T, K, d) reference positions of the K agents considered, labels (K,) their groups.
+    """
+    return _inter_group_min(Rpos, labels, names, times)
+
+
+@dataclass(frozen=True)
+class GroupBound:
+    group: str
+    e0_norm: float       # ||e_k(0)|| (full state, as the paper)
+    bound: float         # largest allowed ||e_k(0)|| (paper) or E_k (rigorous)
+    margin: float        # paper: bound - e0_norm; rigorous: guaranteed min distance - r_min
+    ok: bool
+    extra: dict
+
+
+def paper_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[float], r_min: float) -> list[GroupBound]:
+    """Theorem 1, eq. (10), exactly as published. e0 (M, n)."""
+    S_eig = np.linalg.eigvalsh(design.S)
+    P_eig = np.linalg.eigvalsh(design.P)
+    k_e = float(np.sqrt(S_eig.max() * P_eig.max() / (S_eig.min() * P_eig.min())))
+    out = []
+    for k in range(top.N):
+        mem = top.members(k)
+        g = len(mem)
+        en = float(np.linalg.norm(e0[mem]))
+        b = (gamma_k[k] - r_min) / (k_e * np.sqrt(g))
+        out.append(GroupBound(top.group_names[k], en, float(b), float(b - en), bool(en < b),
+                              {"k_e": k_e, "g_k": g}))
+    return out
+
+
+def rigorous_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[float],
+                   r_min: float) -> list[GroupBound]:
+    """The bound that follows from (14) for every initial state (see module docstring)."""
+    L1 = top.L1
+    lam_P = np.linalg.eigvalsh(design.P)
+    out = []
+    for k in range(top.N):
+        groups = sorted(top.ancestors(k) | {k})
+        U = np.concatenate([top.members(s) for s in groups])
+        LU = L1[np.ix_(U, U)]
+        DU = np.diag(design.D[U])
+        W = LU.T @ DU @ LU
+        lam_W = np.linalg.eigvalsh(0.5 * (W + W.T))
+        eU = e0[U]
+        delta = LU @ eU                                # (|U|, n): rows delta_i
+        V0 = float(np.einsum("i,ij,jk,ik->", design.D[U], delta, design.P, delta))
+        E = float(np.sqrt(V0 / (lam_W.min() * lam_P.min())))
+        k_rig = float(np.sqrt(lam_W.max() * lam_P.max() / (lam_W.min() * lam_P.min())))
+        guaranteed = gamma_k[k] - np.sqrt(2.0) * E
+        mem = top.members(k)
+        out.append(GroupBound(top.group_names[k], float(np.linalg.norm(e0[mem])), E,
+                              float(guaranteed - r_min), bool(guaranteed > r_min),
+                              {"guaranteed_min_distance": float(guaranteed), "k_e_rigorous": k_rig,
+                               "upstream_groups": [top.group_names[s] for s in groups if s != k],
+                               "e0_norm_with_upstream": float(np.linalg.norm(eU))}))
+    return out
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Exact nominal closed loop over the horizon."""
+
+    times: np.ndarray          # (T,)
+    intra: list[MinDistance]   # per group
+    inter: MinDistance         # between groups
+    final_error: float         # max_i ||e_i(t_end)||
+
+
+def _error_trajectory(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.ndarray,
+                      times: np.ndarray) -> np.ndarray:
+    """e(t) = expm(A_cl t) e(0) on a uniform grid, sparse (expm_multiply); (T, M, n)."""
+    M, n = e0.shape
+    BK = B @ design.K
+    Acl = sps.kron(sps.identity(M), sps.csr_matrix(A)) + sps.kron(sps.csr_matrix(top.L1), sps.csr_matrix(BK))
+    Acl = sps.csr_matrix(Acl)
+    traj = expm_multiply(Acl, e0.reshape(-1), start=float(times[0]), stop=float(times[-1]),
+                         num=len(times), endpoint=True)
+    return np.asarray(traj).reshape(len(times), M, n)
+
+
+def _forced_error_trajectory(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.ndarray,
+                             times: np.ndarray, forcing) -> np.ndarray:
+    """e' = A_cl e + w(t) when (7) fails (w = (I - B Bbar)(A h - dh/dt)); DOP853, rtol 1e-10."""
+    from scipy.integrate import solve_ivp
+    M, n = e0.shape
+    BK = B @ design.K
+    L1 = top.L1
+
+    def f(t, y):
+        E = y.reshape(M, n)
+        return (E @ A.T + L1 @ E @ BK.T + forcing(t)).reshape(-1)
+
+    sol = solve_ivp(f, (float(times[0]), float(times[-1])), e0.reshape(-1), method="DOP853",
+                    t_eval=times, rtol=1e-10, atol=1e-10)
+    return sol.y.T.reshape(len(times), M, n)
+
+
+def predict(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.ndarray,
+            h_fn, x0_leaders: np.ndarray, dist_index: list[int], horizon: float,
+            samples: int = 601, refine: int = 41, forcing=None) -> Prediction:
+    """Exact prediction of the nominal closed loop; see the module docstring.
+
+    h_fn(times) -> (T, M, n) formation; x0_leaders (N, n); dist_index: state components
+    used for distances. ``forcing(t) -> (M, n)``: the residual (I - B Bbar)(A h_i - dh_i/dt)
+    of a formation that violates (7); then e is integrated with an error-controlled
+    ODE solver instead of the matrix exponential.
+    """
+    times = np.linspace(0.0, horizon, samples)
+
+    def positions(ts):
+        if forcing is None:
+            e = _error_trajectory(design, A, B, top, e0, ts)
+        else:
+            e = _forced_error_trajectory(design, A, B, top, e0, ts, forcing)
+        x0 = leader_states(A, x0_leaders, ts)[:, top.group_of, :]
+        return (e + x0 + h_fn(ts))[..., dist_index], e
+
+    Pt, e = positions(times)
+    dt = times[1] - times[0]
+    intra = []
+    for k in range(top.N):
+        mem = top.members(k)
+        v, i, j, t = _group_min_over_time(Pt, mem, times)
+        if i >= 0 and refine:
+            fine = np.linspace(max(0.0, t - dt), min(horizon, t + dt), refine)
+            Pf, _ = positions(fine)
+            v2, i2, j2, t2 = _group_min_over_time(Pf, mem, fine)
+            if v2 < v:
+                v, i, j, t = v2, i2, j2, t2
+        names = (top.follower_names[i], top.follower_names[j]) if i >= 0 else ("-", "-")
+        intra.append(MinDistance(v, names[0], names[1], t))
+    inter = _inter_group_min(Pt, top.group_of, list(top.follower_names), times)
+    if np.isfinite(inter.value) and refine:
+        fine = np.linspace(max(0.0, inter.t - dt), min(horizon, inter.t + dt), refine)
+        Pf, _ = positions(fine)
+        i2 = _inter_group_min(Pf, top.group_of, list(top.follower_names), fine)
+        if i2.value < inter.value:
+            inter = i2
+    final = float(np.linalg.norm(e[-1], axis=1).max())
+    return Prediction(times=times, intra=intra, inter=inter, final_error=final)

@@ -1,0 +1,176 @@
+"""Algorithm 1, Step 3: the Riccati matrix P of (9), the diagonal D of Lemma 2, gamma and K.
+
+    P A + A^T P - P B R^-1 B^T P + Q = 0          (9); the paper has Q = I, R = I
+    D = diag(d_i) > 0 with S = D L1 + L1^T D > 0   (Lemma 2)
+    gamma = lambda_max(D) / lambda_min(S)          (Algorithm 1; "lambda_min" of D in the
+                                                     OCR is lambda_max, as the proof (16) needs)
+    K = -gamma R^-1 B^T P                          (m, n)
+
+The closed loop of the tracking errors is e' = (I_M (x) A + L1 (x) B K) e (eq. (13)
+written for e); :func:`design` checks it is Hurwitz.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from .topology import Topology
+
+__all__ = ["Design", "riccati", "lemma2_D", "optimise_D", "design", "closed_loop_matrix", "closed_loop_eigenvalues"]
+
+
+@dataclass(frozen=True)
+class Design:
+    """Result of Algorithm 1 (Step 3).
+
+    P : (n, n) Riccati solution, K : (m, n) gain, gamma : float, D : (M,) diagonal of D,
+    S : (M, M) = D L1 + L1^T D, riccati_residual : max |residual of (9)|,
+    max_real_eig : the largest real part of the eigenvalues of I (x) A + L1 (x) B K.
+    """
+
+    P: np.ndarray
+    K: np.ndarray
+    gamma: float
+    D: np.ndarray
+    S: np.ndarray
+    riccati_residual: float
+    max_real_eig: float
+
+    @property
+    def hurwitz(self) -> bool:
+        return self.max_real_eig < 0.0
+
+
+def riccati(A: np.ndarray, B: np.ndarray, Q: np.ndarray | None = None, R: np.ndarray | None = None):
+    """P of eq. (9) with python-control's CARE solver; returns (P, max |residual|)."""
+    n, m = B.shape
+    Q = np.eye(n) if Q is None else Q
+    R = np.eye(m) if R is None else R
+    P, _, _ = control.care(A, B, Q, R)
+    P = 0.5 * (P + P.T)
+    res = P @ A + A.T @ P - P @ B @ np.linalg.solve(R, B.T) @ P + Q
+    return P, float(np.abs(res).max())
+
+
+def _mmatrix_weights(L: np.ndarray) -> np.ndarray:
+    """Diagonal d > 0 with diag(d) L + L^T diag(d) > 0 for a nonsingular M-matrix L.
+
+    The classical construction: theta = L^-1 1, xi = L^-T 1, d_i = xi_i / theta_i.
+    """
+    one = np.ones(L.shape[0])
+    theta = np.linalg.solve(L, one)
+    xi = np.linalg.solve(L.T, one)
+    return xi / theta
+
+
+def lemma2_D(top: Topology) -> np.ndarray:
+    """A diagonal D > 0 with D L1 + L1^T D > 0 that exists under Assumptions 4-6 (Lemma 2).
+
+    With negative inter-group weights L1 is not an M-matrix, so the classical
+    construction is applied per group to the diagonal blocks L_fk (which are
+    nonsingular M-matrices under A5), and the groups are then weighted
+    epsilon_k, upstream first: with G the already-built leading block and X the
+    coupling rows D_k L_fk,s, the Schur complement epsilon_k (S_k - epsilon_k X G^-1 X^T)
+    stays positive definite for epsilon_k = min(1, lambda_min(S_k) / (2 lambda_max(X G^-1 X^T))).
+    Returns the diagonal (M,).
+    """
+    L1 = top.L1
+    d = np.zeros(top.M)
+    done: list[int] = []
+    for k in top.group_order():
+        mem = top.members(k)
+        Lk = L1[np.ix_(mem, mem)]
+        dk = _mmatrix_weights(Lk)
+        Sk = np.diag(dk) @ Lk + Lk.T @ np.diag(dk)
+        eps = 1.0
+        if done:
+            X = np.diag(dk) @ L1[np.ix_(mem, done)]
+            if np.any(X):
+                Dd = np.diag(d[done])
+                G = Dd @ L1[np.ix_(done, done)] + L1[np.ix_(done, done)].T @ Dd
+                Z = X @ np.linalg.solve(G, X.T)
+                zmax = np.linalg.eigvalsh(0.5 * (Z + Z.T)).max()
+                if zmax > 0:
+                    eps = min(1.0, np.linalg.eigvalsh(Sk).min() / (2.0 * zmax))
+        d[mem] = eps * dk
+        done.extend(int(i) for i in mem)
+    return d / d.max()
+
+
+def optimise_D(L1: np.ndarray, d0: np.ndarray, maxiter: int = 300) -> np.ndarray:
+    """Refine D to make gamma = lmax(D) / lmin(D L1 + L1^T D) small (gentler gains K).
+
+    With lmax(D) <= 1 fixed by box bounds, lmin(S(d)) is concave in d (the smallest
+    eigenvalue of an affine matrix function), with gradient d lmin / d d_i = 2 v_i (L1 v)_i
+    for the unit eigenvector v; L-BFGS-B maximises it from the construction ``d0``.
+    Returns the better of d0 and the optimum (normalised to max 1).
+    """
+    from scipy.optimize import minimize
+
+    def neg_lmin(d):
+        S = d[:, None] * L1 + L1.T * d[None, :]
+        w, V = np.linalg.eigh(S)
+        v = V[:, 0]
+        return -w[0], -2.0 * v * (L1 @ v)
+
+    x0 = d0 / d0.max()
+    res = minimize(neg_lmin, x0, jac=True, method="L-BFGS-B", bounds=[(1e-6, 1.0)] * len(x0),
+                   options={"maxiter": maxiter})
+    d = np.clip(res.x, 1e-6, 1.0)
+
+    def gamma(dd):
+        lm = np.linalg.eigvalsh(dd[:, None] * L1 + L1.T * dd[None, :]).min()
+        return dd.max() / lm if lm > 0 else np.inf
+
+    best = d if gamma(d) < gamma(x0) else x0
+    return best / best.max()
+
+
+def closed_loop_matrix(A: np.ndarray, B: np.ndarray, K: np.ndarray, L1: np.ndarray) -> np.ndarray:
+    """I_M (x) A + L1 (x) B K, the (Mn, Mn) matrix of e' (and of delta' in (13))."""
+    M = L1.shape[0]
+    return np.kron(np.eye(M), A) + np.kron(L1, B @ K)
+
+
+def closed_loop_eigenvalues(A: np.ndarray, B: np.ndarray, K: np.ndarray, top: Topology) -> np.ndarray:
+    """Eigenvalues of I (x) A + L1 (x) B K without forming the (Mn, Mn) matrix.
+
+    They are the eigenvalues of A + lambda B K over the eigenvalues lambda of L1
+    (Schur-triangularise L1), and under A4 L1 is block triangular, so lambda runs
+    over the eigenvalues of the diagonal blocks L_fk.
+    """
+    L1 = top.L1
+    lams = np.concatenate([np.linalg.eigvals(L1[np.ix_(top.members(k), top.members(k))])
+                           for k in range(top.N)])
+    BK = B @ K
+    return np.concatenate([np.linalg.eigvals(A + lam * BK) for lam in lams])
+
+
+OPTIMISE_D_MAX_FOLLOWERS = 300
+
+
+def design(A: np.ndarray, B: np.ndarray, top: Topology,
+           Q: np.ndarray | None = None, R: np.ndarray | None = None, optimise: bool | None = None) -> Design:
+    """Algorithm 1, Step 3, for a topology that meets Assumptions 4-6.
+
+    D comes from :func:`lemma2_D`, refined by :func:`optimise_D` (the paper leaves D
+    open; a smaller gamma means gentler gains) unless ``optimise`` is False; by default
+    the refinement runs for up to OPTIMISE_D_MAX_FOLLOWERS followers (it costs an
+    (M, M) eigendecomposition per iteration).
+    """
+    m = B.shape[1]
+    R_ = np.eye(m) if R is None else R
+    P, res = riccati(A, B, Q, R_)
+    d = lemma2_D(top)
+    if optimise or (optimise is None and top.M <= OPTIMISE_D_MAX_FOLLOWERS):
+        d = optimise_D(top.L1, d)
+    L1 = top.L1
+    S = np.diag(d) @ L1 + L1.T @ np.diag(d)
+    lam_min_S = float(np.linalg.eigvalsh(S).min())
+    gamma = float(d.max() / lam_min_S)
+    K = -gamma * np.linalg.solve(R_, B.T @ P)
+    eigs = closed_loop_eigenvalues(A, B, K, top)
+    return Design(P=P, K=K, gamma=gamma, D=d, S=S, riccati_residual=res,
+                  max_real_eig=float(eigs.real.max()))

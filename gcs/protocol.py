@@ -1,0 +1,122 @@
+"""The distributed TVGF tracking protocol (6), one agent at a time.
+
+    u_i = K delta_i + r_i,
+    delta_i = sum_j w_ij ((x_i - h_i) - (x_j - h_j)) + sum_k w_i0k (x_i - h_i - x_0k),
+    r_i = -Bbar (A h_i - dh_i/dt)                                           (8)
+
+"Centrally but per agent": :class:`AgentController` for follower i holds only its own
+formation h_i, the gain K, its in-neighbour weights w_ij and its pinning gains w_i0k.
+At each tick it is given what its neighbours would share over a radio: each neighbour
+j's formation-relative state x_j - h_j (n,), and each pinned leader's state x_0k (n,),
+each with the time it was measured. The same class runs in ``tvgf simulate`` and in
+``tvgf fly``; :func:`protocol_vectorised` is the whole-fleet reference used by tests.
+
+Stale neighbours (rule, documented in the README): a message older than ``stale_after``
+seconds is dropped from delta_i and the remaining weights are used unchanged; if the
+pinned leader itself is stale the controller reports it so the caller holds the group.
+
+Units: x in the mission frame (m, m/s, ...), t in s, u in the units of B u (m/s^2 for uav).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dynamics import Dynamics, input_transform
+from .formation import AgentFormation, Formation, compensation
+from .topology import Topology
+
+__all__ = ["Shared", "AgentController", "ControlOutput", "controllers_for", "protocol_vectorised"]
+
+
+@dataclass(frozen=True)
+class Shared:
+    """What one agent broadcasts: ``z`` = x_j - h_j for a follower, x_0k for a leader; ``stamp`` in s."""
+
+    z: np.ndarray
+    stamp: float
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    u: np.ndarray                 # (m,) the input of eq. (1)
+    delta: np.ndarray             # (n,) delta_i
+    r: np.ndarray                 # (m,) compensation r_i
+    h: np.ndarray                 # (n,) h_i(t)
+    stale: tuple[str, ...] = field(default_factory=tuple)   # neighbours dropped as stale
+    leader_stale: bool = False
+
+
+class AgentController:
+    """Protocol (6) for one follower, from its own state and its neighbours' shared states."""
+
+    def __init__(self, index: int, name: str, dyn: Dynamics, K: np.ndarray, formation: AgentFormation,
+                 weights: dict[int, float], pins: dict[int, float], neighbour_names: dict[int, str] | None = None,
+                 stale_after: float = np.inf):
+        self.index, self.name = index, name
+        self.A, self.K = dyn.A, np.asarray(K, dtype=float)
+        self.Bbar, _ = input_transform(dyn.B)
+        self.formation = formation
+        self.weights = dict(weights)
+        self.pins = dict(pins)
+        self.names = neighbour_names or {}
+        self.stale_after = float(stale_after)
+
+    def h(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """h_i(t) and dh_i/dt (both (n,)), exact."""
+        h = np.array([f.value(t) for f in self.formation.h], dtype=float)
+        hd = np.array([f.value(t) for f in self.formation.hdot], dtype=float)
+        return h, hd
+
+    def shared(self, t: float, x: np.ndarray) -> Shared:
+        """What this follower broadcasts at time t: x_i - h_i."""
+        return Shared(np.asarray(x, dtype=float) - self.h(t)[0], t)
+
+    def control(self, t: float, x: np.ndarray, followers: dict[int, Shared], leaders: dict[int, Shared]) -> ControlOutput:
+        """u_i(t) from the own state x (n,), neighbours' Shared (keyed by follower index)
+        and pinned leaders' Shared (keyed by leader index). Unknown keys are ignored."""
+        h, hd = self.h(t)
+        zi = np.asarray(x, dtype=float) - h
+        delta = np.zeros_like(zi)
+        stale = []
+        for j, w in self.weights.items():
+            s = followers.get(j)
+            if s is None or t - s.stamp > self.stale_after:
+                stale.append(self.names.get(j, str(j)))
+                continue
+            delta += w * (zi - s.z)
+        leader_stale = False
+        for k, w in self.pins.items():
+            s = leaders.get(k)
+            if s is None or t - s.stamp > self.stale_after:
+                leader_stale = True
+                stale.append(f"leader {k}")
+                continue
+            delta += w * (zi - s.z)
+        r = compensation_one(self.A, self.Bbar, h, hd)
+        return ControlOutput(u=self.K @ delta + r, delta=delta, r=r, h=h, stale=tuple(stale),
+                             leader_stale=leader_stale)
+
+
+def compensation_one(A: np.ndarray, Bbar: np.ndarray, h: np.ndarray, hd: np.ndarray) -> np.ndarray:
+    """r_i = -Bbar (A h_i - dh_i/dt), eq. (8), for one agent (n,) -> (m,)."""
+    return -Bbar @ (A @ h - hd)
+
+
+def controllers_for(dyn: Dynamics, top: Topology, formation: Formation, K: np.ndarray,
+                    stale_after: float = np.inf) -> list[AgentController]:
+    """One AgentController per follower, each knowing only its own row of the graph."""
+    names = dict(enumerate(top.follower_names))
+    return [AgentController(i, top.follower_names[i], dyn, K, formation.agents[i], top.neighbours(i), top.pins(i),
+                            names, stale_after) for i in range(top.M)]
+
+
+def protocol_vectorised(dyn: Dynamics, top: Topology, K: np.ndarray, x: np.ndarray, h: np.ndarray,
+                        hdot: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """Whole-fleet reference of (6): u = (L1 (x) K)(x - h) + (L2 (x) K) x0 + r; (M, m).
+
+    x, h, hdot (M, n), x0 (N, n). Used to test the per-agent path.
+    """
+    delta = top.L1 @ (x - h) + top.L2 @ x0
+    return delta @ np.asarray(K).T + compensation(dyn, h, hdot)
