@@ -56,6 +56,7 @@ PX4_ACC_TAU = 0.08  # s, first-order lag of achieved vs commanded acceleration (
 IDEAL_VEL_TAU = 0.1  # s, velocity tracking time constant of the ideal model
 WIND_DRAG = 0.15  # 1/s, linear drag coefficient of air-relative velocity (a = k (w - v))
 INT_LIMIT = 3.0  # m/s^2, clamp on the velocity integrator's contribution (anti-windup)
+INT_SEPARATION = 0.5  # m/s, the velocity integrator only integrates errors smaller than this
 GROUND_EPS = 1e-3  # m, "on ground" tolerance
 
 MODELS = ("px4", "ideal")
@@ -237,7 +238,9 @@ class FleetDynamics:
         ki = np.stack([L.xy_vel_i, L.xy_vel_i, L.z_vel_i], axis=1)
         err = np.where(vcmd_ok, v_cmd - self.vel, 0.0)
         flying = (self.armed & ~self.on_ground)[:, None]
-        self.vel_int = np.where(vcmd_ok & flying, self.vel_int + err * dt, 0.0)
+        # integral separation (anti-windup): integrate small errors only
+        integrate = vcmd_ok & flying & (np.abs(err) < INT_SEPARATION)
+        self.vel_int = np.where(vcmd_ok & flying, self.vel_int + np.where(integrate, err * dt, 0.0), 0.0)
         i_term = np.clip(ki * self.vel_int, -INT_LIMIT, INT_LIMIT)
         self.vel_int = np.where(ki > 0, i_term / np.where(ki > 0, ki, 1.0), 0.0)
         a_ff = np.where(acc_ok, self.sp_acc, 0.0)

@@ -1,0 +1,228 @@
+"""Helpers for tests and benchmarks: run the fleet as a subprocess on
+loopback with free ports, and a small pymavlink client with wait helpers.
+
+Only 127.0.0.1 is used.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from typing import Callable, List, Optional, Sequence
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from . import px4_modes as pm
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _ports_free(ports: Sequence[int]) -> bool:
+    socks = []
+    try:
+        for p in ports:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", p))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
+
+
+def free_port_base(span: int, rng: Optional[random.Random] = None) -> int:
+    """A base port b such that b .. b+span-1 are free UDP ports on 127.0.0.1."""
+    rng = rng or random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - span)
+        if _ports_free(range(base, base + span)):
+            return base
+    raise RuntimeError("no free UDP port range found")
+
+
+class FleetProcess:
+    """``python -m sim.fleet`` in a subprocess with free per-test ports.
+
+    Attributes: api_base (client listens on api_base+i), listen_base (vehicle
+    i listens on listen_base+i), gcs_port, gcs_listen_base.
+    """
+
+    def __init__(self, count: int = 1, extra: Sequence[str] = (), boot_delay: float = 0.0,
+                 arm_delay: float = 0.5, gcs_link: bool = False, shared: bool = False):
+        span = 4 * max(count, 1) + 4
+        base = free_port_base(span)
+        self.count = count
+        self.api_base = base
+        self.listen_base = base + count + 1
+        self.gcs_port = base + 2 * count + 2
+        self.gcs_listen_base = base + 2 * count + 3
+        args = [sys.executable, "-m", "sim.fleet", "--count", str(count),
+                "--api-port-base", str(self.api_base), "--listen-port-base", str(self.listen_base),
+                "--gcs-port", str(self.gcs_port), "--gcs-listen-base", str(self.gcs_listen_base),
+                "--boot-delay", str(boot_delay), "--arm-delay", str(arm_delay),
+                "--gcs-link" if gcs_link else "--no-gcs-link"]
+        if shared:
+            args.append("--shared-link")
+        args += list(extra)
+        self.args = args
+        self.proc: Optional[subprocess.Popen] = None
+
+    def __enter__(self) -> "FleetProcess":
+        env = dict(os.environ)
+        env["PYTHONPATH"] = REPO_ROOT + os.pathsep + env.get("PYTHONPATH", "")
+        self.proc = subprocess.Popen(self.args, cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        return self
+
+    def stop(self, timeout: float = 5.0) -> int:
+        p = self.proc
+        if p is None:
+            return 0
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.stdout, self.stderr = p.communicate()
+        return p.returncode
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def client(self, i: int = 0, shared: bool = False, **kw) -> "Client":
+        """Client for instance i (in shared mode one client sees all)."""
+        port = self.api_base if shared else self.api_base + i
+        target = self.listen_base if shared else self.listen_base + i
+        return Client(port, target, **kw)
+
+
+class Client:
+    """A pymavlink GCS/offboard client: listens on 127.0.0.1:port, sends to
+    127.0.0.1:target_port."""
+
+    def __init__(self, port: int, target_port: int, source_system: int = 245,
+                 signing_key: Optional[bytes] = None):
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=source_system,
+                                               source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER,
+                                               dialect="common")
+        self.target = ("127.0.0.1", target_port)
+        self.conn.last_address = self.target
+        self.mav = self.conn.mav
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self.last = {}
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---- receive
+    def recv(self, timeout: float = 0.1):
+        m = self.conn.recv_match(blocking=True, timeout=timeout)
+        if m is not None:
+            self.last[(m.get_srcSystem(), m.get_type())] = m
+        return m
+
+    def wait(self, pred: Callable, timeout: float, types: Optional[Sequence[str]] = None):
+        """Receive until ``pred(msg)`` is true; returns that message or None."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.recv(min(0.2, max(0.01, end - time.monotonic())))
+            if m is None:
+                continue
+            if types is not None and m.get_type() not in types:
+                continue
+            if pred(m):
+                return m
+        return None
+
+    def wait_type(self, t: str, timeout: float = 5.0, sysid: Optional[int] = None):
+        return self.wait(lambda m: sysid is None or m.get_srcSystem() == sysid, timeout, (t,))
+
+    def drain(self, seconds: float) -> List:
+        out = []
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            m = self.recv(0.05)
+            if m is not None:
+                out.append(m)
+        return out
+
+    # ---- send
+    def send(self, msg) -> None:
+        self.conn.mav.send(msg)
+
+    def command(self, sysid: int, cmd: int, *params: float, compid: int = 1, timeout: float = 2.0,
+                resend: int = 1):
+        """COMMAND_LONG (params padded with NaN); returns the COMMAND_ACK or None."""
+        p = list(params) + [float("nan")] * (7 - len(params))
+        ack = None
+        for _ in range(resend):
+            self.mav.command_long_send(sysid, compid, cmd, 0, *p)
+            ack = self.wait(lambda m: m.command == cmd and m.get_srcSystem() == sysid, timeout,
+                            ("COMMAND_ACK",))
+            if ack is not None:
+                break
+        return ack
+
+    def set_mode(self, sysid: int, mode: pm.Px4Mode, **kw):
+        return self.command(sysid, mavlink.MAV_CMD_DO_SET_MODE,
+                            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode.main, mode.sub, **kw)
+
+    def heartbeat(self, sysid: int, timeout: float = 3.0):
+        return self.wait(lambda m: m.get_srcSystem() == sysid, timeout, ("HEARTBEAT",))
+
+    def wait_mode(self, sysid: int, mode: pm.Px4Mode, timeout: float = 3.0):
+        return self.wait(lambda m: m.get_srcSystem() == sysid and m.custom_mode == mode.custom_mode,
+                         timeout, ("HEARTBEAT",))
+
+    def wait_armed(self, sysid: int, armed: bool, timeout: float = 5.0):
+        flag = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        return self.wait(lambda m: m.get_srcSystem() == sysid and bool(m.base_mode & flag) == armed,
+                         timeout, ("HEARTBEAT",))
+
+    def velocity_setpoint(self, sysid: int, vn: float, ve: float, vd: float) -> None:
+        tm = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE |
+              mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE |
+              mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
+              mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+        self.mav.set_position_target_local_ned_send(0, sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, tm,
+                                                    0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0)
+
+    def position_setpoint(self, sysid: int, n: float, e: float, d: float,
+                          frame: int = mavlink.MAV_FRAME_LOCAL_NED) -> None:
+        tm = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE |
+              mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE |
+              mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
+              mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+        self.mav.set_position_target_local_ned_send(0, sysid, 1, frame, tm, n, e, d,
+                                                    0, 0, 0, 0, 0, 0, 0, 0)
+
+    def stream_for(self, seconds: float, send: Callable[[], None], rate: float = 20.0,
+                   on_msg: Optional[Callable] = None) -> None:
+        """Call ``send`` at ``rate`` Hz for ``seconds`` while receiving."""
+        end = time.monotonic() + seconds
+        nxt = time.monotonic()
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= nxt:
+                send()
+                nxt += 1.0 / rate
+            m = self.recv(max(0.0, min(nxt, end) - time.monotonic()))
+            if m is not None and on_msg is not None:
+                on_msg(m)
