@@ -121,6 +121,7 @@ class Client:
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.last = {}
+        self.texts: List[tuple] = []  # every STATUSTEXT received: (sysid, text, monotonic time)
 
     def close(self) -> None:
         self.conn.close()
@@ -136,7 +137,21 @@ class Client:
         m = self.conn.recv_match(blocking=True, timeout=timeout)
         if m is not None:
             self.last[(m.get_srcSystem(), m.get_type())] = m
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append((m.get_srcSystem(), m.text, time.monotonic()))
         return m
+
+    def wait_text(self, pred: Callable[[str], bool], timeout: float, since: float = 0.0):
+        """First STATUSTEXT (already received after ``since`` or arriving
+        within ``timeout``) whose text satisfies ``pred``: (sysid, text, t) or None."""
+        end = time.monotonic() + timeout
+        while True:
+            for item in self.texts:
+                if item[2] >= since and pred(item[1]):
+                    return item
+            if time.monotonic() >= end:
+                return None
+            self.recv(0.05)
 
     def wait(self, pred: Callable, timeout: float, types: Optional[Sequence[str]] = None):
         """Receive until ``pred(msg)`` is true; returns that message or None."""
