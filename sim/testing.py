@@ -112,16 +112,24 @@ class Client:
 
     def __init__(self, port: int, target_port: int, source_system: int = 245,
                  signing_key: Optional[bytes] = None):
+        os.environ["MAVLINK20"] = "1"  # start in MAVLink 2 (else mavutil re-creates .mav on the first v2 frame)
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=source_system,
                                                source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER,
                                                dialect="common")
         self.target = ("127.0.0.1", target_port)
+        # mavutil's udpin only sends to addresses it has heard from: register the vehicle now
         self.conn.last_address = self.target
-        self.mav = self.conn.mav
+        if hasattr(self.conn, "clients"):
+            self.conn.clients.add(self.target)
+            self.conn.clients_last_alive[self.target] = time.time() + 1e9
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.last = {}
         self.texts: List[tuple] = []  # every STATUSTEXT received: (sysid, text, monotonic time)
+
+    @property
+    def mav(self):
+        return self.conn.mav
 
     def close(self) -> None:
         self.conn.close()
