@@ -127,8 +127,9 @@ def mission_specs(path: str) -> List[VehicleSpec]:
         raise
     except OSError as exc:
         raise FleetInputError(f"{path}: cannot read mission: {exc.strerror or exc}") from None
-    except Exception as exc:  # the mission loader's own validation errors
-        raise FleetInputError(f"{path}: invalid mission: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    except Exception as exc:  # the mission loader's own validation errors (one line, names file+field)
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise FleetInputError(text if text.startswith(str(path)) else f"{path}: invalid mission: {text}") from None
     return specs_from_mission(mission, path)
 
 

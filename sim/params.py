@@ -83,7 +83,11 @@ _BY_NAME: Dict[str, int] = {p.name: i for i, p in enumerate(PARAM_DEFS)}
 
 
 def int_to_wire(value: int) -> float:
-    """INT32 value -> float with the same bytes (PX4 bytewise encoding)."""
+    """INT32 value -> float with the same bytes (PX4 bytewise encoding).
+
+    Exact for every value whose bit pattern is not a float32 signalling NaN
+    (e.g. all of -2**22 .. 0x7F800000); CPython quiets signalling NaNs in
+    float32 -> float conversion.  No parameter here comes near those values."""
     return struct.unpack("<f", struct.pack("<i", int(value)))[0]
 
 

@@ -1,0 +1,200 @@
+"""Unit tests of the sim package pieces (no sockets, except CLI subprocesses)."""
+import argparse
+import math
+import subprocess
+import sys
+import types
+
+import numpy as np
+import pymap3d
+import pytest
+from hypothesis import given, strategies as st
+from pymavlink.dialects.v20 import common as M
+
+from sim import fleet as simfleet
+from sim import px4_modes as pm
+from sim.errors import FleetInputError
+from sim.faults import FaultSpec, load_fault_file
+from sim.params import PARAM_DEFS, ParamStore, int_to_wire, wire_to_int
+from sim.testing import REPO_ROOT
+
+
+def test_px4_custom_mode_encoding():
+    # px4_custom_mode.h: union {uint16 reserved; uint8 main_mode; uint8 sub_mode}
+    assert pm.OFFBOARD.custom_mode == 6 << 16
+    assert pm.HOLD.custom_mode == (4 << 16) | (3 << 24)
+    assert pm.decode_custom_mode(pm.RTL.custom_mode) == pm.RTL
+    assert pm.HOLD.name == "AUTO.LOITER" and pm.OFFBOARD.name == "OFFBOARD"
+
+
+@given(st.integers(1, 8), st.integers(0, 6))
+def test_custom_mode_roundtrip(main, sub):
+    assert pm.decode_custom_mode(pm.encode_custom_mode(main, sub)) == (main, sub)
+
+
+@given(st.integers(-2**22, 0x7F800000))
+def test_bytewise_int_params_roundtrip(v):
+    # Outside this range some int32 bit patterns are float32 *signalling* NaNs, which
+    # CPython quiets when converting float32 -> float: they cannot survive a Python float.
+    assert wire_to_int(int_to_wire(v)) == v
+
+
+def test_param_store_defaults_and_set():
+    p = ParamStore()
+    assert p["COM_OF_LOSS_T"] == 1.0 and p["MIS_TAKEOFF_ALT"] == 2.5
+    i = p.set_from_wire("COM_OBL_RC_ACT", int_to_wire(4), M.MAV_PARAM_TYPE_INT32)
+    assert i is not None and p["COM_OBL_RC_ACT"] == 4
+    assert p.set_from_wire("COM_OBL_RC_ACT", 5.0, M.MAV_PARAM_TYPE_REAL32) is not None  # float-sending client
+    assert p["COM_OBL_RC_ACT"] == 5
+    assert p.set_from_wire("NOPE", 1.0, M.MAV_PARAM_TYPE_REAL32) is None
+    assert p.set_from_wire("MPC_XY_VEL_MAX", math.nan, M.MAV_PARAM_TYPE_REAL32) is None
+    assert len({d.name for d in PARAM_DEFS}) == len(PARAM_DEFS)
+    assert all(len(d.name) <= 16 for d in PARAM_DEFS)
+
+
+def test_fault_file_ok(tmp_path):
+    f = tmp_path / "f.yaml"
+    f.write_text("defaults: {loss_pct: 1}\nvehicles:\n  - {sysid: 2, link_cut: [[1, 2], [5, 6]], latency_ms: 10}\n"
+                 "  - {name: uav3, reboot_at: [3, 9], refuse_arm: true}\n")
+    specs = load_fault_file(str(f), [1, 2, 3], ["uav1", "uav2", "uav3"])
+    assert specs[0].loss_pct == 1 and not specs[0].link_cuts
+    assert specs[1].link_cuts == [(1, 2), (5, 6)] and specs[1].latency_ms == 10 and specs[1].loss_pct == 1
+    assert specs[1].link_cut_at(1.5) and not specs[1].link_cut_at(3.0)
+    assert specs[2].reboot_at == [3, 9] and specs[2].refuse_arm
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("vehicles:\n  - {sysid: 9, loss_pct: 5}\n", "vehicles[0].sysid"),
+    ("vehicles:\n  - {sysid: 1, loss_pct: 500}\n", "vehicles[0].loss_pct"),
+    ("vehicles:\n  - {sysid: 1, loss: 5}\n", "vehicles[0].loss"),
+    ("vehicles:\n  - {sysid: 1, link_cut: [5, 2]}\n", "link_cut"),
+    ("vehicles:\n  - {sysid: 1, refuse_arm: 3}\n", "refuse_arm"),
+    ("bogus: 1\n", "bogus"),
+    ("vehicles: [\n", "invalid YAML"),
+])
+def test_fault_file_errors_name_file_and_field(tmp_path, text, needle):
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(FleetInputError) as e:
+        load_fault_file(str(f), [1, 2], ["uav1", "uav2"])
+    msg = str(e.value)
+    assert str(f) in msg and needle in msg and "\n" not in msg
+
+
+def test_signing_key_parsing(tmp_path):
+    k = simfleet.parse_signing_key("ab" * 32)
+    assert k == bytes([0xAB]) * 32
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(bytes(range(32)))
+    assert simfleet.parse_signing_key("@" + str(raw)) == bytes(range(32))
+    for bad in ("abc", "zz" * 32, "ab" * 31, "@" + str(tmp_path / "missing")):
+        with pytest.raises(FleetInputError):
+            simfleet.parse_signing_key(bad)
+
+
+def test_grid_placement():
+    specs = simfleet.grid_specs(4, base_sysid=7)
+    assert [s.sysid for s in specs] == [7, 8, 9, 10]
+    ned = np.array([s.start_ned for s in specs])
+    assert np.allclose(ned.mean(axis=0), 0.0)
+    d = np.linalg.norm(ned[0] - ned[1])
+    assert d == pytest.approx(simfleet.GRID_SPACING)
+
+
+class FakePlacement:
+    def __init__(self, name, sysid, ned):
+        self.name, self.sysid, self.ned = name, sysid, np.array(ned, dtype=float)
+
+
+class FakeMission:
+    origin = (47.0, 8.0, 400.0)
+
+    def vehicle_placements(self):
+        return [FakePlacement("L1", 11, [0.0, 0.0, 0.0]), FakePlacement("F1", 3, [10.0, -20.0, -5.0])]
+
+
+def test_mission_placement_homes_on_ground():
+    specs = simfleet.specs_from_mission(FakeMission())
+    assert [(s.name, s.sysid) for s in specs] == [("L1", 11), ("F1", 3)]
+    lat, lon, alt = pymap3d.ned2geodetic(10.0, -20.0, 0.0, 47.0, 8.0, 400.0)
+    assert specs[1].home == pytest.approx((lat, lon, alt))
+    assert specs[1].start_ned == (10.0, -20.0, -5.0)
+    n, e, d = pymap3d.geodetic2ned(*specs[1].home, *FakeMission.origin)
+    assert (n, e, d) == pytest.approx((10.0, -20.0, 0.0), abs=1e-6)
+
+
+def test_mission_option_uses_gcs_mission_lazily(monkeypatch):
+    fake = types.ModuleType("gcs.mission")
+    fake.load_mission = lambda path: FakeMission()
+    monkeypatch.setitem(sys.modules, "gcs.mission", fake)
+    specs = simfleet.mission_specs("whatever.yaml")
+    assert [s.sysid for s in specs] == [11, 3]
+
+
+def test_duplicate_sysid_in_mission_is_input_error():
+    class Dup(FakeMission):
+        def vehicle_placements(self):
+            return [FakePlacement("a", 1, [0, 0, 0]), FakePlacement("b", 1, [1, 0, 0])]
+    with pytest.raises(FleetInputError):
+        simfleet.specs_from_mission(Dup())
+
+
+def test_add_arguments_and_options():
+    p = argparse.ArgumentParser()
+    simfleet.add_arguments(p)
+    args = p.parse_args(["--count", "3", "--shared-link", "--model", "ideal", "--wind", "1,2,0,0.5",
+                         "--loss", "5", "--signing-key", "01" * 32, "--position-rate", "50"])
+    specs, opt = simfleet.options_from_args(args)
+    assert len(specs) == 3 and opt.shared_link and opt.model == "ideal"
+    assert opt.wind == (1.0, 2.0, 0.0) and opt.gust == 0.5 and opt.position_rate == 50
+    assert opt.default_fault.loss_pct == 5 and opt.signing_key == bytes([1]) * 32
+    args = p.parse_args(["--count", "41"])  # per-vehicle ports collide past 40
+    with pytest.raises(FleetInputError):
+        simfleet.options_from_args(args)
+
+
+def _cli(*argv, timeout=30):
+    return subprocess.run([sys.executable, "-m", "sim.fleet", *argv], cwd=REPO_ROOT, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--faults", "/nonexistent/faults.yaml"], "/nonexistent/faults.yaml"),
+    (["--signing-key", "xyz"], "--signing-key"),
+    (["--loss", "150"], "--loss"),
+    (["--count", "0"], "--count"),
+])
+def test_cli_bad_input_exit_2_one_line(argv, needle):
+    r = _cli(*argv, "--no-gcs-link", "--api-port-base", "41000", "--listen-port-base", "41100")
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr
+
+
+def test_cli_runs_prints_table_and_stops_on_sigterm():
+    import signal
+    import time
+    from sim.testing import free_port_base
+    b = free_port_base(8)
+    proc = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--count", "2", "--api-port-base", str(b),
+                             "--listen-port-base", str(b + 2), "--gcs-port", str(b + 4),
+                             "--gcs-listen-base", str(b + 5)], cwd=REPO_ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "2 vehicle" in line
+        header = proc.stdout.readline()
+        assert "sysid" in header and "home lat" in header
+        row = proc.stdout.readline()
+        assert f"{b}<-{b + 2}" in row and "uav1" in row
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "Traceback" not in proc.stderr.read()
+    r = _cli("--count", "1", "--duration", "0.5", "--quiet", "--api-port-base", str(b),
+             "--listen-port-base", str(b + 2), "--no-gcs-link")
+    assert r.returncode == 0
