@@ -184,6 +184,8 @@ class Fleet:
         self.sel = selectors.DefaultSelector()
         self.endpoints: List[Endpoint] = []
         self.errors = 0
+        self.rx_msgs = 0  # messages delivered to vehicles
+        self.physics_dropped = 0  # physics steps skipped because the loop fell behind
         homes = np.array([s.home for s in specs], dtype=float)
         self.home_lat, self.home_lon, self.home_alt = homes[:, 0], homes[:, 1], homes[:, 2]
         off = self.rng.normal(0.0, opt.gps_offset, (n, 2)) if opt.gps_offset > 0 else np.zeros((n, 2))
@@ -349,6 +351,7 @@ class Fleet:
                     self._deliver(v, m, link)
 
     def _deliver(self, v: Vehicle, m, link) -> None:
+        self.rx_msgs += 1
         try:
             v.handle(m, link)
         except Exception as exc:
@@ -409,6 +412,7 @@ class Fleet:
                         except Exception as exc:
                             self._report(exc)
                 if steps >= 20:  # overloaded: drop physics time rather than spiral
+                    self.physics_dropped += int((now - next_phys) / dt) + 1
                     next_phys = now + dt
                     break
             self._run_streams(now)
@@ -419,6 +423,22 @@ class Fleet:
                 ep.flush()
             except OSError:
                 pass
+
+    def stats(self) -> dict:
+        """Counters since start (for benchmarks and --stats)."""
+        return {
+            "vehicles": len(self.vehicles),
+            "elapsed_s": round(self.elapsed(), 3),
+            "rx_datagrams": sum(ep.recv_datagrams for ep in self.endpoints),
+            "rx_msgs": self.rx_msgs,
+            "rx_bad": sum(ep.rx_bad for ep in self.endpoints),
+            "tx_frames": sum(l.tx for v in self.vehicles for l in v.links),
+            "tx_datagrams": sum(ep.sent_datagrams for ep in self.endpoints),
+            "send_errors": sum(ep.send_errors for ep in self.endpoints),
+            "physics_ticks": self.tick,
+            "physics_dropped": self.physics_dropped,
+            "internal_errors": self.errors,
+        }
 
     def close(self) -> None:
         for ep in self.endpoints:
@@ -569,6 +589,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--duration", type=_positive, default=None, metavar="S", help="exit after S seconds")
     g.add_argument("--seed", type=int, default=0, help="random seed (noise, loss, gusts)")
     g.add_argument("--quiet", action="store_true", help="do not print the vehicle table")
+    g.add_argument("--stats", action="store_true", help="print counters as one JSON line on exit")
     return parser
 
 
@@ -644,6 +665,9 @@ def run(args) -> int:
         except KeyboardInterrupt:
             pass
     finally:
+        if getattr(args, "stats", False):
+            import json
+            print("stats " + json.dumps(fleet.stats()), flush=True)
         fleet.close()
         for sig, h in old.items():
             signal.signal(sig, h)

@@ -1,0 +1,240 @@
+"""Fleet benchmark: CPU share and achieved message rates of the simulated fleet.
+
+For each fleet size (default 10, 50, 250 vehicles) it starts
+``python -m sim.fleet`` (50 Hz LOCAL_POSITION_NED, no GCS link, per-vehicle
+ports like PX4 SITL on free port bases) and a load generator in ANOTHER
+process that listens on every vehicle's API port and streams 50 Hz
+SET_POSITION_TARGET_LOCAL_NED to every vehicle (after arming them and
+switching them to OFFBOARD, so the physics and offboard paths are live).
+
+Printed per size: fleet CPU (% of one core, psutil), telemetry frames/s
+received by the load generator (LOCAL_POSITION_NED per vehicle and all
+frames), setpoints/s sent and handled by the fleet, and ratios against two
+baselines measured in the same run:
+
+* raw pymavlink cost: encode one LOCAL_POSITION_NED + decode one
+  SET_POSITION_TARGET_LOCAL_NED on this machine (us per message pair);
+* the 10-vehicle run's per-vehicle CPU cost.
+
+Usage: python benchmarks/bench_fleet.py [--sizes 10,50,250] [--seconds 8] [--shared]
+Network: 127.0.0.1 only.  Loops are bounded in time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import selectors
+import socket
+import struct
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+
+from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+POSITION_RATE = 50.0  # Hz telemetry per vehicle
+SETPOINT_RATE = 50.0  # Hz setpoints per vehicle
+
+
+def raw_pymavlink_us(n: int = 20000) -> float:
+    """us for one LOCAL_POSITION_NED encode + one SET_POSITION_TARGET_LOCAL_NED decode."""
+    tx = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    rx = M.MAVLink(None)
+    rx.robust_parsing = True
+    sp = M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0xFF8, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)
+    t = time.perf_counter()
+    for i in range(n):
+        M.MAVLink_local_position_ned_message(i, 1.0, 2.0, 3.0, 0.1, 0.2, 0.3).pack(tx)
+        rx.parse_buffer(sp)
+    return (time.perf_counter() - t) / n * 1e6
+
+
+# ----------------------------------------------------------------- load generator
+def loadgen(count: int, api_base: int, listen_base: int, seconds: float, warmup: float, shared: bool) -> None:
+    """Runs in its own process; prints one JSON line with its counts."""
+    enc = M.MAVLink(None, srcSystem=245, srcComponent=M.MAV_COMP_ID_ONBOARD_COMPUTER)
+    sel = selectors.DefaultSelector()
+    socks = []
+    nsock = 1 if shared else count
+    for i in range(nsock):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        s.bind(("127.0.0.1", api_base + i))
+        s.setblocking(False)
+        sel.register(s, selectors.EVENT_READ)
+        socks.append(s)
+    dest = [("127.0.0.1", listen_base if shared else listen_base + i) for i in range(count)]
+    sock_of = [socks[0] if shared else socks[i] for i in range(count)]
+    tm = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
+          M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
+          M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
+          M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+    sp = [M.MAVLink_set_position_target_local_ned_message(
+        0, i + 1, 1, M.MAV_FRAME_LOCAL_NED, tm, 0.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(enc)
+        for i in range(count)]
+    arm = [M.MAVLink_command_long_message(i + 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(enc)
+           for i in range(count)]
+    offb = [M.MAVLink_command_long_message(i + 1, 1, M.MAV_CMD_DO_SET_MODE, 0,
+                                           M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0, 0, 0, 0, 0).pack(enc)
+            for i in range(count)]
+    lp_id = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    counts = {"frames": 0, "lpn": 0, "sent_sp": 0}
+    lpn_by = [0] * 256
+    t0 = time.monotonic()
+    period = 1.0 / SETPOINT_RATE
+    nxt = t0
+    measuring = False
+    t_meas = None
+    end = t0 + warmup + seconds
+    cmds_done = False
+    while True:
+        now = time.monotonic()
+        if now >= end:
+            break
+        if not measuring and now >= t0 + warmup:
+            measuring = True
+            t_meas = now
+            counts = {"frames": 0, "lpn": 0, "sent_sp": 0}
+            lpn_by = [0] * 256
+        if now >= nxt:
+            for i in range(count):
+                try:
+                    sock_of[i].sendto(sp[i], dest[i])
+                    counts["sent_sp"] += 1
+                except OSError:
+                    pass
+            nxt += period
+            if nxt < now:
+                nxt = now + period
+            if not cmds_done and now - t0 > 1.0:  # stream for 1 s, then arm + offboard
+                for i in range(count):
+                    for pkt in (offb[i], arm[i]):
+                        try:
+                            sock_of[i].sendto(pkt, dest[i])
+                        except OSError:
+                            pass
+                cmds_done = True
+        for key, _ in sel.select(max(0.0, nxt - time.monotonic())):
+            s = key.fileobj
+            while True:
+                try:
+                    data = s.recv(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break
+                k, n = 0, len(data)
+                while k + 12 <= n and data[k] == 0xFD:  # walk MAVLink 2 frames in the bundle
+                    plen = data[k + 1]
+                    signed = data[k + 2] & 0x01
+                    msgid = data[k + 7] | (data[k + 8] << 8) | (data[k + 9] << 16)
+                    counts["frames"] += 1
+                    if msgid == lp_id:
+                        counts["lpn"] += 1
+                        lpn_by[data[k + 5]] += 1
+                    k += 12 + plen + (13 if signed else 0)
+    dur = time.monotonic() - t_meas
+    got = [c for c in lpn_by if c]
+    print(json.dumps({"seconds": dur, **counts, "vehicles_seen": len(got),
+                      "min_lpn_vehicle_hz": (min(got) / dur) if got else 0.0}), flush=True)
+
+
+# ------------------------------------------------------------------------ driver
+def run_size(count: int, seconds: float, shared: bool) -> dict:
+    import psutil
+    from sim.testing import free_port_base
+
+    span = 2 * count + 4
+    base = free_port_base(span)
+    api_base, listen_base = base, base + count + 2
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    fleet_cmd = [sys.executable, "-m", "sim.fleet", "--count", str(count), "--api-port-base", str(api_base),
+                 "--listen-port-base", str(listen_base), "--no-gcs-link", "--position-rate", str(POSITION_RATE),
+                 "--boot-delay", "0", "--arm-delay", "0", "--quiet", "--stats"]
+    if shared:
+        fleet_cmd.append("--shared-link")
+    fleet = subprocess.Popen(fleet_cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    warmup = 3.0
+    try:
+        time.sleep(1.0)  # imports
+        gen = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--loadgen", str(count), str(api_base),
+                                str(listen_base), str(seconds), str(warmup)] + (["--shared"] if shared else []),
+                               cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+        pf = psutil.Process(fleet.pid)
+        pg = psutil.Process(gen.pid)
+        time.sleep(warmup + 0.05)
+        c0, g0, t0 = pf.cpu_times(), pg.cpu_times(), time.monotonic()
+        time.sleep(seconds - 0.3)
+        c1, g1, t1 = pf.cpu_times(), pg.cpu_times(), time.monotonic()
+        out, _ = gen.communicate(timeout=30)
+        lg = json.loads(out.strip().splitlines()[-1])
+    finally:
+        fleet.terminate()
+        fout, ferr = fleet.communicate(timeout=30)
+    stats = {}
+    for line in fout.splitlines():
+        if line.startswith("stats "):
+            stats = json.loads(line[6:])
+    dt = t1 - t0
+    cpu = ((c1.user + c1.system) - (c0.user + c0.system)) / dt
+    gcpu = ((g1.user + g1.system) - (g0.user + g0.system)) / dt
+    return {"count": count, "fleet_cpu": cpu, "loadgen_cpu": gcpu, "lg": lg, "stats": stats, "stderr": ferr[-500:]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="10,50,250")
+    ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--shared", action="store_true", help="fleet in shared-link mode (one socket)")
+    ap.add_argument("--loadgen", nargs=5, metavar=("COUNT", "API", "LISTEN", "SECONDS", "WARMUP"))
+    a = ap.parse_args()
+    if a.loadgen:
+        c, api, lis, sec, wu = a.loadgen
+        loadgen(int(c), int(api), int(lis), float(sec), float(wu), a.shared)
+        return 0
+    import platform
+    base_us = raw_pymavlink_us()
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    print(f"baseline: raw pymavlink encode LOCAL_POSITION_NED + decode SET_POSITION_TARGET_LOCAL_NED = {base_us:.1f} us "
+          f"(-> one core could do {1e6 / base_us:,.0f} such pairs/s)")
+    print(f"fleet: {POSITION_RATE:g} Hz position telemetry and {SETPOINT_RATE:g} Hz setpoints per vehicle, "
+          f"{'shared link' if a.shared else 'per-vehicle ports'}, measuring {a.seconds:g} s\n")
+    hdr = (f"{'N':>4} {'fleet CPU':>9} {'LPN Hz/veh':>10} {'min veh Hz':>10} {'frames/s':>9} {'sp sent/s':>9} "
+           f"{'sp handled/s':>12} {'us CPU/msg':>10} {'x raw':>6} {'CPU/veh vs N=10':>15} {'dropped phys':>12} {'loadgen CPU':>11}")
+    print(hdr)
+    first_per_vehicle = None
+    for n in [int(x) for x in a.sizes.split(",")]:
+        r = run_size(n, a.seconds, a.shared)
+        lg, st = r["lg"], r["stats"]
+        sec = lg["seconds"]
+        lpn_hz = lg["lpn"] / sec / n
+        frames = lg["frames"] / sec
+        sp_sent = lg["sent_sp"] / sec
+        handled = st.get("rx_msgs", 0) / max(st.get("elapsed_s", 1), 1e-9)
+        msgs = frames + sp_sent
+        us_per_msg = r["fleet_cpu"] / msgs * 1e6 if msgs else float("nan")
+        per_vehicle = r["fleet_cpu"] / n
+        if first_per_vehicle is None:
+            first_per_vehicle = per_vehicle
+        print(f"{n:>4} {r['fleet_cpu'] * 100:>8.1f}% {lpn_hz:>10.1f} {lg['min_lpn_vehicle_hz']:>10.1f} {frames:>9.0f} "
+              f"{sp_sent:>9.0f} {handled:>12.0f} {us_per_msg:>10.1f} {us_per_msg / (base_us / 2):>6.2f} "
+              f"{per_vehicle / first_per_vehicle:>15.2f} {st.get('physics_dropped', -1):>12} {r['loadgen_cpu'] * 100:>10.1f}%",
+              flush=True)
+        print("  stats:", st, "loadgen:", lg)
+        if st.get("internal_errors"):
+            print("  fleet internal errors:", st["internal_errors"], r["stderr"])
+    print("\nus CPU/msg = fleet CPU time per (telemetry frame sent + setpoint received); "
+          "x raw = that / (raw pymavlink us per message = pair/2).\n"
+          "sp handled/s is averaged over the fleet's whole run (includes start-up).")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
