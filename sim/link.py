@@ -25,6 +25,7 @@ from typing import Callable, List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from . import fastpath
 from .faults import FaultSpec
 
 LOOPBACK = "127.0.0.1"
@@ -85,6 +86,7 @@ class Endpoint:
             raise
         self.sock.setblocking(False)
         self.parser = make_parser(signing_key)
+        self.fast = signing_key is None  # unsigned traffic: hot messages bypass pymavlink
         self._out = bytearray()
         self.sent_datagrams = 0
         self.send_errors = 0
@@ -145,6 +147,17 @@ class Endpoint:
     def parse(self, data: bytes) -> list:
         """Decode one datagram into MAVLink messages; never raises.
         Bad/unsigned/garbage frames are dropped (counted in rx_bad)."""
+        if self.fast:
+            split = fastpath.split_unsigned(data)
+            if split is not None:
+                fast, other, bad = split
+                self.rx_bad += bad
+                if not other:
+                    return fast
+                return fast + self._parse_pymavlink(b"".join(other))
+        return self._parse_pymavlink(data)
+
+    def _parse_pymavlink(self, data: bytes) -> list:
         p = self.parser
         try:
             msgs = p.parse_buffer(data) or []
@@ -212,13 +225,16 @@ class VehicleLink:
         self._schedule = schedule
         self._now = now
         self.tx = 0
+        self.fast = not encoder.signing.sign_outgoing  # unsigned: hot messages packed by fastpath
 
     def send(self, msg) -> None:
         """Encode and send one pymavlink message object (through the faults)."""
+        mav = self.mav
         try:
-            data = msg.pack(self.mav)
+            data = msg.pack(mav)
         except Exception:  # a value out of range for its field: skip, keep flying
             return
+        mav.seq = (mav.seq + 1) % 256  # pymavlink advances seq in send(), not pack()
         self.send_bytes(data)
 
     def send_bytes(self, data: bytes) -> None:

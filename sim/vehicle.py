@@ -21,11 +21,13 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from . import fastpath
 from . import px4_modes as pm
 from .faults import FaultSpec
 from .params import OBL_DISARM, OBL_HOLD, OBL_LAND, OBL_RETURN, OBL_TERMINATE, ParamStore
 
 M = mavlink
+LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 NAN3 = (math.nan, math.nan, math.nan)
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 to force (MAVLink spec)
 STREAM_ACTIVE_MAX_AGE = 0.5  # s: setpoints count as "streaming" (> 2 Hz) if the last is younger
@@ -48,6 +50,12 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_C
 FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # "1.14.0 release", PX4 encoding
 
 TM = M  # POSITION_TARGET_TYPEMASK_* live in the dialect module
+assert (TM.POSITION_TARGET_TYPEMASK_X_IGNORE, TM.POSITION_TARGET_TYPEMASK_Y_IGNORE,
+        TM.POSITION_TARGET_TYPEMASK_Z_IGNORE, TM.POSITION_TARGET_TYPEMASK_VX_IGNORE,
+        TM.POSITION_TARGET_TYPEMASK_VY_IGNORE, TM.POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+        TM.POSITION_TARGET_TYPEMASK_AX_IGNORE, TM.POSITION_TARGET_TYPEMASK_AY_IGNORE,
+        TM.POSITION_TARGET_TYPEMASK_AZ_IGNORE) == (1, 2, 4, 8, 16, 32, 64, 128, 256), \
+    "hot path below tests the POSITION_TARGET_TYPEMASK_* bits by value"
 POS_BITS = (TM.POSITION_TARGET_TYPEMASK_X_IGNORE, TM.POSITION_TARGET_TYPEMASK_Y_IGNORE,
             TM.POSITION_TARGET_TYPEMASK_Z_IGNORE)
 VEL_BITS = (TM.POSITION_TARGET_TYPEMASK_VX_IGNORE, TM.POSITION_TARGET_TYPEMASK_VY_IGNORE,
@@ -456,18 +464,20 @@ class Vehicle:
         return age < STREAM_ACTIVE_MAX_AGE and age <= self.params["COM_OF_LOSS_T"]
 
     def _on_set_position_target_local_ned(self, msg, link) -> None:
-        if not self._targets_me(msg):
+        ts, tc = msg.target_system, msg.target_component
+        if (ts and ts != self.sysid) or (tc and tc != self.compid):
             return
         mask = msg.type_mask
         frame = msg.coordinate_frame
         if mask & TM.POSITION_TARGET_TYPEMASK_FORCE_SET:
             self._warn_once("force", "Offboard: force setpoints not supported, ignored")
             return
-        pos = tuple(_nan_if(b, mask, v) for b, v in zip(POS_BITS, (msg.x, msg.y, msg.z)))
-        vel = tuple(_nan_if(b, mask, v) for b, v in zip(VEL_BITS, (msg.vx, msg.vy, msg.vz)))
-        acc = tuple(_nan_if(b, mask, v) for b, v in zip(ACC_BITS, (msg.afx, msg.afy, msg.afz)))
-        yaw = _nan_if(TM.POSITION_TARGET_TYPEMASK_YAW_IGNORE, mask, msg.yaw)
-        yawrate = _nan_if(TM.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE, mask, msg.yaw_rate)
+        nan = math.nan
+        pos = (nan if mask & 1 else msg.x, nan if mask & 2 else msg.y, nan if mask & 4 else msg.z)
+        vel = (nan if mask & 8 else msg.vx, nan if mask & 16 else msg.vy, nan if mask & 32 else msg.vz)
+        acc = (nan if mask & 64 else msg.afx, nan if mask & 128 else msg.afy, nan if mask & 256 else msg.afz)
+        yaw = nan if mask & TM.POSITION_TARGET_TYPEMASK_YAW_IGNORE else msg.yaw
+        yawrate = nan if mask & TM.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
         if frame == M.MAV_FRAME_LOCAL_NED:
             pass
         elif frame in (M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
@@ -517,8 +527,8 @@ class Vehicle:
         self._accept_setpoint(pos, vel, acc, yaw, yawrate, mask, M.MAV_FRAME_LOCAL_NED)
 
     def _accept_setpoint(self, pos, vel, acc, yaw, yawrate, mask, frame) -> None:
-        if all(math.isnan(x) for x in pos + vel + acc):
-            return  # nothing usable (e.g. attitude-only mask): not a setpoint
+        if (mask & 0x1FF) == 0x1FF:
+            return  # no position/velocity/acceleration component: not a setpoint
         now = self.fleet.now()
         self.last_sp_time = now
         self.offboard_sp = (pos, vel, acc, yaw, yawrate)
@@ -697,12 +707,18 @@ class Vehicle:
         """Send stream ``msgid`` once on link ``k``."""
         if not self.booted:
             return
+        link = self.links[k]
+        if msgid == LPN_ID and link.fast:  # hot path: packed without a pymavlink object
+            p, v = self._reported_local()
+            link.send_bytes(fastpath.pack_local_position(link.mav, self.t_boot_ms(), p[0], p[1], p[2],
+                                                         v[0], v[1], v[2]))
+            return
         fn = self._emitters.get(msgid)
         if fn is None:
             return
         msg = fn(self)
         if msg is not None:
-            self.links[k].send(msg)
+            link.send(msg)
 
     def heartbeat_msg(self):
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
