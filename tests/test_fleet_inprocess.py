@@ -1,0 +1,96 @@
+"""The public in-process API (sim.fleet.Fleet) and options that need no subprocess."""
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from sim import px4_modes as pm
+from sim.fleet import Fleet, FleetOptions, grid_specs
+from sim.testing import Client, free_port_base
+
+
+def start(fleet, seconds):
+    t = threading.Thread(target=fleet.run, args=(seconds,), daemon=True)
+    t.start()
+    return t
+
+
+def test_in_process_fleet_with_gcs_link_noise_and_gps_offset():
+    n = 3
+    b = free_port_base(4 * n + 4)
+    opt = FleetOptions(api_port_base=b, listen_port_base=b + n, gcs_link=True, gcs_port=b + 2 * n,
+                       gcs_listen_base=b + 2 * n + 1, boot_delay=0.0, arm_delay=0.0, noise=0.5,
+                       gps_offset=3.0, seed=3)
+    fleet = Fleet(grid_specs(n), opt)
+    gcs = Client(b + 2 * n, b + 2 * n + 1 + 1)  # one GCS port for all vehicles, talks to vehicle 2
+    api = Client(b, b + n)
+    t = start(fleet, 3.0)
+    try:
+        seen = set()
+        gcs.wait(lambda m: seen.add(m.get_srcSystem()) or len(seen) == n, 3.0, ("HEARTBEAT",))
+        assert seen == {1, 2, 3}  # every vehicle on the GCS link
+        ack = gcs.command(2, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # via vehicle 2's GCS listen port
+        assert ack is not None and ack.get_srcSystem() == 2 and ack.result == M.MAV_RESULT_ACCEPTED
+        xs = [m.x for m in api.drain(1.0) if m.get_type() == "LOCAL_POSITION_NED"]
+        assert len(xs) > 20 and 0.3 < np.std(xs) < 0.8  # --noise 0.5 m on a vehicle at rest
+        gp = api.wait_type("GLOBAL_POSITION_INT", 1.0)
+        home = api.wait_type("HOME_POSITION", 3.0)
+        assert gp is not None and home is not None
+        off_m = np.hypot((gp.lat - home.latitude) * 1.11e-2, (gp.lon - home.longitude) * 0.75e-2)
+        assert off_m > 0.2  # GPS-like bias on global positions (home is the true start point)
+    finally:
+        t.join(5.0)
+        gcs.close()
+        api.close()
+        fleet.close()
+    st = fleet.stats()
+    assert st["internal_errors"] == 0 and st["physics_ticks"] > 250
+
+
+def test_sending_to_closed_ports_keeps_running():
+    """Nobody listens on any of the fleet's destination ports (ECONNREFUSED
+    on Linux for connected/ICMP-reporting sockets): it keeps going."""
+    b = free_port_base(6)
+    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=True, gcs_port=b + 4,
+                       gcs_listen_base=b + 5, boot_delay=0.0, arm_delay=0.0)
+    fleet = Fleet(grid_specs(1), opt)
+    fleet.run(1.0)
+    st = fleet.stats()
+    fleet.close()
+    assert st["tx_frames"] > 40 and st["internal_errors"] == 0
+
+
+def test_bad_port_is_input_error():
+    b = free_port_base(4)
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", b + 2))
+    try:
+        from sim.errors import FleetInputError
+        with pytest.raises(FleetInputError, match="bind"):
+            Fleet(grid_specs(1), FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False))
+    finally:
+        s.close()
+
+
+def test_reboot_command_when_disarmed():
+    b = free_port_base(4)
+    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False, boot_delay=0.0,
+                       arm_delay=0.0, reboot_duration=0.8)
+    fleet = Fleet(grid_specs(1), opt)
+    c = Client(b, b + 2)
+    t = start(fleet, 4.0)
+    try:
+        assert c.heartbeat(1, 2.0)
+        ack = c.command(1, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        c.drain(0.3)
+        assert c.heartbeat(1, 0.3) is None  # silent while rebooting
+        hb = c.heartbeat(1, 2.0)
+        assert hb is not None and hb.custom_mode == pm.HOLD.custom_mode
+    finally:
+        t.join(5.0)
+        c.close()
+        fleet.close()
