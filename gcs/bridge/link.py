@@ -1,0 +1,201 @@
+"""One MAVLink connection (a pymavlink URL) shared by any number of vehicles.
+
+URL forms (pymavlink's): ``udpin:HOST:PORT`` (listen; replies go to the address each system
+was last heard from, so several PX4 instances may share one port), ``udpout:HOST:PORT``,
+``tcp:HOST:PORT``, ``/dev/ttyUSB0:57600`` (serial device and baud).
+
+The link owns its MAVLink encoder (one sequence counter per link), signs everything it sends
+when given a key, and can ignore unsigned telemetry. Every message received or sent is appended
+to the run's telemetry log (``.tlog``: 8-byte big-endian microseconds since the epoch, then the
+raw MAVLink frame; readable by pymavlink's mavlogdump.py and ground stations).
+"""
+from __future__ import annotations
+
+import os
+import re
+import socket
+import struct
+import time
+
+os.environ.setdefault("MAVLINK20", "1")     # pymavlink: MAVLink 2 dialect (signing needs it)
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+__all__ = ["Link", "LinkError", "TlogWriter", "check_url"]
+
+GCS_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER
+
+
+class LinkError(ValueError):
+    """A URL that cannot be opened; the text says which and what was expected."""
+
+
+_UDP = re.compile(r"^(udpin|udpout|udp|tcp|tcpin):([^:]+):(\d+)$")
+_SERIAL = re.compile(r"^(/dev/[^:]+|COM\d+)(?::(\d+))?$")
+
+
+def check_url(url: str) -> str:
+    """Validate a pymavlink URL's syntax; returns it or raises LinkError (one line)."""
+    m = _UDP.match(url)
+    if m:
+        port = int(m.group(3))
+        if not 1 <= port <= 65535:
+            raise LinkError(f"URL '{url}': expected PORT in 1..65535")
+        return url
+    if _SERIAL.match(url):
+        return url
+    raise LinkError(f"URL '{url}': expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or /dev/DEVICE:BAUD")
+
+
+class TlogWriter:
+    """Append-only .tlog (timestamped raw MAVLink frames); flushed at least once a second."""
+
+    def __init__(self, path: str):
+        self.fh = open(path, "wb", buffering=1 << 16)
+        self.count = 0
+        self._last_flush = time.monotonic()
+
+    def write(self, frame: bytes, t_wall: float | None = None) -> None:
+        us = int((time.time() if t_wall is None else t_wall) * 1e6)
+        self.fh.write(struct.pack(">Q", us) + bytes(frame))
+        self.count += 1
+
+    def maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush > 1.0:
+            self.fh.flush()
+            self._last_flush = now
+
+    def close(self) -> None:
+        if not self.fh.closed:
+            self.fh.flush()
+            self.fh.close()
+
+
+class Link:
+    """A MAVLink connection. ``read()`` drains what has arrived; ``send(msg, sysid)`` encodes, signs,
+    logs and sends one message to system ``sysid``."""
+
+    def __init__(self, url: str, source_system: int = 255, key: bytes | None = None,
+                 require_signed: bool = False, tlog: TlogWriter | None = None):
+        self.url = check_url(url)
+        self.tlog = tlog
+        try:
+            self.conn = mavutil.mavlink_connection(url, source_system=source_system,
+                                                   source_component=GCS_COMPONENT, dialect="common",
+                                                   autoreconnect=True)
+        except OSError as exc:
+            raise LinkError(f"URL '{url}': cannot open ({exc.strerror or exc})") from None
+        except Exception as exc:   # pymavlink raises ValueError / SerialException / etc.
+            raise LinkError(f"URL '{url}': cannot open ({type(exc).__name__}: {exc})") from None
+        self.mav = self.conn.mav
+        self.mav.robust_parsing = True
+        self.is_udp_server = isinstance(self.conn, mavutil.mavudp) and self.conn.udp_server
+        self.sock = self.conn.port if isinstance(self.conn, mavutil.mavudp) else None
+        if self.sock is not None:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 21)
+            except OSError:
+                pass
+        self.signed = key is not None
+        self.unsigned_rejected = 0
+        if key is not None:
+            def allow_unsigned(mav, msgid):
+                if require_signed:
+                    self.unsigned_rejected += 1
+                    return False
+                return True
+            self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
+        self.addr: dict[int, tuple] = {}          # sysid -> UDP address last heard from
+        self.last_seq: dict[tuple[int, int], int] = {}
+        self.received: dict[int, int] = {}        # sysid -> messages received
+        self.lost: dict[int, int] = {}            # sysid -> messages lost (sequence gaps)
+        self.bad = 0
+        self.sent = 0
+        self.send_errors = 0
+
+    def fileno(self) -> int:
+        return self.conn.fd
+
+    # ------------------------------------------------------------------ receive
+    def read(self) -> list:
+        """All messages that have arrived (non-blocking); each with ``_addr`` (UDP) set."""
+        out = []
+        if self.sock is not None:
+            for _ in range(4096):
+                try:
+                    data, addr = self.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except ConnectionRefusedError:   # ICMP from an earlier send to a closed port
+                    continue
+                except OSError:
+                    break
+                self._parse(data, addr, out)
+        else:
+            try:
+                data = self.conn.recv(65535)
+            except Exception:
+                data = b""
+            if data:
+                self._parse(bytes(data) if not isinstance(data, bytes) else data, None, out)
+        return out
+
+    def _parse(self, data, addr, out) -> None:
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:
+            self.bad += 1
+            msgs = []
+        now = time.time()
+        for m in msgs:
+            if m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                self.bad += 1
+                continue
+            src, comp = m.get_srcSystem(), m.get_srcComponent()
+            if addr is not None and comp == mavlink.MAV_COMP_ID_AUTOPILOT1:
+                self.addr[src] = addr
+            key = (src, comp)
+            seq = m.get_seq()
+            last = self.last_seq.get(key)
+            if last is not None:
+                gap = (seq - last - 1) % 256
+                if gap < 128:          # larger jumps: a reboot or a reordering, not counted as loss
+                    self.lost[src] = self.lost.get(src, 0) + gap
+            self.last_seq[key] = seq
+            self.received[src] = self.received.get(src, 0) + 1
+            if self.tlog is not None:
+                self.tlog.write(m.get_msgbuf(), now)
+            out.append(m)
+
+    # --------------------------------------------------------------------- send
+    def send(self, msg, sysid: int | None = None) -> None:
+        """Encode (and sign) ``msg`` and send it towards system ``sysid``."""
+        mav = self.mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        if self.tlog is not None:
+            self.tlog.write(buf)
+        try:
+            if self.is_udp_server:
+                addr = self.addr.get(sysid) if sysid is not None else None
+                addr = addr or self.conn.last_address
+                if addr is None:
+                    return
+                self.sock.sendto(buf, addr)
+            elif self.sock is not None:
+                self.sock.sendto(buf, self.conn.destination_addr)
+            else:
+                self.conn.write(buf)
+            self.sent += 1
+        except OSError:
+            self.send_errors += 1
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:
+            pass

@@ -1,0 +1,68 @@
+"""Flight modes by autopilot: what to put in MAV_CMD_DO_SET_MODE and how to read HEARTBEAT.
+
+PX4: HEARTBEAT.custom_mode = (main_mode << 16) | (sub_mode << 24) (PX4-Autopilot
+``src/modules/commander/px4_custom_mode.h``); the numbers live in one module,
+:mod:`sim.px4_modes` (OFFBOARD main 6; AUTO main 4 with sub LOITER 3, TAKEOFF 2, LAND 6, RTL 5).
+ArduCopter: custom_mode is the mode number of pymavlink's ``mavutil.mode_mapping_acm``
+(GUIDED 4, LAND 9, BRAKE 17, RTL 6).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim import px4_modes as px4
+
+__all__ = ["px4", "Autopilot", "autopilot_of", "ACM"]
+
+ACM = {name: num for num, name in mavutil.mode_mapping_acm.items()}   # 'GUIDED' -> 4
+
+
+@dataclass(frozen=True)
+class Autopilot:
+    """How to command one autopilot family. ``kind`` is 'px4' or 'ardupilot'."""
+
+    kind: str
+
+    @property
+    def offboard_name(self) -> str:
+        return "OFFBOARD" if self.kind == "px4" else "GUIDED"
+
+    def mode_params(self, what: str) -> tuple[float, float, float]:
+        """DO_SET_MODE params 1-3 for 'offboard', 'hold', 'land', 'rtl'."""
+        base = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        if self.kind == "px4":
+            m = {"offboard": px4.OFFBOARD, "hold": px4.HOLD, "land": px4.LAND, "rtl": px4.RTL,
+                 "takeoff": px4.TAKEOFF}[what]
+            return base, float(m.main), float(m.sub)
+        m = {"offboard": "GUIDED", "hold": "BRAKE", "land": "LAND", "rtl": "RTL", "takeoff": "GUIDED"}[what]
+        return base, float(ACM[m]), 0.0
+
+    def is_mode(self, custom_mode: int, what: str) -> bool:
+        p = self.mode_params(what)
+        if self.kind == "px4":
+            dm = px4.decode_custom_mode(custom_mode)
+            return dm.main == int(p[1]) and (dm.main != px4.MAIN_AUTO or dm.sub == int(p[2]))
+        return int(custom_mode) == int(p[1])
+
+    def mode_name(self, custom_mode: int) -> str:
+        if self.kind == "px4":
+            dm = px4.decode_custom_mode(custom_mode)
+            return px4.mode_name(dm.main, dm.sub)
+        return mavutil.mode_mapping_acm.get(int(custom_mode), f"MODE{custom_mode}")
+
+    @property
+    def takeoff_alt_is_amsl(self) -> bool:
+        """MAV_CMD_NAV_TAKEOFF param 7: PX4 takes AMSL, ArduCopter the altitude above home."""
+        return self.kind == "px4"
+
+
+def autopilot_of(heartbeat_autopilot: int) -> Autopilot | None:
+    """From HEARTBEAT.autopilot; None if the bridge cannot fly it."""
+    if heartbeat_autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return Autopilot("px4")
+    if heartbeat_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return Autopilot("ardupilot")
+    return None

@@ -1,0 +1,69 @@
+"""Live distance monitor and geofence (mission NED frame, metres).
+
+:class:`DistanceMonitor` keeps, for a set of labelled points (one group label per vehicle),
+the smallest distance inside each group and between different groups, with time and pair,
+the time spent below r_min per group, and which pairs are below a threshold now.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class DistanceMonitor:
+    """names (K,), labels (K,) group index per point, group_names (N,)."""
+
+    def __init__(self, names, labels, group_names):
+        self.names = list(names)
+        self.labels = np.asarray(labels, dtype=int)
+        self.group_names = list(group_names)
+        K = len(self.names)
+        iu = np.triu_indices(K, 1)
+        self.ia, self.ib = iu
+        same = self.labels[self.ia] == self.labels[self.ib]
+        self.same = same
+        self.pair_group = np.where(same, self.labels[self.ia], -1)
+        N = len(self.group_names)
+        self.min_group = [dict(value=float("inf"), time=None, pair=None) for _ in range(N)]
+        self.min_between = dict(value=float("inf"), time=None, pair=None)
+        self.time_below = np.zeros(N)
+        self.time_below_between = 0.0
+
+    def update(self, t: float, P: np.ndarray, dt: float, r_min: float, valid=None):
+        """Distances of positions P (K, 3) at time t; returns (per-group mins (N,), between min,
+        pairwise distances (npairs,)). ``valid`` (K,) bool masks points without data."""
+        d = np.linalg.norm(P[self.ia] - P[self.ib], axis=1)
+        if valid is not None:
+            ok = valid[self.ia] & valid[self.ib]
+            d = np.where(ok, d, np.inf)
+        N = len(self.group_names)
+        gmins = np.full(N, np.inf)
+        for k in range(N):
+            sel = self.pair_group == k
+            if sel.any():
+                j = int(np.argmin(np.where(sel, d, np.inf)))
+                gmins[k] = d[j]
+                if d[j] < self.min_group[k]["value"]:
+                    self.min_group[k] = dict(value=float(d[j]), time=float(t),
+                                             pair=[self.names[self.ia[j]], self.names[self.ib[j]]])
+                if d[j] < r_min:
+                    self.time_below[k] += dt
+        bmin = np.inf
+        if (~self.same).any():
+            db = np.where(~self.same, d, np.inf)
+            j = int(np.argmin(db))
+            bmin = db[j]
+            if bmin < self.min_between["value"]:
+                self.min_between = dict(value=float(bmin), time=float(t),
+                                        pair=[self.names[self.ia[j]], self.names[self.ib[j]]])
+            if bmin < r_min:
+                self.time_below_between += dt
+        return gmins, bmin, d
+
+    def pairs_below(self, d: np.ndarray, threshold: float) -> list[tuple[int, int, float]]:
+        idx = np.flatnonzero(d < threshold)
+        return [(int(self.ia[j]), int(self.ib[j]), float(d[j])) for j in idx]
+
+
+def outside_geofence(p_ne: np.ndarray, radius: float) -> bool:
+    """True when the horizontal distance from the mission origin exceeds ``radius`` m."""
+    return float(np.hypot(p_ne[0], p_ne[1])) > radius

@@ -1,0 +1,1019 @@
+"""One flight of a mission over MAVLink: the ground station's single asyncio event loop.
+
+Sequence (:meth:`Session.fly`):
+
+1. **connect**: open every link, send a GCS HEARTBEAT at 1 Hz, wait (``connect_timeout``) for each
+   vehicle's HEARTBEAT, local position, local-frame origin (GPS_GLOBAL_ORIGIN, requested with
+   MAV_CMD_REQUEST_MESSAGE) and GPS fix; a live table is shown; a missing vehicle is named with
+   what is missing.
+2. **preflight (ground)**: ``tvgf check`` on the measured ground positions mapped to the formation
+   altitude (followers at rest; real leaders at their measured position with the mission's leader
+   velocity). Nothing arms unless it passes (``--force`` overrides; the override is recorded).
+3. **arm** every vehicle (retried while the autopilot answers TEMPORARILY_REJECTED, up to
+   ``arm_timeout``), **take off** (MAV_CMD_NAV_TAKEOFF to the formation altitude) and wait.
+4. **preflight (hover)**: the same check on the states measured while hovering (autopilot hold) at the
+   formation altitude: these are the initial states of the formation (t = 0; x_0k(0) of real leaders
+   is taken from them too). Failing (without ``--force``) lands everything. It runs before the
+   offboard switch because it blocks the loop for about a second.
+5. **offboard**: stream position-hold setpoints at the loop rate for ``stream_lead`` s, then request
+   OFFBOARD (PX4) / GUIDED (ArduCopter); the stream then never stops while a vehicle is in it.
+6. **formation loop** at ``rate`` Hz for ``duration`` s: per follower i, protocol (6) from
+   :class:`gcs.protocol.AgentController` with the latest shared states of its neighbours only;
+   real leaders fly x_0k(t) of (2) with position-velocity-acceleration setpoints.
+7. **finish** (normal end, abort, Ctrl-C): hold, then land (or keep holding, ``on_finish``).
+
+Frames: mission NED about ``flight.origin``; each vehicle's setpoints in its own local NED
+(:mod:`.geodesy`). State x_i of the ``uav`` preset: positions of the mission's axes (``down``
+measured from the formation plane at ``altitude``) and their velocities.
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from ..certificate import leader_states
+from ..check import run_check
+from ..protocol import AgentController, Shared, controllers_for
+from . import setpoints as spt
+from .geodesy import MissionFrame
+from .link import Link, LinkError, TlogWriter
+from .records import RunRecorder
+from .safety import DistanceMonitor, outside_geofence
+from .vehicle import Vehicle, result_name
+
+M = mavlink
+AXIS = {"north": 0, "east": 1, "down": 2}
+STREAM_GAP_LIMIT = 0.5    # s: longest allowed pause of the setpoint stream while in offboard
+
+
+class FlightError(Exception):
+    """The flight cannot go on (missing vehicle, refused arm, ...): one line, exit 1."""
+
+
+class PreflightFailed(FlightError):
+    pass
+
+
+@dataclass
+class FlyOptions:
+    """Everything ``tvgf fly`` decides; units s, m, Hz."""
+
+    urls: dict                      # agent name -> URL
+    out_dir: str
+    rate: float = 20.0
+    duration: float = 60.0
+    altitude: float = 10.0
+    setpoint: str = "accel"
+    max_velocity: float = 5.0
+    max_acceleration: float = 4.0
+    geofence_radius: float = 200.0
+    warn_margin: float = 0.5
+    stale_after: float = 1.0
+    on_rmin: str = "hold"
+    on_finish: str = "land"
+    on_stale: str = "land"
+    tolerance: float = 1.0
+    force: bool = False
+    key: bytes | None = None
+    require_signed: bool = False
+    connect_timeout: float = 20.0
+    arm_timeout: float = 30.0
+    takeoff_timeout: float = 60.0
+    land_timeout: float = 90.0
+    stream_lead: float = 1.0
+    velocity_gain: float = 1.8      # 1/s, the vehicle's horizontal velocity-loop P gain (PX4 MPC_XY_VEL_P_ACC)
+    source_system: int = 255
+    quiet: bool = False
+    json_out: bool = False
+    extra_summary: dict = field(default_factory=dict)
+
+
+class TabulatedController(AgentController):
+    """AgentController whose h_i(t), dh_i/dt come from a table (same control law, faster):
+    exact on the grid, cubic Hermite for h and linear for dh/dt in between (error < 1e-6 m for the
+    shipped formations). Outside the table the formulas are evaluated exactly."""
+
+    def set_table(self, t0: float, dt: float, H: np.ndarray, Hd: np.ndarray) -> None:
+        self._t0, self._dt, self._H, self._Hd = t0, dt, H, Hd
+
+    def h(self, t: float):
+        k = (t - self._t0) / self._dt
+        j = int(math.floor(k))
+        if j < 0 or j + 1 >= len(self._H):
+            return super().h(t)
+        s = k - j
+        h0, h1, d0, d1 = self._H[j], self._H[j + 1], self._Hd[j], self._Hd[j + 1]
+        s2, s3 = s * s, s * s * s
+        h = (2 * s3 - 3 * s2 + 1) * h0 + (s3 - 2 * s2 + s) * self._dt * d0 + (-2 * s3 + 3 * s2) * h1 \
+            + (s3 - s2) * self._dt * d1
+        return h, d0 + s * (d1 - d0)
+
+
+class Session:
+    """One flight. ``await fly()`` returns the exit status (0 formation reached, 1 not, 130 Ctrl-C)."""
+
+    def __init__(self, mission, opt: FlyOptions):
+        self.ms, self.opt = mission, opt
+        dyn = mission.dyn
+        if dyn.velocity_index is None:
+            raise FlightError("dynamics: tvgf fly needs a model with positions and velocities (preset uav)")
+        self.dyn = dyn
+        self.axes = [AXIS.get(a) for a in dyn.position_axes]
+        if any(a is None for a in self.axes):
+            raise FlightError(f"dynamics.axes: expected NED axes (north, east, down), got {dyn.position_axes}")
+        o = mission.flight.origin
+        self.mframe = MissionFrame(o.lat, o.lon, o.alt)
+        self.rec = RunRecorder(opt.out_dir)
+        self.tlog = TlogWriter(self.rec.path("telemetry.tlog"))
+        self.links: dict[str, Link] = {}
+        self.vehicles: list[Vehicle] = []
+        self.by_link_sysid: dict[tuple[int, int], Vehicle] = {}
+        self.followers: dict[int, Vehicle] = {}
+        self.leaders: dict[int, Vehicle] = {}
+        self.t0_mono = time.monotonic()
+        self.t_form = None              # monotonic s at formation t = 0
+        self.phase = "connect"
+        self.controllers: list[AgentController] = []
+        self.loop_periods: list[float] = []
+        self.failsafes: list[dict] = []
+        self.forced = []
+        self.preflight = {}
+        self.interrupted = 0
+        self.ticker = None
+        self.tick_count = 0
+        self.errors_t: list[tuple[float, np.ndarray]] = []
+        self.effort = 0.0
+        self.effort_agent = None
+        self.final_errors = None
+        self.last_err = None
+        self.overruns = 0
+        self.warned_pairs: set = set()
+        self.formation_started = False
+        self.formation_end_t = None
+        self.held_groups: dict[int, str] = {}
+        self._stop_ticker = False
+        self.status = None
+
+    # ================================================================ helpers
+    def log(self, text: str) -> None:
+        if not self.opt.quiet:
+            print(text, file=sys.stderr if self.opt.json_out else sys.stdout, flush=True)
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def t(self) -> float:
+        """Formation time (s); before the formation starts: negative seconds since connect - big."""
+        return (self.now() - self.t_form) if self.t_form is not None else -(1e3 - (self.now() - self.t0_mono))
+
+    def event(self, kind: str, text: str, v: Vehicle | None = None, **extra) -> None:
+        ev = self.rec.event(kind, text, v.name if v else None, self.t() if self.t_form else None, **extra)
+        if kind == "failsafe":
+            self.failsafes.append(ev)
+        prefix = {"failsafe": "FAILSAFE", "warn": "warning", "override": "OVERRIDE", "error": "error"}.get(kind, "")
+        self.log(f"[{'-' if self.t_form is None else f'{self.t():7.2f}'}] {prefix + ': ' if prefix else ''}"
+                 f"{(v.name + ': ') if v else ''}{text}")
+
+    def time_boot_ms(self) -> int:
+        return int((self.now() - self.t0_mono) * 1000)
+
+    # ================================================================ links
+    def open_links(self) -> None:
+        ms = self.ms
+        frame = self.mframe
+        for spec in ms.vehicles:
+            url = self.opt.urls[spec.agent]
+            link = self.links.get(url)
+            if link is None:
+                try:
+                    link = Link(url, self.opt.source_system, self.opt.key, self.opt.require_signed, self.tlog)
+                except LinkError as exc:
+                    raise LinkError(f"vehicle {spec.agent} (sysid {spec.sysid}): {exc}") from None
+                self.links[url] = link
+            v = Vehicle(spec, link, url, frame)
+            key = (id(link), spec.sysid)
+            if key in self.by_link_sysid:
+                raise LinkError(f"vehicle {spec.agent}: sysid {spec.sysid} used twice on {url}")
+            self.by_link_sysid[key] = v
+            self.vehicles.append(v)
+            (self.followers if spec.role == "follower" else self.leaders)[spec.index] = v
+        missing = [ms.top.follower_names[i] for i in range(ms.top.M) if i not in self.followers]
+        if missing:
+            raise FlightError(f"followers without a vehicle: {', '.join(missing)} (every follower must be flown)")
+        loop = asyncio.get_running_loop()
+        for link in self.links.values():
+            loop.add_reader(link.fileno(), self._on_readable, link)
+
+    def _on_readable(self, link: Link) -> None:
+        now = self.now()
+        lid = id(link)
+        for m in link.read():
+            v = self.by_link_sysid.get((lid, m.get_srcSystem()))
+            if v is not None:
+                v.handle(m, now)
+
+    def close_links(self) -> None:
+        loop = asyncio.get_running_loop()
+        for link in self.links.values():
+            try:
+                loop.remove_reader(link.fileno())
+            except Exception:
+                pass
+            link.close()
+
+    async def heartbeat_task(self) -> None:
+        hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3)
+        while True:
+            for v in self.vehicles:
+                v.link.send(hb, v.sysid)
+            self.tlog.maybe_flush()
+            await asyncio.sleep(1.0)
+
+    # ================================================================ commands
+    async def command(self, v: Vehicle, cmd: int, params, retries: int = 4, interval: float = 0.5) -> int | None:
+        """COMMAND_LONG with resends (``retries`` times, ``interval`` s apart) until a COMMAND_ACK;
+        unset params are NaN. Returns MAV_RESULT or None (no ack)."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        loop = asyncio.get_running_loop()
+        for attempt in range(retries):
+            fut = loop.create_future()
+            v.acks.setdefault(cmd, []).append(fut)
+            v.link.send(M.MAVLink_command_long_message(v.sysid, v.compid, cmd, attempt, *p), v.sysid)
+            try:
+                return await asyncio.wait_for(asyncio.shield(fut), interval)
+            except asyncio.TimeoutError:
+                continue
+        return None
+
+    async def set_mode(self, v: Vehicle, what: str, timeout: float = 5.0) -> bool:
+        """Request mode ``what`` (offboard|hold|land|rtl) until the HEARTBEAT shows it."""
+        end = self.now() + timeout
+        params = v.autopilot.mode_params(what)
+        while self.now() < end:
+            if v.autopilot.is_mode(v.custom_mode, what):
+                return True
+            res = await self.command(v, M.MAV_CMD_DO_SET_MODE, params)
+            if res == M.MAV_RESULT_ACCEPTED:
+                t_ack = self.now()
+                while self.now() - t_ack < 1.5:
+                    if v.autopilot.is_mode(v.custom_mode, what):
+                        return True
+                    await asyncio.sleep(0.05)
+            else:
+                await asyncio.sleep(0.3)
+        return v.autopilot.is_mode(v.custom_mode, what)
+
+    # ================================================================ connect
+    def table(self) -> str:
+        now = self.now()
+        rows = [f"{'agent':<8} {'sysid':>5} {'autopilot':<10} {'mode':<12} {'armed':<5} {'link':>5} "
+                f"{'fix':>4} {'batt':>5} {'origin':<8} url"]
+        for v in self.vehicles:
+            ap = "-" if v.autopilot_raw is None else (v.autopilot.kind if v.autopilot else f"#{v.autopilot_raw}")
+            rx, lost = v.link.received.get(v.sysid, 0), v.link.lost.get(v.sysid, 0)
+            q = "-" if rx == 0 else f"{100.0 * rx / (rx + lost):.0f}%"
+            if v.hb_time is None or now - v.hb_time > 3:
+                q = "LOST" if v.hb_time is not None else "-"
+            fix = "-" if v.gps_fix is None else str(v.gps_fix)
+            bat = "-" if v.battery is None else f"{v.battery}%"
+            org = "yes" if v.frame is not None else "-"
+            rows.append(f"{v.name:<8} {v.sysid:>5} {ap:<10} {v.mode_name:<12} {'yes' if v.armed else 'no':<5} "
+                        f"{q:>5} {fix:>4} {bat:>5} {org:<8} {v.url}")
+        return "\n".join(rows)
+
+    def _missing(self, v: Vehicle) -> str | None:
+        if v.hb_time is None:
+            return "no HEARTBEAT (is it running, is the URL/port right, is signing configured alike?)"
+        if v.autopilot is None:
+            return f"autopilot {v.autopilot_raw} is not PX4 or ArduPilot"
+        if v.local_t is None:
+            return "HEARTBEAT but no LOCAL_POSITION_NED (no position estimate yet?)"
+        if v.frame is None:
+            return "no local-frame origin (no GPS_GLOBAL_ORIGIN and no GLOBAL_POSITION_INT)"
+        if v.gps_fix is not None and v.gps_fix < M.GPS_FIX_TYPE_3D_FIX:
+            return f"GPS fix type {v.gps_fix} < 3D fix"
+        return None
+
+    async def connect(self) -> None:
+        self.phase = "connect"
+        self.log(f"connecting to {len(self.vehicles)} vehicle(s) on {len(self.links)} link(s) ...")
+        end = self.now() + self.opt.connect_timeout
+        requested: dict[int, float] = {}
+        last_table = 0.0
+        tty = sys.stdout.isatty() and not self.opt.quiet and not self.opt.json_out
+        while True:
+            now = self.now()
+            for v in self.vehicles:
+                if v.hb_time is not None and (v.origin_source != "GPS_GLOBAL_ORIGIN" or v.n_local < 2) \
+                        and now - requested.get(id(v), -9.0) > 1.0:
+                    requested[id(v)] = now
+                    self._request_streams(v)
+            missing = [(v, self._missing(v)) for v in self.vehicles]
+            missing = [(v, why) for v, why in missing if why]
+            if not missing:
+                break
+            if tty and now - last_table > 1.0:
+                last_table = now
+                print("\033[2J\033[H" + self.table(), flush=True)
+            if now > end:
+                self.log(self.table())
+                lines = [f"vehicle {v.label()}: {why}" for v, why in missing]
+                for ln in lines:
+                    self.event("error", ln)
+                raise FlightError(f"{len(missing)} of {len(self.vehicles)} vehicle(s) not ready after "
+                                  f"{self.opt.connect_timeout:g} s: " + "; ".join(lines))
+            await asyncio.sleep(0.1)
+        # a moment more for GPS_GLOBAL_ORIGIN where the origin was only estimated
+        t_wait = self.now() + 2.0
+        while self.now() < t_wait and any(v.origin_source != "GPS_GLOBAL_ORIGIN" for v in self.vehicles):
+            await asyncio.sleep(0.1)
+        self.log(self.table())
+        for v in self.vehicles:
+            if v.origin_source != "GPS_GLOBAL_ORIGIN":
+                self.event("warn", f"origin estimated from {v.origin_source}", v)
+
+    # telemetry the bridge asks for on its link (Hz; the position rate is set from the loop rate)
+    STREAMS = {M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 2.0, M.MAVLINK_MSG_ID_ATTITUDE: 2.0,
+               M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.0}
+
+    def _request_streams(self, v: Vehicle) -> None:
+        """Ask for GPS_GLOBAL_ORIGIN, LOCAL_POSITION_NED at >= the loop rate, and lower rates of
+        what the bridge does not use per tick (fire and forget; repeated until the origin arrives)."""
+        nan = math.nan
+
+        def cmd(c, p1, p2=nan):
+            v.link.send(M.MAVLink_command_long_message(v.sysid, v.compid, c, 0, p1, p2, nan, nan, nan, nan, 0),
+                        v.sysid)
+        cmd(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        hz = min(50.0, max(30.0, self.opt.rate))
+        cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / hz)
+        for msgid, rate in self.STREAMS.items():
+            cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / rate)
+
+    # ================================================================ states
+    def state_of(self, v: Vehicle, ground: bool = False) -> np.ndarray:
+        """Mission state x (n,) of a vehicle: its position axes (down from the formation plane) and
+        velocities. ``ground``: position mapped to the formation altitude, at rest."""
+        p, vel = v.mission_pos_vel()
+        x = np.zeros(self.dyn.n)
+        for c, (pi, vi) in enumerate(zip(self.dyn.position_index, self.dyn.velocity_index)):
+            k = self.axes[c]
+            x[pi] = (0.0 if ground else p[2] + self.opt.altitude) if k == 2 else p[k]
+            x[vi] = 0.0 if ground else vel[k]
+        return x
+
+    def measured_initial(self, ground: bool) -> tuple[np.ndarray, np.ndarray]:
+        ms = self.ms
+        xi = np.array([self.state_of(self.followers[i], ground) for i in range(ms.top.M)])
+        xL = ms.x0_leaders.copy()
+        for k, v in self.leaders.items():
+            s = self.state_of(v, True)
+            for pi in self.dyn.position_index:
+                xL[k, pi] = s[pi]
+        return xi, xL
+
+    def run_preflight(self, which: str) -> object:
+        xi, xL = self.measured_initial(ground=(which == "ground"))
+        rep = run_check(self.ms, x_init=xi, x0_leaders=xL)
+        self.preflight[which] = {"ok": rep.ok, "failed": [c.id for c in rep.checks if not c.ok]}
+        js = rep.to_json()
+        js["measured"] = {"x_init": xi.tolist(), "x0_leaders": xL.tolist(), "which": which}
+        self.rec.write_json(f"preflight-{which}.json", js)
+        from ..cli import format_report
+        self.log(f"\npreflight on the measured {which} states:")
+        self.log(format_report(rep))
+        if not rep.ok:
+            failed = ", ".join(c.id for c in rep.checks if not c.ok)
+            if self.opt.force:
+                self.forced.append(which)
+                self.event("override", f"preflight ({which}) FAILED ({failed}); continuing because of --force")
+            else:
+                raise PreflightFailed(f"preflight on the measured {which} states failed ({failed}); "
+                                      "nothing armed" + (" further" if which == "hover" else "")
+                                      + " (use --force to override, at your own risk)")
+        return rep
+
+    # ================================================================ arm / takeoff
+    async def arm(self, v: Vehicle) -> None:
+        end = self.now() + self.opt.arm_timeout
+        tries, last = 0, None
+        while self.now() < end:
+            if v.armed:
+                return
+            t_sent = self.now()
+            res = await self.command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0])
+            tries += 1
+            if res == M.MAV_RESULT_ACCEPTED:
+                while self.now() - t_sent < 2.0:
+                    if v.armed:
+                        return
+                    await asyncio.sleep(0.05)
+            else:
+                text = v.last_text(t_sent - 0.5)
+                last = f"{result_name(res)}{(': ' + repr(text)) if text else ''}"
+                await asyncio.sleep(1.0)
+        raise FlightError(f"vehicle {v.label()}: arming refused after {tries} attempt(s) in "
+                          f"{self.opt.arm_timeout:g} s (last answer {last})")
+
+    async def disarm(self, v: Vehicle) -> None:
+        if v.armed:
+            await self.command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0])
+
+    async def takeoff(self, v: Vehicle) -> None:
+        p, _ = v.mission_pos_vel()
+        target = np.array([p[0], p[1], -self.opt.altitude])          # mission NED
+        local = v.frame.to_local(target)
+        if v.autopilot.takeoff_alt_is_amsl:
+            alt = v.origin[2] - local[2]                               # AMSL of the local target
+        else:
+            alt = -local[2]                                            # above home (ArduCopter)
+        if v.autopilot.kind == "ardupilot":
+            await self.set_mode(v, "offboard")                         # GUIDED before takeoff
+        nan = math.nan
+        end = self.now() + self.opt.takeoff_timeout
+        res = None
+        while self.now() < end:
+            res = await self.command(v, M.MAV_CMD_NAV_TAKEOFF, [nan, nan, nan, nan, nan, nan, alt])
+            if res == M.MAV_RESULT_ACCEPTED:
+                break
+            await asyncio.sleep(0.5)
+        if res != M.MAV_RESULT_ACCEPTED:
+            raise FlightError(f"vehicle {v.label()}: takeoff refused ({result_name(res)} {v.last_text()!r})")
+        while self.now() < end:
+            if abs(v.local_p[2] - local[2]) < 0.3 and abs(v.local_v[2]) < 0.3:
+                return
+            if not v.armed:
+                raise FlightError(f"vehicle {v.label()}: disarmed during takeoff ({v.last_text()!r})")
+            await asyncio.sleep(0.05)
+        raise FlightError(f"vehicle {v.label()}: did not reach {self.opt.altitude:g} m within "
+                          f"{self.opt.takeoff_timeout:g} s (at {-v.local_p[2]:.1f} m local)")
+
+    async def enter_offboard(self) -> None:
+        for v in self.vehicles:
+            p, _ = v.mission_pos_vel()
+            v.hold_target = np.array([p[0], p[1], -self.opt.altitude])
+            v.sp_kind = "hold"
+        self.phase = "hover"
+        await asyncio.sleep(0.05)                      # drain telemetry that queued while computing
+        self.ticker = asyncio.create_task(self.tick_loop())
+        await asyncio.sleep(self.opt.stream_lead)       # setpoints stream (> 2 Hz) before the switch
+        results = await asyncio.gather(*(self.set_mode(v, "offboard") for v in self.vehicles))
+        bad = [v for v, ok in zip(self.vehicles, results) if not ok]
+        if bad:
+            raise FlightError("; ".join(f"vehicle {v.label()}: {v.autopilot.offboard_name} refused "
+                                        f"(mode {v.mode_name}, {v.last_text()!r})" for v in bad))
+        self.log(f"all {len(self.vehicles)} vehicles in {self.vehicles[0].autopilot.offboard_name}")
+
+    # ================================================================ formation
+    def setup_controllers(self, rep) -> None:
+        ms = self.ms
+        if rep.design is None:
+            raise FlightError("no gain K: Algorithm 1 did not run (topology or (A, B) fails the preflight)")
+        K = rep.design.K
+        base = controllers_for(ms.dyn, ms.top, ms.formation, K, self.opt.stale_after)
+        dt_tab = min(0.02, 1.0 / self.opt.rate)
+        times = np.arange(-1.0, self.opt.duration + 5.0, dt_tab)
+        H, Hd = ms.formation.h(times), ms.formation.hdot(times)       # (T, M, n)
+        self.controllers = []
+        for c in base:
+            tc = TabulatedController(c.index, c.name, ms.dyn, K, c.formation, c.weights, c.pins, c.names,
+                                     self.opt.stale_after)
+            tc.set_table(times[0], dt_tab, H[:, c.index, :].copy(), Hd[:, c.index, :].copy())
+            self.controllers.append(tc)
+        xi, xL = self.measured_initial(ground=False)
+        self.xL0 = xL
+        self.K = K
+
+    async def formation(self) -> None:
+        self.t_form = self.now()
+        self.phase = "formation"
+        for i, v in self.followers.items():
+            v.sp_kind = "formation"
+        for k, v in self.leaders.items():
+            v.sp_kind = "leader"
+        self.formation_started = True
+        self.event("info", f"formation started: {len(self.followers)} followers, {self.ms.top.N} groups, "
+                           f"{self.opt.rate:g} Hz, {self.opt.duration:g} s, {self.opt.setpoint} setpoints")
+        await asyncio.sleep(max(0.0, self.t_form + self.opt.duration - self.now()))
+        self.formation_end_t = self.t()
+        self.phase = "finish"
+
+    # ================================================================ the tick
+    async def tick_loop(self) -> None:
+        dt = 1.0 / self.opt.rate
+        nxt = self.now()
+        last = None
+        while not self._stop_ticker:
+            now = self.now()
+            if last is not None:
+                self.loop_periods.append(now - last)
+            try:
+                self.tick(now, (now - last) if last else dt)
+            except Exception as exc:          # never let one bad tick stop the stream
+                self.event("error", f"tick failed: {type(exc).__name__}: {exc}")
+            last = now
+            nxt += dt
+            delay = nxt - self.now()
+            if delay < -dt:
+                self.overruns += 1
+                nxt = self.now()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+
+    def tick(self, now: float, dt: float) -> None:
+        for link in self.links.values():          # freshest telemetry first (non-blocking)
+            self._on_readable(link)
+        now = self.now()
+        self.tick_count += 1
+        ms, dyn, opt = self.ms, self.dyn, self.opt
+        t = self.t()
+        form = self.phase == "formation"
+        # --- measured states, staleness
+        for v in self.vehicles:
+            if v.sp_kind is not None and v.failsafe is None and v.age(now) > opt.stale_after and v.armed is not None:
+                self.stale_failsafe(v, now)
+        leaders_sh: dict[int, Shared] = {}
+        XL = None
+        if form:
+            XL = leader_states(dyn.A, self.xL0, np.array([t]))[0]      # (N, n) references x_0k(t)
+            for k in range(ms.top.N):
+                v = self.leaders.get(k)
+                if v is None:
+                    leaders_sh[k] = Shared(XL[k], t)                    # virtual leader: exact (2)
+                elif v.local_t is not None:
+                    leaders_sh[k] = Shared(self.state_of(v), v.local_t - self.t_form)
+        fol_sh: dict[int, Shared] = {}
+        X = np.zeros((ms.top.M, dyn.n))
+        for i, v in self.followers.items():
+            if v.local_t is None:
+                continue
+            X[i] = self.state_of(v)
+            if form:
+                ts = v.local_t - self.t_form
+                fol_sh[i] = self.controllers[i].shared(ts, X[i])
+        # --- protocol (6) per follower and setpoints
+        U = np.full((ms.top.M, dyn.m), np.nan)
+        SP = np.full((ms.top.M, 2), np.nan)
+        ERR = np.full(ms.top.M, np.nan)
+        CLIP = np.zeros(ms.top.M)
+        tb = self.time_boot_ms()
+        pidx = list(dyn.position_index)
+        for i, v in self.followers.items():
+            if form and v.sp_kind == "formation":
+                out = self.controllers[i].control(t, X[i], fol_sh, leaders_sh)
+                U[i] = out.u
+                k = ms.top.group_of[i]
+                lead = leaders_sh.get(k)
+                if lead is not None:
+                    ERR[i] = float(np.linalg.norm((X[i] - out.h - lead.z)[pidx]))
+                if out.leader_stale:
+                    self.hold_group(k, f"pinned leader {ms.leader_names[k]} stale (no state within "
+                                       f"{opt.stale_after:g} s)")
+                    continue
+                xdot = dyn.A @ X[i] + dyn.B @ out.u                      # model (21): p' = v, v' = beta1 p + beta2 v + u
+                acc = np.array([xdot[vi] for vi in dyn.velocity_index])
+                msg, sp, clipped = self.formation_setpoint(v, acc, X[i])
+                SP[i, :len(sp)] = sp[:2]
+                CLIP[i] = clipped
+                v.clipped += int(clipped)
+                self.effort += float(out.u @ out.u) * dt
+                self.send_sp(v, msg, now)
+            elif v.sp_kind is not None:
+                self.send_sp(v, self.hold_setpoint(v, tb), now)
+        for k, v in self.leaders.items():
+            if form and v.sp_kind == "leader":
+                self.send_sp(v, self.leader_setpoint(v, XL[k], tb), now)
+            elif v.sp_kind is not None:
+                self.send_sp(v, self.hold_setpoint(v, tb), now)
+        if form:
+            self.last_err = ERR
+            self.errors_t.append((t, ERR.copy()))
+        # --- safety: distances, geofence
+        self.safety(t, now, dt, form)
+        # --- record
+        if self.rec.columns is None:
+            self._columns()
+        self.record(t, now, dt, X, U, SP, ERR, CLIP, XL)
+
+    def formation_setpoint(self, v: Vehicle, acc: np.ndarray, x: np.ndarray):
+        """(message, horizontal setpoint in the mission frame, clipped) for follower v.
+
+        accel: a = (A x + B u)_v clipped to max_acceleration (and no speed-up beyond max_velocity);
+        velocity: v_sp = v + a / k_v (k_v = the vehicle's velocity-loop P gain), |v_sp| <= max_velocity.
+        Altitude (if not a modelled axis) by a position setpoint at the formation plane."""
+        opt = self.opt
+        tb = self.time_boot_ms()
+        p, vel = v.mission_pos_vel()
+        a3 = np.zeros(3)
+        for c, k in enumerate(self.axes):
+            a3[k] = acc[c]
+        vh = vel[:2]
+        target_p = np.array([v.hold_target[0], v.hold_target[1], -opt.altitude])
+        if opt.setpoint == "accel":
+            ah, clipped = spt.clip_accel(a3[:2], vh, opt.max_acceleration, opt.max_velocity)
+            a3[:2] = ah
+            al = v.frame.vec_to_local(a3)
+            pl = v.frame.to_local(target_p)
+            if 2 in self.axes:
+                msg = spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL_XY_POS_Z & ~spt._AZ | spt._Z, a=al)
+            else:
+                msg = spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL_XY_POS_Z, p=pl, a=al)
+            return msg, ah, clipped
+        vsp = vel + a3 / opt.velocity_gain
+        vh_sp, clipped = spt.clip_velocity(vsp[:2], opt.max_velocity)
+        vsp[:2] = vh_sp
+        vl = v.frame.vec_to_local(vsp)
+        pl = v.frame.to_local(target_p)
+        if 2 in self.axes:
+            msg = spt.message(v.sysid, v.compid, tb, spt.MASK_VEL_XY_POS_Z & ~spt._VZ | spt._Z, v=vl)
+        else:
+            msg = spt.message(v.sysid, v.compid, tb, spt.MASK_VEL_XY_POS_Z, p=pl, v=vl)
+        return msg, vh_sp, clipped
+
+    def hold_setpoint(self, v: Vehicle, tb: int):
+        return spt.message(v.sysid, v.compid, tb, spt.MASK_POSITION, p=v.frame.to_local(v.hold_target))
+
+    def leader_setpoint(self, v: Vehicle, xref: np.ndarray, tb: int):
+        """Position-velocity-acceleration along x_0k(t); the acceleration is (A x_0k)_v."""
+        dyn = self.dyn
+        p = np.array([0.0, 0.0, -self.opt.altitude])
+        vel, acc = np.zeros(3), np.zeros(3)
+        xd = dyn.A @ xref
+        for c, (pi, vi) in enumerate(zip(dyn.position_index, dyn.velocity_index)):
+            k = self.axes[c]
+            p[k] = xref[pi] - (self.opt.altitude if k == 2 else 0.0)
+            vel[k], acc[k] = xref[vi], xd[vi]
+        return spt.message(v.sysid, v.compid, tb, spt.MASK_PVA, p=v.frame.to_local(p),
+                           v=v.frame.vec_to_local(vel), a=v.frame.vec_to_local(acc))
+
+    def send_sp(self, v: Vehicle, msg, now: float) -> None:
+        if v.last_sp_sent is not None and v.in_offboard():
+            gap = now - v.last_sp_sent
+            if gap > v.max_sp_gap:
+                v.max_sp_gap = gap
+            if gap > 0.1:
+                v.sp_gaps_over += 1
+        v.link.send(msg, v.sysid)
+        v.last_sp_sent = now
+        v.sp_sent += 1
+
+    # ================================================================ safety
+    def hold(self, v: Vehicle, reason: str) -> None:
+        """Keep v in offboard on a position setpoint where it is now (latched)."""
+        if v.held is not None or v.sp_kind is None:
+            return
+        p, _ = v.mission_pos_vel()
+        v.hold_target = p.copy() if v.frame else v.hold_target
+        v.sp_kind = "hold"
+        v.held = reason
+
+    def hold_group(self, k: int, reason: str) -> None:
+        if k in self.held_groups:
+            return
+        self.held_groups[k] = reason
+        self.event("failsafe", f"group {self.ms.top.group_names[k]} holds: {reason}")
+        for i in self.ms.top.members(k):
+            self.hold(self.followers[int(i)], f"group hold: {reason}")
+        if k in self.leaders:
+            self.hold(self.leaders[k], f"group hold: {reason}")
+
+    def group_of_vehicle(self, v: Vehicle) -> int:
+        return int(self.ms.top.group_of[v.index]) if v.role == "follower" else v.index
+
+    def stale_failsafe(self, v: Vehicle, now: float) -> None:
+        reason = f"telemetry stale ({v.age(now):.2f} s > {self.opt.stale_after:g} s without a position)"
+        v.failsafe = reason
+        self.event("failsafe", f"{reason}; commanding {self.opt.on_stale.upper()}", v)
+        self.hold(v, reason)
+        asyncio.get_running_loop().create_task(self._failsafe_mode(v, self.opt.on_stale))
+        self.hold_group(self.group_of_vehicle(v), f"vehicle {v.name} {reason}")
+
+    async def _failsafe_mode(self, v: Vehicle, what: str) -> None:
+        """Keep asking (every 0.5 s, for as long as the flight lasts) until the vehicle confirms."""
+        cmd = M.MAV_CMD_NAV_LAND if what == "land" else None
+        while not self._stop_ticker:
+            if v.autopilot.is_mode(v.custom_mode, what) or not v.armed:
+                if v.in_offboard() is False:
+                    v.sp_kind = None
+                return
+            if cmd is not None:
+                await self.command(v, cmd, [], retries=1, interval=0.5)
+            else:
+                await self.command(v, M.MAV_CMD_DO_SET_MODE, v.autopilot.mode_params(what), retries=1)
+            await asyncio.sleep(0.2)
+
+    def safety(self, t: float, now: float, dt: float, form: bool) -> None:
+        opt = self.opt
+        vs = self.vehicles
+        P = np.zeros((len(vs), 3))
+        valid = np.zeros(len(vs), dtype=bool)
+        for j, v in enumerate(vs):
+            if v.local_t is not None and v.frame is not None:
+                P[j] = v.mission_pos_vel()[0]
+                valid[j] = v.sp_kind is not None and v.failsafe is None
+        if not hasattr(self, "mon_all"):
+            labels = [self.group_of_vehicle(v) for v in vs]
+            self.mon_all = DistanceMonitor([v.name for v in vs], labels, self.ms.top.group_names)
+            fidx = [j for j, v in enumerate(vs) if v.role == "follower"]
+            self.fidx = fidx
+            self.mon_f = DistanceMonitor([vs[j].name for j in fidx], [labels[j] for j in fidx],
+                                         self.ms.top.group_names)
+        if form:
+            gm, bm, d = self.mon_all.update(t, P, dt, self.ms.r_min, valid)
+            self.dmin_f = self.mon_f.update(t, P[self.fidx], dt, self.ms.r_min, valid[self.fidx])[:2]
+            r = self.ms.r_min
+            for a, b, dist in self.mon_all.pairs_below(d, r + opt.warn_margin):
+                va, vb = vs[a], vs[b]
+                key = (a, b)
+                if dist < r:
+                    if ("rmin",) + key not in self.warned_pairs:
+                        self.warned_pairs.add(("rmin",) + key)
+                        act = {"hold": "holding both", "warn": "warning only", "land": "landing both"}[opt.on_rmin]
+                        kind = "warn" if opt.on_rmin == "warn" else "failsafe"
+                        self.event(kind, f"{va.name}-{vb.name} {dist:.2f} m < r_min {r:g} m: {act}")
+                        for vv in (va, vb):
+                            if opt.on_rmin == "hold":
+                                self.hold(vv, f"below r_min with {vb.name if vv is va else va.name}")
+                            elif opt.on_rmin == "land":
+                                vv.failsafe = f"below r_min ({dist:.2f} m)"
+                                self.hold(vv, vv.failsafe)
+                                asyncio.get_running_loop().create_task(self._failsafe_mode(vv, "land"))
+                elif key not in self.warned_pairs:
+                    self.warned_pairs.add(key)
+                    self.event("warn", f"{va.name}-{vb.name} {dist:.2f} m < r_min + margin = {r + opt.warn_margin:g} m")
+        for j, v in enumerate(vs):
+            if valid[j] and outside_geofence(P[j], opt.geofence_radius) and v.held is None:
+                self.event("failsafe", f"outside the geofence ({np.hypot(*P[j, :2]):.1f} m > "
+                                       f"{opt.geofence_radius:g} m from the origin): holding", v)
+                self.hold(v, "geofence")
+                self.held_groups.setdefault(-1, "geofence")
+
+    # ================================================================ records
+    def _columns(self) -> None:
+        cols = ["t", "wall", "phase", "loop_dt"]
+        text = {"phase"}
+        for v in self.vehicles:
+            cols += [f"{v.name}.{c}" for c in ("n", "e", "d", "vn", "ve", "age")]
+            if v.role == "follower":
+                cols += [f"{v.name}.{c}" for c in ("ux", "uy", "spx", "spy", "err", "clip", "state")]
+                text.add(f"{v.name}.state")
+            else:
+                cols += [f"{v.name}.refn", f"{v.name}.refe"]
+        cols += [f"dmin.{g}" for g in self.ms.top.group_names] + ["dmin.between"]
+        self.rec.set_columns(cols, text)
+
+    def record(self, t, now, dt, X, U, SP, ERR, CLIP, XL) -> None:
+        row = [t, time.time(), self.phase, dt]
+        dyn = self.dyn
+        for v in self.vehicles:
+            if v.local_t is not None and v.frame is not None:
+                p, vel = v.mission_pos_vel()
+                row += [p[0], p[1], p[2], vel[0], vel[1], min(v.age(now), 99.0)]
+            else:
+                row += [math.nan] * 5 + [99.0]
+            if v.role == "follower":
+                i = v.index
+                u = U[i] if dyn.m >= 2 else np.array([U[i, 0], math.nan])
+                st = "X" if v.failsafe else ("H" if v.held else ("F" if v.sp_kind == "formation" else "-"))
+                row += [u[0], u[1], SP[i, 0], SP[i, 1], ERR[i], CLIP[i], st]
+            else:
+                if XL is not None:
+                    ref = [XL[v.index][dyn.position_index[c]] for c in range(min(2, len(dyn.position_index)))]
+                    row += (ref + [math.nan, math.nan])[:2]
+                else:
+                    row += [math.nan, math.nan]
+        dm = getattr(self, "dmin_f", None)
+        if dm is not None and self.phase == "formation":
+            row += [float(x) for x in dm[0]] + [float(dm[1])]
+        else:
+            row += [math.nan] * (self.ms.top.N + 1)
+        self.rec.row(tuple(row))
+
+    # ================================================================ finish
+    async def finish(self, reason: str) -> None:
+        """Hold everything that streams, then land (or switch to the autopilot's hold)."""
+        self.phase = "finish"
+        for v in self.vehicles:
+            if v.sp_kind is not None and v.held is None:
+                self.hold(v, f"finish ({reason})")
+        airborne = [v for v in self.vehicles if v.armed and v.failsafe is None]
+        on_ground = [v for v in airborne if v.landed_state == M.MAV_LANDED_STATE_ON_GROUND]
+        flying = [v for v in airborne if v not in on_ground]
+        for v in on_ground:
+            await self.disarm(v)
+        what = "hold" if (self.opt.on_finish == "hold" and reason == "completed") else "land"
+        if flying:
+            self.log(f"{'landing' if what == 'land' else 'holding'} {len(flying)} vehicle(s) ({reason})")
+        await asyncio.gather(*(self._finish_one(v, what) for v in flying))
+        # failsafed vehicles: make sure they land too
+        fs = [v for v in self.vehicles if v.failsafe is not None and v.armed]
+        if what == "land" and fs:
+            await asyncio.gather(*(self._finish_one(v, "land") for v in fs))
+        if what == "land":
+            end = self.now() + self.opt.land_timeout
+            while self.now() < end and any(not v.landed() for v in self.vehicles if v.hb_time is not None
+                                           and self.now() - v.hb_time < 3.0):
+                await asyncio.sleep(0.2)
+            left = [v.name for v in self.vehicles if not v.landed()]
+            if left:
+                self.event("warn", f"not confirmed landed after {self.opt.land_timeout:g} s: {', '.join(left)}")
+            else:
+                self.log("all vehicles landed")
+
+    async def _finish_one(self, v: Vehicle, what: str) -> None:
+        end = self.now() + 10.0
+        while self.now() < end:
+            if what == "land":
+                res = await self.command(v, M.MAV_CMD_NAV_LAND, [], retries=4)
+                ok_mode = v.autopilot.is_mode(v.custom_mode, "land") or not v.armed
+            else:
+                res = await self.command(v, M.MAV_CMD_DO_SET_MODE, v.autopilot.mode_params("hold"), retries=4)
+                ok_mode = v.autopilot.is_mode(v.custom_mode, "hold")
+            t_ack = self.now()
+            while res == M.MAV_RESULT_ACCEPTED and self.now() - t_ack < 1.5 and not ok_mode:
+                await asyncio.sleep(0.05)
+                ok_mode = v.autopilot.is_mode(v.custom_mode, what) or (what == "land" and not v.armed)
+            if ok_mode:
+                v.sp_kind = None                    # out of offboard: the stream may stop
+                return
+            await asyncio.sleep(0.2)
+        self.event("warn", f"{what} not confirmed (mode {v.mode_name})", v)
+
+    # ================================================================ summary
+    def summary(self, status: str, exit_code: int) -> dict:
+        ms = self.ms
+        per = np.array(self.loop_periods) if self.loop_periods else np.array([np.nan])
+        gnames = ms.top.group_names
+        mon_f = getattr(self, "mon_f", None)
+        mon_a = getattr(self, "mon_all", None)
+        fe = self.last_err if self.last_err is not None else np.full(ms.top.M, np.nan)
+        fe_group = {gnames[k]: _nanmax(fe[ms.top.members(k)]) for k in range(ms.top.N)}
+        lost = sum(sum(l.lost.values()) for l in self.links.values())
+        rx = sum(sum(l.received.values()) for l in self.links.values())
+        below = any(m["value"] < ms.r_min for m in (mon_f.min_group if mon_f else [])) or \
+            (mon_f is not None and mon_f.min_between["value"] < ms.r_min)
+        fmax = _nanmax(fe)
+        reached = bool(self.formation_started and self.formation_end_t is not None and fmax is not None
+                       and fmax <= self.opt.tolerance and not below)
+        out = {
+            "mission": ms.name,
+            "status": status,
+            "exit_code": exit_code,
+            "formation_reached": reached,
+            "tolerance": self.opt.tolerance,
+            "r_min": ms.r_min,
+            "final_error_max": fmax,
+            "final_error": {ms.top.follower_names[i]: _f(fe[i]) for i in range(ms.top.M)},
+            "final_error_group": fe_group,
+            "min_distance": {
+                "groups": {gnames[k]: mon_f.min_group[k] for k in range(ms.top.N)} if mon_f else {},
+                "between_groups": mon_f.min_between if mon_f else None,
+            },
+            "min_distance_vehicles": {
+                "groups": {gnames[k]: mon_a.min_group[k] for k in range(ms.top.N)} if mon_a else {},
+                "between_groups": mon_a.min_between if mon_a else None,
+            },
+            "time_below_rmin": {gnames[k]: float(mon_f.time_below[k]) if mon_f else 0.0 for k in range(ms.top.N)},
+            "time_below_rmin_between": float(mon_f.time_below_between) if mon_f else 0.0,
+            "control_effort": self.effort,
+            "duration": self.formation_end_t if self.formation_end_t is not None else
+            (self.t() if self.t_form is not None else 0.0),
+            "rate": self.opt.rate,
+            "setpoint": self.opt.setpoint,
+            "clipped_ticks": {v.name: v.clipped for v in self.vehicles if v.role == "follower"},
+            "clipping_note": "clipped setpoints void the Theorem 1 guarantee for the ticks concerned",
+            "preflight": self.preflight,
+            "forced": self.forced,
+            "held_groups": {("geofence" if k < 0 else gnames[k]): r for k, r in self.held_groups.items()},
+            "failsafes": [{"t": e["t"], "vehicle": e["vehicle"], "reason": e["text"]} for e in self.failsafes],
+            "link": {
+                "messages_received": rx,
+                "messages_lost": lost,
+                "loss_fraction": lost / (rx + lost) if rx + lost else 0.0,
+                "unsigned_rejected": sum(l.unsigned_rejected for l in self.links.values()),
+                "bad_frames": sum(l.bad for l in self.links.values()),
+                "setpoints_sent": sum(v.sp_sent for v in self.vehicles),
+                "setpoint_gap_max": max((v.max_sp_gap for v in self.vehicles), default=0.0),
+                "setpoint_gaps_over_100ms": sum(v.sp_gaps_over for v in self.vehicles),
+                "setpoint_gap_limit": STREAM_GAP_LIMIT,
+                "signed": self.opt.key is not None,
+                "per_vehicle": {v.name: {"sysid": v.sysid, "received": v.link.received.get(v.sysid, 0),
+                                         "lost": v.link.lost.get(v.sysid, 0), "max_setpoint_gap": v.max_sp_gap}
+                                for v in self.vehicles},
+            },
+            "loop": {"ticks": self.tick_count, "period_p50": _f(np.nanpercentile(per, 50)),
+                     "period_p99": _f(np.nanpercentile(per, 99)), "period_max": _f(np.nanmax(per)),
+                     "nominal": 1.0 / self.opt.rate, "overruns": self.overruns},
+            "run_folder": os.path.abspath(self.rec.folder),
+        }
+        out.update(self.opt.extra_summary)
+        return out
+
+    # ================================================================ main
+    async def fly(self) -> int:
+        loop = asyncio.get_running_loop()
+        main = asyncio.current_task()
+        status, code, err = "completed", 0, None
+
+        def on_sigint():
+            self.interrupted += 1
+            if self.interrupted == 1:
+                self.log("\nCtrl-C: stopping the formation, landing everything (Ctrl-C twice more to quit "
+                         "without waiting)")
+                main.cancel()
+            elif self.interrupted >= 3:
+                self.rec.flush()
+                self.tlog.close()
+                os._exit(130)
+            else:
+                self.log("landing in progress; Ctrl-C once more exits without waiting")
+        try:
+            loop.add_signal_handler(signal.SIGINT, on_sigint)
+            loop.add_signal_handler(signal.SIGTERM, on_sigint)
+        except (NotImplementedError, RuntimeError):
+            pass
+        hb = None
+        self.rec.write_mission(self.ms.path)
+        try:
+            try:
+                self.open_links()
+                hb = loop.create_task(self.heartbeat_task())
+                await self.connect()
+                self.run_preflight("ground")
+                self.phase = "arm"
+                self.log("arming ...")
+                await asyncio.gather(*(self.arm(v) for v in self.vehicles))
+                self.log("taking off ...")
+                self.phase = "takeoff"
+                await asyncio.gather(*(self.takeoff(v) for v in self.vehicles))
+                # hover preflight BEFORE the offboard switch: it blocks the loop for ~1 s, which must
+                # not happen while the setpoint stream is what keeps a vehicle in offboard.
+                rep = self.run_preflight("hover")
+                self.setup_controllers(rep)
+                await self.enter_offboard()
+                await self.formation()
+            except asyncio.CancelledError:
+                status, code = "interrupted", 130
+                self.event("info", "interrupted (SIGINT/SIGTERM)")
+            except PreflightFailed as exc:
+                status, code, err = "preflight_failed", 1, str(exc)
+                self.event("error", str(exc))
+            except FlightError as exc:
+                status, code, err = "aborted", 1, str(exc)
+                self.event("error", str(exc))
+            # ---- finish on every path
+            try:
+                if self.vehicles:
+                    await self.finish(status)
+            except asyncio.CancelledError:
+                self.event("warn", "finish interrupted")
+        finally:
+            self._stop_ticker = True
+            if self.ticker is not None:
+                self.ticker.cancel()
+                try:
+                    await self.ticker
+                except (asyncio.CancelledError, Exception):
+                    pass
+            if hb is not None:
+                hb.cancel()
+            summ = self.summary(status, code)
+            if status == "completed" and not summ["formation_reached"]:
+                code = 1
+                summ["exit_code"] = 1
+            if err:
+                summ["error"] = err
+            self.status = summ
+            self.rec.write_json("summary.json", summ)
+            self.rec.close()
+            self.tlog.close()
+            self.close_links()
+            try:
+                loop.remove_signal_handler(signal.SIGINT)
+                loop.remove_signal_handler(signal.SIGTERM)
+            except Exception:
+                pass
+        return code
+
+
+def _f(x):
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def _nanmax(a):
+    a = np.asarray(a, dtype=float)
+    if a.size == 0 or np.all(np.isnan(a)):
+        return None
+    return float(np.nanmax(a))

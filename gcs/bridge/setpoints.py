@@ -1,0 +1,68 @@
+"""SET_POSITION_TARGET_LOCAL_NED setpoints and limit clipping.
+
+Every setpoint is in the vehicle's OWN local NED frame (MAV_FRAME_LOCAL_NED): positions are
+converted with its origin offset, vectors rotated (see :mod:`.geodesy`). type_mask bits are the
+POSITION_TARGET_TYPEMASK_* flags of the common dialect (a set bit = "ignore this field").
+
+Kinds:
+* ``position``: p (3,) only (hold; takeoff hover before offboard);
+* ``accel``: horizontal acceleration a (2,) m/s^2, altitude by position p_z;
+* ``velocity``: horizontal velocity v (2,) m/s, altitude by position p_z;
+* ``pva``: position, velocity and acceleration (3,) each (leaders along x_0k(t)).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+M = mavlink
+_X, _Y, _Z = M.POSITION_TARGET_TYPEMASK_X_IGNORE, M.POSITION_TARGET_TYPEMASK_Y_IGNORE, M.POSITION_TARGET_TYPEMASK_Z_IGNORE
+_VX, _VY, _VZ = M.POSITION_TARGET_TYPEMASK_VX_IGNORE, M.POSITION_TARGET_TYPEMASK_VY_IGNORE, M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+_AX, _AY, _AZ = M.POSITION_TARGET_TYPEMASK_AX_IGNORE, M.POSITION_TARGET_TYPEMASK_AY_IGNORE, M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+_YAW = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+MASK_POSITION = _VX | _VY | _VZ | _AX | _AY | _AZ | _YAW
+MASK_ACCEL_XY_POS_Z = _X | _Y | _VX | _VY | _VZ | _AZ | _YAW
+MASK_VEL_XY_POS_Z = _X | _Y | _VZ | _AX | _AY | _AZ | _YAW
+MASK_PVA = _YAW
+
+
+def message(target_system: int, target_component: int, time_boot_ms: int, mask: int,
+            p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0), a=(0.0, 0.0, 0.0)):
+    """One SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED); ignored fields are sent as 0."""
+    p = [0.0 if not math.isfinite(x) else float(x) for x in p]
+    v = [0.0 if not math.isfinite(x) else float(x) for x in v]
+    a = [0.0 if not math.isfinite(x) else float(x) for x in a]
+    return M.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms & 0xFFFFFFFF, target_system, target_component, M.MAV_FRAME_LOCAL_NED, mask,
+        p[0], p[1], p[2], v[0], v[1], v[2], a[0], a[1], a[2], 0.0, 0.0)
+
+
+def clip_accel(a: np.ndarray, v: np.ndarray, a_max: float, v_max: float) -> tuple[np.ndarray, bool]:
+    """Horizontal acceleration a (2,) limited to |a| <= a_max; at or above v_max (|v|, m/s) the
+    component that would increase the speed is removed. Returns (a, clipped)."""
+    a = np.asarray(a, dtype=float).copy()
+    clipped = False
+    speed = float(np.hypot(*v))
+    if speed >= v_max and speed > 0:
+        vhat = np.asarray(v) / speed
+        along = float(a @ vhat)
+        if along > 0:
+            a -= along * vhat
+            clipped = True
+    na = float(np.hypot(*a))
+    if na > a_max:
+        a *= a_max / na
+        clipped = True
+    return a, clipped
+
+
+def clip_velocity(v: np.ndarray, v_max: float) -> tuple[np.ndarray, bool]:
+    """|v| <= v_max (horizontal, m/s). Returns (v, clipped)."""
+    v = np.asarray(v, dtype=float).copy()
+    nv = float(np.hypot(*v))
+    if nv > v_max:
+        return v * (v_max / nv), True
+    return v, False

@@ -1,0 +1,229 @@
+"""Fly a mission over MAVLink: preflight, arm, takeoff, offboard, protocol (6) per follower, land.
+
+``tvgf fly MISSION`` connects to every vehicle of the mission (default: PX4 SITL ports, the
+vehicle with system id s on ``udpin:127.0.0.1:(14540 + s - 1)``), runs the preflight on the
+measured states, flies the formation and writes a run folder (see gcs/bridge/records.py).
+Exit status: 0 formation reached (final tracking error <= tolerance, no distance below r_min),
+1 preflight failed / flight aborted / formation not reached, 2 bad input, 130 interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import datetime as _dt
+import json
+import os
+import re
+import sys
+
+from .cli import InputError
+from .mission import load_mission
+
+DEFAULT_PORT_BASE = 14540
+
+
+def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("mission", help="mission YAML file")
+    g = p.add_argument_group("connection")
+    g.add_argument("--connect", action="append", default=[], metavar="[AGENT|SYSID=]URL",
+                   help="pymavlink URL for one vehicle (AGENT=URL or SYSID=URL) or, without '=', for all "
+                        "vehicles not given otherwise (one shared link); repeatable. Default: the mission's "
+                        "url, else udpin:127.0.0.1:(PORT_BASE + sysid - 1)")
+    g.add_argument("--port-base", type=int, default=DEFAULT_PORT_BASE,
+                   help="default UDP port of sysid 1 (PX4 SITL instance 0), default 14540")
+    g.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
+                   help="MAVLink transport (default pymavlink; mavsdk drives the loop through MAVSDK's offboard plugin)")
+    g.add_argument("--signing-key", metavar="HEX|@FILE",
+                   help="MAVLink 2 signing key (overrides flight.signing_key; never printed)")
+    g.add_argument("--require-signed", action="store_true", help="with a key: ignore unsigned telemetry")
+    g.add_argument("--connect-timeout", type=float, default=20.0, metavar="S")
+    g.add_argument("--arm-timeout", type=float, default=30.0, metavar="S")
+    g.add_argument("--takeoff-timeout", type=float, default=60.0, metavar="S")
+    g.add_argument("--land-timeout", type=float, default=90.0, metavar="S")
+    f = p.add_argument_group("flight (defaults from the mission's flight section)")
+    f.add_argument("--rate", type=float, metavar="HZ", help="formation loop rate, <= 50 (mission default 20)")
+    f.add_argument("--duration", type=float, metavar="S", help="seconds of formation flight")
+    f.add_argument("--altitude", type=float, metavar="M", help="formation plane, m above the origin")
+    f.add_argument("--setpoint", choices=("accel", "velocity"))
+    f.add_argument("--max-velocity", type=float, metavar="M/S")
+    f.add_argument("--max-acceleration", type=float, metavar="M/S2")
+    f.add_argument("--velocity-gain", type=float, default=1.8, metavar="1/S",
+                   help="velocity mode: the vehicle's horizontal velocity-loop gain k_v (PX4 MPC_XY_VEL_P_ACC, default 1.8)")
+    f.add_argument("--stale-after", type=float, metavar="S", help="telemetry/neighbour age limit")
+    f.add_argument("--on-rmin", choices=("hold", "warn", "land"))
+    f.add_argument("--on-stale", choices=("land", "hold"), default="land",
+                   help="what a vehicle with stale telemetry is told to do (default land); its group holds")
+    f.add_argument("--on-finish", choices=("land", "hold"))
+    f.add_argument("--geofence-radius", type=float, metavar="M")
+    f.add_argument("--tolerance", type=float, metavar="M", help="final tracking error for 'formation reached'")
+    f.add_argument("--force", action="store_true",
+                   help="fly even if the preflight fails (recorded in the run folder; voids every guarantee)")
+    o = p.add_argument_group("output")
+    o.add_argument("--out", metavar="DIR", help="run folder (default runs/MISSION-UTCSTAMP)")
+    o.add_argument("--json", action="store_true", help="print summary.json on stdout (progress on stderr)")
+    o.add_argument("--quiet", action="store_true", help="print only the summary")
+    return p
+
+
+def _positive(name: str, v, hi=None):
+    if v is None:
+        return
+    if not (v > 0) or v != v or (hi is not None and v > hi):
+        raise InputError(f"{name}: expected a number > 0{f' and <= {hi:g}' if hi else ''}, got {v}")
+
+
+def resolve_urls(mission, connect: list[str], port_base: int) -> dict[str, str]:
+    """agent name -> URL from --connect, the mission, and the PX4 SITL default."""
+    from .bridge.link import LinkError, check_url
+    by_agent = {v.agent: v for v in mission.vehicles}
+    by_sysid = {str(v.sysid): v for v in mission.vehicles}
+    explicit, shared = {}, None
+    for c in connect:
+        m = re.match(r"^([A-Za-z0-9_.-]+)=(.+)$", c)
+        if m and not c.startswith(("udp", "tcp", "/dev")):
+            who, url = m.group(1), m.group(2)
+            v = by_agent.get(who) or by_sysid.get(who)
+            if v is None:
+                raise InputError(f"--connect {c}: '{who}' is not an agent name or system id of the mission "
+                                 f"(vehicles: {', '.join(f'{x.agent}={x.sysid}' for x in mission.vehicles)})")
+            explicit[v.agent] = url
+        else:
+            if shared is not None:
+                raise InputError(f"--connect {c}: only one URL without AGENT= may be given (shared link)")
+            shared = c
+    if not 1 <= port_base <= 65535:
+        raise InputError(f"--port-base: expected a UDP port, got {port_base}")
+    urls = {}
+    for v in mission.vehicles:
+        url = explicit.get(v.agent) or shared or v.url or f"udpin:127.0.0.1:{port_base + v.sysid - 1}"
+        try:
+            check_url(url)
+        except LinkError as exc:
+            raise InputError(f"vehicle {v.agent} (sysid {v.sysid}): {exc}") from None
+        if url.startswith("udp") and int(url.rsplit(":", 1)[1]) > 65535:
+            raise InputError(f"vehicle {v.agent} (sysid {v.sysid}): URL '{url}': expected PORT in 1..65535")
+        urls[v.agent] = url
+    return urls
+
+
+def options_from_args(args, mission):
+    from .bridge.session import FlyOptions
+    from .bridge.signing import KeyError_, parse_key
+    fl = mission.flight
+    _positive("--rate", args.rate, 50)
+    for nm in ("duration", "altitude", "max_velocity", "max_acceleration", "stale_after", "geofence_radius",
+               "tolerance", "velocity_gain", "connect_timeout", "arm_timeout", "takeoff_timeout", "land_timeout"):
+        _positive("--" + nm.replace("_", "-"), getattr(args, nm))
+    key = None
+    src = args.signing_key or fl.signing_key
+    if src:
+        try:
+            key = parse_key(src, "--signing-key" if args.signing_key else f"{mission.path}: flight.signing_key",
+                            base_dir=os.path.dirname(os.path.abspath(mission.path)))
+        except KeyError_ as exc:
+            raise InputError(str(exc)) from None
+    if args.require_signed and key is None:
+        raise InputError("--require-signed: needs a signing key (--signing-key or flight.signing_key)")
+    urls = resolve_urls(mission, args.connect, args.port_base)
+    out = args.out or os.path.join("runs", f"{mission.name}-{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}")
+    pick = lambda a, b: a if a is not None else b   # noqa: E731
+    return FlyOptions(
+        urls=urls, out_dir=out, rate=pick(args.rate, fl.rate), duration=pick(args.duration, fl.duration),
+        altitude=pick(args.altitude, fl.altitude), setpoint=pick(args.setpoint, fl.setpoint),
+        max_velocity=pick(args.max_velocity, fl.max_velocity),
+        max_acceleration=pick(args.max_acceleration, fl.max_acceleration),
+        geofence_radius=pick(args.geofence_radius, fl.geofence_radius), warn_margin=fl.warn_margin,
+        stale_after=pick(args.stale_after, fl.stale_after), on_rmin=pick(args.on_rmin, fl.on_rmin),
+        on_finish=pick(args.on_finish, fl.on_finish), on_stale=args.on_stale,
+        tolerance=pick(args.tolerance, fl.tolerance), force=args.force, key=key,
+        require_signed=args.require_signed, connect_timeout=args.connect_timeout, arm_timeout=args.arm_timeout,
+        takeoff_timeout=args.takeoff_timeout, land_timeout=args.land_timeout, velocity_gain=args.velocity_gain,
+        quiet=args.quiet, json_out=args.json)
+
+
+def format_summary(s: dict) -> str:
+    def f(x, unit=""):
+        return "-" if x is None else (f"{x:.3g}{unit}" if isinstance(x, float) else f"{x}{unit}")
+    lines = [f"flight {s['mission']}: {s['status']}; formation {'REACHED' if s['formation_reached'] else 'NOT reached'} "
+             f"(final error max {f(s['final_error_max'], ' m')} vs tolerance {s['tolerance']:g} m; r_min {s['r_min']:g} m)"]
+    md = s["min_distance"]
+    for g, m in md.get("groups", {}).items():
+        pair = "-".join(m["pair"]) if m.get("pair") else "-"
+        lines.append(f"  group {g:<6} min distance {f(m['value'], ' m')} ({pair} at t={f(m['time'], ' s')}), "
+                     f"below r_min {s['time_below_rmin'].get(g, 0):.2f} s, final error {f(s['final_error_group'].get(g), ' m')}")
+    b = md.get("between_groups")
+    if b:
+        lines.append(f"  between groups min distance {f(b['value'], ' m')} ({'-'.join(b['pair'] or ['-'])} at t={f(b['time'], ' s')})")
+    lk, lp = s["link"], s["loop"]
+    lines.append(f"  link: {lk['messages_received']} messages received, {lk['messages_lost']} lost "
+                 f"({100 * lk['loss_fraction']:.1f} %), {lk['setpoints_sent']} setpoints, largest setpoint gap "
+                 f"{1000 * lk['setpoint_gap_max']:.0f} ms{', signed' if lk['signed'] else ''}")
+    lines.append(f"  loop: {lp['ticks']} ticks, period p50 {f(lp['period_p50'] and 1000 * lp['period_p50'], ' ms')} "
+                 f"p99 {f(lp['period_p99'] and 1000 * lp['period_p99'], ' ms')} (nominal {1000 * lp['nominal']:.0f} ms)")
+    clipped = sum(s["clipped_ticks"].values())
+    if clipped:
+        lines.append(f"  clipped setpoints: {clipped} tick(s) ({s['clipping_note']})")
+    if s["forced"]:
+        lines.append(f"  PREFLIGHT OVERRIDDEN with --force: {', '.join(s['forced'])}")
+    for fs in s["failsafes"]:
+        lines.append(f"  failsafe at t={f(fs['t'], ' s')}: {fs['vehicle'] or ''} {fs['reason']}")
+    if s.get("error"):
+        lines.append(f"  error: {s['error']}")
+    lines.append(f"  run folder: {s['run_folder']}")
+    return "\n".join(lines)
+
+
+def fly(mission, opt, backend: str = "pymavlink") -> tuple[int, dict]:
+    """Fly ``mission`` with FlyOptions ``opt``; returns (exit code, summary dict)."""
+    from .bridge.link import LinkError
+    from .bridge.session import FlightError, Session
+    if backend == "mavsdk":
+        from .bridge.mavsdk_backend import MavsdkSession as Cls
+    else:
+        Cls = Session
+    try:
+        sess = Cls(mission, opt)
+    except FlightError as exc:
+        raise InputError(str(exc)) from None
+
+    async def main():
+        return await sess.fly()
+    try:
+        code = asyncio.run(main())
+    except LinkError as exc:
+        raise InputError(str(exc)) from None
+    if sess.status and sess.status.get("error", "").startswith("vehicle ") and "URL" in sess.status.get("error", ""):
+        pass
+    return code, sess.status
+
+
+def run(args) -> int:
+    mission = load_mission(args.mission)
+    opt = options_from_args(args, mission)
+    code, summ = fly(mission, opt, args.backend)
+    if args.json:
+        print(json.dumps(summ, indent=2))
+    else:
+        print(format_summary(summ))
+    if summ.get("error"):
+        print(f"tvgf fly: {summ['error']}", file=sys.stderr)
+    return code
+
+
+def main(argv=None) -> int:
+    """``python -m gcs.fly`` = ``tvgf fly`` (same exit codes)."""
+    from .cli import EXIT_INPUT
+    from .mission import MissionError
+    p = add_arguments(argparse.ArgumentParser(prog="tvgf fly", description=__doc__.strip().splitlines()[0]))
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except (InputError, MissionError) as exc:
+        print(f"tvgf fly: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
