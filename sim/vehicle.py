@@ -29,6 +29,7 @@ from .params import OBL_DISARM, OBL_HOLD, OBL_LAND, OBL_RETURN, OBL_TERMINATE, P
 M = mavlink
 LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 NAN3 = (math.nan, math.nan, math.nan)
+INT32_MAX = 2**31 - 1
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 to force (MAVLink spec)
 STREAM_ACTIVE_MAX_AGE = 0.5  # s: setpoints count as "streaming" (> 2 Hz) if the last is younger
 TAKEOFF_DONE_TOL = 0.15  # m, takeoff complete when this close to the target altitude
@@ -214,13 +215,16 @@ class Vehicle:
     def _on_command_int(self, msg, link) -> None:
         if not self._targets_me(msg):
             return
-        # COMMAND_INT carries lat/lon as degE7 in x/y
-        x = msg.x / 1e7 if msg.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT,
-                                          M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                                          M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) else float(msg.x)
-        y = msg.y / 1e7 if msg.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT,
-                                          M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                                          M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) else float(msg.y)
+        # COMMAND_INT carries lat/lon as degE7 in x/y; 0 or INT32_MAX = unset (NaN)
+        glob = msg.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                             M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        unset = (0, INT32_MAX)
+        if glob and msg.x in unset and msg.y in unset:
+            x = y = math.nan
+        elif glob:
+            x, y = msg.x / 1e7, msg.y / 1e7
+        else:
+            x, y = float(msg.x), float(msg.y)
         z = msg.z
         if msg.frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
             z = z + self.home[2]
@@ -694,6 +698,8 @@ class Vehicle:
             link.endpoint.flush()
         self.boot(now)
         self.boot_delay = 0.0
+        for k, link in enumerate(self.links):  # message intervals back to defaults, as after a real reboot
+            self.stream_hz[k] = default_streams(self.position_rate, link.name == "gcs")
         self.rebooting_until = now + self.fleet.reboot_duration
         self.boot_time = self.rebooting_until
         self.fleet.stop_streams(self)

@@ -94,3 +94,45 @@ def test_reboot_command_when_disarmed():
         t.join(5.0)
         c.close()
         fleet.close()
+
+
+def test_failsafe_hold_action_and_command_int():
+    b = free_port_base(4)
+    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False, boot_delay=0.0,
+                       arm_delay=0.0, model="ideal")
+    fleet = Fleet(grid_specs(1), opt)
+    c = Client(b, b + 2)
+    t = start(fleet, 8.0)
+    try:
+        assert c.heartbeat(1, 2.0)
+        c.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", 5.0, M.MAV_PARAM_TYPE_REAL32)  # 5 = Hold
+        c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.5, M.MAV_PARAM_TYPE_REAL32)
+        assert c.wait(lambda m: m.param_id == "COM_OF_LOSS_T", 2.0, ("PARAM_VALUE",))
+        # COMMAND_INT arm + takeoff (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, z = 3 m above home)
+        c.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0,
+                               1, 0, 0, 0, 0, 0, 0)
+        ack = c.wait(lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM, 2.0, ("COMMAND_ACK",))
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        nan = float("nan")
+        c.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_TAKEOFF, 0, 0,
+                               nan, nan, nan, nan, 0, 0, 3.0)
+        ack = c.wait(lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF, 2.0, ("COMMAND_ACK",))
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        lp = c.wait(lambda m: m.z < -2.85, 5.0, ("LOCAL_POSITION_NED",))
+        assert lp is not None and abs(lp.x) < 0.1 and abs(lp.y) < 0.1  # x = y = 0: "unset", straight up
+        hold = lambda: c.velocity_setpoint(1, 1.0, 0.0, 0.0)
+        c.stream_for(0.3, hold)
+        assert c.set_mode(1, pm.OFFBOARD).result == M.MAV_RESULT_ACCEPTED
+        c.stream_for(1.0, hold)
+        t_stop = time.monotonic()
+        assert c.wait_text(lambda s: s == "Failsafe activated", 2.0, since=t_stop)
+        hb = c.wait(lambda m: m.custom_mode != pm.OFFBOARD.custom_mode, 2.0, ("HEARTBEAT",))
+        assert hb is not None and hb.custom_mode == pm.HOLD.custom_mode
+        assert time.monotonic() - t_stop < 0.5 + 1.0 + 0.4
+        vx = c.wait(lambda m: abs(m.vx) < 0.05, 3.0, ("LOCAL_POSITION_NED",))
+        assert vx is not None  # holding position
+    finally:
+        fleet.stop()
+        t.join(5.0)
+        c.close()
+        fleet.close()
