@@ -43,6 +43,9 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import pymap3d
 
+from pymavlink.dialects.v20 import common as M
+
+from . import fastpath
 from .dynamics import MODELS, FleetDynamics
 from .errors import FleetInputError
 from .faults import FaultSpec, load_fault_file
@@ -51,6 +54,8 @@ from .vehicle import Vehicle, default_streams
 
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 default SITL home (lat deg, lon deg, alt m AMSL)
 GRID_SPACING = 5.0  # m between vehicles in the default placement
+HEARTBEAT_ID = M.MAVLINK_MSG_ID_HEARTBEAT
+LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 PX4_SITL_API_PORT = 14540
 PX4_SITL_LISTEN_PORT = 14580
 PX4_SITL_GCS_PORT = 14550
@@ -174,9 +179,11 @@ class Fleet:
         self.t0 = time.monotonic()
         self._now = self.t0
         self._delayed: List = []  # heap (due, seq, callback)
-        self._streams: List = []  # heap (due, seq, vehicle idx, link k, msgid, gen)
+        self._streams: List = []  # heap (due, seq, group key (link k, msgid, interval s))
         self._seq = itertools.count()
-        self._gen: Dict[Tuple[int, int, int], int] = {}
+        self._groups: Dict[Tuple[int, int, float], set] = {}  # group key -> vehicle indices
+        self._member: Dict[Tuple[int, int, int], Tuple[int, int, float]] = {}  # (i, k, msgid) -> key
+        self._scheduled: set = set()  # group keys with a live heap entry
         self._geo_tick = -1
         self._att_tick = -1
         self.tick = 0
@@ -279,47 +286,87 @@ class Fleet:
         return float(self._att[0][i]), float(self._att[1][i])
 
     # ------------------------------------------------------------ streams
+    # Telemetry is scheduled per *group*: all vehicles sending message ``msgid``
+    # on link ``k`` at the same interval share one heap entry, on a fleet-wide
+    # time grid, so a tick emits e.g. every vehicle's LOCAL_POSITION_NED in one
+    # batch (positions read from the numpy arrays once, frames packed by
+    # sim.fastpath).  SET_MESSAGE_INTERVAL moves one vehicle to another group.
     def start_streams(self, v: Vehicle, now: float) -> None:
         for k, rates in enumerate(v.stream_hz):
             for msgid in rates:
-                self.reschedule(v, k, msgid, first=True)
+                self.reschedule(v, k, msgid)
+        v.emit_to_all(HEARTBEAT_ID)  # first heartbeat right at boot
 
     def stop_streams(self, v: Vehicle) -> None:
         for k, rates in enumerate(v.stream_hz):
             for msgid in rates:
-                key = (v.i, k, msgid)
-                self._gen[key] = self._gen.get(key, 0) + 1
+                self._leave_group(v.i, k, msgid)
 
-    def reschedule(self, v: Vehicle, k: int, msgid: int, first: bool = False) -> None:
-        key = (v.i, k, msgid)
-        gen = self._gen.get(key, 0) + 1
-        self._gen[key] = gen
+    def _leave_group(self, i: int, k: int, msgid: int) -> None:
+        key = self._member.pop((i, k, msgid), None)
+        if key is not None:
+            self._groups[key].discard(i)
+
+    def reschedule(self, v: Vehicle, k: int, msgid: int) -> None:
+        """(Re)place vehicle v's stream ``msgid`` on link k per v.stream_hz."""
+        self._leave_group(v.i, k, msgid)
         hz = v.stream_hz[k].get(msgid, 0.0)
         if hz <= 0.0:
             return
-        interval = 1.0 / hz
-        if first and msgid == 0:  # HEARTBEAT: right away at boot
-            due = self._now
-        else:  # align to a fleet-wide grid so vehicles' streams coincide (vectorised geodesy)
+        interval = round(1.0 / hz, 9)
+        key = (k, msgid, interval)
+        members = self._groups.setdefault(key, set())
+        members.add(v.i)
+        self._member[(v.i, k, msgid)] = key
+        if key not in self._scheduled:
+            self._scheduled.add(key)
             due = self.t0 + math.ceil((self._now - self.t0) / interval + 1e-9) * interval
-        heapq.heappush(self._streams, (due, next(self._seq), v.i, k, msgid, gen, interval))
+            heapq.heappush(self._streams, (due, next(self._seq), key))
 
     def _run_streams(self, now: float) -> None:
         h = self._streams
-        vehicles = self.vehicles
-        gens = self._gen
         while h and h[0][0] <= now:
-            due, _, i, k, msgid, gen, interval = heapq.heappop(h)
-            if gens.get((i, k, msgid)) != gen:
+            due, _, key = heapq.heappop(h)
+            members = self._groups.get(key)
+            if not members:
+                self._scheduled.discard(key)
                 continue
+            k, msgid, interval = key
             try:
-                vehicles[i].emit(k, msgid)
+                if msgid == LPN_ID:
+                    self._emit_local_positions(k, members)
+                else:
+                    vehicles = self.vehicles
+                    for i in tuple(members):
+                        vehicles[i].emit(k, msgid)
             except Exception as exc:  # never let one bad message stop the fleet
                 self._report(exc)
             due += interval
             if due < now:  # fell behind: skip missed slots, stay on the grid
                 due += math.ceil((now - due) / interval) * interval
-            heapq.heappush(h, (due, next(self._seq), i, k, msgid, gen, interval))
+            heapq.heappush(h, (due, next(self._seq), key))
+
+    def _emit_local_positions(self, k: int, members) -> None:
+        """LOCAL_POSITION_NED of every vehicle in ``members`` on link k (batched)."""
+        pos = self.dyn.pos
+        if self.noise_sigma > 0.0:
+            pos = pos + self.rng.normal(0.0, self.noise_sigma, pos.shape)
+        P = pos.tolist()
+        V = self.dyn.vel.tolist()
+        now = self._now
+        vehicles = self.vehicles
+        pack = fastpath.pack_local_position
+        for i in tuple(members):
+            v = vehicles[i]
+            if not v.booted:
+                continue
+            link = v.links[k]
+            t_ms = int((now - v.boot_time) * 1000.0) & 0xFFFFFFFF
+            p, vel = P[i], V[i]
+            if link.fast:
+                link.send_bytes(pack(link.mav, t_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2]))
+            else:
+                link.send(M.MAVLink_local_position_ned_message(t_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2]))
 
     # ------------------------------------------------------------- input
     def _on_datagram(self, ep: Endpoint, data: bytes, addr) -> None:
