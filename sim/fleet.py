@@ -667,6 +667,10 @@ def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
         if a & lset:
             raise FleetInputError(f"ports: with {n} vehicles API ports {args.api_port_base}+i and listen ports "
                                   f"{args.listen_port_base}+i collide; use --shared-link or other port bases")
+    if args.gcs_link and not args.shared_link and \
+            args.api_port_base <= args.gcs_port < args.api_port_base + n:
+        print(f"warning: API port of instance {args.gcs_port - args.api_port_base} is the GCS port "
+              f"{args.gcs_port} (as in PX4 SITL with more than 10 instances)", file=sys.stderr)
     key = parse_signing_key(args.signing_key) if args.signing_key else None
     wind, gust = None, 0.0
     if args.wind is not None:
