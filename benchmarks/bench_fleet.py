@@ -27,7 +27,6 @@ import json
 import os
 import selectors
 import socket
-import struct
 import subprocess
 import sys
 import time

@@ -31,7 +31,6 @@ import argparse
 import heapq
 import itertools
 import math
-import os
 import random
 import selectors
 import signal

@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from . import fastpath
 from . import px4_modes as pm
 from .faults import FaultSpec
-from .params import OBL_DISARM, OBL_HOLD, OBL_LAND, OBL_RETURN, OBL_TERMINATE, ParamStore
+from .params import OBL_DISARM, OBL_HOLD, OBL_LAND, OBL_TERMINATE, ParamStore
 
 M = mavlink
 LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -458,9 +458,6 @@ class Vehicle:
                                                  msg.get_srcSystem(), msg.get_srcComponent()))
 
     # ---------------------------------------------------------------- setpoints
-    def _note_setpoint(self, now: float) -> None:
-        self.last_sp_time = now
-
     def offboard_available(self, now: float) -> bool:
         """True while setpoints stream (> 2 Hz: last one younger than 0.5 s,
         and younger than COM_OF_LOSS_T)."""

@@ -1,9 +1,6 @@
 """Fault injection, garbage input, MAVLink signing and the shared link."""
-import math
-import os
 import random
 import socket
-import struct
 import time
 
 import pytest

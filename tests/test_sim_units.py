@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import common as M
 from sim import fleet as simfleet
 from sim import px4_modes as pm
 from sim.errors import FleetInputError
-from sim.faults import FaultSpec, load_fault_file
+from sim.faults import load_fault_file
 from sim.params import PARAM_DEFS, ParamStore, int_to_wire, wire_to_int
 from sim.testing import REPO_ROOT
 
