@@ -20,9 +20,13 @@ is an acceleration; for paper-3d (distance = the whole state, r = 1) G = [0 0 1]
 the actuated third state is pushed. The magnitude of G F_i is clipped to ``u_max`` (the
 1/d^3 singularity would otherwise ask for unbounded inputs at contact).
 
-Defaults (``ApfParams``): rho_0 = 2 r_min, eta = 50 (units: distance^3 / s^r so that
-G F_i is in input units), u_max = 1e3. They are documented choices, not the paper's
-(which gives none); pass ``--apf-radius``, ``--apf-gain``, ``--apf-umax`` to change them.
+Defaults (:meth:`ApfParams.default`): rho_0 = 2 r_min; eta and u_max scaled to the inputs
+protocol (6) itself uses on the mission's model: paper-3d (inputs O(1e3) when (10) is
+violated) eta = 1e4, u_max = 1e4; uav (accelerations, m/s^2) eta = 20 m^3/s^2, u_max =
+20 m/s^2. Units of eta: distance^3 x (input units) so that G F_i is in input units. They are
+documented choices, not the paper's (which gives none); ``--apf-radius``, ``--apf-gain``,
+``--apf-umax`` change them. On paper-3d-corrected's Fig. 8 case (``--compare``) eta = 1e5
+with rho_0 = 4 r_min does avoid the collision, at about ten times the control effort.
 """
 from __future__ import annotations
 
@@ -38,12 +42,14 @@ class ApfParams:
     """Repulsion parameters: influence radius rho_0 (distance units), gain eta, input clip."""
 
     radius: float
-    gain: float = 50.0
-    u_max: float = 1e3
+    gain: float = 1e4
+    u_max: float = 1e4
 
     @classmethod
-    def default(cls, r_min: float) -> "ApfParams":
-        return cls(radius=2.0 * r_min)
+    def default(cls, r_min: float, preset: str = "paper-3d") -> "ApfParams":
+        if preset == "uav":
+            return cls(radius=2.0 * r_min, gain=20.0, u_max=20.0)
+        return cls(radius=2.0 * r_min, gain=1e4, u_max=1e4)
 
 
 def input_map(A: np.ndarray, B: np.ndarray, dist_index: list[int], tol: float = 1e-12) -> np.ndarray:

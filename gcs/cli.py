@@ -135,4 +135,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python3 -m gcs.cli` runs this file as __main__: use the package module's main so that
+    # gcs.cli.InputError raised by sub-commands is the class main() catches (exit 2, one line).
+    from gcs.cli import main as _main
+    sys.exit(_main())

@@ -53,6 +53,7 @@ from .protocol import AgentController, Shared, controllers_for, protocol_vectori
 __all__ = ["SimResult", "zoh", "simulate", "summarize", "intra_pairs", "add_arguments", "run", "DEFAULT_DT"]
 
 DEFAULT_DT = 0.01
+INTERSAMPLE = 8           # distance samples per controller period in the summary (exact ZOH solution)
 CONVERGED_TOL = 0.05       # final ||e_i|| counted as "converged" in the printed verdict (state units)
 
 
@@ -174,7 +175,7 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
     if controller not in ("tvgf", "apf"):
         raise ValueError(f"unknown controller {controller!r}")
     if apf is None and controller == "apf":
-        apf = ApfParams.default(ms.r_min)
+        apf = ApfParams.default(ms.r_min, ms.dyn.preset)
 
     if path == "vectorised":
         if controller != "tvgf":
@@ -266,6 +267,21 @@ def continuous_reference(ms: Mission, des: Design, x_init: np.ndarray, x0_leader
     return E.reshape(len(times), M, n) + XL[:, top.group_of, :] + ms.formation.h(times)
 
 
+def intersample(ms: Mission, res: SimResult, sub: int) -> tuple[np.ndarray, np.ndarray]:
+    """The exact ZOH trajectory between ticks: x(t_k + s) = expm(A s) x_k + Bd(s) u_k at
+    s = j dt / sub, j = 0..sub-1; returns (times ((T-1) sub + 1,), X (same, M, n))."""
+    if sub <= 1:
+        return res.times, res.X
+    A, B = ms.dyn.A, ms.dyn.B
+    Tm1 = len(res.times) - 1
+    Xs = np.empty((Tm1, sub) + res.X.shape[1:])
+    for j in range(sub):
+        Ad, Bd = zoh(A, B, j * res.dt / sub)
+        Xs[:, j] = res.X[:-1] @ Ad.T + res.U[:-1] @ Bd.T
+    t = (res.times[:-1, None] + np.arange(sub)[None, :] * (res.dt / sub)).reshape(-1)
+    return np.append(t, res.times[-1]), np.concatenate([Xs.reshape((-1,) + res.X.shape[1:]), res.X[-1:]])
+
+
 def _finite(v):
     v = float(v)
     return v if np.isfinite(v) else None
@@ -276,11 +292,16 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
     for paper-3d, as the paper's norm does); times in s; effort = int ||u||^2 dt."""
     top = ms.top
     di = ms.dist_index
-    t = res.times
     dt = res.dt
     E = res.errors(top.group_of)
     en = np.linalg.norm(E, axis=2)                                    # (T, M)
-    P = res.X[..., di]
+    # distances between ticks too (exact ZOH solution, `sub` points per step): a fast transient
+    # can bring two followers together and apart again within one controller period
+    T_, M_, n_ = res.X.shape
+    sub = int(max(1, min(INTERSAMPLE, 4e6 // max(1, T_ * M_ * n_))))
+    t, Xf = intersample(ms, res, sub)
+    dtf = dt / sub
+    P = Xf[..., di]
     pairs = intra_pairs(top.group_of)
     D = pair_distances(P, pairs)
     names = list(top.follower_names)
@@ -298,17 +319,17 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
         a, b = pairs[sel[pi]]
         groups[gname] = {"value": float(Dk[ti, pi]), "a": names[a], "b": names[b], "t": float(t[ti])}
         # each sample stands for the hold interval that follows it (the last one for none)
-        below[gname] = float(dt * np.count_nonzero(Dk[:-1].min(axis=1) < ms.r_min))
+        below[gname] = float(dtf * np.count_nonzero(Dk[:-1].min(axis=1) < ms.r_min))
     inter = reference_separation(P, top.group_of, names, t) if top.N > 1 else None
     inter_d = (None if inter is None or not np.isfinite(inter.value)
                else {"value": inter.value, "a": inter.a, "b": inter.b, "t": inter.t})
     Ueff = res.U[:-1]
     effort_i = (np.linalg.norm(Ueff, axis=2) ** 2).sum(axis=0) * dt   # (M,) exact under ZOH
 
-    res7, tres7 = residual_7(ms.dyn, ms.formation, t[:: max(1, len(t) // 2000)])
+    res7, tres7 = residual_7(ms.dyn, ms.formation, res.times[:: max(1, len(res.times) // 2000)])
     feasible = bool(np.all(res7 <= 1e-8))
-    Hd = ms.formation.h(t)[..., di]
-    seps = formation_separation(Hd, top, t)
+    tg = res.times
+    seps = formation_separation(res.H[..., di], top, tg)
     gamma_k = [s.value for s in seps]
     e0 = E[0]
     pb = paper_bound(res.design, top, e0, gamma_k, ms.r_min)
@@ -319,8 +340,9 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
         "controller": res.controller,
         "integrator": f"exact zero-order-hold discretisation, dt = {dt:g} s (sampled-data loop)",
         "dt": dt,
-        "duration": float(t[-1] - t[0]),
-        "steps": len(t) - 1,
+        "duration": float(res.times[-1] - res.times[0]),
+        "steps": len(res.times) - 1,
+        "distance_samples_per_step": sub,
         "r_min": ms.r_min,
         "distance_components": [ms.dyn.state_names[i] for i in di],
         "final_error_max": float(en[-1].max()),
@@ -346,7 +368,7 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
     if res.apf is not None:
         out["apf"] = {"radius": res.apf.radius, "gain": res.apf.gain, "u_max": res.apf.u_max}
     if continuous_check and feasible and res.controller == "tvgf":
-        Xc = continuous_reference(ms, res.design, res.x_init, res.x0_leaders, t)
+        Xc = continuous_reference(ms, res.design, res.x_init, res.x0_leaders, res.times)
         out["continuous_loop_deviation"] = float(np.abs(res.X - Xc).max())
     return out
 
@@ -405,18 +427,21 @@ def _compare_mission(ms: Mission) -> tuple[Mission, str | None]:
     return ms2, note
 
 
-def compare_cases(ms: Mission, des: Design, seed: int, group: int = 0, tries: int = 200):
+def compare_cases(ms: Mission, des: Design, seed: int, dt: float = DEFAULT_DT, duration: float | None = None,
+                  group: int = 0, tries: int = 200):
     """Initial states for group ``group``: (a) meeting (10), (b) violating it with a predicted
     collision. Returns (x_ok, x_bad, info); other groups keep the mission's initial states.
 
     (a) e_k(0) = 0.5 * bound(10) * a random unit direction (seeded);
     (b) Section 4.1's draw around the leader, x_i(0) = x_0k(0) + [5w, w, 5w] (w ~ U(-0.5, 0.5)),
-        redrawn (seed, seed+1, ...) until the exact prediction has a pair of the group
-        within r_min; if none in ``tries`` draws, the closest one is used and info says so.
+        redrawn (seed+1, seed+2, ...) until the followers start more than r_min apart and
+        the simulated loop (same dt, distances between ticks included) has a pair of the group
+        within r_min later (Fig. 8(a)); if none in ``tries`` draws, the closest one is used
+        and info says so.
     """
-    from .certificate import predict
     from .montecarlo import distribution_for
     top = ms.top
+    duration = ms.horizon if duration is None else duration
     mem = top.members(group)
     H0 = ms.formation.h(0.0)
     seps = formation_separation(ms.formation.h(np.linspace(0, ms.horizon, 601))[..., ms.dist_index], top,
@@ -434,10 +459,12 @@ def compare_cases(ms: Mission, des: Design, seed: int, group: int = 0, tries: in
         r = np.random.default_rng(seed + 1 + q)
         x = ms.x_init.copy()
         x[mem] = ms.x0_leaders[group] + rng_w(r, len(mem), ms.dyn.n) * scale
-        e0 = x - ms.x0_leaders[top.group_of] - H0
-        pr = predict(des, ms.dyn.A, ms.dyn.B, top, e0, ms.formation.h, ms.x0_leaders, ms.dist_index, ms.horizon,
-                     samples=301, refine=11)
-        v = pr.intra[group].value
+        P0 = x[mem][:, ms.dist_index]
+        d0 = np.linalg.norm(P0[:, None, :] - P0[None, :, :], axis=2)[np.triu_indices(len(mem), 1)]
+        if d0.size and d0.min() <= ms.r_min:
+            continue                     # already within r_min at t = 0: no controller could help
+        res = simulate(ms, duration, dt, "tvgf", x_init=x, des=des, path="vectorised")
+        v = _group_metrics(ms, res, group)["min_distance"]
         if best is None or v < best[0]:
             best = (v, x, seed + 1 + q)
         if v <= ms.r_min:
@@ -459,12 +486,13 @@ def _group_metrics(ms: Mission, res: SimResult, group: int) -> dict:
     mem = top.members(group)
     pairs = intra_pairs(top.group_of)
     sel = [p for p in range(len(pairs)) if top.group_of[pairs[p, 0]] == group]
-    D = pair_distances(res.X[..., ms.dist_index], pairs[sel])
+    tf, Xf = intersample(ms, res, INTERSAMPLE)
+    D = pair_distances(Xf[..., ms.dist_index], pairs[sel])
     flat = int(np.argmin(D))
     ti, _ = divmod(flat, D.shape[1])
     E = res.errors(top.group_of)[:, mem]
-    return {"min_distance": float(D.min()), "t_min": float(res.times[ti]),
-            "time_below_rmin": float(res.dt * np.count_nonzero(D[:-1].min(axis=1) < ms.r_min)),
+    return {"min_distance": float(D.min()), "t_min": float(tf[ti]),
+            "time_below_rmin": float(res.dt / INTERSAMPLE * np.count_nonzero(D[:-1].min(axis=1) < ms.r_min)),
             "final_error": float(np.linalg.norm(E[-1], axis=1).max()),
             "control_effort": float((np.linalg.norm(res.U[:-1, mem], axis=2) ** 2).sum() * res.dt)}
 
@@ -487,8 +515,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "mission's initial.random if it has one, else slots")
     p.add_argument("--mc-scale", default=None, help="comma-separated per-component scale of w (default: the paper's)")
     p.add_argument("--apf-radius", type=float, default=None, help="APF influence radius rho_0 (default 2 r_min)")
-    p.add_argument("--apf-gain", type=float, default=None, help="APF gain eta (default 50)")
-    p.add_argument("--apf-umax", type=float, default=None, help="APF clip of the repulsive input (default 1000)")
+    p.add_argument("--apf-gain", type=float, default=None, help="APF gain eta (default 1e4; uav 20)")
+    p.add_argument("--apf-umax", type=float, default=None, help="APF clip of the repulsive input (default 1e4; uav 20)")
 
 
 def _out_dir(args, ms: Mission, suffix: str = "") -> Path:
@@ -532,7 +560,7 @@ def _validate(args) -> None:
 
 
 def _apf_params(args, ms: Mission) -> ApfParams:
-    d = ApfParams.default(ms.r_min)
+    d = ApfParams.default(ms.r_min, ms.dyn.preset)
     return ApfParams(radius=args.apf_radius or d.radius, gain=args.apf_gain or d.gain, u_max=args.apf_umax or d.u_max)
 
 
@@ -648,7 +676,7 @@ def _run_compare(ms0: Mission, args) -> int:
     des = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
     _check_dt(ms, des, args.dt)
     seed = 0 if args.seed is None else args.seed
-    x_ok, x_bad, info = compare_cases(ms, des, seed)
+    x_ok, x_bad, info = compare_cases(ms, des, seed, args.dt, args.duration)
     out = _out_dir(args, ms, "-compare")
     cases = [("tvgf, (10) met", "tvgf", x_ok), ("tvgf, (10) violated", "tvgf", x_bad), ("apf, (10) violated", "apf", x_bad)]
     from . import plots
@@ -667,7 +695,7 @@ def _run_compare(ms0: Mission, args) -> int:
     from .runlog import write_summary
     write_summary(out, clean_json(summary))
     hdr = f"{'case':<22} {'min dist':>9} {'at t (s)':>9} {'t<r_min (s)':>11} {'final err':>10} {'effort':>11}"
-    table = [hdr] + [f"{r['case']:<22} {r['min_distance']:>9.4g} {r['t_min']:>9.2f} {r['time_below_rmin']:>11.3g} "
+    table = [hdr] + [f"{r['case']:<22} {r['min_distance']:>9.4g} {r['t_min']:>9.3f} {r['time_below_rmin']:>11.3g} "
                      f"{r['final_error']:>10.3g} {r['control_effort']:>11.4g}" for r in rows]
     (out / "compare.txt").write_text("\n".join(([f"note: {note}"] if note else []) + table) + "\n", encoding="utf-8")
     if args.json:
