@@ -35,9 +35,9 @@ def test_each_fault_kind(tmp_path):
         "vehicles:\n"
         "  - {sysid: 1, loss_pct: 50}\n"
         "  - {sysid: 2, latency_ms: 300}\n"
-        "  - {sysid: 3, link_cut: [2.5, 4.5]}\n"
+        "  - {sysid: 3, link_cut: [5.0, 7.0]}\n"
         "  - {sysid: 4, refuse_arm: true}\n"
-        "  - {name: uav5, reboot_at: 3.0}\n")
+        "  - {name: uav5, reboot_at: 5.5}\n")
     with FleetProcess(count=5, arm_delay=0.0, extra=["--faults", str(faults), "--reboot-duration", "1.5",
                                                       "--seed", "7"]) as f:
         cs = [f.client(i) for i in range(5)]
@@ -71,17 +71,17 @@ def test_each_fault_kind(tmp_path):
                         boot_ms.append((t, m.time_boot_ms))
                 if m.get_type() == "HEARTBEAT" and k == 4:
                     armed5.append((t, bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)))
-            start = time.monotonic()
-            poll_all(cs, 6.0, on_msg)
-            # 1: ~50 % of 30 Hz over 6 s (180 sent)
+            # the set-up above takes ~2-3 s after fleet start, before the cut (5 s) and reboot (5.5 s)
+            poll_all(cs, 8.0, on_msg)
+            # 1: ~50 % of 30 Hz over 8 s (240 sent)
             n1 = len(times[0])
-            assert 60 < n1 < 120, n1
+            assert 80 < n1 < 160, n1
             # 3: one gap of ~2 s (the cut), otherwise regular
             gaps = [b - a for a, b in zip(times[2], times[2][1:])]
             assert max(gaps) == pytest.approx(2.0, abs=0.35)
             assert sorted(gaps)[-2] < 0.3
             # 2: unaffected rate despite latency
-            assert len(times[1]) > 150
+            assert len(times[1]) > 200
             # 5: silent ~1.5 s, then boots again disarmed with time_boot_ms restarted
             gaps5 = [b - a for a, b in zip(times[4], times[4][1:])]
             assert max(gaps5) == pytest.approx(1.5, abs=0.35)
