@@ -184,7 +184,11 @@ def distances(ms, rec: dict, path: Path) -> Path:
 
 
 def compare_distances(ms, cases: list[tuple[str, dict]], group: int, path: Path) -> Path:
-    """Fig. 8: group ``group``'s pairwise distances in each case (panels), with r_min."""
+    """Fig. 8: group ``group``'s pairwise distances in each case (panels), with r_min.
+
+    cases: (title, rec) with rec["t"] (T,), rec["dist"] (T, P), rec["pairs"] (P, 2); the
+    time axis is linear up to 0.1 s and logarithmic after, so a transient of a few
+    milliseconds and the 30 s behaviour are both visible."""
     top = ms.top
     _, unit = axis_labels(ms)
     fig, axes = plt.subplots(1, len(cases), figsize=(4.6 * len(cases), 3.8), squeeze=False, sharey=True)
@@ -198,11 +202,13 @@ def compare_distances(ms, cases: list[tuple[str, dict]], group: int, path: Path)
                 ax.plot(t, D[:, p], lw=1.1, label=f"{names[a]}-{names[b]}")
         ax.axhline(ms.r_min, color="k", ls="--", lw=1.2, label=f"r_min = {ms.r_min:g}")
         ax.set_title(title, fontsize=9)
-        ax.set_xlabel("t (s)")
-        ax.set_yscale("symlog", linthresh=max(ms.r_min, 1e-3))
+        ax.set_xlabel("t (s), linear below 0.1 s, log above")
+        ax.set_xscale("symlog", linthresh=0.1)
+        ax.set_xlim(0, float(t[-1]))
+        ax.set_ylim(0, 1.05 * float(np.nanmax(D)) if D.size else 1.0)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    axes[0, 0].set_ylabel(f"distance ({unit}, linear below r_min, log above)")
+    axes[0, 0].set_ylabel(f"distance ({unit})")
     fig.suptitle(f"group {top.group_names[group]}: (10) met / (10) violated / APF baseline", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

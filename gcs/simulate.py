@@ -685,7 +685,9 @@ def _run_compare(ms0: Mission, args) -> int:
         res = _run_one(ms, des, args, ctrl, x_init=x)
         m = _group_metrics(ms, res, 0)
         rows.append({"case": title, **m})
-        recs.append((title, record(ms, res, max(1, int(np.ceil((len(res.times) - 1) / 6000))))))
+        tf, Xf = intersample(ms, res, INTERSAMPLE)          # distances between ticks too
+        pairs = intra_pairs(ms.top.group_of)
+        recs.append((title, {"t": tf, "pairs": pairs, "dist": pair_distances(Xf[..., ms.dist_index], pairs)}))
     fig = plots.compare_distances(ms, recs, 0, out / "compare_distances.png")
     g = ms.top.group_names[0]
     apf = _apf_params(args, ms)
