@@ -237,7 +237,10 @@ class Vehicle:
         if handler is None:
             self.ack(cmd, M.MAV_RESULT_UNSUPPORTED, msg)
             return
-        result, after = handler(self, p, now)
+        try:
+            result, after = handler(self, p, now)
+        except (ValueError, ArithmeticError, OverflowError):  # valid command, execution failed
+            result, after = M.MAV_RESULT_FAILED, None
         self.ack(cmd, result, msg)
         if after is not None:
             after()
@@ -296,6 +299,8 @@ class Vehicle:
         pos = self.dyn.pos[self.i]
         target = np.array([pos[0], pos[1], -rel])
         if math.isfinite(p[4]) and math.isfinite(p[5]):
+            if not (-90.0 <= p[4] <= 90.0 and -180.0 <= p[5] <= 180.0):
+                return M.MAV_RESULT_DENIED, None
             n, e, _ = self.fleet.ned_of(self.i, p[4], p[5], self.home[2])
             target[0], target[1] = n, e
         if self.mode == pm.TAKEOFF and self.takeoff_target is not None and \

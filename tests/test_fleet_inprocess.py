@@ -136,3 +136,32 @@ def test_failsafe_hold_action_and_command_int():
         t.join(5.0)
         c.close()
         fleet.close()
+
+
+def test_command_results_denied_and_failed():
+    b = free_port_base(4)
+    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False, boot_delay=0.0, arm_delay=0.0)
+    fleet = Fleet(grid_specs(1), opt)
+    c = Client(b, b + 2)
+    t = start(fleet, 4.0)
+    try:
+        assert c.heartbeat(1, 2.0)
+        takeoff = M.MAV_CMD_NAV_TAKEOFF
+        nan = float("nan")
+        ack = c.command(1, takeoff, nan, nan, nan, nan, 123.0, 8.5, nan)  # latitude 123 deg
+        assert ack is not None and ack.result == M.MAV_RESULT_DENIED
+        ack = c.command(1, takeoff, nan, nan, nan, nan, nan, nan, 400.0)  # 88 m below home
+        assert ack is not None and ack.result == M.MAV_RESULT_DENIED
+
+        def broken(*a):
+            raise ValueError("geodesy failed")
+        fleet.ned_of = broken  # execution fails inside an otherwise valid command
+        ack = c.command(1, takeoff, nan, nan, nan, nan, 47.3978, 8.5456, nan)
+        assert ack is not None and ack.result == M.MAV_RESULT_FAILED
+        ack = c.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.5)  # neither arm nor disarm
+        assert ack is not None and ack.result == M.MAV_RESULT_DENIED
+    finally:
+        fleet.stop()
+        t.join(5.0)
+        c.close()
+        fleet.close()
