@@ -17,6 +17,12 @@ dynamics:
   beta2: 0.0
   axes: [north, east]          # x = [p_north, p_east, v_north, v_east] in the mission NED frame
 r_min: 1.5                     # m
+design:
+  # u weight of Algorithm 1's Riccati equation. With R = I the fastest consensus mode of
+  # I (x) A + L1 (x) B K is at -30 rad/s (lambda_max(L1) = 2.38 times |K_v| = 13 1/s): beyond a
+  # multicopter's acceleration bandwidth (~0.1 s lag), `tvgf fly` on the built-in px4 model then
+  # limit-cycles on the acceleration limit. R = 25 I puts it at -11.5 rad/s (slowest mode -0.45).
+  R: [25, 25]
 horizon: 60                    # s
 flight:
   origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}   # PX4 SITL's default home

@@ -45,6 +45,7 @@ from ..protocol import AgentController, Shared, controllers_for
 from . import setpoints as spt
 from .geodesy import MissionFrame
 from .link import Link, LinkError, TlogWriter
+from .realtime import freeze_heap, single_thread_blas
 from .records import RunRecorder
 from .safety import DistanceMonitor, outside_geofence
 from .vehicle import Vehicle, result_name
@@ -122,6 +123,7 @@ class Session:
 
     def __init__(self, mission, opt: FlyOptions):
         self.ms, self.opt = mission, opt
+        single_thread_blas()                # no BLAS worker-thread stalls in the loop
         dyn = mission.dyn
         if dyn.velocity_index is None:
             raise FlightError("dynamics: tvgf fly needs a model with positions and velocities (preset uav)")
@@ -143,6 +145,7 @@ class Session:
         self.phase = "connect"
         self.controllers: list[AgentController] = []
         self.loop_periods: list[float] = []
+        self.tick_work: list[float] = []
         self.failsafes: list[dict] = []
         self.forced = []
         self.preflight = {}
@@ -491,6 +494,23 @@ class Session:
         xi, xL = self.measured_initial(ground=False)
         self.xL0 = xL
         self.K = K
+        # x_0k(t) of (2) on the same grid (exact there; cubic Hermite with x' = A x in between)
+        self._lt0, self._ldt = times[0], dt_tab
+        self._XL = leader_states(ms.dyn.A, xL, times)                # (T, N, n)
+        self._XLd = self._XL @ ms.dyn.A.T
+        freeze_heap()      # long-lived objects out of the collector's way (no full-GC stalls in flight)
+
+    def leader_ref(self, t: float) -> np.ndarray:
+        """x_0k(t) (N, n) of eq. (2) for every leader."""
+        k = (t - self._lt0) / self._ldt
+        j = int(math.floor(k))
+        if j < 0 or j + 1 >= len(self._XL):
+            return leader_states(self.dyn.A, self.xL0, np.array([t]))[0]
+        s = k - j
+        s2, s3 = s * s, s * s * s
+        d = self._ldt
+        return ((2 * s3 - 3 * s2 + 1) * self._XL[j] + (s3 - 2 * s2 + s) * d * self._XLd[j]
+                + (-2 * s3 + 3 * s2) * self._XL[j + 1] + (s3 - s2) * d * self._XLd[j + 1])
 
     async def formation(self) -> None:
         self.t_form = self.now()
@@ -519,6 +539,7 @@ class Session:
                 self.tick(now, (now - last) if last else dt)
             except Exception as exc:          # never let one bad tick stop the stream
                 self.event("error", f"tick failed: {type(exc).__name__}: {exc}")
+            self.tick_work.append(self.now() - now)
             last = now
             nxt += dt
             delay = nxt - self.now()
@@ -542,14 +563,16 @@ class Session:
                 self.stale_failsafe(v, now)
         leaders_sh: dict[int, Shared] = {}
         XL = None
+        XLm = {}
         if form:
-            XL = leader_states(dyn.A, self.xL0, np.array([t]))[0]      # (N, n) references x_0k(t)
+            XL = self.leader_ref(t)                                    # (N, n) references x_0k(t)
             for k in range(ms.top.N):
                 v = self.leaders.get(k)
                 if v is None:
-                    leaders_sh[k] = Shared(XL[k], t)                    # virtual leader: exact (2)
+                    leaders_sh[k] = Shared(XL[k], t)                   # virtual leader: exact (2)
                 elif v.local_t is not None:
-                    leaders_sh[k] = Shared(self.state_of(v), v.local_t - self.t_form)
+                    XLm[k] = self.state_of(v)
+                    leaders_sh[k] = Shared(XLm[k], v.local_t - self.t_form)
         fol_sh: dict[int, Shared] = {}
         X = np.zeros((ms.top.M, dyn.n))
         for i, v in self.followers.items():
@@ -557,8 +580,8 @@ class Session:
                 continue
             X[i] = self.state_of(v)
             if form:
-                ts = v.local_t - self.t_form
-                fol_sh[i] = self.controllers[i].shared(ts, X[i])
+                # what follower i shares: x_i - h_i at the time it was measured, with that stamp
+                fol_sh[i] = self.controllers[i].shared(v.local_t - self.t_form, X[i])
         # --- protocol (6) per follower and setpoints
         U = np.full((ms.top.M, dyn.m), np.nan)
         SP = np.full((ms.top.M, 2), np.nan)
@@ -571,14 +594,14 @@ class Session:
                 out = self.controllers[i].control(t, X[i], fol_sh, leaders_sh)
                 U[i] = out.u
                 k = ms.top.group_of[i]
-                lead = leaders_sh.get(k)
-                if lead is not None:
-                    ERR[i] = float(np.linalg.norm((X[i] - out.h - lead.z)[pidx]))
+                xl = XLm.get(k, XL[k] if k not in self.leaders else None)
+                if xl is not None:        # measured tracking error ||p_i - h_i,p(t) - p_0k||
+                    ERR[i] = float(np.linalg.norm((X[i] - self.controllers[i].h(t)[0] - xl)[pidx]))
                 if out.leader_stale:
                     self.hold_group(k, f"pinned leader {ms.leader_names[k]} stale (no state within "
                                        f"{opt.stale_after:g} s)")
                     continue
-                xdot = dyn.A @ X[i] + dyn.B @ out.u                      # model (21): p' = v, v' = beta1 p + beta2 v + u
+                xdot = dyn.A @ X[i] + dyn.B @ out.u                     # model (21): p' = v, v' = beta1 p + beta2 v + u
                 acc = np.array([xdot[vi] for vi in dyn.velocity_index])
                 msg, sp, clipped = self.formation_setpoint(v, acc, X[i])
                 SP[i, :len(sp)] = sp[:2]
@@ -620,6 +643,7 @@ class Session:
         if opt.setpoint == "accel":
             ah, clipped = spt.clip_accel(a3[:2], vh, opt.max_acceleration, opt.max_velocity)
             a3[:2] = ah
+            v.last_acc = a3.copy()
             al = v.frame.vec_to_local(a3)
             pl = v.frame.to_local(target_p)
             if 2 in self.axes:
@@ -630,6 +654,7 @@ class Session:
         vsp = vel + a3 / opt.velocity_gain
         vh_sp, clipped = spt.clip_velocity(vsp[:2], opt.max_velocity)
         vsp[:2] = vh_sp
+        v.last_acc = (vsp - vel) * opt.velocity_gain
         vl = v.frame.vec_to_local(vsp)
         pl = v.frame.to_local(target_p)
         if 2 in self.axes:
@@ -639,6 +664,7 @@ class Session:
         return msg, vh_sp, clipped
 
     def hold_setpoint(self, v: Vehicle, tb: int):
+        v.last_acc = np.zeros(3)
         return spt.message(v.sysid, v.compid, tb, spt.MASK_POSITION, p=v.frame.to_local(v.hold_target))
 
     def leader_setpoint(self, v: Vehicle, xref: np.ndarray, tb: int):
@@ -651,6 +677,7 @@ class Session:
             k = self.axes[c]
             p[k] = xref[pi] - (self.opt.altitude if k == 2 else 0.0)
             vel[k], acc[k] = xref[vi], xd[vi]
+        v.last_acc = acc.copy()
         return spt.message(v.sysid, v.compid, tb, spt.MASK_PVA, p=v.frame.to_local(p),
                            v=v.frame.vec_to_local(vel), a=v.frame.vec_to_local(acc))
 
@@ -911,7 +938,9 @@ class Session:
             },
             "loop": {"ticks": self.tick_count, "period_p50": _f(np.nanpercentile(per, 50)),
                      "period_p99": _f(np.nanpercentile(per, 99)), "period_max": _f(np.nanmax(per)),
-                     "nominal": 1.0 / self.opt.rate, "overruns": self.overruns},
+                     "nominal": 1.0 / self.opt.rate, "overruns": self.overruns,
+                     "tick_work_p50": _f(np.percentile(self.tick_work, 50)) if self.tick_work else None,
+                     "tick_work_p99": _f(np.percentile(self.tick_work, 99)) if self.tick_work else None},
             "run_folder": os.path.abspath(self.rec.folder),
         }
         out.update(self.opt.extra_summary)

@@ -55,6 +55,7 @@ class Vehicle:
         self.statustexts: deque = deque(maxlen=8)
         self.acks: dict[int, list] = {}            # command -> list of asyncio futures
         # bridge-side state
+        self.last_acc = np.zeros(3)    # mission-frame acceleration last commanded (m/s^2)
         self.sp_kind = None            # None | 'hold' | 'formation' | 'leader'
         self.hold_target = None        # (3,) mission NED m
         self.failsafe = None           # reason text once failsafed
