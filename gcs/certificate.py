@@ -206,7 +206,11 @@ def _error_trajectory(design: Design, A: np.ndarray, B: np.ndarray, top: Topolog
     BK = B @ design.K
     Acl = sps.kron(sps.identity(M), sps.csr_matrix(A)) + sps.kron(sps.csr_matrix(top.L1), sps.csr_matrix(BK))
     Acl = sps.csr_matrix(Acl)
-    traj = expm_multiply(Acl, e0.reshape(-1), start=float(times[0]), stop=float(times[-1]),
+    # first go to times[0], then sweep from 0: expm_multiply's interval mode with start != 0
+    # returned wrong values (errors of 1e3) for this stiff, non-normal A_cl (scipy 1.17)
+    t0 = float(times[0])
+    e_start = e0.reshape(-1) if t0 == 0.0 else expm_multiply(Acl * t0, e0.reshape(-1))
+    traj = expm_multiply(Acl, e_start, start=0.0, stop=float(times[-1]) - t0,
                          num=len(times), endpoint=True)
     return np.asarray(traj).reshape(len(times), M, n)
 
