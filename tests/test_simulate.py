@@ -1,0 +1,168 @@
+"""tvgf simulate: the sampled-data closed loop of protocol (6), its summary and its files."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.integrate import solve_ivp
+
+from gcs.design import design
+from gcs.mission import load_mission
+from gcs.protocol import controllers_for, protocol_vectorised
+from gcs.simulate import (continuous_reference, format_summary, intersample, pair_distances, intra_pairs,
+                          sampled_closed_loop_radius, simulate, summarize, zoh)
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ROOT / "missions"
+
+
+@pytest.fixture(scope="module")
+def corrected():
+    ms = load_mission(MISSIONS / "paper-3d-corrected.yaml")
+    return ms, design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
+
+
+@pytest.fixture(scope="module")
+def printed():
+    ms = load_mission(MISSIONS / "paper-3d.yaml")
+    return ms, design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
+
+
+@pytest.fixture(scope="module")
+def corrected_run(corrected):
+    ms, des = corrected
+    return simulate(ms, 30.0, 0.01, des=des)            # per-agent path, as the CLI
+
+
+def test_zoh_is_exact_for_a_held_input():
+    A = np.array([[0.0, 1.0, -0.15], [0.0, 0.0, 1.5], [0.0, 0.0, 0.0]])
+    B = np.array([[0.0], [0.0], [1.0]])
+    x0, u, dt = np.array([1.0, -2.0, 0.5]), np.array([3.0]), 0.37
+    Ad, Bd = zoh(A, B, dt)
+    ref = solve_ivp(lambda t, x: A @ x + B @ u, (0, dt), x0, rtol=1e-12, atol=1e-12, method="DOP853").y[:, -1]
+    assert np.allclose(Ad @ x0 + Bd @ u, ref, atol=1e-10)
+
+
+def test_feasible_mission_error_converges(corrected, corrected_run):
+    """(7) holds: the continuous loop's error decays to ~1e-9 in 30 s; the sampled-data loop
+    keeps an O(dt) steady error from holding the time-varying r_i over a period. Tolerance
+    0.05 state units (5x the measured 0.0103 at dt = 0.01); the error must also halve with dt."""
+    ms, des = corrected
+    s = summarize(ms, corrected_run)
+    assert s["feasibility_7"]["holds"]
+    assert s["final_error_max"] < 0.05
+    e0 = np.linalg.norm(corrected_run.errors(ms.top.group_of)[0], axis=1).max()
+    assert s["final_error_max"] < e0 / 5
+    fine = summarize(ms, simulate(ms, 30.0, 0.005, des=des, path="vectorised"))
+    assert fine["final_error_max"] < 0.6 * s["final_error_max"]
+    assert fine["continuous_loop_deviation"] < 0.6 * s["continuous_loop_deviation"]
+    assert not s["collision"] and all(v == 0.0 for v in s["time_below_rmin"].values())
+
+
+def test_violated_7_leaves_a_residual_the_report_shows(printed):
+    ms, des = printed
+    res = simulate(ms, 30.0, 0.01, des=des, path="vectorised")
+    s = summarize(ms, res)
+    assert not s["feasibility_7"]["holds"] and s["feasibility_7"]["max_residual"] > 1.0
+    en = np.linalg.norm(res.errors(ms.top.group_of), axis=2)
+    late = en[res.times >= 20.0]
+    assert late.max() > 1.0 and s["final_error_max"] > 1.0        # does not converge
+    txt = format_summary(s)
+    assert "condition (7) FAILS" in txt and "NOT converged" in txt
+
+
+def _reference_inputs(ms, des, res):
+    """u of protocol_vectorised evaluated on the per-agent run's own states, step by step."""
+    return np.stack([protocol_vectorised(ms.dyn, ms.top, des.K, res.X[k], res.H[k],
+                                         ms.formation.hdot(float(res.times[k])), res.XL[k])
+                     for k in range(len(res.times))])
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**31 - 1), spread=st.floats(0.1, 40.0))
+def test_per_agent_inputs_equal_vectorised_reference(printed, seed, spread):
+    """Relative 1e-12 (u is O(1e3) on paper-3d): the per-agent AgentControllers, fed only their
+    neighbours' broadcasts, give protocol_vectorised's inputs on the same states."""
+    ms, des = printed
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(-0.5, 0.5, size=ms.x_init.shape) * spread
+    res = simulate(ms, 0.3, 0.01, x_init=x0, des=des)
+    Uref = _reference_inputs(ms, des, res)
+    scale = np.abs(Uref).max()
+    assert np.abs(res.U - Uref).max() <= 1e-12 * scale
+    vec = simulate(ms, 0.3, 0.01, x_init=x0, des=des, path="vectorised")
+    assert np.abs(vec.X - res.X).max() <= 1e-12 * max(1.0, np.abs(res.X).max())
+
+
+def test_per_agent_equals_reference_on_uav_demo():
+    ms = load_mission(MISSIONS / "demo-uav.yaml")
+    des = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
+    res = simulate(ms, 6.0, 0.05, des=des)            # through the 4 s spin-up of h
+    Uref = _reference_inputs(ms, des, res)
+    assert np.abs(res.U - Uref).max() <= 1e-12 * np.abs(Uref).max()
+
+
+def test_cached_formation_equals_exact_formulas(corrected):
+    ms, des = corrected
+    ctrls = controllers_for(ms.dyn, ms.top, ms.formation, des.K)
+    from gcs.simulate import _cache_formation
+    times = np.arange(0, 101) * 0.01
+    H, Hd = ms.formation.h(times), ms.formation.hdot(times)
+    for c in ctrls[:3]:
+        exact = [c.h(float(t)) for t in times[::25]]
+        _cache_formation(c, H, Hd, 0.01)
+        for t, (h, hd) in zip(times[::25], exact):
+            h2, hd2 = c.h(float(t))
+            assert np.allclose(h2, h, atol=1e-12, rtol=1e-12) and np.allclose(hd2, hd, atol=1e-12, rtol=1e-12)
+        h3, _ = c.h(0.123456)                             # off the grid: exact formulas
+        assert np.allclose(h3, ms.formation.h(0.123456)[c.index])
+
+
+def test_sampled_loop_converges_to_the_continuous_loop(corrected):
+    ms, des = corrected
+    devs = []
+    for dt in (0.01, 0.005, 0.0025):
+        r = simulate(ms, 5.0, dt, des=des, path="vectorised")
+        devs.append(np.abs(r.X - continuous_reference(ms, des, r.x_init, r.x0_leaders, r.times)).max())
+    assert devs[0] > devs[1] > devs[2]
+    assert 1.6 < devs[0] / devs[1] < 2.4 and 1.6 < devs[1] / devs[2] < 2.4     # first order in dt
+
+
+def test_unstable_period_is_detected(corrected):
+    ms, des = corrected
+    assert sampled_closed_loop_radius(ms, des.K, 0.01) < 1.0
+    assert sampled_closed_loop_radius(ms, des.K, 0.2) > 1.0
+
+
+def test_intersample_distances_catch_what_ticks_miss(printed):
+    ms, des = printed
+    res = simulate(ms, 1.0, 0.01, des=des, path="vectorised")
+    tf, Xf = intersample(ms, res, 8)
+    assert np.allclose(Xf[::8], res.X)                                   # ticks reproduced
+    pairs = intra_pairs(ms.top.group_of)
+    D_tick = pair_distances(res.X[..., ms.dist_index], pairs).min()
+    D_fine = pair_distances(Xf[..., ms.dist_index], pairs).min()
+    assert D_fine <= D_tick
+    # a mid-step point equals the exact ODE solution with the held input
+    k, j = 3, 5
+    x = solve_ivp(lambda t, y: (y.reshape(ms.top.M, -1) @ ms.dyn.A.T + res.U[k] @ ms.dyn.B.T).ravel(),
+                  (0, j * 0.01 / 8), res.X[k].ravel(), rtol=1e-12, atol=1e-12, method="DOP853").y[:, -1]
+    assert np.allclose(Xf[8 * k + j].ravel(), x, atol=1e-8)
+
+
+def test_summary_fields(corrected, corrected_run):
+    ms, _ = corrected
+    s = summarize(ms, corrected_run)
+    for key in ("final_error_max", "min_distance", "time_below_rmin", "control_effort", "duration"):
+        assert key in s
+    assert s["duration"] == pytest.approx(30.0)
+    assert set(s["min_distance"]["groups"]) == {"G1", "G2", "G3"}
+    assert s["min_distance"]["between_groups"]["value"] > 30.0
+    # effort is the exact integral of ||u||^2 under the hold
+    U = corrected_run.U[:-1]
+    assert s["control_effort"] == pytest.approx(float((U ** 2).sum() * 0.01), rel=1e-12)
+    json.dumps(s)
