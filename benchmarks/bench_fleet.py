@@ -26,6 +26,7 @@ import argparse
 import json
 import os
 import selectors
+import signal
 import socket
 import subprocess
 import sys
@@ -170,17 +171,23 @@ def run_size(count: int, seconds: float, shared: bool) -> dict:
         pg = psutil.Process(gen.pid)
         time.sleep(warmup + 0.05)
         c0, g0, t0 = pf.cpu_times(), pg.cpu_times(), time.monotonic()
+        fleet.send_signal(signal.SIGUSR1)  # counters at the window's start...
         time.sleep(seconds - 0.3)
         c1, g1, t1 = pf.cpu_times(), pg.cpu_times(), time.monotonic()
+        fleet.send_signal(signal.SIGUSR1)  # ...and end
         out, _ = gen.communicate(timeout=30)
         lg = json.loads(out.strip().splitlines()[-1])
     finally:
         fleet.terminate()
         fout, ferr = fleet.communicate(timeout=30)
-    stats = {}
-    for line in fout.splitlines():
-        if line.startswith("stats "):
-            stats = json.loads(line[6:])
+    snaps = [json.loads(line[6:]) for line in fout.splitlines() if line.startswith("stats ")]
+    stats = dict(snaps[-1]) if snaps else {}
+    if len(snaps) >= 3:  # window start, window end, exit
+        a, b = snaps[0], snaps[1]
+        span = max(b["elapsed_s"] - a["elapsed_s"], 1e-9)
+        stats["window_rx_msgs_per_s"] = (b["rx_msgs"] - a["rx_msgs"]) / span
+        stats["window_tx_frames_per_s"] = (b["tx_frames"] - a["tx_frames"]) / span
+        stats["window_physics_hz"] = (b["physics_ticks"] - a["physics_ticks"]) / span
     dt = t1 - t0
     cpu = ((c1.user + c1.system) - (c0.user + c0.system)) / dt
     gcpu = ((g1.user + g1.system) - (g0.user + g0.system)) / dt
@@ -192,6 +199,7 @@ def main() -> int:
     ap.add_argument("--sizes", default="10,50,250")
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--shared", action="store_true", help="fleet in shared-link mode (one socket)")
+    ap.add_argument("--verbose", action="store_true", help="also print raw counters")
     ap.add_argument("--loadgen", nargs=5, metavar=("COUNT", "API", "LISTEN", "SECONDS", "WARMUP"))
     a = ap.parse_args()
     if a.loadgen:
@@ -216,7 +224,7 @@ def main() -> int:
         lpn_hz = lg["lpn"] / sec / n
         frames = lg["frames"] / sec
         sp_sent = lg["sent_sp"] / sec
-        handled = st.get("rx_msgs", 0) / max(st.get("elapsed_s", 1), 1e-9)
+        handled = st.get("window_rx_msgs_per_s", float("nan"))
         msgs = frames + sp_sent
         us_per_msg = r["fleet_cpu"] / msgs * 1e6 if msgs else float("nan")
         per_vehicle = r["fleet_cpu"] / n
@@ -226,12 +234,14 @@ def main() -> int:
               f"{sp_sent:>9.0f} {handled:>12.0f} {us_per_msg:>10.1f} {us_per_msg / (base_us / 2):>6.2f} "
               f"{per_vehicle / first_per_vehicle:>15.2f} {st.get('physics_dropped', -1):>12} {r['loadgen_cpu'] * 100:>10.1f}%",
               flush=True)
-        print("  stats:", st, "loadgen:", lg)
+        if a.verbose:
+            print("  stats:", st, "loadgen:", lg)
         if st.get("internal_errors"):
             print("  fleet internal errors:", st["internal_errors"], r["stderr"])
-    print("\nus CPU/msg = fleet CPU time per (telemetry frame sent + setpoint received); "
-          "x raw = that / (raw pymavlink us per message = pair/2).\n"
-          "sp handled/s is averaged over the fleet's whole run (includes start-up).")
+    print("\nLPN = LOCAL_POSITION_NED received by the load generator; frames/s = all telemetry frames received;\n"
+          "sp handled/s = messages the fleet delivered to vehicles in the window (its own counters);\n"
+          "us CPU/msg = fleet CPU time per (telemetry frame sent + setpoint received); "
+          "x raw = that / (raw pymavlink us per message = pair/2).")
     return 0
 
 

@@ -53,6 +53,7 @@ from .vehicle import Vehicle, default_streams
 
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 default SITL home (lat deg, lon deg, alt m AMSL)
 GRID_SPACING = 5.0  # m between vehicles in the default placement
+INPUT_BUDGET_S = 0.008  # s of message handling per loop iteration before physics/telemetry run
 HEARTBEAT_ID = M.MAVLINK_MSG_ID_HEARTBEAT
 LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 PX4_SITL_API_PORT = 14540
@@ -186,12 +187,14 @@ class Fleet:
         self._geo_tick = -1
         self._att_tick = -1
         self.tick = 0
+        self._rr = 0  # round-robin start among ready sockets
         self._running = False
         self.sel = selectors.DefaultSelector()
         self.endpoints: List[Endpoint] = []
         self.errors = 0
         self.rx_msgs = 0  # messages delivered to vehicles
         self.physics_dropped = 0  # physics steps skipped because the loop fell behind
+        self.stats_requested = False  # set by SIGUSR1 with --stats: print counters once
         homes = np.array([s.home for s in specs], dtype=float)
         self.home_lat, self.home_lon, self.home_alt = homes[:, 0], homes[:, 1], homes[:, 2]
         off = self.rng.normal(0.0, opt.gps_offset, (n, 2)) if opt.gps_offset > 0 else np.zeros((n, 2))
@@ -431,11 +434,21 @@ class Fleet:
             if self._streams:
                 wake = min(wake, self._streams[0][0])
             timeout = max(0.0, wake - now)
-            for key, _ in self.sel.select(timeout):
-                ep = key.data
-                for data, addr in ep.recv_batch():
-                    self._now = time.monotonic()
-                    self._on_datagram(ep, data, addr)
+            events = self.sel.select(timeout)
+            if events:
+                # Bounded input phase so physics and telemetry keep their rate when
+                # overloaded (what is left stays queued: select is level-triggered);
+                # rotate the start so no socket is starved.
+                budget_end = time.monotonic() + INPUT_BUDGET_S
+                rot = self._rr % len(events)
+                self._rr += 1
+                for key, _ in events[rot:] + events[:rot]:
+                    ep = key.data
+                    for data, addr in ep.recv_batch():
+                        self._now = time.monotonic()
+                        self._on_datagram(ep, data, addr)
+                    if self._now > budget_end:
+                        break
             now = self._now = time.monotonic()
             if now >= end:
                 break
@@ -464,6 +477,10 @@ class Fleet:
             self._run_streams(now)
             for ep in eps:
                 ep.flush()
+            if self.stats_requested:
+                self.stats_requested = False
+                import json
+                print("stats " + json.dumps(self.stats()), flush=True)
         for ep in eps:
             try:
                 ep.flush()
@@ -635,7 +652,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--duration", type=_positive, default=None, metavar="S", help="exit after S seconds")
     g.add_argument("--seed", type=int, default=0, help="random seed (noise, loss, gusts)")
     g.add_argument("--quiet", action="store_true", help="do not print the vehicle table")
-    g.add_argument("--stats", action="store_true", help="print counters as one JSON line on exit")
+    g.add_argument("--stats", action="store_true",
+                   help="print counters as one JSON line on exit (and on SIGUSR1)")
     return parser
 
 
@@ -698,10 +716,16 @@ def run(args) -> int:
         stop_reason.append(signum)
         fleet.stop()
 
+    def on_usr1(signum, frame):  # --stats: print counters now, keep running
+        fleet.stats_requested = True
+
     old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    handlers = {signal.SIGINT: on_signal, signal.SIGTERM: on_signal}
+    if getattr(args, "stats", False) and hasattr(signal, "SIGUSR1"):
+        handlers[signal.SIGUSR1] = on_usr1
+    for sig, h in handlers.items():
         try:
-            old[sig] = signal.signal(sig, on_signal)
+            old[sig] = signal.signal(sig, h)
         except ValueError:  # not the main thread
             pass
     try:

@@ -30,7 +30,7 @@ from .faults import FaultSpec
 
 LOOPBACK = "127.0.0.1"
 MTU = 1400  # bytes per bundled datagram
-RECV_BATCH = 512  # max datagrams read per readiness event
+RECV_BATCH = 64  # max datagrams read per readiness event
 
 Addr = Tuple[str, int]
 
