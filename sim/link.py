@@ -19,6 +19,7 @@ counted and ignored.
 from __future__ import annotations
 
 import errno
+import hashlib
 import random
 import socket
 from typing import Callable, List, Optional, Tuple
@@ -35,10 +36,41 @@ RECV_BATCH = 64  # max datagrams read per readiness event
 Addr = Tuple[str, int]
 
 
+SIGN_NEW_STREAM_MAX_BEHIND = 6000 * 1000  # 10 us units (60 s), as pymavlink and the signing spec
+
+
+class SigningParser(mavlink.MAVLink):
+    """pymavlink parser whose signature check verifies the HMAC *before*
+    touching the replay window.  pymavlink 2.4.50 stores a frame's timestamp
+    for its (link_id, sysid, compid) stream before comparing the signature,
+    so one forged frame with a far-future timestamp would lock out the real
+    sender of that stream."""
+
+    def check_signature(self, msgbuf, srcSystem: int, srcComponent: int) -> bool:
+        sig = self.signing
+        h = hashlib.sha256()
+        h.update(sig.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream_key = (msgbuf[-13], srcSystem, srcComponent)
+        last = sig.stream_timestamps.get(stream_key)
+        if last is not None:
+            if timestamp <= last:
+                return False  # replayed or old
+        elif timestamp + SIGN_NEW_STREAM_MAX_BEHIND < sig.timestamp:
+            return False  # new stream too far in the past
+        sig.stream_timestamps[stream_key] = timestamp
+        sig.timestamp = max(sig.timestamp, timestamp)
+        return True
+
+
 def make_parser(signing_key: Optional[bytes]) -> mavlink.MAVLink:
     """A robust MAVLink 2 parser; with a key it rejects unsigned/badly signed
     messages (they come out as MAVLink_bad_data)."""
-    p = mavlink.MAVLink(None)
+    p = SigningParser(None) if signing_key is not None else mavlink.MAVLink(None)
     p.robust_parsing = True
     if signing_key is not None:
         p.signing.secret_key = signing_key

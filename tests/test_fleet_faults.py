@@ -156,8 +156,13 @@ def test_signing(tmp_path):
             assert plain.command(1, ARM, 1, timeout=1.0) is None
             plain.close()
         with Client(f.api_base, f.listen_base, signing_key=bytes(32)) as wrong:
+            # a forged frame on the good client's stream (same link id 0, sysid, compid)
+            # with a far-future timestamp must not lock the good client out
+            wrong.mav.signing.link_id = 0
+            wrong.mav.signing.timestamp += 10 ** 12
             assert wrong.command(1, ARM, 1, timeout=1.0) is None
         with Client(f.api_base, f.listen_base, signing_key=key) as good:
+            good.mav.signing.link_id = 0
             ack = good.command(1, ARM, 1)
             assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
             ack = good.command(1, M.MAV_CMD_NAV_TAKEOFF)
