@@ -92,7 +92,7 @@ class FleetOptions:
     wind: Optional[Tuple[float, float, float]] = None  # m/s NED
     gust: float = 0.0  # m/s std
     noise: float = 0.0  # m std, white noise on reported positions
-    gps_offset: float = 0.0  # m std of a constant horizontal bias per vehicle on global positions
+    gps_offset: float = 0.0  # m std of a constant horizontal GNSS bias per vehicle (home and global positions)
     signing_key: Optional[bytes] = None
     boot_delay: float = 1.5
     arm_delay: float = 3.0
@@ -195,16 +195,24 @@ class Fleet:
         self.rx_msgs = 0  # messages delivered to vehicles
         self.physics_dropped = 0  # physics steps skipped because the loop fell behind
         self.stats_requested = False  # set by SIGUSR1 with --stats: print counters once
-        homes = np.array([s.home for s in specs], dtype=float)
-        self.home_lat, self.home_lon, self.home_alt = homes[:, 0], homes[:, 1], homes[:, 2]
+        # GPS-like offset: each vehicle's GNSS is biased by a constant horizontal
+        # error (N, E m).  As on a real vehicle, the bias is in everything global it
+        # reports and uses (home set at boot, GPS_GLOBAL_ORIGIN, GLOBAL_POSITION_INT,
+        # GPS_RAW_INT, global setpoints) while the local NED position is exact.
+        self.true_homes = np.array([s.home for s in specs], dtype=float)
         off = self.rng.normal(0.0, opt.gps_offset, (n, 2)) if opt.gps_offset > 0 else np.zeros((n, 2))
         self.gps_offset_ne = off
+        homes = self.true_homes.copy()
+        if opt.gps_offset > 0:
+            lat, lon, alt = pymap3d.ned2geodetic(off[:, 0], off[:, 1], 0.0, homes[:, 0], homes[:, 1], homes[:, 2])
+            homes = np.column_stack([lat, lon, alt])
+        self.home_lat, self.home_lon, self.home_alt = homes[:, 0], homes[:, 1], homes[:, 2]
         faults = opt.faults or [opt.default_fault] * n
         pyrng = random.Random(opt.seed)
         self.vehicles: List[Vehicle] = []
         self.by_sysid: Dict[int, Vehicle] = {}
         for i, s in enumerate(specs):
-            v = Vehicle(self, i, s.sysid, s.name, s.home, faults[i], opt.boot_delay, opt.arm_delay,
+            v = Vehicle(self, i, s.sysid, s.name, tuple(homes[i]), faults[i], opt.boot_delay, opt.arm_delay,
                         opt.position_rate, s.params)
             self.vehicles.append(v)
             self.by_sysid[s.sysid] = v
@@ -265,8 +273,8 @@ class Fleet:
         fleet once per physics tick."""
         if self._geo_tick != self.tick:
             p = self.dyn.pos
-            n = p[:, 0] + self.gps_offset_ne[:, 0]
-            e = p[:, 1] + self.gps_offset_ne[:, 1]
+            n = p[:, 0]
+            e = p[:, 1]
             if self.noise_sigma > 0:
                 n = n + self.rng.normal(0.0, self.noise_sigma, n.shape)
                 e = e + self.rng.normal(0.0, self.noise_sigma, e.shape)
@@ -639,7 +647,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--noise", type=_nonneg, default=0.0, metavar="M",
                    help="std of white noise on reported positions, m")
     g.add_argument("--gps-offset", type=_nonneg, default=0.0, metavar="M",
-                   help="std of a constant horizontal bias per vehicle on global positions, m")
+                   help="std of a constant horizontal GNSS bias per vehicle, m (in home and all global positions; "
+                        "local NED stays exact)")
     g.add_argument("--faults", metavar="FILE", help="YAML fault file (see sim/faults.py)")
     g.add_argument("--loss", type=_nonneg, default=0.0, metavar="PCT", help="packet loss %% on every vehicle")
     g.add_argument("--latency", type=_nonneg, default=0.0, metavar="MS", help="added one-way latency on every vehicle")

@@ -35,11 +35,17 @@ def test_in_process_fleet_with_gcs_link_noise_and_gps_offset():
         assert ack is not None and ack.get_srcSystem() == 2 and ack.result == M.MAV_RESULT_ACCEPTED
         xs = [m.x for m in api.drain(1.0) if m.get_type() == "LOCAL_POSITION_NED"]
         assert len(xs) > 20 and 0.3 < np.std(xs) < 0.8  # --noise 0.5 m on a vehicle at rest
-        gp = api.wait_type("GLOBAL_POSITION_INT", 1.0)
         home = api.wait_type("HOME_POSITION", 3.0)
-        assert gp is not None and home is not None
-        off_m = np.hypot((gp.lat - home.latitude) * 1.11e-2, (gp.lon - home.longitude) * 0.75e-2)
-        assert off_m > 0.2  # GPS-like bias on global positions (home is the true start point)
+        assert home is not None
+        import pymap3d
+        true_home = grid_specs(n)[0].home
+        bn, be, _ = pymap3d.geodetic2ned(home.latitude / 1e7, home.longitude / 1e7, home.altitude / 1e3, *true_home)
+        bias = np.array([bn, be])
+        assert 0.2 < np.hypot(*bias) < 15.0  # GNSS bias: reported home is off the true start point
+        assert np.allclose(bias, fleet.gps_offset_ne[0], atol=0.05)
+        gps = [m for m in api.drain(0.6) if m.get_type() == "GLOBAL_POSITION_INT"]
+        gn, ge, _ = pymap3d.geodetic2ned(gps[-1].lat / 1e7, gps[-1].lon / 1e7, 488.0, *true_home)
+        assert np.hypot(gn - bn, ge - be) < 2.5  # global position carries the same bias (plus 0.5 m noise)
     finally:
         t.join(5.0)
         gcs.close()
