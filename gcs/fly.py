@@ -145,15 +145,16 @@ def format_summary(s: dict) -> str:
     def f(x, unit=""):
         return "-" if x is None else (f"{x:.3g}{unit}" if isinstance(x, float) else f"{x}{unit}")
     lines = [f"flight {s['mission']}: {s['status']}; formation {'REACHED' if s['formation_reached'] else 'NOT reached'} "
-             f"(final error max {f(s['final_error_max'], ' m')} vs tolerance {s['tolerance']:g} m; r_min {s['r_min']:g} m)"]
+             f"(final position error max {f(s['final_position_error_max'], ' m')} vs tolerance {s['tolerance']:g} m; "
+             f"r_min {s['r_min']:g} m)"]
     md = s["min_distance"]
     for g, m in md.get("groups", {}).items():
-        pair = "-".join(m["pair"]) if m.get("pair") else "-"
-        lines.append(f"  group {g:<6} min distance {f(m['value'], ' m')} ({pair} at t={f(m['time'], ' s')}), "
+        pair = f"{m['a']}-{m['b']}" if m.get("a") else "-"
+        lines.append(f"  group {g:<6} min distance {f(m['value'], ' m')} ({pair} at t={f(m['t'], ' s')}), "
                      f"below r_min {s['time_below_rmin'].get(g, 0):.2f} s, final error {f(s['final_error_group'].get(g), ' m')}")
     b = md.get("between_groups")
-    if b:
-        lines.append(f"  between groups min distance {f(b['value'], ' m')} ({'-'.join(b['pair'] or ['-'])} at t={f(b['time'], ' s')})")
+    if b and b.get("value") is not None:
+        lines.append(f"  between groups min distance {f(b['value'], ' m')} ({b['a']}-{b['b']} at t={f(b['t'], ' s')})")
     lk, lp = s["link"], s["loop"]
     lines.append(f"  link: {lk['messages_received']} messages received, {lk['messages_lost']} lost "
                  f"({100 * lk['loss_fraction']:.1f} %), {lk['setpoints_sent']} setpoints, largest setpoint gap "

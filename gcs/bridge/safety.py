@@ -23,8 +23,9 @@ class DistanceMonitor:
         self.same = same
         self.pair_group = np.where(same, self.labels[self.ia], -1)
         N = len(self.group_names)
-        self.min_group = [dict(value=float("inf"), time=None, pair=None) for _ in range(N)]
-        self.min_between = dict(value=float("inf"), time=None, pair=None)
+        # smallest distances, in tvgf simulate's summary format {value m, a, b names, t s}
+        self.min_group = [dict(value=None, a=None, b=None, t=None) for _ in range(N)]
+        self.min_between = dict(value=None, a=None, b=None, t=None)
         self.time_below = np.zeros(N)
         self.time_below_between = 0.0
 
@@ -42,9 +43,9 @@ class DistanceMonitor:
             if sel.any():
                 j = int(np.argmin(np.where(sel, d, np.inf)))
                 gmins[k] = d[j]
-                if d[j] < self.min_group[k]["value"]:
-                    self.min_group[k] = dict(value=float(d[j]), time=float(t),
-                                             pair=[self.names[self.ia[j]], self.names[self.ib[j]]])
+                if np.isfinite(d[j]) and (self.min_group[k]["value"] is None or d[j] < self.min_group[k]["value"]):
+                    self.min_group[k] = dict(value=float(d[j]), a=self.names[self.ia[j]], b=self.names[self.ib[j]],
+                                             t=float(t))
                 if d[j] < r_min:
                     self.time_below[k] += dt
         bmin = np.inf
@@ -52,9 +53,9 @@ class DistanceMonitor:
             db = np.where(~self.same, d, np.inf)
             j = int(np.argmin(db))
             bmin = db[j]
-            if bmin < self.min_between["value"]:
-                self.min_between = dict(value=float(bmin), time=float(t),
-                                        pair=[self.names[self.ia[j]], self.names[self.ib[j]]])
+            if np.isfinite(bmin) and (self.min_between["value"] is None or bmin < self.min_between["value"]):
+                self.min_between = dict(value=float(bmin), a=self.names[self.ia[j]], b=self.names[self.ib[j]],
+                                        t=float(t))
             if bmin < r_min:
                 self.time_below_between += dt
         return gmins, bmin, d

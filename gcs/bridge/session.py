@@ -152,11 +152,11 @@ class Session:
         self.interrupted = 0
         self.ticker = None
         self.tick_count = 0
-        self.errors_t: list[tuple[float, np.ndarray]] = []
         self.effort = 0.0
         self.effort_agent = None
         self.final_errors = None
         self.last_err = None
+        self.last_errx = None
         self.overruns = 0
         self.warned_pairs: set = set()
         self.formation_started = False
@@ -426,9 +426,14 @@ class Session:
         raise FlightError(f"vehicle {v.label()}: arming refused after {tries} attempt(s) in "
                           f"{self.opt.arm_timeout:g} s (last answer {last})")
 
-    async def disarm(self, v: Vehicle) -> None:
-        if v.armed:
-            await self.command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0])
+    async def disarm(self, v: Vehicle, timeout: float = 5.0) -> None:
+        """Disarm a vehicle on the ground; waits for its HEARTBEAT to confirm."""
+        end = self.now() + timeout
+        while v.armed and self.now() < end:
+            res = await self.command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0])
+            t_ack = self.now()
+            while res == M.MAV_RESULT_ACCEPTED and v.armed and self.now() - t_ack < 1.5:
+                await asyncio.sleep(0.05)
 
     async def takeoff(self, v: Vehicle) -> None:
         p, _ = v.mission_pos_vel()
@@ -585,7 +590,8 @@ class Session:
         # --- protocol (6) per follower and setpoints
         U = np.full((ms.top.M, dyn.m), np.nan)
         SP = np.full((ms.top.M, 2), np.nan)
-        ERR = np.full(ms.top.M, np.nan)
+        ERR = np.full(ms.top.M, np.nan)          # ||p_i - h_i,p - p_0k|| (m)
+        ERRX = np.full(ms.top.M, np.nan)         # ||x_i - h_i - x_0k|| (the paper's norm, as tvgf simulate)
         CLIP = np.zeros(ms.top.M)
         tb = self.time_boot_ms()
         pidx = list(dyn.position_index)
@@ -595,8 +601,10 @@ class Session:
                 U[i] = out.u
                 k = ms.top.group_of[i]
                 xl = XLm.get(k, XL[k] if k not in self.leaders else None)
-                if xl is not None:        # measured tracking error ||p_i - h_i,p(t) - p_0k||
-                    ERR[i] = float(np.linalg.norm((X[i] - self.controllers[i].h(t)[0] - xl)[pidx]))
+                if xl is not None:        # measured tracking error
+                    e = X[i] - self.controllers[i].h(t)[0] - xl
+                    ERR[i] = float(np.linalg.norm(e[pidx]))
+                    ERRX[i] = float(np.linalg.norm(e))
                 if out.leader_stale:
                     self.hold_group(k, f"pinned leader {ms.leader_names[k]} stale (no state within "
                                        f"{opt.stale_after:g} s)")
@@ -617,8 +625,7 @@ class Session:
             elif v.sp_kind is not None:
                 self.send_sp(v, self.hold_setpoint(v, tb), now)
         if form:
-            self.last_err = ERR
-            self.errors_t.append((t, ERR.copy()))
+            self.last_err, self.last_errx = ERR, ERRX
         # --- safety: distances, geofence
         self.safety(t, now, dt, form)
         # --- record
@@ -834,8 +841,8 @@ class Session:
         airborne = [v for v in self.vehicles if v.armed and v.failsafe is None]
         on_ground = [v for v in airborne if v.landed_state == M.MAV_LANDED_STATE_ON_GROUND]
         flying = [v for v in airborne if v not in on_ground]
-        for v in on_ground:
-            await self.disarm(v)
+        if on_ground:
+            await asyncio.gather(*(self.disarm(v) for v in on_ground))
         what = "hold" if (self.opt.on_finish == "hold" and reason == "completed") else "land"
         if flying:
             self.log(f"{'landing' if what == 'land' else 'holding'} {len(flying)} vehicle(s) ({reason})")
@@ -846,14 +853,25 @@ class Session:
             await asyncio.gather(*(self._finish_one(v, "land") for v in fs))
         if what == "land":
             end = self.now() + self.opt.land_timeout
-            while self.now() < end and any(not v.landed() for v in self.vehicles if v.hb_time is not None
-                                           and self.now() - v.hb_time < 3.0):
+            ground_since: dict[int, float] = {}
+            disarming: set[int] = set()
+
+            def alive(v):
+                return v.hb_time is not None and self.now() - v.hb_time < 3.0
+            while self.now() < end and any(v.armed for v in self.vehicles if alive(v)):
+                for v in self.vehicles:
+                    if v.armed and v.landed_state == M.MAV_LANDED_STATE_ON_GROUND:
+                        t0 = ground_since.setdefault(id(v), self.now())
+                        if self.now() - t0 > 3.0 and id(v) not in disarming:   # autopilot did not auto-disarm
+                            disarming.add(id(v))
+                            asyncio.get_running_loop().create_task(self.disarm(v))
                 await asyncio.sleep(0.2)
-            left = [v.name for v in self.vehicles if not v.landed()]
+            left = [v.name for v in self.vehicles if v.armed]
             if left:
-                self.event("warn", f"not confirmed landed after {self.opt.land_timeout:g} s: {', '.join(left)}")
+                self.event("warn", f"still armed (not confirmed landed) after {self.opt.land_timeout:g} s: "
+                                   f"{', '.join(left)}")
             else:
-                self.log("all vehicles landed")
+                self.log("all vehicles landed and disarmed")
 
     async def _finish_one(self, v: Vehicle, what: str) -> None:
         end = self.now() + 10.0
@@ -882,14 +900,15 @@ class Session:
         mon_f = getattr(self, "mon_f", None)
         mon_a = getattr(self, "mon_all", None)
         fe = self.last_err if self.last_err is not None else np.full(ms.top.M, np.nan)
+        fx = self.last_errx if self.last_err is not None else np.full(ms.top.M, np.nan)
         fe_group = {gnames[k]: _nanmax(fe[ms.top.members(k)]) for k in range(ms.top.N)}
         lost = sum(sum(l.lost.values()) for l in self.links.values())
         rx = sum(sum(l.received.values()) for l in self.links.values())
-        below = any(m["value"] < ms.r_min for m in (mon_f.min_group if mon_f else [])) or \
-            (mon_f is not None and mon_f.min_between["value"] < ms.r_min)
+        below = any(m["value"] is not None and m["value"] < ms.r_min for m in (mon_f.min_group if mon_f else [])) \
+            or (mon_f is not None and mon_f.min_between["value"] is not None and mon_f.min_between["value"] < ms.r_min)
         fmax = _nanmax(fe)
         reached = bool(self.formation_started and self.formation_end_t is not None and fmax is not None
-                       and fmax <= self.opt.tolerance and not below)
+                       and not np.isnan(fe).any() and fmax <= self.opt.tolerance and not below)
         out = {
             "mission": ms.name,
             "status": status,
@@ -897,9 +916,13 @@ class Session:
             "formation_reached": reached,
             "tolerance": self.opt.tolerance,
             "r_min": ms.r_min,
-            "final_error_max": fmax,
-            "final_error": {ms.top.follower_names[i]: _f(fe[i]) for i in range(ms.top.M)},
+            "criterion": "formation reached: final_position_error_max <= tolerance (m) and no follower "
+                         "distance below r_min",
+            "final_position_error_max": fmax,
+            "final_position_error": {ms.top.follower_names[i]: _f(fe[i]) for i in range(ms.top.M)},
             "final_error_group": fe_group,
+            "final_error_max": _nanmax(fx),
+            "final_error": {ms.top.follower_names[i]: _f(fx[i]) for i in range(ms.top.M)},
             "min_distance": {
                 "groups": {gnames[k]: mon_f.min_group[k] for k in range(ms.top.N)} if mon_f else {},
                 "between_groups": mon_f.min_between if mon_f else None,
@@ -914,6 +937,7 @@ class Session:
             "duration": self.formation_end_t if self.formation_end_t is not None else
             (self.t() if self.t_form is not None else 0.0),
             "rate": self.opt.rate,
+            "altitude": self.opt.altitude,
             "setpoint": self.opt.setpoint,
             "clipped_ticks": {v.name: v.clipped for v in self.vehicles if v.role == "follower"},
             "clipping_note": "clipped setpoints void the Theorem 1 guarantee for the ticks concerned",
@@ -941,6 +965,8 @@ class Session:
                      "nominal": 1.0 / self.opt.rate, "overruns": self.overruns,
                      "tick_work_p50": _f(np.percentile(self.tick_work, 50)) if self.tick_work else None,
                      "tick_work_p99": _f(np.percentile(self.tick_work, 99)) if self.tick_work else None},
+            "landed_at_end": {v.name: bool(v.landed()) for v in self.vehicles if v.hb_time is not None},
+            "armed_at_end": [v.name for v in self.vehicles if v.armed],
             "run_folder": os.path.abspath(self.rec.folder),
         }
         out.update(self.opt.extra_summary)
@@ -979,10 +1005,10 @@ class Session:
                 self.run_preflight("ground")
                 self.phase = "arm"
                 self.log("arming ...")
-                await asyncio.gather(*(self.arm(v) for v in self.vehicles))
+                await all_or_fail(self.arm(v) for v in self.vehicles)
                 self.log("taking off ...")
                 self.phase = "takeoff"
-                await asyncio.gather(*(self.takeoff(v) for v in self.vehicles))
+                await all_or_fail(self.takeoff(v) for v in self.vehicles)
                 # hover preflight BEFORE the offboard switch: it blocks the loop for ~1 s, which must
                 # not happen while the setpoint stream is what keeps a vehicle in offboard.
                 rep = self.run_preflight("hover")
@@ -1031,6 +1057,24 @@ class Session:
             except Exception:
                 pass
         return code
+
+
+async def all_or_fail(coros) -> None:
+    """Run coroutines together; on the first exception cancel the others and raise it."""
+    tasks = [asyncio.ensure_future(c) for c in coros]
+    try:
+        done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
+    except asyncio.CancelledError:
+        for t in tasks:
+            t.cancel()
+        raise
+    for t in pending:
+        t.cancel()
+    if pending:
+        await asyncio.wait(pending)
+    for t in tasks:
+        if t.done() and not t.cancelled() and t.exception() is not None:
+            raise t.exception()
 
 
 def _f(x):

@@ -1,0 +1,172 @@
+"""Start the built-in simulated fleet on a shipped mission, fly it with `tvgf fly`, print the summary.
+
+``tvgf demo`` = the built-in fleet (``python -m sim.fleet --mission M``, its own process on
+127.0.0.1 with free ports) + ``tvgf fly M`` against it + a run folder. Exit 0 only when the
+formation was reached: every follower's final position tracking error ||p_i - h_i,p - p_0k|| at
+the end of the formation flight is at most the mission's ``flight.tolerance`` (1.0 m for
+missions/demo-uav.yaml), and no distance between followers went below r_min. Ctrl-C lands the
+vehicles (the bridge), then stops the fleet.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+from .cli import InputError
+from .mission import load_mission
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DEFAULT_MISSION = "missions/demo-uav.yaml"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("mission", nargs="?", default=DEFAULT_MISSION,
+                   help=f"shipped mission to fly (default {DEFAULT_MISSION})")
+    p.add_argument("--duration", type=float, metavar="S", help="seconds of formation flight (default: mission's)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: mission's)")
+    p.add_argument("--altitude", type=float, metavar="M", help="formation altitude (default: mission's)")
+    p.add_argument("--setpoint", choices=("accel", "velocity"))
+    p.add_argument("--model", choices=("px4", "ideal"), default="px4", help="fleet dynamics model (default px4)")
+    p.add_argument("--loss", type=float, default=0.0, metavar="PCT", help="fleet packet loss %% (default 0)")
+    p.add_argument("--faults", metavar="FILE", help="fleet fault file (sim/faults.py format)")
+    p.add_argument("--signing-key", metavar="HEX|@FILE", help="sign the fleet and the bridge with this key")
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
+    p.add_argument("--force", action="store_true", help="fly even if the preflight fails (recorded)")
+    p.add_argument("--out", metavar="DIR", help="run folder (default runs/MISSION-UTCSTAMP)")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of the text summary")
+    p.add_argument("--quiet", action="store_true", help="print only the summary")
+    p.add_argument("--fleet-arg", action="append", default=[], metavar="ARG",
+                   help="extra argument for the fleet (repeatable, e.g. --fleet-arg=--wind=1,0)")
+    return p
+
+
+def _free_base(span: int) -> int:
+    """A base port b with b .. b+span-1 free on 127.0.0.1 (UDP)."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - span)
+        socks = []
+        try:
+            for q in range(base, base + span):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", q))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise InputError("ports: no free range of UDP ports found on 127.0.0.1")
+
+
+def resolve_mission(path: str) -> str:
+    if os.path.exists(path):
+        return path
+    alt = os.path.join(REPO_ROOT, path)
+    return alt if os.path.exists(alt) else path
+
+
+class Fleet:
+    """The built-in fleet as a child process in its own session (terminal Ctrl-C reaches only the
+    bridge, which lands the vehicles first). Vehicle i (the mission's vehicle order) sends to
+    127.0.0.1:(api_base + i) and listens on listen_base + i."""
+
+    def __init__(self, mission_path: str, count: int, model: str, loss: float, faults: str | None,
+                 key: str | None, extra: list[str]):
+        base = _free_base(2 * count + 2)
+        self.api_base, self.listen_base = base, base + count + 1
+        self.args = [sys.executable, "-m", "sim.fleet", "--mission", mission_path,
+                     "--api-port-base", str(self.api_base), "--listen-port-base", str(self.listen_base),
+                     "--no-gcs-link", "--boot-delay", "0", "--arm-delay", "0.5", "--model", model, "--quiet"]
+        if loss:
+            self.args += ["--loss", f"{loss:g}"]
+        if faults:
+            self.args += ["--faults", faults]
+        if key:
+            self.args += ["--signing-key", key]
+        self.args += list(extra)
+        self.proc = None
+
+    def start(self) -> None:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = REPO_ROOT + os.pathsep + env.get("PYTHONPATH", "")
+        self.proc = subprocess.Popen(self.args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                     text=True, start_new_session=True)
+        time.sleep(0.3)
+        if self.proc.poll() is not None:
+            err = (self.proc.stderr.read() or "").strip().splitlines()
+            raise InputError(f"fleet did not start: {err[-1] if err else 'exit ' + str(self.proc.returncode)}")
+
+    def stop(self) -> None:
+        p = self.proc
+        if p is None or p.poll() is not None:
+            return
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(5.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def run(args) -> int:
+    from .fly import fly, format_summary, options_from_args
+    path = resolve_mission(args.mission)
+    mission = load_mission(path)
+    fa = argparse.Namespace(
+        connect=[], port_base=14540, signing_key=args.signing_key, require_signed=bool(args.signing_key),
+        connect_timeout=15.0, arm_timeout=20.0, takeoff_timeout=60.0, land_timeout=90.0,
+        rate=args.rate, duration=args.duration, altitude=args.altitude, setpoint=args.setpoint,
+        max_velocity=None, max_acceleration=None, velocity_gain=1.8, stale_after=None, on_rmin=None,
+        on_stale="land", on_finish="land", geofence_radius=None, tolerance=None, force=args.force,
+        out=args.out, json=args.json, quiet=args.quiet)
+    opt = options_from_args(fa, mission)
+    fleet = Fleet(path, len(mission.vehicles), args.model, args.loss, args.faults, args.signing_key,
+                  args.fleet_arg)
+    opt.urls = {v.agent: f"udpin:127.0.0.1:{fleet.api_base + i}" for i, v in enumerate(mission.vehicles)}
+    opt.extra_summary = {"demo": {"fleet_model": args.model, "fleet_loss_pct": args.loss,
+                                  "criterion": f"final_error_max <= {opt.tolerance:g} m and no follower "
+                                               f"distance below r_min = {mission.r_min:g} m"}}
+    old = signal.getsignal(signal.SIGINT)
+    try:
+        fleet.start()
+        if not args.quiet:
+            print(f"tvgf demo: built-in fleet ({len(mission.vehicles)} vehicles, model {args.model}) on "
+                  f"127.0.0.1:{fleet.api_base}+i; flying {path}", file=sys.stderr if args.json else sys.stdout,
+                  flush=True)
+        code, summ = fly(mission, opt, args.backend)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)       # landing done: a late Ctrl-C must not leave the fleet
+        fleet.stop()
+        signal.signal(signal.SIGINT, old)
+    if args.json:
+        print(json.dumps(summ, indent=2))
+    else:
+        print(format_summary(summ))
+    return code
+
+
+def main(argv=None) -> int:
+    from .cli import EXIT_INPUT
+    from .mission import MissionError
+    p = add_arguments(argparse.ArgumentParser(prog="tvgf demo", description=__doc__.strip().splitlines()[0]))
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except (InputError, MissionError) as exc:
+        print(f"tvgf demo: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,215 @@
+"""Figures of a recorded flight, and the flight against the ideal simulation of the same mission.
+
+``tvgf report RUN`` reads a run folder of ``tvgf fly``/``tvgf demo`` (ticks.csv, summary.json,
+mission.yaml, preflight-hover.json), rebuilds the follower states x_i(t), h_i(t), the leaders'
+x_0k(t) and the inputs u_i(t) of the formation phase, and draws with :mod:`gcs.plots` the same
+figures as ``tvgf simulate`` (trajectories, snapshots, errors, distances). It then simulates the
+mission (``gcs.simulate``, exact sampled-data loop at the flight's loop period) from the measured
+hover states the flight started from, draws the same figures for it, and one comparison figure
+(tracking error and smallest distances, flight against ideal). Output: RUN/report/ (or --out).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .cli import InputError
+from .mission import MissionError, load_mission
+
+AXIS = {"north": "n", "east": "e", "down": "d"}
+VEL = {"north": "vn", "east": "ve", "down": "vd"}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("run", help="run folder written by tvgf fly / tvgf demo")
+    p.add_argument("--out", metavar="DIR", help="figure folder (default RUN/report)")
+    p.add_argument("--no-ideal", action="store_true", help="only the flight's figures, no simulation")
+    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    return p
+
+
+def load_run(folder: str):
+    """(mission, summary, rows of the formation phase as dict of float arrays, hover preflight)."""
+    run = Path(folder)
+    if not run.is_dir():
+        raise InputError(f"{folder}: expected a run folder of tvgf fly (not found)")
+    need = ["summary.json", "ticks.csv", "mission.yaml"]
+    missing = [f for f in need if not (run / f).exists()]
+    if missing:
+        raise InputError(f"{folder}: not a complete run folder (missing {', '.join(missing)})")
+    summ = json.loads((run / "summary.json").read_text())
+    ms = load_mission(run / "mission.yaml")
+    pre = json.loads((run / "preflight-hover.json").read_text()) if (run / "preflight-hover.json").exists() else None
+    with open(run / "ticks.csv", newline="") as fh:
+        rd = csv.reader(fh)
+        head = next(rd)
+        rows = [r for r in rd if len(r) == len(head) and r[head.index("phase")] == "formation"]
+    if len(rows) < 2:
+        raise InputError(f"{folder}: ticks.csv has no formation phase (the flight did not start the formation)")
+    cols = {}
+    for j, name in enumerate(head):
+        if name == "phase" or name.endswith(".state"):
+            continue
+        cols[name] = np.array([float(r[j]) if r[j] not in ("", "nan") else math.nan for r in rows])
+    return ms, summ, cols, pre
+
+
+def flight_record(ms, summ: dict, cols: dict, pre: dict | None) -> dict:
+    """The flight in the arrays of gcs.runlog (t, x, h, e, u, x_leaders, dist, pairs, ...)."""
+    from .certificate import leader_states
+    from .simulate import inter_min_series, intra_pairs, pair_distances
+    dyn, top = ms.dyn, ms.top
+    t = cols["t"]
+    T = len(t)
+    alt = float(summ.get("altitude", ms.flight.altitude))
+    X = np.zeros((T, top.M, dyn.n))
+    for i, nm in enumerate(top.follower_names):
+        for c, ax in enumerate(dyn.position_axes):
+            p = cols[f"{nm}.{AXIS[ax]}"]
+            X[:, i, dyn.position_index[c]] = p + alt if ax == "down" else p
+            vk = f"{nm}.{VEL[ax]}"
+            X[:, i, dyn.velocity_index[c]] = cols[vk] if vk in cols else np.gradient(p, t)
+    H = ms.formation.h(t)
+    if pre is not None:
+        xL0 = np.asarray(pre["measured"]["x0_leaders"], dtype=float)
+    else:
+        xL0 = ms.x0_leaders
+    XL = leader_states(dyn.A, xL0, t)
+    real = {v.index: v.agent for v in ms.vehicles if v.role == "leader"}
+    for k, nm in real.items():                   # real leaders: what the followers were given (measured)
+        if f"{nm}.n" in cols:
+            for c, ax in enumerate(dyn.position_axes):
+                col = f"{nm}.{AXIS[ax]}"
+                XL[:, k, dyn.position_index[c]] = cols[col] + (alt if ax == "down" else 0.0)
+                vk = f"{nm}.{VEL[ax]}"
+                if vk in cols:
+                    XL[:, k, dyn.velocity_index[c]] = cols[vk]
+    U = np.zeros((T, top.M, dyn.m))
+    for i, nm in enumerate(top.follower_names):
+        for j, s in enumerate(("ux", "uy")[:dyn.m]):
+            U[:, i, j] = cols.get(f"{nm}.{s}", np.zeros(T))
+    E = X - H - XL[:, top.group_of, :]
+    P = X[..., ms.dist_index]
+    pairs = intra_pairs(top.group_of)
+    return {"t": t, "x": X, "h": H, "e": E, "u": U, "x_leaders": XL, "dist": pair_distances(P, pairs),
+            "pairs": pairs, "dist_inter_min": inter_min_series(P, top.group_of),
+            "follower_names": np.array(top.follower_names), "leader_names": np.array(ms.leader_names),
+            "group_of": top.group_of, "state_names": np.array(dyn.state_names)}
+
+
+def _stats(ms, rec: dict) -> dict:
+    en = np.linalg.norm(rec["e"], axis=2)
+    ep = np.linalg.norm(rec["e"][..., list(ms.dyn.position_index)], axis=2)
+    out = {"final_error_max": float(np.nanmax(en[-1])), "final_position_error_max": float(np.nanmax(ep[-1])),
+           "min_distance": {}, "duration": float(rec["t"][-1] - rec["t"][0])}
+    for k, g in enumerate(ms.top.group_names):
+        sel = [p for p in range(len(rec["pairs"])) if ms.top.group_of[rec["pairs"][p, 0]] == k]
+        out["min_distance"][g] = float(np.nanmin(rec["dist"][:, sel])) if sel else None
+    out["min_distance"]["between_groups"] = float(np.nanmin(rec["dist_inter_min"]))
+    return out
+
+
+def compare_figure(ms, fl: dict, sim: dict, path: Path) -> Path:
+    """Flight (solid) against the ideal simulation (dashed): largest tracking error per group and
+    smallest intra-group distance, with r_min."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .plots import group_colours
+    top = ms.top
+    cols = group_colours(top.N)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for rec, ls, lab in ((fl, "-", "flight"), (sim, "--", "ideal simulation")):
+        en = np.linalg.norm(rec["e"][..., list(ms.dyn.position_index)], axis=2)
+        for k in range(top.N):
+            idx = np.flatnonzero(top.group_of == k)
+            axes[0].plot(rec["t"], np.nanmax(en[:, idx], axis=1), ls=ls, color=cols[k],
+                         label=f"{top.group_names[k]} {lab}")
+            sel = [p for p in range(len(rec["pairs"])) if top.group_of[rec["pairs"][p, 0]] == k]
+            if sel:
+                axes[1].plot(rec["t"], np.nanmin(rec["dist"][:, sel], axis=1), ls=ls, color=cols[k],
+                             label=f"{top.group_names[k]} {lab}")
+        axes[1].plot(rec["t"], rec["dist_inter_min"], ls=ls, color="k", lw=0.8, label=f"between groups {lab}")
+    axes[1].axhline(ms.r_min, color="k", ls=":", lw=1.2, label=f"r_min = {ms.r_min:g} m")
+    axes[0].set_ylabel("max ||p_i - h_i,p - p_0k|| in group (m)")
+    axes[1].set_ylabel("smallest distance (m)")
+    for ax in axes:
+        ax.set_xlabel("t (s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+    axes[1].set_ylim(bottom=0)
+    fig.suptitle(f"{ms.name}: flight against the ideal simulation", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def run(args) -> int:
+    from . import plots
+    try:
+        ms, summ, cols, pre = load_run(args.run)
+    except MissionError as exc:
+        raise InputError(f"{args.run}: mission.yaml: {exc}") from None
+    out = Path(args.out) if args.out else Path(args.run) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    fl = flight_record(ms, summ, cols, pre)
+    files = [plots.trajectories(ms, fl, out / "flight-trajectories.png", title="flight"),
+             plots.snapshots(ms, fl, out / "flight-snapshots.png",
+                             at=tuple(np.linspace(0, fl["t"][-1], 4).round(1))),
+             plots.errors(ms, fl, out / "flight-errors.png"),
+             plots.distances(ms, fl, out / "flight-distances.png")]
+    result = {"flight": _stats(ms, fl)}
+    if not args.no_ideal:
+        from .design import design
+        from .simulate import record, simulate
+        x_init = np.asarray(pre["measured"]["x_init"]) if pre else None
+        xL0 = np.asarray(pre["measured"]["x0_leaders"]) if pre else None
+        des = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
+        dt = 1.0 / float(summ.get("rate", ms.flight.rate))
+        res = simulate(ms, float(fl["t"][-1]), dt, x_init=x_init, x0_leaders=xL0, des=des)
+        sim = record(ms, res)
+        files += [plots.trajectories(ms, sim, out / "ideal-trajectories.png", title="ideal simulation"),
+                  plots.errors(ms, sim, out / "ideal-errors.png"),
+                  plots.distances(ms, sim, out / "ideal-distances.png"),
+                  compare_figure(ms, fl, sim, out / "flight-vs-ideal.png")]
+        result["ideal"] = _stats(ms, sim)
+    result["figures"] = [str(f) for f in files]
+    (out / "comparison.json").write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        f, i = result["flight"], result.get("ideal")
+        print(f"report of {args.run} ({ms.name}, {f['duration']:.1f} s of formation flight)")
+        print(f"{'':<28} {'flight':>10} {'ideal':>10}")
+        print(f"{'final position error max (m)':<28} {f['final_position_error_max']:>10.3g} "
+              f"{(i['final_position_error_max'] if i else float('nan')):>10.3g}")
+        print(f"{'final error max ||e_i||':<28} {f['final_error_max']:>10.3g} "
+              f"{(i['final_error_max'] if i else float('nan')):>10.3g}")
+        for g, v in f["min_distance"].items():
+            iv = i["min_distance"][g] if i else None
+            print(f"{'min distance ' + g + ' (m)':<28} {v if v is not None else float('nan'):>10.3g} "
+                  f"{iv if iv is not None else float('nan'):>10.3g}")
+        print("figures: " + ", ".join(Path(p).name for p in result["figures"]) + f" in {out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    from .cli import EXIT_INPUT
+    p = add_arguments(argparse.ArgumentParser(prog="tvgf report", description=__doc__.strip().splitlines()[0]))
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except (InputError, MissionError) as exc:
+        print(f"tvgf report: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""End-to-end: `tvgf fly` / `tvgf demo` against the built-in fleet running as its own process.
+
+Everything on 127.0.0.1 with free ports; flights are shortened (altitude 3 m, 15-25 s of
+formation) so the file runs in a few minutes on 2 cores.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from gcs.demo import Fleet
+from gcs.mission import load_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = str(ROOT / "missions" / "demo-uav.yaml")
+PAPER = str(ROOT / "missions" / "paper-uav.yaml")
+KEY = "00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff"
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def run_mod(mod: str, *args, timeout=240):
+    return subprocess.run([sys.executable, "-m", mod, *args], cwd=str(ROOT), env=_env(), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def connect_args(mission_path: str, fleet: Fleet, override: dict | None = None) -> list[str]:
+    ms = load_mission(mission_path)
+    out = []
+    for i, v in enumerate(ms.vehicles):
+        url = (override or {}).get(v.agent, f"udpin:127.0.0.1:{fleet.api_base + i}")
+        out += ["--connect", f"{v.agent}={url}"]
+    return out
+
+
+class running_fleet:
+    def __init__(self, mission=DEMO, faults=None, loss=0.0, key=None, model="px4"):
+        n = len(load_mission(mission).vehicles)
+        self.fleet = Fleet(mission, n, model, loss, faults, key, [])
+
+    def __enter__(self) -> Fleet:
+        self.fleet.start()
+        return self.fleet
+
+    def __exit__(self, *exc):
+        self.fleet.stop()
+
+
+def summary(folder) -> dict:
+    return json.loads((Path(folder) / "summary.json").read_text())
+
+
+def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
+    out = tmp_path / "run"
+    r = run_mod("gcs.demo", "--duration", "20", "--altitude", "3", "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    assert s["formation_reached"] and s["status"] == "completed"
+    assert s["final_position_error_max"] <= s["tolerance"] == 1.0
+    assert s["final_error_max"] < 1.0
+    for g, m in s["min_distance"]["groups"].items():
+        assert m["value"] > s["r_min"], g
+    assert s["min_distance"]["between_groups"]["value"] > s["r_min"]
+    assert all(v == 0 for v in s["time_below_rmin"].values())
+    assert s["link"]["setpoint_gap_max"] < 0.5
+    assert s["failsafes"] == [] and s["forced"] == []
+    assert all(s["landed_at_end"].values()) and s["armed_at_end"] == []
+    assert s["preflight"]["ground"]["ok"] and s["preflight"]["hover"]["ok"]
+    # records: ticks.csv header and formation rows, events, tlog readable by pymavlink
+    rows = (out / "ticks.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    assert {"t", "phase", "F1.n", "F1.ux", "F1.err", "L1.refn", "dmin.G1", "dmin.between"} <= set(head)
+    assert sum(1 for ln in rows if ",formation," in ln) > 300
+    log = mavutil.mavlink_connection(str(out / "telemetry.tlog"))
+    types = set()
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        types.add(m.get_type())
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_ACK"} <= types
+    assert (out / "preflight-hover.json").exists() and (out / "mission.yaml").exists()
+
+
+def test_packet_loss_10_percent_still_converges(tmp_path):
+    r = run_mod("gcs.demo", "--duration", "20", "--altitude", "3", "--loss", "10", "--out", str(tmp_path / "r"),
+                "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    assert s["formation_reached"]
+    assert 0.06 < s["link"]["loss_fraction"] < 0.15          # telemetry sequence gaps: ~10 %
+    assert s["failsafes"] == []
+
+
+def test_signed_flight_and_unsigned_telemetry_ignored(tmp_path):
+    # the fleet signs with KEY and the bridge requires signed telemetry: the flight works
+    r = run_mod("gcs.demo", "--duration", "10", "--altitude", "3", "--signing-key", KEY, "--out",
+                str(tmp_path / "signed"), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    assert s["formation_reached"] and s["link"]["signed"]
+    assert KEY not in r.stdout + r.stderr
+    for f in (tmp_path / "signed").iterdir():
+        if f.suffix != ".tlog":
+            assert KEY not in f.read_text(errors="replace"), f
+    # an unsigned fleet: the bridge (requiring signatures) hears nothing and says so
+    with running_fleet() as fl:
+        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl), "--signing-key", KEY, "--require-signed",
+                    "--connect-timeout", "3", "--out", str(tmp_path / "unsigned"))
+    assert r.returncode == 1
+    assert "no HEARTBEAT" in r.stderr and "signing" in r.stderr
+    s = summary(tmp_path / "unsigned")
+    assert s["link"]["unsigned_rejected"] > 0 and s["armed_at_end"] == []
+
+
+def test_link_cut_failsafes_that_vehicle_and_its_group_while_the_rest_go_on(tmp_path):
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("vehicles:\n  - name: F10\n    link_cut: [16, 200]\n")
+    with running_fleet(faults=str(faults)) as fl:
+        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl), "--duration", "20", "--altitude", "3",
+                    "--land-timeout", "15", "--out", str(tmp_path / "r"))
+    assert r.returncode == 1, r.stdout[-3000:]                  # the whole formation was not reached
+    s = summary(tmp_path / "r")
+    reasons = {(f["vehicle"], f["reason"].split(";")[0][:20]) for f in s["failsafes"]}
+    assert any(v == "F10" and "telemetry stale" in why for v, why in reasons), s["failsafes"]
+    assert "G3" in s["held_groups"] and "G1" not in s["held_groups"] and "G2" not in s["held_groups"]
+    assert s["final_error_group"]["G1"] < 1.0 and s["final_error_group"]["G2"] < 1.0
+    assert all(s["landed_at_end"][v] for v in s["landed_at_end"] if v != "F10")
+    ev = [json.loads(ln) for ln in (tmp_path / "r" / "events.jsonl").read_text().splitlines()]
+    assert any(e["kind"] == "failsafe" and e["vehicle"] == "F10" for e in ev)
+
+
+def test_sigint_lands_everything(tmp_path):
+    out = tmp_path / "r"
+    with running_fleet() as fl:
+        p = subprocess.Popen([sys.executable, "-m", "gcs.fly", DEMO, *connect_args(DEMO, fl), "--duration", "60",
+                              "--altitude", "3", "--out", str(out)], cwd=str(ROOT), env=_env(),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            ev = out / "events.jsonl"
+            if ev.exists() and "formation started" in ev.read_text():
+                break
+            time.sleep(0.2)
+        else:
+            p.kill()
+            pytest.fail("formation never started")
+        time.sleep(2.0)
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=90)
+    assert p.returncode == 130, stderr[-2000:]
+    s = summary(out)
+    assert s["status"] == "interrupted"
+    assert s["armed_at_end"] == [] and all(s["landed_at_end"].values()) and len(s["landed_at_end"]) == 13
+
+
+def test_refused_arm_names_the_vehicle_and_disarms_the_others(tmp_path):
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("vehicles:\n  - name: F3\n    refuse_arm: true\n")
+    with running_fleet(faults=str(faults)) as fl:
+        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl), "--arm-timeout", "3", "--out", str(tmp_path / "r"))
+    assert r.returncode == 1
+    err = r.stderr.strip().splitlines()[-1]
+    assert "F3 (sysid 3" in err and "arming refused" in err and "refuse_arm" in err, err
+    s = summary(tmp_path / "r")
+    assert s["armed_at_end"] == []
+
+
+def test_missing_vehicle_is_named(tmp_path):
+    with running_fleet() as fl:
+        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl, {"F3": "udpin:127.0.0.1:%d" % (fl.api_base - 1)}),
+                    "--connect-timeout", "3", "--out", str(tmp_path / "r"))
+    assert r.returncode == 1
+    err = r.stderr.strip().splitlines()[-1]
+    assert "1 of 13 vehicle(s) not ready" in err and "F3 (sysid 3" in err and "no HEARTBEAT" in err, err
+
+
+def test_bad_url_is_one_line_exit_2(tmp_path):
+    r = run_mod("gcs.fly", DEMO, "--connect", "F3=udpin:127.0.0.1:99999", "--out", str(tmp_path / "r"))
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "F3 (sysid 3)" in r.stderr and "99999" in r.stderr
+    r = run_mod("gcs.fly", DEMO, "--connect", "L2=serial-port-7", "--out", str(tmp_path / "r"))
+    assert r.returncode == 2 and "L2 (sysid 12)" in r.stderr and "expected udpin:HOST:PORT" in r.stderr
+    r = run_mod("gcs.fly", DEMO, "--connect", "F99=udpin:127.0.0.1:14540", "--out", str(tmp_path / "r"))
+    assert r.returncode == 2 and "'F99' is not an agent name" in r.stderr
+
+
+def test_failing_preflight_refuses_to_arm_unless_forced(tmp_path):
+    with running_fleet(mission=PAPER) as fl:
+        r = run_mod("gcs.fly", PAPER, *connect_args(PAPER, fl), "--out", str(tmp_path / "r"))
+        assert r.returncode == 1
+        assert "preflight on the measured ground states failed" in r.stderr and "nothing armed" in r.stderr
+        s = summary(tmp_path / "r")
+        assert s["armed_at_end"] == [] and s["status"] == "preflight_failed"
+        log = mavutil.mavlink_connection(str(tmp_path / "r" / "telemetry.tlog"))
+        while True:
+            m = log.recv_match(type="COMMAND_LONG")
+            if m is None:
+                break
+            assert m.command != mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
