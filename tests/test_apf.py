@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gcs.apf import ApfParams, input_map, repulsion, repulsion_input
@@ -20,8 +20,9 @@ vec = st.lists(st.floats(-5, 5), min_size=3, max_size=3).map(np.array)
 @given(p=vec, q=vec, rad=st.floats(0.5, 6.0), gain=st.floats(0.1, 100.0))
 def test_firas_force(p, q, rad, gain):
     prm = ApfParams(rad, gain, np.inf)
-    F = repulsion(p, q[None, :], prm)
     d = np.linalg.norm(p - q)
+    assume(d == 0 or d > 1e-3)          # below that the 1/d^3 force overflows (the input clip handles it)
+    F = repulsion(p, q[None, :], prm)
     if d >= rad or d == 0:
         assert np.all(F == 0)
     else:

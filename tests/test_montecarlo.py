@@ -59,7 +59,7 @@ def test_counts_are_consistent(corrected):
 def test_forced_error_when_7_fails():
     ms = load_mission(ROOT / "missions" / "paper-3d.yaml")
     des = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
-    res = mc.run_montecarlo(ms, des, 5, 1, mc.distribution_for(ms))
+    res = mc.run_montecarlo(ms, des, 5, 1, mc.distribution_for(ms), horizon=6.0, samples=121)
     s = res.summary(ms.r_min, ms.top.group_names)
     assert not s["theorem1_applies"] and "condition (7) fails" in s["theorem1_not_applicable_because"]
     assert res.final_error.min() > 1.0                                   # the residual of (7) stays

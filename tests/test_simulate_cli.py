@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs.cli import main
+
 ROOT = Path(__file__).resolve().parents[1]
 CORR = str(ROOT / "missions" / "paper-3d-corrected.yaml")
 PRINTED = str(ROOT / "missions" / "paper-3d.yaml")
@@ -49,13 +51,18 @@ def test_json_and_collision_exit_code(tmp_path):
     assert s["min_distance"]["groups"]["G3"]["value"] < 1.5
 
 
-def test_seed_reproducible_tvgf_and_apf(tmp_path):
+def in_process(*args):
+    """The same CLI entry point, without the interpreter start-up (for the many-run tests)."""
+    return main(["simulate", *args])
+
+
+def test_seed_reproducible_tvgf_and_apf(tmp_path, capsys):
     outs = {}
     for name, args in {"a": ("--seed", "7"), "b": ("--seed", "7"), "c": ("--seed", "8")}.items():
         for ctrl in ("tvgf", "apf"):
             o = tmp_path / f"{name}-{ctrl}"
-            p = tvgf(PRINTED, "--duration", "1", "--controller", ctrl, *args, "--out", str(o), "--quiet", "--json")
-            assert p.returncode in (0, 1), p.stderr
+            rc = in_process(PRINTED, "--duration", "1", "--controller", ctrl, *args, "--out", str(o), "--quiet", "--json")
+            assert rc in (0, 1)
             outs[name, ctrl] = np.load(o / "timeseries.npz")
     for ctrl in ("tvgf", "apf"):
         assert np.array_equal(outs["a", ctrl]["x"], outs["b", ctrl]["x"])
@@ -91,13 +98,7 @@ def test_runs_monte_carlo(tmp_path):
 
 @pytest.mark.parametrize("args, needle", [
     (["missing.yaml"], "missing.yaml: file not found"),
-    ([CORR, "--dt", "-1"], "--dt"),
     ([CORR, "--dt", "0.2"], "unstable"),
-    ([CORR, "--duration", "0"], "--duration"),
-    ([CORR, "--runs", "0"], "--runs"),
-    ([CORR, "--runs", "3", "--mc-scale", "a,b"], "--mc-scale"),
-    ([CORR, "--compare", "--runs", "3"], "choose one"),
-    ([CORR, "--apf-gain", "-2"], "--apf-gain"),
 ])
 def test_bad_input_exit_2_one_line(tmp_path, args, needle):
     p = tvgf(*args, "--out", str(tmp_path / "x"), cwd=tmp_path if args[0] == "missing.yaml" else None)
@@ -105,6 +106,26 @@ def test_bad_input_exit_2_one_line(tmp_path, args, needle):
     assert "Traceback" not in p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], p.stderr
+
+
+@pytest.mark.parametrize("args, needle", [
+    ([CORR, "--dt", "-1"], "--dt"),
+    ([CORR, "--duration", "0"], "--duration"),
+    ([CORR, "--runs", "0"], "--runs"),
+    ([CORR, "--runs", "3", "--mc-scale", "a,b"], "--mc-scale"),
+    ([CORR, "--compare", "--runs", "3"], "choose one"),
+    ([CORR, "--apf-gain", "-2"], "--apf-gain"),
+    ([CORR, "--mc-mode", "nope"], "--mc-mode"),
+])
+def test_bad_option_exit_2_one_line_in_process(tmp_path, capsys, args, needle):
+    try:
+        rc = in_process(*args, "--out", str(tmp_path / "x"))
+    except SystemExit as exc:            # argparse's own usage errors
+        rc = exc.code
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("usage:") and not ln.startswith(" ")]
+    assert len(lines) == 1 and needle in lines[0], err
 
 
 def test_bad_mission_field_exit_2(tmp_path):
