@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import heapq
 import itertools
+import json
 import math
 import random
 import selectors
@@ -191,6 +192,7 @@ class Fleet:
         self._running = False
         self.sel = selectors.DefaultSelector()
         self.endpoints: List[Endpoint] = []
+        self._dirty: set = set()  # endpoints with bytes queued this iteration
         self.errors = 0
         self.rx_msgs = 0  # messages delivered to vehicles
         self.physics_dropped = 0  # physics steps skipped because the loop fell behind
@@ -228,6 +230,7 @@ class Fleet:
         ep = Endpoint(bind_port, remote_port, self.opt.signing_key)
         ep.owner = owner
         ep.link_k = link_k
+        ep.dirty = self._dirty
         self.endpoints.append(ep)
         self.sel.register(ep.sock, selectors.EVENT_READ, ep)
         return ep
@@ -483,11 +486,11 @@ class Fleet:
                     next_phys = now + dt
                     break
             self._run_streams(now)
-            for ep in eps:
-                ep.flush()
+            dirty = self._dirty
+            while dirty:  # one bundled datagram per endpoint (and remote) per iteration
+                dirty.pop().flush()
             if self.stats_requested:
                 self.stats_requested = False
-                import json
                 print("stats " + json.dumps(self.stats()), flush=True)
         for ep in eps:
             try:
@@ -749,7 +752,6 @@ def run(args) -> int:
             pass
     finally:
         if getattr(args, "stats", False):
-            import json
             print("stats " + json.dumps(fleet.stats()), flush=True)
         fleet.close()
         for sig, h in old.items():

@@ -120,6 +120,7 @@ class Endpoint:
         self.parser = make_parser(signing_key)
         self.fast = signing_key is None  # unsigned traffic: hot messages bypass pymavlink
         self._out = bytearray()
+        self.dirty: Optional[set] = None  # the fleet's set of endpoints with queued bytes
         self.sent_datagrams = 0
         self.send_errors = 0
         self.recv_datagrams = 0
@@ -140,6 +141,8 @@ class Endpoint:
         """Queue one MAVLink frame for the next bundled datagram."""
         if len(self._out) + len(data) > MTU:
             self.flush()
+        if not self._out and self.dirty is not None:
+            self.dirty.add(self)
         self._out += data
 
     def flush(self) -> None:

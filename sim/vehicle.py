@@ -155,11 +155,9 @@ class Vehicle:
         self.rtl_phase = ""
         self._rtl_ret_d = 0.0
         self.failsafe = False
-        self.sp_times: List[float] = []  # arrival times of the last setpoints
         self.last_sp_time = -math.inf
         self.offboard_sp = (NAN3, NAN3, NAN3, math.nan, math.nan)
         self.offboard_sp_mask = 0
-        self.offboard_sp_frame = M.MAV_FRAME_LOCAL_NED
         self.warned: set = set()
         self.rebooting_until = -1.0
         self.booted = False  # becomes True at the first heartbeat
