@@ -182,15 +182,17 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
             raise ValueError("the vectorised path runs protocol (6) only")
         G = fleet_operator(ms, K)                                      # (M m, M n)
         C = protocol_vectorised(dyn, top, K, np.zeros((len(times), M, n)), H, Hd, XL)   # (T, M, m): u at x = 0
+        # x_{k+1} = (I (x) Ad) x_k + (I (x) Bd) u_k with u_k = G x_k + c_k, as one recurrence
+        IBd = np.kron(np.eye(M), Bd)
+        Phi = np.kron(np.eye(M), Ad) + IBd @ G
+        drive = C.reshape(len(times), -1) @ IBd.T                      # (T, M n)
+        Xf = X.reshape(len(times), -1)
         x = xi.reshape(-1)
-        BdT, AdT = Bd.T, Ad.T
-        for k in range(len(times)):
-            u = (G @ x).reshape(M, m) + C[k]
-            U[k] = u
-            if k < steps:
-                Xk = x.reshape(M, n) @ AdT + u @ BdT
-                X[k + 1] = Xk
-                x = Xk.reshape(-1)
+        Xf[0] = x
+        for k in range(steps):
+            x = Phi @ x + drive[k]
+            Xf[k + 1] = x
+        U[:] = (Xf @ G.T).reshape(len(times), M, m) + C
     elif path == "agents":
         ctrls = controllers_for(dyn, top, ms.formation, K)
         for c in ctrls:
