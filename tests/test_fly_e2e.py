@@ -210,3 +210,16 @@ def test_failing_preflight_refuses_to_arm_unless_forced(tmp_path):
             if m is None:
                 break
             assert m.command != mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+
+
+def test_mavsdk_backend_flies_the_same_mission(tmp_path):
+    with running_fleet() as fl:
+        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl), "--backend", "mavsdk", "--duration", "15",
+                    "--altitude", "3", "--out", str(tmp_path / "r"), "--json")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads(r.stdout)
+    assert s["backend"] == "mavsdk" and s["formation_reached"]
+    assert s["min_distance"]["between_groups"]["value"] > s["r_min"]
+    assert s["link"]["setpoint_gap_max"] < 0.5
+    assert s["armed_at_end"] == [] and all(s["landed_at_end"].values())
+    assert "Debug" not in r.stderr

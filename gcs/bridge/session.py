@@ -121,6 +121,8 @@ class TabulatedController(AgentController):
 class Session:
     """One flight. ``await fly()`` returns the exit status (0 formation reached, 1 not, 130 Ctrl-C)."""
 
+    backend = "pymavlink"
+
     def __init__(self, mission, opt: FlyOptions):
         self.ms, self.opt = mission, opt
         single_thread_blas()                # no BLAS worker-thread stalls in the loop
@@ -911,6 +913,7 @@ class Session:
                        and not np.isnan(fe).any() and fmax <= self.opt.tolerance and not below)
         out = {
             "mission": ms.name,
+            "backend": self.backend,
             "status": status,
             "exit_code": exit_code,
             "formation_reached": reached,
@@ -956,8 +959,10 @@ class Session:
                 "setpoint_gaps_over_100ms": sum(v.sp_gaps_over for v in self.vehicles),
                 "setpoint_gap_limit": STREAM_GAP_LIMIT,
                 "signed": self.opt.key is not None,
-                "per_vehicle": {v.name: {"sysid": v.sysid, "received": v.link.received.get(v.sysid, 0),
-                                         "lost": v.link.lost.get(v.sysid, 0), "max_setpoint_gap": v.max_sp_gap}
+                "per_vehicle": {v.name: {"sysid": v.sysid,
+                                         "received": v.link.received.get(v.sysid, 0) if v.link else None,
+                                         "lost": v.link.lost.get(v.sysid, 0) if v.link else None,
+                                         "max_setpoint_gap": v.max_sp_gap}
                                 for v in self.vehicles},
             },
             "loop": {"ticks": self.tick_count, "period_p50": _f(np.nanpercentile(per, 50)),
