@@ -557,9 +557,18 @@ class Vehicle:
         self._apply_mode_setpoint(now)
 
     def _hold_here(self) -> None:
-        """Hold the current position (braking point ignored)."""
+        """Hold at the braking point: where the vehicle stops from its current
+        velocity v decelerating at MPC_ACC_HOR (horizontal, along v_h) and
+        MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX (vertical): p + v |v| / (2 a)."""
         p = self.dyn.pos[self.i]
-        self.hold_target = np.array([p[0], p[1], min(p[2], 0.0)])
+        v = self.dyn.vel[self.i] if self.armed else np.zeros(3)
+        a_h = max(self.params["MPC_ACC_HOR"], 0.1)
+        a_z = max(self.params["MPC_ACC_UP_MAX"] if v[2] > 0 else self.params["MPC_ACC_DOWN_MAX"], 0.1)
+        vh = math.hypot(v[0], v[1])
+        n = p[0] + v[0] * vh / (2.0 * a_h)
+        e = p[1] + v[1] * vh / (2.0 * a_h)
+        d = p[2] + v[2] * abs(v[2]) / (2.0 * a_z)
+        self.hold_target = np.array([n, e, min(d, 0.0)])
 
     def _apply_mode_setpoint(self, now: float) -> None:
         """Write this mode's setpoint into the dynamics row."""

@@ -171,3 +171,20 @@ def test_command_results_denied_and_failed():
         t.join(5.0)
         c.close()
         fleet.close()
+
+
+def test_hold_target_is_the_braking_point():
+    b = free_port_base(4)
+    fleet = Fleet(grid_specs(1), FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False))
+    try:
+        v = fleet.vehicles[0]
+        v.armed = True
+        fleet.dyn.pos[0] = [10.0, 0.0, -5.0]
+        fleet.dyn.vel[0] = [3.0, 4.0, -1.0]  # 5 m/s horizontal, climbing 1 m/s
+        v._hold_here()
+        a_h = v.params["MPC_ACC_HOR"]
+        a_up = v.params["MPC_ACC_DOWN_MAX"]  # decelerating a climb = accelerating downwards
+        stop = 5.0 ** 2 / (2 * a_h)
+        np.testing.assert_allclose(v.hold_target, [10.0 + 0.6 * stop, 0.8 * stop, -5.0 - 1.0 / (2 * a_up)])
+    finally:
+        fleet.close()
