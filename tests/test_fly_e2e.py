@@ -31,9 +31,10 @@ def _env():
     return env
 
 
-def run_mod(mod: str, *args, timeout=240):
-    return subprocess.run([sys.executable, "-m", mod, *args], cwd=str(ROOT), env=_env(), capture_output=True,
-                          text=True, timeout=timeout)
+def tvgf(cmd: str, *args, timeout=240):
+    """Run ``tvgf CMD ARGS`` (the console script's module, gcs.cli) in a subprocess."""
+    return subprocess.run([sys.executable, "-m", "gcs.cli", cmd, *args], cwd=str(ROOT), env=_env(),
+                          capture_output=True, text=True, timeout=timeout)
 
 
 def connect_args(mission_path: str, fleet: Fleet, override: dict | None = None) -> list[str]:
@@ -64,7 +65,7 @@ def summary(folder) -> dict:
 
 def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
     out = tmp_path / "run"
-    r = run_mod("gcs.demo", "--duration", "20", "--altitude", "3", "--out", str(out), "--json")
+    r = tvgf("demo", "--duration", "20", "--altitude", "3", "--out", str(out), "--json")
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(r.stdout)
     assert s["formation_reached"] and s["status"] == "completed"
@@ -95,7 +96,7 @@ def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
 
 
 def test_packet_loss_10_percent_still_converges(tmp_path):
-    r = run_mod("gcs.demo", "--duration", "20", "--altitude", "3", "--loss", "10", "--out", str(tmp_path / "r"),
+    r = tvgf("demo", "--duration", "20", "--altitude", "3", "--loss", "10", "--out", str(tmp_path / "r"),
                 "--json")
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(r.stdout)
@@ -106,7 +107,7 @@ def test_packet_loss_10_percent_still_converges(tmp_path):
 
 def test_signed_flight_and_unsigned_telemetry_ignored(tmp_path):
     # the fleet signs with KEY and the bridge requires signed telemetry: the flight works
-    r = run_mod("gcs.demo", "--duration", "10", "--altitude", "3", "--signing-key", KEY, "--out",
+    r = tvgf("demo", "--duration", "10", "--altitude", "3", "--signing-key", KEY, "--out",
                 str(tmp_path / "signed"), "--json")
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(r.stdout)
@@ -117,7 +118,7 @@ def test_signed_flight_and_unsigned_telemetry_ignored(tmp_path):
             assert KEY not in f.read_text(errors="replace"), f
     # an unsigned fleet: the bridge (requiring signatures) hears nothing and says so
     with running_fleet() as fl:
-        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl), "--signing-key", KEY, "--require-signed",
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--signing-key", KEY, "--require-signed",
                     "--connect-timeout", "3", "--out", str(tmp_path / "unsigned"))
     assert r.returncode == 1
     assert "no HEARTBEAT" in r.stderr and "signing" in r.stderr
@@ -129,7 +130,7 @@ def test_link_cut_failsafes_that_vehicle_and_its_group_while_the_rest_go_on(tmp_
     faults = tmp_path / "faults.yaml"
     faults.write_text("vehicles:\n  - name: F10\n    link_cut: [16, 200]\n")
     with running_fleet(faults=str(faults)) as fl:
-        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl), "--duration", "20", "--altitude", "3",
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--duration", "20", "--altitude", "3",
                     "--land-timeout", "15", "--out", str(tmp_path / "r"))
     assert r.returncode == 1, r.stdout[-3000:]                  # the whole formation was not reached
     s = summary(tmp_path / "r")
@@ -145,7 +146,7 @@ def test_link_cut_failsafes_that_vehicle_and_its_group_while_the_rest_go_on(tmp_
 def test_sigint_lands_everything(tmp_path):
     out = tmp_path / "r"
     with running_fleet() as fl:
-        p = subprocess.Popen([sys.executable, "-m", "gcs.fly", DEMO, *connect_args(DEMO, fl), "--duration", "60",
+        p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", DEMO, *connect_args(DEMO, fl), "--duration", "60",
                               "--altitude", "3", "--out", str(out)], cwd=str(ROOT), env=_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         end = time.monotonic() + 60
@@ -170,7 +171,7 @@ def test_refused_arm_names_the_vehicle_and_disarms_the_others(tmp_path):
     faults = tmp_path / "faults.yaml"
     faults.write_text("vehicles:\n  - name: F3\n    refuse_arm: true\n")
     with running_fleet(faults=str(faults)) as fl:
-        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl), "--arm-timeout", "3", "--out", str(tmp_path / "r"))
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--arm-timeout", "3", "--out", str(tmp_path / "r"))
     assert r.returncode == 1
     err = r.stderr.strip().splitlines()[-1]
     assert "F3 (sysid 3" in err and "arming refused" in err and "refuse_arm" in err, err
@@ -180,7 +181,7 @@ def test_refused_arm_names_the_vehicle_and_disarms_the_others(tmp_path):
 
 def test_missing_vehicle_is_named(tmp_path):
     with running_fleet() as fl:
-        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl, {"F3": "udpin:127.0.0.1:%d" % (fl.api_base - 1)}),
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl, {"F3": "udpin:127.0.0.1:%d" % (fl.api_base - 1)}),
                     "--connect-timeout", "3", "--out", str(tmp_path / "r"))
     assert r.returncode == 1
     err = r.stderr.strip().splitlines()[-1]
@@ -188,18 +189,18 @@ def test_missing_vehicle_is_named(tmp_path):
 
 
 def test_bad_url_is_one_line_exit_2(tmp_path):
-    r = run_mod("gcs.fly", DEMO, "--connect", "F3=udpin:127.0.0.1:99999", "--out", str(tmp_path / "r"))
+    r = tvgf("fly", DEMO, "--connect", "F3=udpin:127.0.0.1:99999", "--out", str(tmp_path / "r"))
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "F3 (sysid 3)" in r.stderr and "99999" in r.stderr
-    r = run_mod("gcs.fly", DEMO, "--connect", "L2=serial-port-7", "--out", str(tmp_path / "r"))
+    r = tvgf("fly", DEMO, "--connect", "L2=serial-port-7", "--out", str(tmp_path / "r"))
     assert r.returncode == 2 and "L2 (sysid 12)" in r.stderr and "expected udpin:HOST:PORT" in r.stderr
-    r = run_mod("gcs.fly", DEMO, "--connect", "F99=udpin:127.0.0.1:14540", "--out", str(tmp_path / "r"))
+    r = tvgf("fly", DEMO, "--connect", "F99=udpin:127.0.0.1:14540", "--out", str(tmp_path / "r"))
     assert r.returncode == 2 and "'F99' is not an agent name" in r.stderr
 
 
 def test_failing_preflight_refuses_to_arm_unless_forced(tmp_path):
     with running_fleet(mission=PAPER) as fl:
-        r = run_mod("gcs.fly", PAPER, *connect_args(PAPER, fl), "--out", str(tmp_path / "r"))
+        r = tvgf("fly", PAPER, *connect_args(PAPER, fl), "--out", str(tmp_path / "r"))
         assert r.returncode == 1
         assert "preflight on the measured ground states failed" in r.stderr and "nothing armed" in r.stderr
         s = summary(tmp_path / "r")
@@ -214,7 +215,7 @@ def test_failing_preflight_refuses_to_arm_unless_forced(tmp_path):
 
 def test_mavsdk_backend_flies_the_same_mission(tmp_path):
     with running_fleet() as fl:
-        r = run_mod("gcs.fly", DEMO, *connect_args(DEMO, fl), "--backend", "mavsdk", "--duration", "15",
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--backend", "mavsdk", "--duration", "15",
                     "--altitude", "3", "--out", str(tmp_path / "r"), "--json")
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads(r.stdout)
