@@ -188,6 +188,7 @@ def run_size(count: int, seconds: float, shared: bool) -> dict:
         stats["window_rx_msgs_per_s"] = (b["rx_msgs"] - a["rx_msgs"]) / span
         stats["window_tx_frames_per_s"] = (b["tx_frames"] - a["tx_frames"]) / span
         stats["window_physics_hz"] = (b["physics_ticks"] - a["physics_ticks"]) / span
+        stats["window_skipped_per_s"] = (b.get("telemetry_slots_skipped", 0) - a.get("telemetry_slots_skipped", 0)) / span
     dt = t1 - t0
     cpu = ((c1.user + c1.system) - (c0.user + c0.system)) / dt
     gcpu = ((g1.user + g1.system) - (g0.user + g0.system)) / dt
@@ -214,7 +215,7 @@ def main() -> int:
     print(f"fleet: {POSITION_RATE:g} Hz position telemetry and {SETPOINT_RATE:g} Hz setpoints per vehicle, "
           f"{'shared link' if a.shared else 'per-vehicle ports'}, measuring {a.seconds:g} s\n")
     hdr = (f"{'N':>4} {'fleet CPU':>9} {'LPN Hz/veh':>10} {'min veh Hz':>10} {'frames/s':>9} {'sp sent/s':>9} "
-           f"{'sp handled/s':>12} {'us CPU/msg':>10} {'x raw':>6} {'CPU/veh vs N=10':>15} {'dropped phys':>12} {'loadgen CPU':>11}")
+           f"{'sp handled/s':>12} {'us CPU/msg':>10} {'x raw':>6} {'CPU/veh vs N=10':>15} {'late slots/s':>12} {'loadgen CPU':>11}")
     print(hdr)
     first_per_vehicle = None
     for n in [int(x) for x in a.sizes.split(",")]:
@@ -232,7 +233,7 @@ def main() -> int:
             first_per_vehicle = per_vehicle
         print(f"{n:>4} {r['fleet_cpu'] * 100:>8.1f}% {lpn_hz:>10.1f} {lg['min_lpn_vehicle_hz']:>10.1f} {frames:>9.0f} "
               f"{sp_sent:>9.0f} {handled:>12.0f} {us_per_msg:>10.1f} {us_per_msg / (base_us / 2):>6.2f} "
-              f"{per_vehicle / first_per_vehicle:>15.2f} {st.get('physics_dropped', -1):>12} {r['loadgen_cpu'] * 100:>10.1f}%",
+              f"{per_vehicle / first_per_vehicle:>15.2f} {st.get('window_skipped_per_s', float('nan')):>12.0f} {r['loadgen_cpu'] * 100:>10.1f}%",
               flush=True)
         if a.verbose:
             print("  stats:", st, "loadgen:", lg)
@@ -241,7 +242,11 @@ def main() -> int:
     print("\nLPN = LOCAL_POSITION_NED received by the load generator; frames/s = all telemetry frames received;\n"
           "sp handled/s = messages the fleet delivered to vehicles in the window (its own counters);\n"
           "us CPU/msg = fleet CPU time per (telemetry frame sent + setpoint received); "
-          "x raw = that / (raw pymavlink us per message = pair/2).")
+          "x raw = that / (raw pymavlink us per message = pair/2);\n"
+          "late slots/s = telemetry messages skipped because the fleet's loop woke after their slot had passed\n"
+          "(its process was busy or not scheduled; with fleet CPU well below 100 %, mostly the latter on a shared machine);\n"
+          "load average now: "
+          + " ".join(f"{x:.2f}" for x in os.getloadavg()))
     return 0
 
 

@@ -196,6 +196,7 @@ class Fleet:
         self.errors = 0
         self.rx_msgs = 0  # messages delivered to vehicles
         self.physics_dropped = 0  # physics steps skipped because the loop fell behind
+        self.slots_skipped = 0  # telemetry messages not sent because the loop woke too late
         self.stats_requested = False  # set by SIGUSR1 with --stats: print counters once
         # GPS-like offset: each vehicle's GNSS is biased by a constant horizontal
         # error (N, E m).  As on a real vehicle, the bias is in everything global it
@@ -356,7 +357,9 @@ class Fleet:
                 self._report(exc)
             due += interval
             if due < now:  # fell behind: skip missed slots, stay on the grid
-                due += math.ceil((now - due) / interval) * interval
+                missed = math.ceil((now - due) / interval)
+                self.slots_skipped += missed * len(members)
+                due += missed * interval
             heapq.heappush(h, (due, next(self._seq), key))
 
     def _emit_local_positions(self, k: int, members) -> None:
@@ -511,6 +514,7 @@ class Fleet:
             "send_errors": sum(ep.send_errors for ep in self.endpoints),
             "physics_ticks": self.tick,
             "physics_dropped": self.physics_dropped,
+            "telemetry_slots_skipped": self.slots_skipped,
             "internal_errors": self.errors,
         }
 
