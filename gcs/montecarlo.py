@@ -11,7 +11,8 @@ For each of R runs an initial condition is drawn (:class:`InitialDistribution`),
   Positions x_i = e_i + x_0k + h_i on a uniform grid (``samples`` points over the
   horizon, 601 by default: dt = 0.05 s over 30 s); runs whose grid minimum lies within
   10 % of r_min, and every run that would contradict Theorem 1, are recomputed on a grid
-  ``refine`` (8) times finer, so grid resolution does not decide a verdict near r_min.
+  ``refine`` (8) times finer up to the latest time such a run's grid minimum occurred, so
+  grid resolution does not decide a verdict near r_min.
 
 Run r draws from ``numpy.random.default_rng(seed + r)``: ``tvgf simulate MISSION --seed
 S+r`` replays run r (same initial states) in the sampled-data simulator.
@@ -185,7 +186,10 @@ def run_montecarlo(ms: Mission, des: Design, runs: int, seed: int, dist: Initial
 
         def forcing(t):
             return (ms.formation.h(t) @ A.T - ms.formation.hdot(t)) @ Pi.T
-        Ef = _forced_error_trajectory(des, A, B, top, np.zeros((M, n)), times, forcing)
+        # one error-controlled solve on the fine grid serves both passes (coarse = every refine-th)
+        fine_all = np.linspace(0.0, H_, (samples - 1) * refine + 1)
+        Ef_all = _forced_error_trajectory(des, A, B, top, np.zeros((M, n)), fine_all, forcing)
+        Ef = Ef_all[::refine]
     seps = formation_separation(Hall[..., di], top, times)
     gamma_k = [s.value for s in seps]
     why = []
@@ -207,17 +211,20 @@ def run_montecarlo(ms: Mission, des: Design, runs: int, seed: int, dist: Initial
         e0 = X0s[r] - XLs[r][top.group_of] - h0
         paper_ok[r] = [b.ok for b in paper_bound(des, top, e0, gamma_k, ms.r_min)]
         rig_ok[r] = [b.ok for b in rigorous_bound(des, top, e0, gamma_k, ms.r_min)]
-    min_intra, min_inter, final = _batched_minima(ms, des, X0s, XLs, times, Hall, Ef, chunk, progress)
+    min_intra, min_inter, final, t_min = _batched_minima(ms, des, X0s, XLs, times, Hall, Ef, chunk, progress)
 
     # borderline and contradicting runs again on a grid `refine` times finer
     coll = min_intra <= ms.r_min
     border = np.abs(min_intra - ms.r_min) <= 0.1 * ms.r_min
     todo = np.flatnonzero((border | (paper_ok & coll) | (rig_ok & coll)).any(axis=1))
     if len(todo):
-        fine = np.linspace(0.0, H_, (samples - 1) * refine + 1)
-        Ef_f = np.zeros((len(fine), M, n)) if forcing is None else \
-            _forced_error_trajectory(des, A, B, top, np.zeros((M, n)), fine, forcing)
-        mi2, mo2, _ = _batched_minima(ms, des, X0s[todo], XLs[todo], fine, ms.formation.h(fine), Ef_f, chunk, None)
+        # the fine grid runs up to the latest coarse minimum of the runs re-checked (+ one step):
+        # as in certificate.predict, the minimum is refined where the grid found it
+        t_hi = min(H_, float(t_min[todo].max()) + dt)
+        steps_hi = max(1, int(np.ceil(t_hi / dt)))
+        fine = np.linspace(0.0, steps_hi * dt, steps_hi * refine + 1)
+        Ef_f = np.zeros((len(fine), M, n)) if forcing is None else Ef_all[:len(fine)]
+        mi2, mo2, _, _ = _batched_minima(ms, des, X0s[todo], XLs[todo], fine, ms.formation.h(fine), Ef_f, chunk, None)
         min_intra[todo] = np.minimum(min_intra[todo], mi2)
         min_inter[todo] = np.minimum(min_inter[todo], mo2)
     contra, rviol = [], []
@@ -242,7 +249,8 @@ def _batched_minima(ms: Mission, des: Design, X0s: np.ndarray, XLs: np.ndarray, 
 
     X0s (R, M, n), XLs (R, N, n) initial states; Hall (T, M, n) formation; Ef (T, M, n) the
     forced error (zero when (7) holds). Returns smallest intra-group distance (R, N),
-    smallest inter-group distance (R,), final max ||e_i|| (R,).
+    smallest inter-group distance (R,), final max ||e_i|| (R,), time of each intra-group
+    minimum (R, N).
     """
     dyn, top = ms.dyn, ms.top
     A, B = dyn.A, dyn.B
@@ -258,6 +266,7 @@ def _batched_minima(ms: Mission, des: Design, X0s: np.ndarray, XLs: np.ndarray, 
     pa, pb, pg = ia[same], ib[same], top.group_of[ia[same]]
     qa, qb = ia[~same], ib[~same]
     min_intra = np.full((runs, N), np.inf)
+    t_min = np.zeros((runs, N))
     min_inter = np.full(runs, np.inf)
     final = np.zeros(runs)
     for s in range(0, runs, chunk):
@@ -265,6 +274,7 @@ def _batched_minima(ms: Mission, des: Design, X0s: np.ndarray, XLs: np.ndarray, 
         E = (X0s[s:s + R] - XLs[s:s + R][:, top.group_of] - Hall[0]).reshape(R, M * n)
         XL = XLs[s:s + R].copy()
         mi = np.full((R, len(pa)), np.inf)
+        mk = np.zeros((R, len(pa)), dtype=int)
         mo = np.full(R, np.inf)
         for k in range(len(times)):
             if k:
@@ -272,15 +282,20 @@ def _batched_minima(ms: Mission, des: Design, X0s: np.ndarray, XLs: np.ndarray, 
                 XL = XL @ AdT
             Pos = (E.reshape(R, M, n) + Ef[k] + XL[:, top.group_of] + Hall[k])[..., di]   # (R, M, d)
             if len(pa):
-                mi = np.minimum(mi, np.sqrt(((Pos[:, pa] - Pos[:, pb]) ** 2).sum(axis=2)))
+                d = np.sqrt(((Pos[:, pa] - Pos[:, pb]) ** 2).sum(axis=2))
+                lower = d < mi
+                mi = np.where(lower, d, mi)
+                mk = np.where(lower, k, mk)
             if len(qa):
                 mo = np.minimum(mo, np.sqrt(((Pos[:, qa] - Pos[:, qb]) ** 2).sum(axis=2)).min(axis=1))
         final[s:s + R] = np.linalg.norm(E.reshape(R, M, n) + Ef[-1], axis=2).max(axis=1)
         for k in range(N):
             sel = pg == k
             if sel.any():
-                min_intra[s:s + R, k] = mi[:, sel].min(axis=1)
+                q = np.argmin(mi[:, sel], axis=1)
+                min_intra[s:s + R, k] = mi[:, sel][np.arange(R), q]
+                t_min[s:s + R, k] = times[mk[:, sel][np.arange(R), q]]
         min_inter[s:s + R] = mo
         if progress is not None:
             progress(s + R)
-    return min_intra, min_inter, final
+    return min_intra, min_inter, final, t_min
