@@ -29,7 +29,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 
 from gcs.design import design
