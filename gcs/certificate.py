@@ -31,7 +31,7 @@ import scipy.linalg as sla
 import scipy.sparse as sps
 from scipy.sparse.linalg import expm_multiply
 
-from .design import Design
+from .design import DENSE_MAX, Design, sym_extreme_eigs
 from .topology import Topology
 
 __all__ = [
@@ -147,9 +147,9 @@ class GroupBound:
 
 def paper_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[float], r_min: float) -> list[GroupBound]:
     """Theorem 1, eq. (10), exactly as published. e0 (M, n)."""
-    S_eig = np.linalg.eigvalsh(design.S)
+    s_min, s_max = sym_extreme_eigs(design.S)
     P_eig = np.linalg.eigvalsh(design.P)
-    k_e = float(np.sqrt(S_eig.max() * P_eig.max() / (S_eig.min() * P_eig.min())))
+    k_e = float(np.sqrt(s_max * P_eig.max() / (s_min * P_eig.min())))
     out = []
     for k in range(top.N):
         mem = top.members(k)
@@ -171,14 +171,14 @@ def rigorous_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[
         groups = sorted(top.ancestors(k) | {k})
         U = np.concatenate([top.members(s) for s in groups])
         LU = L1[np.ix_(U, U)]
-        DU = np.diag(design.D[U])
-        W = LU.T @ DU @ LU
-        lam_W = np.linalg.eigvalsh(0.5 * (W + W.T))
+        LUs = sps.csr_matrix(LU)
+        W = (LUs.T @ sps.diags(design.D[U]) @ LUs) if len(U) > DENSE_MAX else LU.T @ (design.D[U][:, None] * LU)
+        w_min, w_max = sym_extreme_eigs(W)
         eU = e0[U]
         delta = LU @ eU                                # (|U|, n): rows delta_i
         V0 = float(np.einsum("i,ij,jk,ik->", design.D[U], delta, design.P, delta))
-        E = float(np.sqrt(V0 / (lam_W.min() * lam_P.min())))
-        k_rig = float(np.sqrt(lam_W.max() * lam_P.max() / (lam_W.min() * lam_P.min())))
+        E = float(np.sqrt(V0 / (w_min * lam_P.min())))
+        k_rig = float(np.sqrt(w_max * lam_P.max() / (w_min * lam_P.min())))
         guaranteed = gamma_k[k] - np.sqrt(2.0) * E
         mem = top.members(k)
         out.append(GroupBound(top.group_names[k], float(np.linalg.norm(e0[mem])), E,

@@ -54,6 +54,30 @@ def riccati(A: np.ndarray, B: np.ndarray, Q: np.ndarray | None = None, R: np.nda
     return P, float(np.abs(res).max())
 
 
+DENSE_MAX = 400
+
+
+def sym_extreme_eigs(S) -> tuple[float, float]:
+    """(lambda_min, lambda_max) of a symmetric matrix: dense up to DENSE_MAX rows, else
+    sparse Lanczos (ARPACK) on the sparse matrix, checked against a dense fallback on failure."""
+    import scipy.sparse as sps
+    n = S.shape[0]
+    if n <= DENSE_MAX:
+        Sd = S.toarray() if sps.issparse(S) else S
+        w = np.linalg.eigvalsh(0.5 * (Sd + Sd.T))
+        return float(w[0]), float(w[-1])
+    from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+    Ss = sps.csr_matrix(S)
+    Ss = 0.5 * (Ss + Ss.T)
+    try:
+        lo = eigsh(Ss, k=1, which="SA", tol=1e-10, maxiter=20 * n, return_eigenvectors=False)[0]
+        hi = eigsh(Ss, k=1, which="LA", tol=1e-10, maxiter=20 * n, return_eigenvectors=False)[0]
+        return float(lo), float(hi)
+    except ArpackNoConvergence:
+        w = np.linalg.eigvalsh(Ss.toarray())
+        return float(w[0]), float(w[-1])
+
+
 def _mmatrix_weights(L: np.ndarray) -> np.ndarray:
     """Diagonal d > 0 with diag(d) L + L^T diag(d) > 0 for a nonsingular M-matrix L.
 
@@ -63,6 +87,17 @@ def _mmatrix_weights(L: np.ndarray) -> np.ndarray:
     theta = np.linalg.solve(L, one)
     xi = np.linalg.solve(L.T, one)
     return xi / theta
+
+
+def _solve_columns(G: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Columns ``cols`` of G^-1 (G symmetric positive definite), sparse LU when G is large."""
+    rhs = np.zeros((G.shape[0], len(cols)))
+    rhs[cols, np.arange(len(cols))] = 1.0
+    if G.shape[0] <= DENSE_MAX:
+        return np.linalg.solve(G, rhs)
+    import scipy.sparse as sps
+    from scipy.sparse.linalg import splu
+    return splu(sps.csc_matrix(G)).solve(rhs)
 
 
 def lemma2_D(top: Topology) -> np.ndarray:
@@ -87,10 +122,15 @@ def lemma2_D(top: Topology) -> np.ndarray:
         eps = 1.0
         if done:
             X = np.diag(dk) @ L1[np.ix_(mem, done)]
-            if np.any(X):
-                Dd = np.diag(d[done])
-                G = Dd @ L1[np.ix_(done, done)] + L1[np.ix_(done, done)].T @ Dd
-                Z = X @ np.linalg.solve(G, X.T)
+            cols = np.flatnonzero(np.any(X != 0, axis=0))     # the few upstream followers heard
+            if len(cols):
+                Dd = d[done]
+                Ldd = L1[np.ix_(done, done)]
+                G = Dd[:, None] * Ldd + Ldd.T * Dd[None, :]
+                # X G^-1 X^T needs G^-1 only on the columns X touches
+                Ginv_cols = _solve_columns(G, cols)            # (len(done), len(cols))
+                Xc = X[:, cols]
+                Z = Xc @ Ginv_cols[cols, :] @ Xc.T
                 zmax = np.linalg.eigvalsh(0.5 * (Z + Z.T)).max()
                 if zmax > 0:
                     eps = min(1.0, np.linalg.eigvalsh(Sk).min() / (2.0 * zmax))
@@ -99,7 +139,7 @@ def lemma2_D(top: Topology) -> np.ndarray:
     return d / d.max()
 
 
-def optimise_D(L1: np.ndarray, d0: np.ndarray, maxiter: int = 300) -> np.ndarray:
+def optimise_D(L1: np.ndarray, d0: np.ndarray, maxiter: int = 150) -> np.ndarray:
     """Refine D to make gamma = lmax(D) / lmin(D L1 + L1^T D) small (gentler gains K).
 
     With lmax(D) <= 1 fixed by box bounds, lmin(S(d)) is concave in d (the smallest
@@ -148,7 +188,7 @@ def closed_loop_eigenvalues(A: np.ndarray, B: np.ndarray, K: np.ndarray, top: To
     return np.concatenate([np.linalg.eigvals(A + lam * BK) for lam in lams])
 
 
-OPTIMISE_D_MAX_FOLLOWERS = 300
+OPTIMISE_D_MAX_FOLLOWERS = 120
 
 
 def design(A: np.ndarray, B: np.ndarray, top: Topology,
@@ -167,8 +207,8 @@ def design(A: np.ndarray, B: np.ndarray, top: Topology,
     if optimise or (optimise is None and top.M <= OPTIMISE_D_MAX_FOLLOWERS):
         d = optimise_D(top.L1, d)
     L1 = top.L1
-    S = np.diag(d) @ L1 + L1.T @ np.diag(d)
-    lam_min_S = float(np.linalg.eigvalsh(S).min())
+    S = d[:, None] * L1 + L1.T * d[None, :]
+    lam_min_S, _ = sym_extreme_eigs(S)
     gamma = float(d.max() / lam_min_S)
     K = -gamma * np.linalg.solve(R_, B.T @ P)
     eigs = closed_loop_eigenvalues(A, B, K, top)

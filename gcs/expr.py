@@ -8,6 +8,12 @@ differentiates it exactly (symbolic, not finite differences), and a second
 walker compiles the SymPy tree into nested numpy closures for fast vectorised
 evaluation.
 
+Templates: the numbers of a formula are replaced by parameters c0, c1, ... before
+SymPy sees it, so ``15*cos(0.4*t + 2*pi*1/3)`` and ``15*cos(0.4*t + 2*pi*2/3)`` share
+one template whose derivatives are computed and compiled once; a :class:`Formula` is
+a linear combination of template derivatives with their parameter values. A
+thousand followers on one polygon cost one symbolic derivative, not a thousand.
+
 Allowed: numbers, the variable ``t`` (seconds), the constants ``pi`` and
 ``e``, ``+ - * / **`` (and ``^`` as a power), unary minus, parentheses and the
 functions ``sin cos tan asin acos atan exp log sqrt sinh cosh tanh abs sign``.
@@ -51,12 +57,20 @@ def _number(value) -> sp.Expr:
     return sp.Rational(repr(float(value)))
 
 
-def _to_sympy(node: ast.AST) -> sp.Expr:
+_PARAMS = [sp.Symbol(f"c{i}", real=True) for i in range(_MAX_NODES + 1)]
+
+
+def _to_sympy(node: ast.AST, params: list[float] | None = None) -> sp.Expr:
+    """Whitelisted AST -> SymPy. With ``params`` a list, numbers become symbols c_i and
+    their values are appended to it (template mode); otherwise they stay exact numbers."""
     if isinstance(node, ast.Expression):
-        return _to_sympy(node.body)
+        return _to_sympy(node.body, params)
     if isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
             raise FormulaError(f"only numbers are allowed as constants, not {node.value!r}")
+        if params is not None:
+            params.append(float(node.value))
+            return _PARAMS[len(params) - 1]
         return _number(node.value)
     if isinstance(node, ast.Name):
         if node.id == "t":
@@ -66,12 +80,12 @@ def _to_sympy(node: ast.AST) -> sp.Expr:
         raise FormulaError(f"unknown name '{node.id}' (allowed: t, pi, e)")
     if isinstance(node, ast.UnaryOp):
         if isinstance(node.op, ast.USub):
-            return -_to_sympy(node.operand)
+            return -_to_sympy(node.operand, params)
         if isinstance(node.op, ast.UAdd):
-            return _to_sympy(node.operand)
+            return _to_sympy(node.operand, params)
         raise FormulaError("only unary + and - are allowed")
     if isinstance(node, ast.BinOp):
-        a, b = _to_sympy(node.left), _to_sympy(node.right)
+        a, b = _to_sympy(node.left, params), _to_sympy(node.right, params)
         op = node.op
         if isinstance(op, ast.Add):
             return a + b
@@ -82,7 +96,7 @@ def _to_sympy(node: ast.AST) -> sp.Expr:
         if isinstance(op, ast.Div):
             return a / b
         if isinstance(op, (ast.Pow, ast.BitXor)):
-            if b.is_number and abs(float(b)) > 100:
+            if isinstance(node.right, ast.Constant) and abs(float(node.right.value)) > 100:
                 raise FormulaError("exponent larger than 100 is not allowed")
             return a ** b
         raise FormulaError(f"operator {type(op).__name__} is not allowed")
@@ -92,7 +106,7 @@ def _to_sympy(node: ast.AST) -> sp.Expr:
             raise FormulaError(f"function '{name}' is not allowed (allowed: {', '.join(sorted(_FUNCS))})")
         if node.keywords or len(node.args) != 1:
             raise FormulaError(f"function '{node.func.id}' takes exactly one argument")
-        return _FUNCS[node.func.id](_to_sympy(node.args[0]))
+        return _FUNCS[node.func.id](_to_sympy(node.args[0], params))
     raise FormulaError(f"'{type(node).__name__}' is not allowed in a formula")
 
 
@@ -106,26 +120,30 @@ _NP_FUNCS: dict[type, Callable] = {
 }
 
 
-def _compile(expr: sp.Expr) -> Callable[[np.ndarray], np.ndarray]:
+def _compile(expr: sp.Expr) -> Callable[[np.ndarray, tuple], np.ndarray]:
+    """SymPy tree -> nested numpy closures f(t, c) (c: the template's parameter values)."""
     if expr == T:
-        return lambda t: t
+        return lambda t, c: t
+    if isinstance(expr, sp.Symbol) and expr.name.startswith("c"):
+        i = int(expr.name[1:])
+        return lambda t, c: c[i]
     if expr.is_number:
-        c = float(expr)
-        return lambda t: np.full(np.shape(t), c)
+        v = float(expr)
+        return lambda t, c: v
     if isinstance(expr, sp.Add):
         parts = [_compile(a) for a in expr.args]
-        def f_add(t, parts=parts):
-            out = parts[0](t)
+        def f_add(t, c, parts=parts):
+            out = parts[0](t, c)
             for p in parts[1:]:
-                out = out + p(t)
+                out = out + p(t, c)
             return out
         return f_add
     if isinstance(expr, sp.Mul):
         parts = [_compile(a) for a in expr.args]
-        def f_mul(t, parts=parts):
-            out = parts[0](t)
+        def f_mul(t, c, parts=parts):
+            out = parts[0](t, c)
             for p in parts[1:]:
-                out = out * p(t)
+                out = out * p(t, c)
             return out
         return f_mul
     if isinstance(expr, sp.Pow):
@@ -133,56 +151,110 @@ def _compile(expr: sp.Expr) -> Callable[[np.ndarray], np.ndarray]:
         if ex.is_number:
             k = float(ex)
             if k == 0.5:
-                return lambda t: np.sqrt(base(t))
-            return lambda t: np.power(base(t), k)
+                return lambda t, c: np.sqrt(base(t, c))
+            if k == -1.0:
+                return lambda t, c: 1.0 / base(t, c)
+            if k == 2.0:
+                return lambda t, c: base(t, c) ** 2
+            return lambda t, c: np.power(base(t, c), k)
         exf = _compile(ex)
-        return lambda t: np.power(base(t), exf(t))
-    if isinstance(expr, sp.Heaviside):
-        arg = _compile(expr.args[0])
-        return lambda t: np.heaviside(arg(t), 0.5)
+        return lambda t, c: np.power(base(t, c), exf(t, c))
     for cls, fn in _NP_FUNCS.items():
         if isinstance(expr, cls):
             arg = _compile(expr.args[0])
-            return lambda t, fn=fn, arg=arg: fn(arg(t))
-    if isinstance(expr, sp.DiracDelta):
-        # derivative of sign/abs at an isolated point: zero almost everywhere
-        return lambda t: np.zeros(np.shape(t))
+            return lambda t, c, fn=fn, arg=arg: fn(arg(t, c))
+    if isinstance(expr, (sp.DiracDelta, sp.Heaviside)) or expr.has(sp.DiracDelta):
+        # derivatives of sign/abs at isolated points: zero almost everywhere
+        return lambda t, c: 0.0
     raise FormulaError(f"cannot evaluate '{expr}'")
+
+
+class Template:
+    """A formula shape: a SymPy expression in t and parameters c0..c(k-1), with its
+    derivatives (computed and compiled once, on demand)."""
+
+    _registry: dict[str, "Template"] = {}
+
+    def __init__(self, key: str, expr: sp.Expr):
+        self.key, self.expr = key, expr
+        self._deriv: dict[int, sp.Expr] = {0: expr}
+        self._fn: dict[int, Callable] = {}
+
+    @classmethod
+    def get(cls, key: str, build: Callable[[], sp.Expr]) -> "Template":
+        tpl = cls._registry.get(key)
+        if tpl is None:
+            tpl = cls._registry[key] = Template(key, build())
+        return tpl
+
+    def derivative_expr(self, k: int) -> sp.Expr:
+        if k not in self._deriv:
+            self._deriv[k] = sp.diff(self.derivative_expr(k - 1), T)
+        return self._deriv[k]
+
+    def fn(self, k: int) -> Callable:
+        f = self._fn.get(k)
+        if f is None:
+            f = self._fn[k] = _compile(self.derivative_expr(k))
+        return f
+
+
+@dataclass(frozen=True)
+class Term:
+    """coef * (d^order/dt^order) template(t; params)."""
+
+    coef: float
+    template: Template
+    order: int
+    params: tuple[float, ...]
 
 
 @dataclass(frozen=True)
 class Formula:
-    """A scalar function of time f(t) and its exact derivatives.
+    """A scalar function of time f(t) (t in s) with exact derivatives.
 
-    ``value(t)`` accepts a float or an array of times (seconds) and returns the
-    same shape. ``derivative(k)`` is the exact k-th derivative as a new Formula.
+    Internally a sum of :class:`Term`. ``value(t)`` accepts a float or an array of
+    times and returns the same shape; ``derivative(k)`` is the exact k-th derivative;
+    ``expr`` is the SymPy expression (built on demand, for display and tests).
     """
 
-    text: str
-    expr: sp.Expr
-
-    @property
-    def _fn(self) -> Callable[[np.ndarray], np.ndarray]:
-        fn = _COMPILED.get(self.expr)
-        if fn is None:
-            fn = _compile(self.expr)
-            _COMPILED[self.expr] = fn
-        return fn
+    terms: tuple[Term, ...]
+    text: str = ""
 
     def value(self, t):
         t_arr = np.asarray(t, dtype=float)
-        return self._fn(t_arr)
+        out = np.zeros(t_arr.shape)
+        for term in self.terms:
+            out = out + term.coef * term.template.fn(term.order)(t_arr, term.params)
+        return out
 
     def derivative(self, k: int = 1) -> "Formula":
-        d = sp.diff(self.expr, T, k) if k else self.expr
-        return Formula(text=f"d^{k}/dt^{k}({self.text})", expr=d)
+        return Formula(tuple(Term(x.coef, x.template, x.order + k, x.params) for x in self.terms))
+
+    @staticmethod
+    def combine(parts) -> "Formula":
+        """sum of coef * d^k/dt^k formula over ``parts`` = [(coef, Formula, k), ...]."""
+        terms = []
+        for coef, f, k in parts:
+            if coef == 0:
+                continue
+            terms += [Term(coef * x.coef, x.template, x.order + k, x.params) for x in f.terms]
+        return Formula(tuple(terms))
+
+    @property
+    def expr(self) -> sp.Expr:
+        out = sp.Integer(0)
+        for x in self.terms:
+            sub = {_PARAMS[i]: _number(v) for i, v in enumerate(x.params)}
+            out += _number(x.coef) * x.template.derivative_expr(x.order).xreplace(sub)
+        return out
 
     @property
     def is_constant(self) -> bool:
-        return T not in self.expr.free_symbols
+        return all(T not in x.template.derivative_expr(x.order).free_symbols for x in self.terms)
 
-
-_COMPILED: dict[sp.Expr, Callable] = {}
+    def __str__(self) -> str:
+        return self.text or str(self.expr)
 
 
 def parse_formula(text) -> Formula:
@@ -196,7 +268,7 @@ def parse_formula(text) -> Formula:
     if isinstance(text, (int, float)):
         if not np.isfinite(text):
             raise FormulaError("number is not finite")
-        return Formula(text=repr(text), expr=_number(text))
+        text = repr(float(text))
     if not isinstance(text, str):
         raise FormulaError(f"expected a number or a formula string, got {type(text).__name__}")
     if len(text) > _MAX_LEN:
@@ -207,5 +279,41 @@ def parse_formula(text) -> Formula:
         raise FormulaError(f"syntax error in formula {text!r}: {exc.msg}") from None
     if sum(1 for _ in ast.walk(tree)) > _MAX_NODES:
         raise FormulaError(f"formula has more than {_MAX_NODES} syntax nodes")
-    expr = _to_sympy(tree)
-    return Formula(text=text, expr=expr)
+    params: list[float] = []
+    key_tree = _placeholders(tree)
+    key = ast.dump(key_tree)
+    tpl = Template._registry.get(key)
+    if tpl is None:
+        tpl = Template.get(key, lambda: _to_sympy(tree, params))
+    values = _constants(tree)
+    if params and params != values:
+        raise FormulaError("internal: parameter order mismatch")
+    return Formula((Term(1.0, tpl, 0, tuple(values)),), text=text)
+
+
+def _constants(node: ast.AST) -> list[float]:
+    """The numbers of a whitelisted tree in the order _to_sympy meets them (depth first)."""
+    if isinstance(node, ast.Expression):
+        return _constants(node.body)
+    if isinstance(node, ast.Constant):
+        return [float(node.value)]
+    if isinstance(node, ast.UnaryOp):
+        return _constants(node.operand)
+    if isinstance(node, ast.BinOp):
+        if isinstance(node.op, (ast.Pow, ast.BitXor)) and isinstance(node.right, ast.Constant) \
+                and abs(float(node.right.value)) > 100:
+            raise FormulaError("exponent larger than 100 is not allowed")
+        return _constants(node.left) + _constants(node.right)
+    if isinstance(node, ast.Call):
+        return _constants(node.args[0])
+    return []
+
+
+def _placeholders(tree: ast.AST) -> ast.AST:
+    """A copy of the tree with every number replaced by 0 (the template's key)."""
+    import copy
+    t2 = copy.deepcopy(tree)
+    for n in ast.walk(t2):
+        if isinstance(n, ast.Constant) and isinstance(n.value, (int, float)) and not isinstance(n.value, bool):
+            n.value = 0
+    return t2

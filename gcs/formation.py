@@ -17,10 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import sympy as sp
 
 from .dynamics import Dynamics, flat_outputs, input_transform
-from .expr import Formula, T, parse_formula
+from .expr import Formula, parse_formula
 
 __all__ = [
     "FormationError", "AgentFormation", "Formation", "from_state", "from_positions",
@@ -42,42 +41,42 @@ class AgentFormation:
     source: str  # "state", "positions (completed)", "flat output (completed)"
 
 
-def _mk(name: str, exprs: list[sp.Expr], source: str) -> AgentFormation:
-    h = tuple(Formula(text=str(e), expr=e) for e in exprs)
+def _mk(name: str, h: list[Formula], source: str) -> AgentFormation:
+    h = tuple(h)
     return AgentFormation(name=name, h=h, hdot=tuple(f.derivative(1) for f in h), source=source)
 
 
-def _clean(c: float) -> sp.Expr:
-    """A matrix coefficient as an exact rational (2/3, not 0.6666666666666666)."""
-    return sp.nsimplify(float(c), tolerance=1e-10, rational=True) if abs(c) > 1e-12 else sp.Integer(0)
+_FLAT_CACHE: dict[bytes, object] = {}
 
 
-def _state_from_flat(fo, dyn: Dynamics, ys: list[sp.Expr]) -> list[sp.Expr]:
-    """x = sum_k M_k y^(k), one exact expression per state component."""
-    exprs = []
-    for r in range(dyn.n):
-        e = sp.Integer(0)
-        for k, Mk in enumerate(fo.M):
-            for j in range(dyn.m):
-                if abs(Mk[r, j]) > 1e-12:
-                    e += _clean(Mk[r, j]) * sp.diff(ys[j], T, k)
-        exprs.append(sp.expand(e))
-    return exprs
+def _flat(dyn: Dynamics):
+    """flat_outputs(A, B), computed once per (A, B)."""
+    key = dyn.A.tobytes() + dyn.B.tobytes() + bytes(str(dyn.B.shape), "ascii")
+    if key not in _FLAT_CACHE:
+        _FLAT_CACHE[key] = flat_outputs(dyn.A, dyn.B)
+    return _FLAT_CACHE[key]
+
+
+def _state_from_flat(fo, dyn: Dynamics, ys: list[Formula]) -> list[Formula]:
+    """x = sum_k M_k y^(k), one Formula (exact derivatives) per state component."""
+    return [Formula.combine([(float(Mk[r, j]), ys[j], k) for k, Mk in enumerate(fo.M)
+                             for j in range(dyn.m) if abs(Mk[r, j]) > 1e-12])
+            for r in range(dyn.n)]
 
 
 def from_state(name: str, texts: list) -> AgentFormation:
     """h_i given component by component (n formulas)."""
-    return _mk(name, [parse_formula(s).expr for s in texts], "state")
+    return _mk(name, [parse_formula(s) for s in texts], "state")
 
 
 def from_flat_output(name: str, dyn: Dynamics, texts: list) -> AgentFormation:
     """h_i = sum_k M_k y^(k) from m flat-output formulas y(t) (satisfies (7) exactly)."""
-    fo = flat_outputs(dyn.A, dyn.B)
+    fo = _flat(dyn)
     if fo is None:
         raise FormationError("(A, B) is not controllable, so it has no flat outputs")
     if len(texts) != dyn.m:
         raise FormationError(f"expected {dyn.m} flat-output formulas (y = C x, C = {fo.C.tolist()}), got {len(texts)}")
-    ys = [parse_formula(s).expr for s in texts]
+    ys = [parse_formula(s) for s in texts]
     exprs = _state_from_flat(fo, dyn, ys)
     return _mk(name, exprs, "flat output (completed)")
 
@@ -90,7 +89,7 @@ def from_positions(name: str, dyn: Dynamics, texts: list) -> AgentFormation:
     """
     if len(texts) != len(dyn.position_index):
         raise FormationError(f"expected {len(dyn.position_index)} position formulas, got {len(texts)}")
-    fo = flat_outputs(dyn.A, dyn.B)
+    fo = _flat(dyn)
     S = np.eye(dyn.n)[list(dyn.position_index)]
     if fo is None:
         raise FormationError(f"(A, B) is not controllable: give all {dyn.n} state components of h")
@@ -104,11 +103,9 @@ def from_positions(name: str, dyn: Dynamics, texts: list) -> AgentFormation:
             f"give all {dyn.n} state components, or `flat_output` formulas for y = C x with C = "
             f"{np.round(fo.C, 6).tolist()}")
     Finv = np.linalg.inv(F)
-    ys = []
-    ps = [parse_formula(s).expr for s in texts]
-    for j in range(dyn.m):
-        ys.append(sum((_clean(Finv[j, q]) * ps[q] for q in range(len(ps)) if abs(Finv[j, q]) > 1e-12),
-                      sp.Integer(0)))
+    ps = [parse_formula(s) for s in texts]
+    ys = [Formula.combine([(float(Finv[j, q]), ps[q], 0) for q in range(len(ps)) if abs(Finv[j, q]) > 1e-12])
+          for j in range(dyn.m)]
     exprs = _state_from_flat(fo, dyn, ys)
     return _mk(name, exprs, "positions (completed)")
 
@@ -134,19 +131,47 @@ def polygon_positions(dyn: Dynamics, index: int, count: int, radius: float, rate
 
 
 class Formation:
-    """The formation vectors of all M followers, vectorised over time."""
+    """The formation vectors of all M followers, vectorised over time and over agents.
+
+    Terms that share a template and a derivative order are evaluated in one numpy call
+    with the parameters of all agents stacked (followers on one polygon share one).
+    """
 
     def __init__(self, agents: list[AgentFormation]):
         self.agents = tuple(agents)
         self.M = len(agents)
         self.n = len(agents[0].h) if agents else 0
+        self._plan = {attr: self._build_plan(attr) for attr in ("h", "hdot")}
+
+    def _build_plan(self, attr: str):
+        groups: dict[tuple, list] = {}
+        for i, a in enumerate(self.agents):
+            for c, f in enumerate(getattr(a, attr)):
+                for term in f.terms:
+                    key = (id(term.template), term.order, len(term.params))
+                    groups.setdefault(key, [term.template, term.order, [], [], [], []])
+                    g = groups[key]
+                    g[2].append(i)
+                    g[3].append(c)
+                    g[4].append(term.coef)
+                    g[5].append(term.params)
+        plan = []
+        for tpl, order, ii, cc, coef, params in groups.values():
+            P = np.array(params, dtype=float).T if params and params[0] else np.zeros((0, len(ii)))
+            unique = len(set(zip(ii, cc))) == len(ii)
+            plan.append((tpl.fn(order), np.array(ii), np.array(cc), np.array(coef), P, unique))
+        return plan
 
     def _eval(self, attr: str, t) -> np.ndarray:
         t_arr = np.asarray(t, dtype=float)
-        out = np.empty(t_arr.shape + (self.M, self.n))
-        for i, a in enumerate(self.agents):
-            for c, f in enumerate(getattr(a, attr)):
-                out[..., i, c] = f.value(t_arr)
+        out = np.zeros(t_arr.shape + (self.M, self.n))
+        tt = t_arr[..., None]
+        for fn, ii, cc, coef, P, unique in self._plan[attr]:
+            vals = coef * fn(tt, P) * np.ones(len(ii))        # (..., G)
+            if unique:
+                out[..., ii, cc] += vals
+            else:
+                np.add.at(out, (Ellipsis, ii, cc), vals)
         return out
 
     def h(self, t) -> np.ndarray:
