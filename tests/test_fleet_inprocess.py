@@ -188,3 +188,32 @@ def test_hold_target_is_the_braking_point():
         np.testing.assert_allclose(v.hold_target, [10.0 + 0.6 * stop, 0.8 * stop, -5.0 - 1.0 / (2 * a_up)])
     finally:
         fleet.close()
+
+
+def test_preflight_auto_disarm_and_stream_off():
+    b = free_port_base(4)
+    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False, boot_delay=0.0, arm_delay=0.0)
+    fleet = Fleet(grid_specs(1), opt)
+    c = Client(b, b + 2)
+    t = start(fleet, 6.0)
+    try:
+        assert c.heartbeat(1, 2.0)
+        # interval -1 turns a stream off
+        ack = c.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        c.drain(0.2)
+        assert not [m for m in c.drain(0.6) if m.get_type() == "ATTITUDE"]
+        # armed on the ground and no takeoff: auto-disarm after COM_DISARM_PRFLT
+        c.mav.param_set_send(1, 1, b"COM_DISARM_PRFLT", 1.0, M.MAV_PARAM_TYPE_REAL32)
+        assert c.wait(lambda m: m.param_id == "COM_DISARM_PRFLT", 2.0, ("PARAM_VALUE",))
+        assert c.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        t_arm = time.monotonic()
+        assert c.wait_armed(1, True, 1.5)
+        assert c.wait_armed(1, False, 3.0)
+        assert 0.8 < time.monotonic() - t_arm < 2.6
+        assert c.wait_text(lambda s: "no takeoff" in s, 1.0)
+    finally:
+        fleet.stop()
+        t.join(5.0)
+        c.close()
+        fleet.close()
