@@ -21,6 +21,8 @@ os.environ.setdefault("MAVLINK20", "1")     # pymavlink: MAVLink 2 dialect (sign
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from . import fastpath  # noqa: E402
+
 __all__ = ["Link", "LinkError", "TlogWriter", "check_url"]
 
 GCS_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -143,11 +145,17 @@ class Link:
         return out
 
     def _parse(self, data, addr, out) -> None:
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception:
-            self.bad += 1
-            msgs = []
+        msgs = []
+        if self.sock is not None and not self.signed:      # whole frames per datagram: fast path
+            res = fastpath.split(data)
+            if res is not None:
+                msgs, data, nbad = res
+                self.bad += nbad
+        if data:
+            try:
+                msgs += self.mav.parse_buffer(data) or []
+            except Exception:
+                self.bad += 1
         now = time.time()
         for m in msgs:
             if m.get_type() in ("BAD_DATA", "UNKNOWN"):

@@ -148,6 +148,7 @@ class Session:
         self.controllers: list[AgentController] = []
         self.loop_periods: list[float] = []
         self.tick_work: list[float] = []
+        self.part_times = {k: [] for k in ("drain", "control", "safety", "record")}   # s per tick part
         self.failsafes: list[dict] = []
         self.forced = []
         self.preflight = {}
@@ -557,9 +558,11 @@ class Session:
             await asyncio.sleep(max(0.0, delay))
 
     def tick(self, now: float, dt: float) -> None:
+        t_in = self.now()
         for link in self.links.values():          # freshest telemetry first (non-blocking)
             self._on_readable(link)
         now = self.now()
+        self.part_times["drain"].append(now - t_in)
         self.tick_count += 1
         ms, dyn, opt = self.ms, self.dyn, self.opt
         t = self.t()
@@ -628,12 +631,17 @@ class Session:
                 self.send_sp(v, self.hold_setpoint(v, tb), now)
         if form:
             self.last_err, self.last_errx = ERR, ERRX
+        t_c = self.now()
+        self.part_times["control"].append(t_c - now)
         # --- safety: distances, geofence
         self.safety(t, now, dt, form)
+        t_s = self.now()
+        self.part_times["safety"].append(t_s - t_c)
         # --- record
         if self.rec.columns is None:
             self._columns()
         self.record(t, now, dt, X, U, SP, ERR, CLIP, XL)
+        self.part_times["record"].append(self.now() - t_s)
 
     def formation_setpoint(self, v: Vehicle, acc: np.ndarray, x: np.ndarray):
         """(message, horizontal setpoint in the mission frame, clipped) for follower v.
@@ -969,7 +977,9 @@ class Session:
                      "period_p99": _f(np.nanpercentile(per, 99)), "period_max": _f(np.nanmax(per)),
                      "nominal": 1.0 / self.opt.rate, "overruns": self.overruns,
                      "tick_work_p50": _f(np.percentile(self.tick_work, 50)) if self.tick_work else None,
-                     "tick_work_p99": _f(np.percentile(self.tick_work, 99)) if self.tick_work else None},
+                     "tick_work_p99": _f(np.percentile(self.tick_work, 99)) if self.tick_work else None,
+                     "tick_parts_p99": {k: _f(np.percentile(v, 99)) if v else None
+                                        for k, v in self.part_times.items()}},
             "landed_at_end": {v.name: bool(v.landed()) for v in self.vehicles if v.hb_time is not None},
             "armed_at_end": [v.name for v in self.vehicles if v.armed],
             "run_folder": os.path.abspath(self.rec.folder),
