@@ -28,6 +28,14 @@ Two paths compute the same sampled-data loop: ``path="agents"`` (default, per-ag
 controllers; what the CLI runs) and ``path="vectorised"`` (the whole-fleet reference
 :func:`gcs.protocol.protocol_vectorised`, used by tests and benchmarks).
 
+Distances in the summary are also taken between ticks (INTERSAMPLE = 8 points per period
+of the exact ZOH solution): with the paper's gains a violating start brings two followers
+together and apart within a few milliseconds, i.e. inside one 10 ms period.
+
+CLI (``tvgf simulate``): one run (files, figures, summary), ``--compare`` (Fig. 8) or
+``--runs N`` (Monte Carlo, :mod:`gcs.montecarlo`). Exit status: 0; 1 when a single run
+brings two followers of one group within r_min (its success criterion); 2 for bad input.
+
 Shapes: M followers, N leaders, n states, m inputs, T samples; x (T, M, n), u (T, M, m).
 """
 from __future__ import annotations
