@@ -54,6 +54,7 @@ from .vehicle import Vehicle, default_streams
 
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 default SITL home (lat deg, lon deg, alt m AMSL)
 GRID_SPACING = 5.0  # m between vehicles in the default placement
+GOLDEN = 0.6180339887498949  # fractional phase step between message ids' schedules
 INPUT_BUDGET_S = 0.008  # s of message handling per loop iteration before physics/telemetry run
 HEARTBEAT_ID = M.MAVLINK_MSG_ID_HEARTBEAT
 LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -334,7 +335,11 @@ class Fleet:
         self._member[(v.i, k, msgid)] = key
         if key not in self._scheduled:
             self._scheduled.add(key)
-            due = self.t0 + math.ceil((self._now - self.t0) / interval + 1e-9) * interval
+            # Each message id gets its own phase on the grid (golden-ratio spread) so the
+            # 1 Hz/2 Hz/10 Hz streams of all vehicles do not pile up on the same tick.
+            phase = 0.0 if msgid == LPN_ID else ((msgid * GOLDEN) % 1.0) * interval
+            t0 = self.t0 + phase
+            due = t0 + math.ceil((self._now - t0) / interval + 1e-9) * interval
             heapq.heappush(self._streams, (due, next(self._seq), key))
 
     def _run_streams(self, now: float) -> None:
