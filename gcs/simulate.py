@@ -62,6 +62,8 @@ __all__ = ["SimResult", "zoh", "simulate", "summarize", "intra_pairs", "add_argu
 
 DEFAULT_DT = 0.01
 INTERSAMPLE = 8           # distance samples per controller period in the summary (exact ZOH solution)
+CONTINUOUS_CHECK_MAX = 600  # M n above which the dense expm check against the continuous loop is skipped
+MAX_PAIR_COLUMNS = 300    # intra-group pair distance columns written to the time-series files
 CONVERGED_TOL = 0.05       # final ||e_i|| counted as "converged" in the printed verdict (state units)
 
 
@@ -134,11 +136,16 @@ def fleet_operator(ms: Mission, K: np.ndarray) -> np.ndarray:
 
 
 def sampled_closed_loop_radius(ms: Mission, K: np.ndarray, dt: float) -> float:
-    """Spectral radius of the sampled-data error dynamics I (x) Ad + L1 (x) Bd K (< 1: stable)."""
+    """Spectral radius of the sampled-data error dynamics I (x) Ad + L1 (x) Bd K (< 1: stable).
+
+    With the Schur form L1 = U T U^*, the matrix is similar to the block-triangular
+    I (x) Ad + T (x) Bd K, so its eigenvalues are those of Ad + lambda Bd K over the
+    eigenvalues lambda of L1: M small eigenproblems instead of one (M n)^2 one.
+    """
     Ad, Bd = zoh(ms.dyn.A, ms.dyn.B, dt)
-    M = ms.top.M
-    Phi = np.kron(np.eye(M), Ad) + np.kron(ms.top.L1, Bd @ K)
-    return float(np.abs(np.linalg.eigvals(Phi)).max())
+    BdK = Bd @ K
+    lams = np.linalg.eigvals(ms.top.L1)
+    return float(max(np.abs(np.linalg.eigvals(Ad + lam * BdK)).max() for lam in lams))
 
 
 def _cache_formation(ctrl: AgentController, H: np.ndarray, Hd: np.ndarray, dt: float) -> None:
@@ -313,7 +320,6 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
     dtf = dt / sub
     P = Xf[..., di]
     pairs = intra_pairs(top.group_of)
-    D = pair_distances(P, pairs)
     names = list(top.follower_names)
     groups = {}
     below = {}
@@ -323,7 +329,7 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
             groups[gname] = {"value": None, "a": None, "b": None, "t": None}
             below[gname] = 0.0
             continue
-        Dk = D[:, sel]
+        Dk = pair_distances(P, pairs[sel])                         # one group at a time (memory)
         flat = int(np.argmin(Dk))
         ti, pi = divmod(flat, Dk.shape[1])
         a, b = pairs[sel[pi]]
@@ -377,15 +383,19 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
     }
     if res.apf is not None:
         out["apf"] = {"radius": res.apf.radius, "gain": res.apf.gain, "u_max": res.apf.u_max}
-    if continuous_check and feasible and res.controller == "tvgf":
+    if continuous_check and feasible and res.controller == "tvgf" and M_ * n_ <= CONTINUOUS_CHECK_MAX:
         Xc = continuous_reference(ms, res.design, res.x_init, res.x0_leaders, res.times)
         out["continuous_loop_deviation"] = float(np.abs(res.X - Xc).max())
     return out
 
 
 # ----------------------------------------------------------------------------- files
-def record(ms: Mission, res: SimResult, every: int = 1) -> dict:
-    """The arrays written to timeseries.npz/.csv (see gcs.runlog), every ``every``-th sample."""
+def record(ms: Mission, res: SimResult, every: int = 1, max_pairs: int | None = None) -> dict:
+    """The arrays written to timeseries.npz/.csv (see gcs.runlog), every ``every``-th sample.
+
+    With ``max_pairs`` and more intra-group pairs than that, each group keeps only its
+    max_pairs // N pairs that come closest during the run (``pairs`` says which).
+    """
     top = ms.top
     sl = slice(None, None, every)
     idx = np.arange(len(res.times))[sl]
@@ -393,6 +403,15 @@ def record(ms: Mission, res: SimResult, every: int = 1) -> dict:
         idx = np.append(idx, len(res.times) - 1)
     P = res.X[idx][..., ms.dist_index]
     pairs = intra_pairs(top.group_of)
+    if max_pairs is not None and len(pairs) > max_pairs:
+        keep = []
+        per = max(1, max_pairs // top.N)
+        for k in range(top.N):
+            sel = np.flatnonzero(top.group_of[pairs[:, 0]] == k)
+            if len(sel):
+                dmin = pair_distances(P, pairs[sel]).min(axis=0)
+                keep.extend(sel[np.argsort(dmin)[:per]])
+        pairs = pairs[np.sort(np.asarray(keep, dtype=int))]
     return {
         "t": res.times[idx], "x": res.X[idx], "h": res.H[idx], "e": res.errors(top.group_of)[idx],
         "u": res.U[idx], "x_leaders": res.XL[idx], "dist": pair_distances(P, pairs), "pairs": pairs,
@@ -616,7 +635,7 @@ def _write_run(ms: Mission, res: SimResult, summary: dict, out: Path) -> list[Pa
     from . import plots
     from .runlog import write_summary, write_timeseries
     every = max(1, int(np.ceil((len(res.times) - 1) / 6000)))
-    rec = record(ms, res, every)
+    rec = record(ms, res, every, max_pairs=MAX_PAIR_COLUMNS)
     files = write_timeseries(out, rec)
     files.append(write_summary(out, clean_json(summary)))
     files.append(plots.trajectories(ms, rec, out / "trajectories.png"))
