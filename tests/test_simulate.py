@@ -166,3 +166,24 @@ def test_summary_fields(corrected, corrected_run):
     U = corrected_run.U[:-1]
     assert s["control_effort"] == pytest.approx(float((U ** 2).sum() * 0.01), rel=1e-12)
     json.dumps(s)
+
+
+def test_stability_radius_equals_dense_spectrum(corrected):
+    ms, des = corrected
+    M = ms.top.M
+    for dt in (0.01, 0.05):
+        Ad, Bd = zoh(ms.dyn.A, ms.dyn.B, dt)
+        dense = np.abs(np.linalg.eigvals(np.kron(np.eye(M), Ad) + np.kron(ms.top.L1, Bd @ des.K))).max()
+        assert sampled_closed_loop_radius(ms, des.K, dt) == pytest.approx(dense, rel=1e-9)
+
+
+def test_record_keeps_the_closest_pairs_when_capped(corrected, corrected_run):
+    from gcs.simulate import record
+    ms, _ = corrected
+    full = record(ms, corrected_run, 10)
+    capped = record(ms, corrected_run, 10, max_pairs=3)          # one pair per group
+    assert len(full["pairs"]) == 3 + 3 + 6 and len(capped["pairs"]) == 3
+    for k in range(ms.top.N):
+        sel = [p for p in range(len(full["pairs"])) if ms.top.group_of[full["pairs"][p, 0]] == k]
+        q = [p for p in range(3) if ms.top.group_of[capped["pairs"][p, 0]] == k]
+        assert len(q) == 1 and capped["dist"][:, q[0]].min() == pytest.approx(full["dist"][:, sel].min())
