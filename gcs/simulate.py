@@ -112,6 +112,25 @@ def time_grid(duration: float, dt: float) -> np.ndarray:
     return np.arange(steps + 1) * dt
 
 
+def leader_grid(A: np.ndarray, x0: np.ndarray, dt: float, count: int) -> np.ndarray:
+    """Leaders of (2) on t_k = k dt, k < count: x_0k(t_k) = expm(A k dt) x_0k(0); (count, N, n).
+
+    Same values as gcs.certificate.leader_states (exact matrix exponential), computed by
+    doubling: rows [2^j, 2^(j+1)) are rows [0, 2^j) times expm(A 2^j dt), so 12 matrix
+    products instead of 3,000 for a 30 s run at 10 ms.
+    """
+    out = np.empty((count,) + x0.shape)
+    out[0] = x0
+    PhiT = sla.expm(A * dt).T
+    filled = 1
+    while filled < count:
+        take = min(filled, count - filled)
+        out[filled:filled + take] = out[:take] @ PhiT
+        filled += take
+        PhiT = PhiT @ PhiT
+    return out
+
+
 def intra_pairs(group_of: np.ndarray) -> np.ndarray:
     """(P, 2) follower index pairs (a < b) of the same group, group by group."""
     out = []
@@ -183,7 +202,7 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
     xL0 = (ms.x0_leaders if x0_leaders is None else np.asarray(x0_leaders, dtype=float)).copy()
     Ad, Bd = zoh(A, B, dt)
     H, Hd = ms.formation.h(times), ms.formation.hdot(times)          # (T, M, n) exact
-    XL = leader_states(A, xL0, times)                                 # (T, N, n) exact
+    XL = leader_grid(A, xL0, dt, len(times))                          # (T, N, n) exact
     X = np.empty((len(times), M, n))
     U = np.empty((len(times), M, m))
     X[0] = xi

@@ -187,3 +187,13 @@ def test_record_keeps_the_closest_pairs_when_capped(corrected, corrected_run):
         sel = [p for p in range(len(full["pairs"])) if ms.top.group_of[full["pairs"][p, 0]] == k]
         q = [p for p in range(3) if ms.top.group_of[capped["pairs"][p, 0]] == k]
         assert len(q) == 1 and capped["dist"][:, q[0]].min() == pytest.approx(full["dist"][:, sel].min())
+
+
+def test_leader_grid_equals_certificate_leader_states():
+    from gcs.certificate import leader_states
+    from gcs.simulate import leader_grid
+    ms = load_mission(MISSIONS / "paper-uav.yaml")           # beta1 = -1: leaders oscillate
+    for count in (1, 2, 5, 1025, 3001):
+        a = leader_grid(ms.dyn.A, ms.x0_leaders, 0.01, count)
+        b = leader_states(ms.dyn.A, ms.x0_leaders, np.arange(count) * 0.01)
+        assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())
