@@ -19,7 +19,7 @@ from gcs.mission import mission_from_dict
 
 
 def big_mission(followers: int = 1000, groups: int = 20, seed: int = 0) -> dict:
-    """A uav mission: groups on a line 60 m apart, each a ring (plus chords) pinned once,
+    """A uav mission: groups on a line 60 m apart, each a ring (plus chords) pinned at every fifth follower,
     rotating polygons of radius 20 m; group k > 0 listens to group k-1 through one
     zero-row-sum pair of edges (Assumption 6)."""
     rng = np.random.default_rng(seed)
@@ -36,7 +36,7 @@ def big_mission(followers: int = 1000, groups: int = 20, seed: int = 0) -> dict:
         for q in range(g):
             edges.append({"from": names[q], "to": names[(q + 1) % g], "weight": 1.0})
             edges.append({"from": names[q], "to": names[(q + 7) % g], "weight": 0.5})
-        pins.append({"leader": f"L{k}", "follower": names[0], "weight": 1.0})
+        pins += [{"leader": f"L{k}", "follower": names[q], "weight": 1.0} for q in range(0, g, 5)]
         if k > 0:
             prev = [f"F{k - 1}_{q}" for q in range(g)]
             edges.append({"from": prev[0], "to": names[g // 2], "weight": 1.0})

@@ -15,8 +15,9 @@ Three figures per group, and they mean different things:
                and two followers of group k are never closer than gamma_k - sqrt(2) E_k.
                A guarantee for the nominal linear closed loop.
 ``predicted``  the nominal closed loop e' = (I (x) A + L1 (x) B K) e is linear and autonomous, so
-               e(t) = expm(A_cl t) e(0) exactly; positions x_i = e_i + x_0k + h_i on a grid over
-               the horizon, minima refined on a fine local grid. A prediction, not a guarantee:
+               e(t) = expm(A_cl t) e(0) exactly (sparse expm_multiply); positions x_i = e_i + x_0k + h_i
+               on a grid over the horizon, minima refined between samples by cubic Hermite
+               interpolation with the exact derivatives. A prediction, not a guarantee:
                real vehicles deviate from the model.
 
 Distances are between position components (metres) unless ``full_state`` is set, in which case
@@ -173,7 +174,7 @@ def rigorous_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[
         LU = L1[np.ix_(U, U)]
         LUs = sps.csr_matrix(LU)
         W = (LUs.T @ sps.diags(design.D[U]) @ LUs) if len(U) > DENSE_MAX else LU.T @ (design.D[U][:, None] * LU)
-        w_min, w_max = sym_extreme_eigs(W)
+        w_min, w_max = sym_extreme_eigs(W, positive_definite=True)   # L_U nonsingular, D_U > 0
         eU = e0[U]
         delta = LU @ eU                                # (|U|, n): rows delta_i
         V0 = float(np.einsum("i,ij,jk,ik->", design.D[U], delta, design.P, delta))
@@ -232,35 +233,74 @@ def _forced_error_trajectory(design: Design, A: np.ndarray, B: np.ndarray, top: 
     return sol.y.T.reshape(len(times), M, n)
 
 
+def _window(t: float, dt: float, horizon: float, k: int) -> np.ndarray:
+    """k times on [t - dt, t + dt] clipped to [0, horizon], starting on a grid point."""
+    q = max(0, int(round(t / dt)) - 1)
+    lo = q * dt
+    return np.linspace(lo, min(horizon, lo + 2 * dt), k)
+
+
 def predict(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.ndarray,
             h_fn, x0_leaders: np.ndarray, dist_index: list[int], horizon: float,
-            samples: int = 601, refine: int = 41, forcing=None) -> Prediction:
+            samples: int = 601, refine: int = 41, forcing=None, hdot_fn=None) -> Prediction:
     """Exact prediction of the nominal closed loop; see the module docstring.
 
     h_fn(times) -> (T, M, n) formation; x0_leaders (N, n); dist_index: state components
     used for distances. ``forcing(t) -> (M, n)``: the residual (I - B Bbar)(A h_i - dh_i/dt)
     of a formation that violates (7); then e is integrated with an error-controlled
-    ODE solver instead of the matrix exponential.
+    ODE solver instead of the matrix exponential. ``hdot_fn(t) -> (M, n)`` is dh/dt (default:
+    the ``hdot`` of the Formation whose bound ``h`` was passed); minima are refined between
+    grid samples by cubic Hermite interpolation with these exact derivatives (error O(dt^4)).
     """
+    if hdot_fn is None:
+        hdot_fn = getattr(getattr(h_fn, "__self__", None), "hdot", None)
+    if hdot_fn is None:
+        raise TypeError("predict needs hdot_fn (dh/dt) unless h_fn is a bound Formation.h")
     times = np.linspace(0.0, horizon, samples)
+    dt = times[1] - times[0]
+    if forcing is None:
+        e = _error_trajectory(design, A, B, top, e0, times)
+    else:
+        e = _forced_error_trajectory(design, A, B, top, e0, times, forcing)
+    XL = leader_states(A, x0_leaders, times)
+    Pt = (e + XL[:, top.group_of, :] + h_fn(times))[..., dist_index]
+    BK = B @ design.K
+    L1 = top.L1
+
+    def velocity(q: int) -> np.ndarray:
+        """d/dt of the distance components at grid index q, exact: e' = A_cl e, x0' = A x0."""
+        E = e[q]
+        de = E @ A.T + L1 @ E @ BK.T
+        if forcing is not None:
+            de = de + forcing(times[q])
+        dxl = XL[q] @ A.T
+        dh = hdot_fn(times[q])
+        return (de + dxl[top.group_of] + dh)[..., dist_index]
 
     def positions(ts):
-        if forcing is None:
-            e = _error_trajectory(design, A, B, top, e0, ts)
-        else:
-            e = _forced_error_trajectory(design, A, B, top, e0, ts, forcing)
-        x0 = leader_states(A, x0_leaders, ts)[:, top.group_of, :]
-        return (e + x0 + h_fn(ts))[..., dist_index], e
+        """Cubic Hermite interpolation between grid samples with exact derivatives (O(dt^4))."""
+        q0 = int(round(ts[0] / dt))
+        out = np.empty((len(ts),) + Pt.shape[1:])
+        vel = {}
+        for r, t in enumerate(ts):
+            q = min(int(np.floor((t - 1e-12) / dt)), len(times) - 2) if t > 0 else 0
+            q = max(q, q0)
+            for qq in (q, q + 1):
+                if qq not in vel:
+                    vel[qq] = velocity(qq)
+            s_ = (t - times[q]) / dt
+            h00, h10 = 2 * s_**3 - 3 * s_**2 + 1, s_**3 - 2 * s_**2 + s_
+            h01, h11 = -2 * s_**3 + 3 * s_**2, s_**3 - s_**2
+            out[r] = h00 * Pt[q] + h10 * dt * vel[q] + h01 * Pt[q + 1] + h11 * dt * vel[q + 1]
+        return out
 
-    Pt, e = positions(times)
-    dt = times[1] - times[0]
     intra = []
     for k in range(top.N):
         mem = top.members(k)
         v, i, j, t = _group_min_over_time(Pt, mem, times)
         if i >= 0 and refine:
-            fine = np.linspace(max(0.0, t - dt), min(horizon, t + dt), refine)
-            Pf, _ = positions(fine)
+            fine = _window(t, dt, horizon, refine)
+            Pf = positions(fine)
             v2, i2, j2, t2 = _group_min_over_time(Pf, mem, fine)
             if v2 < v:
                 v, i, j, t = v2, i2, j2, t2
@@ -268,8 +308,8 @@ def predict(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.
         intra.append(MinDistance(v, names[0], names[1], t))
     inter = _inter_group_min(Pt, top.group_of, list(top.follower_names), times)
     if np.isfinite(inter.value) and refine:
-        fine = np.linspace(max(0.0, inter.t - dt), min(horizon, inter.t + dt), refine)
-        Pf, _ = positions(fine)
+        fine = _window(inter.t, dt, horizon, refine)
+        Pf = positions(fine)
         i2 = _inter_group_min(Pf, top.group_of, list(top.follower_names), fine)
         if i2.value < inter.value:
             inter = i2

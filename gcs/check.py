@@ -182,7 +182,8 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
                 return (ms.formation.h(t) @ dyn.A.T - ms.formation.hdot(t)) @ Pi.T
             notes.append("condition (7) fails: the prediction integrates e' = A_cl e + (I - B Bbar)(A h - dh/dt) "
                          "(DOP853, rtol 1e-10); the tracking error does not converge to 0")
-        pred = predict(des, dyn.A, dyn.B, top, e0, ms.formation.h, xL, di, H, forcing=forcing)
+        pred = predict(des, dyn.A, dyn.B, top, e0, ms.formation.h, xL, di, H, forcing=forcing,
+                       hdot_fn=ms.formation.hdot)
         for k, g in enumerate(groups):
             g.update({
                 "e0_norm": pb[k].e0_norm, "bound_paper": pb[k].bound, "margin_paper": pb[k].margin,

@@ -18,7 +18,7 @@ import numpy as np
 
 from .topology import Topology
 
-__all__ = ["Design", "riccati", "lemma2_D", "optimise_D", "design", "closed_loop_matrix", "closed_loop_eigenvalues"]
+__all__ = ["Design", "riccati", "lemma2_D", "best_D", "gamma_of", "optimise_D", "design", "closed_loop_matrix", "closed_loop_eigenvalues"]
 
 
 @dataclass(frozen=True)
@@ -57,9 +57,10 @@ def riccati(A: np.ndarray, B: np.ndarray, Q: np.ndarray | None = None, R: np.nda
 DENSE_MAX = 400
 
 
-def sym_extreme_eigs(S) -> tuple[float, float]:
-    """(lambda_min, lambda_max) of a symmetric matrix: dense up to DENSE_MAX rows, else
-    sparse Lanczos (ARPACK) on the sparse matrix, checked against a dense fallback on failure."""
+def sym_extreme_eigs(S, positive_definite: bool = False) -> tuple[float, float]:
+    """(lambda_min, lambda_max) of a symmetric matrix: dense up to DENSE_MAX rows; above,
+    a dense Cholesky proves positive definiteness, then ARPACK shift-invert at 0 gives
+    lambda_min and Lanczos lambda_max (dense eigvalsh when S is indefinite or ARPACK fails)."""
     import scipy.sparse as sps
     n = S.shape[0]
     if n <= DENSE_MAX:
@@ -67,13 +68,19 @@ def sym_extreme_eigs(S) -> tuple[float, float]:
         w = np.linalg.eigvalsh(0.5 * (Sd + Sd.T))
         return float(w[0]), float(w[-1])
     from scipy.sparse.linalg import ArpackNoConvergence, eigsh
-    Ss = sps.csr_matrix(S)
+    Ss = sps.csc_matrix(S)
     Ss = 0.5 * (Ss + Ss.T)
+    if not positive_definite:                # known PD (e.g. L^T D L, L nonsingular) skips the proof
+        try:
+            np.linalg.cholesky(Ss.toarray())  # positive definite: lambda_min is the eigenvalue nearest 0
+        except np.linalg.LinAlgError:
+            w = np.linalg.eigvalsh(Ss.toarray())
+            return float(w[0]), float(w[-1])
     try:
-        lo = eigsh(Ss, k=1, which="SA", tol=1e-10, maxiter=20 * n, return_eigenvectors=False)[0]
-        hi = eigsh(Ss, k=1, which="LA", tol=1e-10, maxiter=20 * n, return_eigenvectors=False)[0]
+        lo = eigsh(Ss, k=1, sigma=0.0, which="LM", tol=1e-12, return_eigenvectors=False)[0]
+        hi = eigsh(Ss, k=1, which="LA", tol=1e-10, maxiter=50 * n, return_eigenvectors=False)[0]
         return float(lo), float(hi)
-    except ArpackNoConvergence:
+    except (ArpackNoConvergence, RuntimeError):
         w = np.linalg.eigvalsh(Ss.toarray())
         return float(w[0]), float(w[-1])
 
@@ -139,6 +146,38 @@ def lemma2_D(top: Topology) -> np.ndarray:
     return d / d.max()
 
 
+def gamma_of(L1: np.ndarray, d: np.ndarray) -> float:
+    """gamma = lmax(D) / lmin(D L1 + L1^T D) of Algorithm 1, inf if D L1 + L1^T D is not > 0."""
+    if np.any(d <= 0) or not np.all(np.isfinite(d)):
+        return np.inf
+    lo, _ = sym_extreme_eigs(d[:, None] * L1 + L1.T * d[None, :])
+    return float(d.max() / lo) if lo > 0 else np.inf
+
+
+def best_D(top: Topology) -> np.ndarray:
+    """The candidate D of Lemma 2 with the smallest gamma.
+
+    Candidates: the block construction :func:`lemma2_D` (always valid under A4-A6, but its
+    group weights shrink geometrically along a deep chain of groups), D = I (valid when the
+    inter-group coupling is weak), and the classical d = (L1^-T 1) / (L1^-1 1) applied to
+    the whole L1 when both vectors are positive.
+    """
+    L1 = top.L1
+    cands = [lemma2_D(top), np.ones(top.M)]
+    try:
+        one = np.ones(top.M)
+        theta, xi = np.linalg.solve(L1, one), np.linalg.solve(L1.T, one)
+        if np.all(theta > 0) and np.all(xi > 0):
+            cands.append(xi / theta)
+    except np.linalg.LinAlgError:
+        pass
+    scored = [(gamma_of(L1, c), q) for q, c in enumerate(cands)]
+    g, q = min(scored)
+    if not np.isfinite(g):
+        return cands[0] / cands[0].max()
+    return cands[q] / cands[q].max()
+
+
 def optimise_D(L1: np.ndarray, d0: np.ndarray, maxiter: int = 150) -> np.ndarray:
     """Refine D to make gamma = lmax(D) / lmin(D L1 + L1^T D) small (gentler gains K).
 
@@ -160,11 +199,7 @@ def optimise_D(L1: np.ndarray, d0: np.ndarray, maxiter: int = 150) -> np.ndarray
                    options={"maxiter": maxiter})
     d = np.clip(res.x, 1e-6, 1.0)
 
-    def gamma(dd):
-        lm = np.linalg.eigvalsh(dd[:, None] * L1 + L1.T * dd[None, :]).min()
-        return dd.max() / lm if lm > 0 else np.inf
-
-    best = d if gamma(d) < gamma(x0) else x0
+    best = d if gamma_of(L1, d) < gamma_of(L1, x0) else x0
     return best / best.max()
 
 
@@ -203,7 +238,7 @@ def design(A: np.ndarray, B: np.ndarray, top: Topology,
     m = B.shape[1]
     R_ = np.eye(m) if R is None else R
     P, res = riccati(A, B, Q, R_)
-    d = lemma2_D(top)
+    d = best_D(top)
     if optimise or (optimise is None and top.M <= OPTIMISE_D_MAX_FOLLOWERS):
         d = optimise_D(top.L1, d)
     L1 = top.L1
