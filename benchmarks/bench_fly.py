@@ -73,7 +73,9 @@ def bench(count: int, rate: float, duration: float, backend: str, tmp: Path) -> 
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     fleet.start()
     try:
-        p = subprocess.Popen(args, cwd=str(ROOT), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        fout = open(tmp / f"fly-{count}-{backend}.out", "w+")        # a file: a big summary must not fill a pipe
+        ferr = open(tmp / f"fly-{count}-{backend}.err", "w+")
+        p = subprocess.Popen(args, cwd=str(ROOT), env=env, stdout=fout, stderr=ferr, text=True)
         ps = psutil.Process(p.pid)
         fps = psutil.Process(fleet.proc.pid)
         ev = out / "events.jsonl"
@@ -94,7 +96,10 @@ def bench(count: int, rate: float, duration: float, backend: str, tmp: Path) -> 
             except psutil.NoSuchProcess:
                 break
             time.sleep(0.2)
-        stdout, stderr = p.communicate()
+        p.wait()
+        fout.seek(0)
+        ferr.seek(0)
+        stdout, stderr = fout.read(), ferr.read()
     finally:
         fleet.stop()
     try:
