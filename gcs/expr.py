@@ -85,7 +85,12 @@ def _to_sympy(node: ast.AST, params: list[float] | None = None) -> sp.Expr:
             return _to_sympy(node.operand, params)
         raise FormulaError("only unary + and - are allowed")
     if isinstance(node, ast.BinOp):
-        a, b = _to_sympy(node.left, params), _to_sympy(node.right, params)
+        if _const_exponent(node):
+            # a constant exponent stays an exact number in the template (part of its key):
+            # d/dt t**c1 = c1 t**c1 / t would be 0/0 at t = 0, d/dt t**2 = 2 t is not
+            a, b = _to_sympy(node.left, params), _to_sympy(node.right, None)
+        else:
+            a, b = _to_sympy(node.left, params), _to_sympy(node.right, params)
         op = node.op
         if isinstance(op, ast.Add):
             return a + b
@@ -96,8 +101,7 @@ def _to_sympy(node: ast.AST, params: list[float] | None = None) -> sp.Expr:
         if isinstance(op, ast.Div):
             return a / b
         if isinstance(op, (ast.Pow, ast.BitXor)):
-            if isinstance(node.right, ast.Constant) and abs(float(node.right.value)) > 100:
-                raise FormulaError("exponent larger than 100 is not allowed")
+            _check_exponent(node.right)
             return a ** b
         raise FormulaError(f"operator {type(op).__name__} is not allowed")
     if isinstance(node, ast.Call):
@@ -108,6 +112,51 @@ def _to_sympy(node: ast.AST, params: list[float] | None = None) -> sp.Expr:
             raise FormulaError(f"function '{node.func.id}' takes exactly one argument")
         return _FUNCS[node.func.id](_to_sympy(node.args[0], params))
     raise FormulaError(f"'{type(node).__name__}' is not allowed in a formula")
+
+
+def _const_value(node: ast.AST) -> float | None:
+    """Float value of a constant sub-expression (numbers, pi, e, + - * / **), None if it has t or calls."""
+    if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
+        return float(node.value)
+    if isinstance(node, ast.Name) and node.id in _CONSTS:
+        return float(_CONSTS[node.id])
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+        v = _const_value(node.operand)
+        return None if v is None else (-v if isinstance(node.op, ast.USub) else v)
+    if isinstance(node, ast.BinOp):
+        a, b = _const_value(node.left), _const_value(node.right)
+        if a is None or b is None:
+            return None
+        try:
+            if isinstance(node.op, ast.Add):
+                return a + b
+            if isinstance(node.op, ast.Sub):
+                return a - b
+            if isinstance(node.op, ast.Mult):
+                return a * b
+            if isinstance(node.op, ast.Div):
+                return a / b if b != 0 else float("inf")
+            if isinstance(node.op, (ast.Pow, ast.BitXor)):
+                if abs(b) > 100:
+                    return float("inf")
+                v = a ** b
+                return v if isinstance(v, float) else float("nan")
+        except (OverflowError, ZeroDivisionError):
+            return float("inf")
+    return None
+
+
+def _const_exponent(node: ast.AST) -> bool:
+    """True for a power ``base ** exponent`` whose exponent is a constant sub-expression."""
+    return (isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Pow, ast.BitXor))
+            and _const_value(node.right) is not None)
+
+
+def _check_exponent(node: ast.AST) -> None:
+    """Refuse exponents of magnitude > 100 (also negative ones, ``t**(10*100)`` and towers ``9**9**9``)."""
+    v = _const_value(node)
+    if v is not None and not abs(v) <= 100:
+        raise FormulaError("exponent larger than 100 is not allowed")
 
 
 # --- compile a SymPy tree into numpy closures (no exec) -----------------------------
@@ -273,8 +322,11 @@ def parse_formula(text) -> Formula:
         raise FormulaError(f"expected a number or a formula string, got {type(text).__name__}")
     if len(text) > _MAX_LEN:
         raise FormulaError(f"formula longer than {_MAX_LEN} characters")
+    # ``^`` is a power with the precedence of ``**`` (Python's ``^`` is XOR and binds looser than
+    # ``+``: ``3*t^2 - 1`` would parse as ``(3*t) ^ (2 - 1)``); formulas hold no strings, so a
+    # textual replacement is exact
     try:
-        tree = ast.parse(text.strip(), mode="eval")
+        tree = ast.parse(text.strip().replace("^", "**"), mode="eval")
     except SyntaxError as exc:
         raise FormulaError(f"syntax error in formula {text!r}: {exc.msg}") from None
     if sum(1 for _ in ast.walk(tree)) > _MAX_NODES:
@@ -300,9 +352,10 @@ def _constants(node: ast.AST) -> list[float]:
     if isinstance(node, ast.UnaryOp):
         return _constants(node.operand)
     if isinstance(node, ast.BinOp):
-        if isinstance(node.op, (ast.Pow, ast.BitXor)) and isinstance(node.right, ast.Constant) \
-                and abs(float(node.right.value)) > 100:
-            raise FormulaError("exponent larger than 100 is not allowed")
+        if isinstance(node.op, (ast.Pow, ast.BitXor)):
+            _check_exponent(node.right)
+            if _const_exponent(node):
+                return _constants(node.left)
         return _constants(node.left) + _constants(node.right)
     if isinstance(node, ast.Call):
         return _constants(node.args[0])
@@ -313,7 +366,10 @@ def _placeholders(tree: ast.AST) -> ast.AST:
     """A copy of the tree with every number replaced by 0 (the template's key)."""
     import copy
     t2 = copy.deepcopy(tree)
+    keep = {id(c) for n in ast.walk(t2) if _const_exponent(n) for c in ast.walk(n.right)}
     for n in ast.walk(t2):
+        if id(n) in keep:
+            continue
         if isinstance(n, ast.Constant) and isinstance(n.value, (int, float)) and not isinstance(n.value, bool):
             n.value = 0
     return t2
