@@ -1,0 +1,74 @@
+"""Shared helpers of the core-module tests: random group topologies meeting Assumptions 4-6.
+
+``random_topology(rng)`` builds a DAG of groups (in a random topological order, so group
+indices are not already sorted), a random spanning tree inside each group rooted at its
+leader (Assumption 5), extra positive intra-group edges (cycles inside a group allowed),
+and inter-group edges from upstream groups whose weights into one follower from one group
+sum to zero (Assumption 6, negative weights included).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import strategies as st
+
+from gcs.topology import Topology
+
+
+def random_topology(rng: np.random.Generator, n_groups: tuple[int, int] = (1, 4),
+                    sizes: tuple[int, int] = (1, 4), p_inter: float = 0.5, p_extra: float = 0.3) -> Topology:
+    N = int(rng.integers(n_groups[0], n_groups[1] + 1))
+    g = [int(rng.integers(sizes[0], sizes[1] + 1)) for _ in range(N)]
+    group_of = np.concatenate([[k] * g[k] for k in range(N)]).astype(int)
+    M = len(group_of)
+    W = np.zeros((M, M))
+    W0 = np.zeros((M, N))
+    order = list(rng.permutation(N))          # upstream first
+    for k in range(N):
+        mem = list(rng.permutation(np.flatnonzero(group_of == k)))
+        W0[mem[0], k] = rng.uniform(0.2, 3)
+        for q in range(1, len(mem)):
+            i = mem[q]
+            if rng.random() < 0.3:
+                W0[i, k] = rng.uniform(0.2, 3)
+            else:
+                W[i, mem[int(rng.integers(0, q))]] = rng.uniform(0.2, 3)
+        for i in mem:
+            for j in mem:
+                if i != j and W[i, j] == 0 and rng.random() < p_extra:
+                    W[i, j] = rng.uniform(0.2, 3)
+    for pos, k in enumerate(order):
+        for s in order[:pos]:
+            src = np.flatnonzero(group_of == s)
+            if len(src) < 2:
+                continue
+            for i in np.flatnonzero(group_of == k):
+                if rng.random() < p_inter:
+                    add_zero_sum_row(rng, W, i, src)
+    return Topology(W=W, W0=W0, group_of=group_of, follower_names=tuple(f"F{i}" for i in range(M)),
+                    group_names=tuple(f"G{k}" for k in range(N)))
+
+
+def add_zero_sum_row(rng, W, i, src):
+    """Weights from 2 or 3 followers ``src`` into follower i summing to zero (one negative at least)."""
+    q = int(rng.integers(2, min(3, len(src)) + 1))
+    js = rng.choice(src, size=q, replace=False)
+    w = rng.uniform(-2, 2, size=q)
+    w[-1] = -w[:-1].sum()
+    if np.any(np.abs(w) < 1e-3):
+        w = np.array([1.0, -1.0] + [0.0] * (q - 2))
+        js = js[:2] if q == 2 else js
+    for j, wj in zip(js, w):      # added to what is there: a zero row sum stays zero
+        W[i, j] += wj
+
+
+def upstream_order(top: Topology) -> list[int]:
+    return top.group_order()
+
+
+seeds = st.integers(0, 2**32 - 1)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
