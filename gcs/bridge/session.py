@@ -89,7 +89,7 @@ class FlyOptions:
     arm_timeout: float = 30.0
     takeoff_timeout: float = 60.0
     land_timeout: float = 90.0
-    stream_lead: float = 1.0
+    stream_lead: float = 1.5        # s of setpoints before the offboard request (PX4: > 1 s of > 2 Hz)
     velocity_gain: float = 1.8      # 1/s, the vehicle's horizontal velocity-loop P gain (PX4 MPC_XY_VEL_P_ACC)
     source_system: int = 255
     quiet: bool = False
