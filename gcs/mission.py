@@ -528,11 +528,12 @@ def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
     entries = [("follower", fidx[f.name], f.name, f.vehicle, loc) for (k, q, f), loc in zip(fmods, flocs)]
     entries += [("leader", k, g.leader.name, g.leader.vehicle, f"groups[{k}].leader") for k, g in enumerate(mm.groups)
                 if g.leader.vehicle is not None]
+    explicit = {vm.sysid for *_, vm, _ in entries if vm is not None}   # automatic ids skip these
     for role, idx, nm, vm, loc in entries:
         if vm is not None:
             sid, url, cid = vm.sysid, vm.url, vm.compid
         else:
-            while next_id in used:
+            while next_id in used or next_id in explicit:
                 next_id += 1
             sid, url, cid = next_id, None, 1
         if sid in used:
