@@ -293,8 +293,8 @@ def test_fastpath_decodes_local_position_exactly_like_pymavlink():
     for m in msgs:
         frames.append(m.pack(enc))
         enc.seq = (enc.seq + 1) % 256
-    fast, other, bad = fastpath.split(b"".join(frames))
-    assert bad == 0 and len(fast) == 2
+    fast, other, bad, seqs = fastpath.split(b"".join(frames))
+    assert bad == 0 and len(fast) == 2 and [q for _, _, q in seqs] == [0, 1, 2]
     ref = [m for m in M.MAVLink(None).parse_buffer(b"".join(frames)) if m.get_type() == "LOCAL_POSITION_NED"]
     for f, r in zip(fast, ref):
         assert (f.time_boot_ms, f.x, f.y, f.z, f.vx, f.vy, f.vz) == (r.time_boot_ms, r.x, r.y, r.z, r.vx, r.vy, r.vz)

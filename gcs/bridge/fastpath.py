@@ -58,11 +58,12 @@ class FastLocalPosition:
 
 
 def split(data: bytes):
-    """(fast LOCAL_POSITION_NED list, other frames joined as bytes, bad count), or None when the
-    datagram is not a clean sequence of MAVLink 2 frames (the caller then uses pymavlink)."""
+    """(fast LOCAL_POSITION_NED list, other frames joined as bytes, bad count, (src, comp, seq) of
+    every frame in wire order), or None when the datagram is not a clean sequence of MAVLink 2
+    frames (the caller then uses pymavlink)."""
     n = len(data)
     k = 0
-    fast, other, bad = [], [], 0
+    fast, other, bad, seqs = [], [], 0, []
     while k < n:
         if data[k] != STX_V2 or k + HEADER_LEN + CRC_LEN > n:
             return None
@@ -71,6 +72,7 @@ def split(data: bytes):
         if k + flen > n:
             return None
         msgid = data[k + 7] | (data[k + 8] << 8) | (data[k + 9] << 16)
+        seqs.append((data[k + 5], data[k + 6], data[k + 4]))
         if msgid == LPN_ID and inc == 0 and 0 < plen <= LPN_SIZE:
             end = k + HEADER_LEN + plen
             if crc16(data[k + 1:end] + LPN_EXTRA) == _CRC.unpack_from(data, end)[0]:
@@ -84,4 +86,4 @@ def split(data: bytes):
         else:
             other.append(data[k:k + flen])
         k += flen
-    return fast, b"".join(other), bad
+    return fast, b"".join(other), bad, seqs

@@ -145,33 +145,33 @@ class Link:
         return out
 
     def _parse(self, data, addr, out) -> None:
-        msgs = []
+        msgs, seqs = [], None
         if self.sock is not None and not self.signed:      # whole frames per datagram: fast path
             res = fastpath.split(data)
             if res is not None:
-                msgs, data, nbad = res
+                msgs, data, nbad, seqs = res
                 self.bad += nbad
         if data:
             try:
                 msgs += self.mav.parse_buffer(data) or []
             except Exception:
                 self.bad += 1
-        now = time.time()
-        for m in msgs:
-            if m.get_type() in ("BAD_DATA", "UNKNOWN"):
-                self.bad += 1
-                continue
-            src, comp = m.get_srcSystem(), m.get_srcComponent()
-            if addr is not None and comp == mavlink.MAV_COMP_ID_AUTOPILOT1:
-                self.addr[src] = addr
+        msgs = [m for m in msgs if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
+        if seqs is None:                                     # wire order = parse order
+            seqs = [(m.get_srcSystem(), m.get_srcComponent(), m.get_seq()) for m in msgs]
+        for src, comp, seq in seqs:                          # loss from sequence gaps, in wire order
             key = (src, comp)
-            seq = m.get_seq()
             last = self.last_seq.get(key)
             if last is not None:
                 gap = (seq - last - 1) % 256
                 if gap < 128:          # larger jumps: a reboot or a reordering, not counted as loss
                     self.lost[src] = self.lost.get(src, 0) + gap
             self.last_seq[key] = seq
+        now = time.time()
+        for m in msgs:
+            src = m.get_srcSystem()
+            if addr is not None and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
+                self.addr[src] = addr
             self.received[src] = self.received.get(src, 0) + 1
             if self.tlog is not None:
                 self.tlog.write(m.get_msgbuf(), now)

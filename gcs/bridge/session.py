@@ -606,8 +606,8 @@ class Session:
                 U[i] = out.u
                 k = ms.top.group_of[i]
                 xl = XLm.get(k, XL[k] if k not in self.leaders else None)
-                if xl is not None:        # measured tracking error
-                    e = X[i] - self.controllers[i].h(t)[0] - xl
+                if xl is not None:        # measured tracking error, h_i at the measurement's own time
+                    e = fol_sh[i].z - xl
                     ERR[i] = float(np.linalg.norm(e[pidx]))
                     ERRX[i] = float(np.linalg.norm(e))
                 if out.leader_stale:
