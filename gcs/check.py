@@ -45,6 +45,7 @@ class Report:
     groups: list[dict]
     prediction: Prediction | None
     notes: list[str] = field(default_factory=list)
+    horizon: float | None = None      # s actually used by the time-dependent checks (None: the mission's)
 
     @property
     def ok(self) -> bool:
@@ -221,7 +222,7 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
         for k, g in enumerate(groups):
             g.update({"e0_norm": float(np.linalg.norm(e0[top.members(k)])), "bound_paper": None,
                       "margin_paper": None, "min_distance_predicted": None})
-    return Report(mission=ms, checks=checks, design=des, groups=groups, prediction=pred, notes=notes)
+    return Report(mission=ms, checks=checks, design=des, groups=groups, prediction=pred, notes=notes, horizon=H)
 
 
 def _bound_check(cid: str, bounds: list[GroupBound], what: str, fmt) -> Check:

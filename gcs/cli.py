@@ -32,7 +32,8 @@ def format_report(rep) -> str:
     """The human-readable `tvgf check` report."""
     ms = rep.mission
     lines = [f"mission {ms.name} ({ms.path}): {ms.top.M} followers in {ms.top.N} groups, "
-             f"n={ms.dyn.n}, m={ms.dyn.m}, preset {ms.dyn.preset}, r_min={ms.r_min:g} m, horizon {ms.horizon:g} s",
+             f"n={ms.dyn.n}, m={ms.dyn.m}, preset {ms.dyn.preset}, r_min={ms.r_min:g} m, "
+             f"horizon {(ms.horizon if getattr(rep, 'horizon', None) is None else rep.horizon):g} s",
              "", f"{'check':<20} {'result':<6} detail", f"{'-' * 20} {'-' * 6} {'-' * 50}"]
     for c in rep.checks:
         lines.append(f"{c.id:<20} {'ok' if c.ok else 'FAIL':<6} {c.detail}")

@@ -1,0 +1,267 @@
+"""gcs.check + gcs.cli: the preflight report and `tvgf check` end to end (subprocesses)."""
+import copy
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gcs.check import run_check, time_grid
+from gcs.cli import main
+from gcs.mission import load_mission, mission_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+CHECK_IDS = ["A1", "A2", "A3", "A4", "A5", "A6", "pinning", "feasibility_7", "hurwitz", "collision_paper",
+             "collision_rigorous", "collision_predicted"]
+GROUP_KEYS = {"name", "gamma_k", "e0_norm", "bound_paper", "margin_paper", "min_distance_predicted"}
+
+
+def _tvgf():
+    exe = shutil.which("tvgf")
+    if exe is None:
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "-e", str(ROOT)], check=True, cwd=ROOT)
+        exe = shutil.which("tvgf")
+    assert exe is not None, "the tvgf console script is not installed"
+    return exe
+
+
+def _start(args, exe=None):
+    cmd = ([exe] if exe else [sys.executable, "-m", "gcs.cli"]) + ["check"] + [str(a) for a in args]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONWARNINGS": "ignore"})
+
+
+def _finish(p):
+    out, err = p.communicate(timeout=300)
+    return p.returncode, out, err
+
+
+def _bad_files(tmp: Path) -> dict:
+    """One bad mission file per kind of problem: name -> (path, text the error must contain)."""
+    good = yaml.safe_load((ROOT / "missions/demo-uav.yaml").read_text())
+    cases = {}
+
+    def put(name, data=None, text=None, must=""):
+        p = tmp / f"{name}.yaml"
+        p.write_text(text if text is not None else yaml.safe_dump(data, sort_keys=False))
+        cases[name] = (p, must)
+
+    d = copy.deepcopy(good); del d["r_min"]; put("missing_field", d, must="r_min")
+    d = copy.deepcopy(good); d["horizn"] = 5; put("unknown_field", d, must="horizn")
+    d = copy.deepcopy(good); d["design"]["R"] = [[1, 0, 0]]; put("matrix_shape", d, must="design.R")
+    d = copy.deepcopy(good); d["groups"][0]["followers"][0]["position"] = ["__import__('os')", "0"]
+    put("import_formula", d, must="groups[0].followers[0].position[0]")
+    d = copy.deepcopy(good); d["groups"][0]["followers"][0]["position"] = ["os.system('x')", "0"]
+    put("attribute_formula", d, must="groups[0].followers[0].position[0]")
+    d = copy.deepcopy(good); d["topology"]["edges"][0]["from"] = "F99"; put("unknown_agent", d, must="F99")
+    d = copy.deepcopy(good); d["groups"][1]["followers"][0]["name"] = "F1"; put("duplicate_name", d, must="used twice")
+    d = copy.deepcopy(good); d["groups"][1]["leader"]["vehicle"]["sysid"] = 11; put("duplicate_sysid", d, must="sysid")
+    d = copy.deepcopy(good); del d["groups"][2]["followers"][3]["x0"]; put("missing_x0", d, must="groups[2].followers[3].x0")
+    put("yaml_syntax", text="name: [unclosed\n  groups: {\n", must="not valid YAML")
+    put("not_mapping", text="- just\n- a list\n", must="expected a mapping")
+    d = yaml.safe_load((ROOT / "missions/paper-3d.yaml").read_text())
+    d["groups"][0]["followers"][0] = {"name": "F1", "position": ["sin(t)", "cos(t)", "0"]}
+    put("non_flat_positions", d, must="flat_output")
+    cases["not_found"] = (tmp / "does-not-exist.yaml", "file not found")
+    return cases
+
+
+ALL_KINDS = ["missing_field", "unknown_field", "matrix_shape", "import_formula", "attribute_formula", "unknown_agent",
+             "duplicate_name", "duplicate_sysid", "missing_x0", "yaml_syntax", "not_mapping", "non_flat_positions",
+             "not_found"]
+# every kind runs through main() in process; these also as real subprocesses (each costs ~2.5 s of imports)
+SUBPROCESS_KINDS = ["import_formula", "unknown_field", "yaml_syntax", "non_flat_positions", "not_found"]
+
+
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory):
+    return _bad_files(tmp_path_factory.mktemp("bad"))
+
+
+@pytest.fixture(scope="module")
+def runs(bad):
+    """All subprocesses of this module, started together (they are import-bound) and collected."""
+    exe = _tvgf()
+    jobs = {
+        "corrected": _start(["missions/paper-3d-corrected.yaml", "--horizon", "20"], exe=exe),
+        "corrected_json": _start(["--json", "missions/paper-3d-corrected.yaml"]),
+        "demo_json": _start(["--json", "missions/demo-uav.yaml"]),
+        "paper_json": _start(["--json", "missions/paper-3d.yaml"]),
+        "uav_json": _start(["--json", "missions/paper-uav.yaml", "--horizon", "15"]),
+        "horizon_neg": _start(["missions/demo-uav.yaml", "--horizon", "-1"]),
+    }
+    for name in SUBPROCESS_KINDS:
+        jobs["bad:" + name] = _start([bad[name][0]])
+    jobs["bad_tvgf:import_formula"] = _start([bad["import_formula"][0], "--json"], exe=exe)
+    return {name: _finish(p) for name, p in jobs.items()}
+
+
+def test_corrected_passes(runs):
+    rc, out, err = runs["corrected"]                    # the installed `tvgf` entry point
+    assert rc == 0, err
+    assert "PREFLIGHT PASSED" in out and "horizon 20 s" in out
+    for cid in CHECK_IDS:
+        assert any(line.startswith(cid + " ") and " ok " in line for line in out.splitlines()), cid
+    assert "2.2575" in out and "Traceback" not in err
+
+
+def test_demo_uav_passes_json(runs):
+    rc, out, err = runs["demo_json"]
+    assert rc == 0, err
+    d = json.loads(out)
+    assert d["ok"] is True and d["mission"] == "demo-uav"
+    assert [c["id"] for c in d["checks"]] == CHECK_IDS and all(c["ok"] for c in d["checks"])
+    assert all(GROUP_KEYS <= set(g) for g in d["groups"])
+
+
+def test_paper_3d_fails_with_ids(runs):
+    rc, out, err = runs["paper_json"]
+    assert rc == 1, err
+    d = json.loads(out)
+    assert d["ok"] is False
+    ids = [c["id"] for c in d["checks"]]
+    assert ids == CHECK_IDS
+    failing = {c["id"] for c in d["checks"] if not c["ok"]}
+    # the printed h violates (7) and the overlapping circles violate A1; the three collision checks
+    # then fail too (the tracking error does not converge under the residual forcing of (7))
+    assert failing == {"A1", "feasibility_7", "collision_paper", "collision_rigorous", "collision_predicted"}
+    f7 = next(c for c in d["checks"] if c["id"] == "feasibility_7")
+    assert "7.83" in f7["detail"]                                    # sqrt(2.25^2 + 7.5^2), group G1
+    des = d["design"]
+    assert set(des) >= {"P", "K", "gamma", "D"}
+    np.testing.assert_allclose(des["P"], [[2.257, 2.048, 1], [2.048, 3.652, 2.257], [1, 2.257, 2.734]], atol=1e-3)
+    K = np.array(des["K"])
+    np.testing.assert_allclose(K, -des["gamma"] * np.array(des["P"])[2:3], rtol=1e-9)
+    D = np.array(des["D"])
+    assert D.shape == (10, 10) and np.all(np.diag(D) > 0) and np.all(D == np.diag(np.diag(D)))
+    assert [g["name"] for g in d["groups"]] == ["G1", "G2", "G3"]
+    for g in d["groups"]:
+        assert GROUP_KEYS <= set(g)
+        assert g["gamma_k"] > 1.5 and g["e0_norm"] > 0 and g["bound_paper"] > 0
+
+
+def test_paper_uav_fails_A1(runs):
+    rc, out, err = runs["uav_json"]
+    assert rc == 1, err
+    d = json.loads(out)
+    failing = {c["id"] for c in d["checks"] if not c["ok"]}
+    assert "A1" in failing and "feasibility_7" not in failing and "hurwitz" not in failing
+
+
+def test_corrected_json_groups(runs):
+    rc, out, err = runs["corrected_json"]
+    assert rc == 0, err
+    d = json.loads(out)
+    for g in d["groups"]:
+        assert GROUP_KEYS <= set(g)
+        assert g["margin_paper"] == pytest.approx(g["bound_paper"] - g["e0_norm"], rel=1e-9)
+        assert g["margin_paper"] > 0 and g["min_distance_predicted"] > 1.5
+        # |pred.min - gamma_k| <= sqrt(2) E_k: the exact trajectories respect the rigorous bound
+        assert abs(g["min_distance_predicted"] - g["gamma_k"]) <= np.sqrt(2) * g["bound_rigorous_E"] + 1e-9
+        assert g["guaranteed_min_distance"] <= g["min_distance_predicted"] + 1e-9
+
+
+def _assert_one_line(rc, out, err, path, must, kind):
+    assert rc == 2, (out, err)
+    assert "Traceback" not in err and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("tvgf check: error: ") and str(path) in lines[0] and must in lines[0]
+    if kind == "non_flat_positions":
+        assert "C =" in lines[0]
+
+
+@pytest.mark.parametrize("kind", SUBPROCESS_KINDS)
+def test_bad_files_exit_2_one_line_subprocess(runs, bad, kind):
+    _assert_one_line(*runs["bad:" + kind], *bad[kind], kind)
+
+
+@pytest.mark.parametrize("kind", ALL_KINDS)
+def test_bad_files_exit_2_one_line_in_process(bad, kind, capsys):
+    path, must = bad[kind]
+    rc = main(["check", str(path)])
+    cap = capsys.readouterr()
+    _assert_one_line(rc, cap.out, cap.err, path, must, kind)
+
+
+def test_import_formula_refused_by_entry_point(runs):
+    rc, out, err = runs["bad_tvgf:import_formula"]
+    assert rc == 2 and out == "" and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_bad_horizon_exit_2(runs, capsys):
+    rc, out, err = runs["horizon_neg"]
+    msg = ["tvgf check: error: --horizon: expected a positive number of seconds"]
+    assert rc == 2 and "Traceback" not in err and err.strip().splitlines() == msg
+    for h in ("0", "nan", "-1e-9"):
+        assert main(["check", "missions/demo-uav.yaml", f"--horizon={h}"]) == 2
+        assert capsys.readouterr().err.strip().splitlines() == msg
+
+
+def test_main_in_process(capsys, tmp_path):
+    assert main(["check", str(tmp_path / "missing.yaml")]) == 2
+    assert "file not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as ei:          # argparse usage error
+        main(["check"])
+    assert ei.value.code == 2
+
+
+# ------------------------------------------------------------------- run_check in process
+def test_time_grid():
+    g = time_grid(30.0)
+    assert g[0] == 0 and g[-1] == 30.0 and len(g) == 601
+    assert len(time_grid(0.5)) == 201 and len(time_grid(1e4)) == 2001
+
+
+def test_run_check_measured_states_override():
+    ms = load_mission("missions/demo-uav.yaml")
+    rep = run_check(ms, horizon=10)
+    assert rep.ok and rep.check("hurwitz").ok
+    assert all(g["e0_norm"] < 1e-3 for g in rep.groups)
+    # followers exactly on their slots: zero error, predicted min = the formation's own separation
+    h0 = ms.formation.h(0.0)
+    rep0 = run_check(ms, x_init=ms.x0_leaders[ms.top.group_of] + h0, horizon=10)
+    assert all(g["e0_norm"] < 1e-12 for g in rep0.groups)
+    for g in rep0.groups:
+        assert g["min_distance_predicted"] == pytest.approx(g["gamma_k"], rel=1e-6)
+    # two followers of G1 swapped: a large initial error, the paper's (10) fails
+    x = ms.x_init.copy()
+    x[[0, 1]] = x[[1, 0]]
+    bad = run_check(ms, x_init=x, horizon=10)
+    assert not bad.ok and not bad.check("collision_paper").ok
+    assert bad.to_json()["ok"] is False
+
+
+def _explicit_mission(A, B, pins=True):
+    d = {"name": "x", "r_min": 0.5, "horizon": 5,
+         "dynamics": {"preset": "explicit", "A": A, "B": B, "positions": [0]},
+         "groups": [{"name": "G", "leader": {"name": "L", "x0": [0, 0]},
+                     "followers": [{"name": "F1", "h": ["0", "0"], "x0": [0, 0]},
+                                   {"name": "F2", "h": ["3", "0"], "x0": [3, 0]}]}],
+         "topology": {"edges": [["F1", "F2"]], "pins": [["L", "F1"]] if pins else []}}
+    return mission_from_dict(d)
+
+
+def test_run_check_A3_failure_skips_design():
+    ms = _explicit_mission([[1.0, 0.0], [0.0, -1.0]], [[0.0], [1.0]])
+    rep = run_check(ms)
+    a3 = rep.check("A3")
+    assert not a3.ok and "PBH" in a3.detail
+    assert rep.design is None and rep.to_json()["design"] is None
+    for cid in ("hurwitz", "collision_paper", "collision_rigorous", "collision_predicted"):
+        assert not rep.check(cid).ok and "not computed" in rep.check(cid).detail
+    # the same shape with a stabilizable pair passes A3 and is designed
+    ok = run_check(_explicit_mission([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]]))
+    assert ok.check("A3").ok and ok.design is not None and ok.check("hurwitz").ok
+
+
+def test_run_check_topology_failure_skips_design():
+    ms = _explicit_mission([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], pins=False)
+    rep = run_check(ms)
+    assert not rep.check("A5").ok and rep.design is None and not rep.ok
+    assert all(g["bound_paper"] is None for g in rep.groups)
