@@ -172,3 +172,36 @@ def test_prediction_zero_error_is_reference():
     assert pred.final_error == 0.0
     with pytest.raises(TypeError):
         predict(des, ms.dyn.A, ms.dyn.B, ms.top, e0, lambda t: ms.formation.h(t), ms.x0_leaders, ms.dist_index, 5.0)
+
+
+def test_paper_bound_10_is_conservative_on_the_shipped_topology():
+    """Not a proof of (10) (it does not follow from (14), see gcs.certificate), but what the exact
+    closed loop shows for paper-3d-corrected: the largest ||e_i(t) - e_j(t)|| that initial errors of
+    any single group s with ||e_s(0)|| = 1/(k_e sqrt(g_s)) can cause in any group k, over all t, is
+    far below 1, so at the (10) bound no pair loses (gamma_k - r_min). Upstream coupling is real
+    (non-zero) but small here."""
+    ms = load_mission("missions/paper-3d-corrected.yaml")
+    top, n = ms.top, ms.dyn.n
+    des = design(ms.dyn.A, ms.dyn.B, top, ms.Q, ms.R)
+    s, p = np.linalg.eigvalsh(des.S), np.linalg.eigvalsh(des.P)
+    k_e = np.sqrt(s[-1] * p[-1] / (s[0] * p[0]))
+    Acl = closed_loop_matrix(ms.dyn.A, ms.dyn.B, des.K, top.L1)
+    ts = np.linspace(0, 5, 501)
+    Phi = sla.expm(Acl * (ts[1] - ts[0]))
+    F = np.eye(top.M * n)
+    amp = np.zeros((top.N, top.N))
+    cols = [np.concatenate([np.arange(q * n, (q + 1) * n) for q in top.members(g)]) for g in range(top.N)]
+    for _ in ts:
+        for k in range(top.N):
+            mem = top.members(k)
+            for a in range(len(mem)):
+                for b in range(a + 1, len(mem)):
+                    i, j = mem[a], mem[b]
+                    row = F[i * n:(i + 1) * n] - F[j * n:(j + 1) * n]
+                    for g in range(top.N):
+                        r = 1 / (k_e * np.sqrt(len(top.members(g))))
+                        amp[k, g] = max(amp[k, g], np.linalg.norm(row[:, cols[g]], 2) * r)
+        F = Phi @ F
+    assert amp.max() < 0.1
+    assert amp[1, 0] > 1e-4 and amp[2, 1] > 1e-4          # G1 -> G2 -> G3 coupling is present
+    assert np.all(amp[np.triu_indices(top.N, 1)] < 1e-12)  # no influence against the DAG
