@@ -265,3 +265,57 @@ def test_run_check_topology_failure_skips_design():
     rep = run_check(ms)
     assert not rep.check("A5").ok and rep.design is None and not rep.ok
     assert all(g["bound_paper"] is None for g in rep.groups)
+
+
+# ------------------------------------------------------------------- random missions
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from conftest import random_topology, seeds  # noqa: E402
+
+
+def mission_dict_from_topology(top, rng, radius=3.0, noise=0.3):
+    """A uav mission (YAML-shaped dict) on ``top``: polygon formations, leaders 40 m apart."""
+    groups = []
+    for k in range(top.N):
+        mem = top.members(k)
+        g = len(mem)
+        c = np.array([40.0 * k, 0.0])
+        fol = []
+        for q, i in enumerate(mem):
+            ang = 2 * np.pi * q / g                      # the polygon slot at t = 0
+            slot = c + radius * np.array([np.cos(ang), np.sin(ang)])
+            x0 = np.concatenate([slot, [0.0, 0.0]]) + rng.uniform(-noise, noise, 4)
+            fol.append({"name": top.follower_names[i], "x0": [float(v) for v in x0]})
+        groups.append({"name": top.group_names[k], "leader": {"name": f"L{k}", "x0": [float(c[0]), 0.0, 0.0, 0.0]},
+                       "formation": {"shape": "polygon", "radius": radius, "rate": 0.3, "spin_up": 2.0},
+                       "followers": fol})
+    edges = [{"from": top.follower_names[j], "to": top.follower_names[i], "weight": float(top.W[i, j])}
+             for i, j in zip(*np.nonzero(top.W))]
+    pins = [[f"L{k}", top.follower_names[i], float(top.W0[i, k])] for i, k in zip(*np.nonzero(top.W0))]
+    return {"name": "random", "dynamics": {"preset": "uav", "beta1": 0.0, "beta2": 0.0}, "r_min": 0.5,
+            "horizon": 6, "groups": groups, "topology": {"edges": edges, "pins": pins}}
+
+
+@settings(max_examples=15, deadline=None)
+@given(seeds)
+def test_random_missions_preflight(seed):
+    rng = np.random.default_rng(seed)
+    top = random_topology(rng, n_groups=(1, 3), sizes=(1, 4))
+    ms = mission_from_dict(mission_dict_from_topology(top, rng), "random.yaml")
+    np.testing.assert_array_equal(ms.top.W, top.W)
+    np.testing.assert_array_equal(ms.top.W0, top.W0)
+    rep = run_check(ms)
+    for cid in ("A3", "A4", "A5", "A6", "pinning", "feasibility_7", "hurwitz"):
+        assert rep.check(cid).ok, rep.check(cid).detail
+    assert [c.id for c in rep.checks] == CHECK_IDS
+    assert rep.ok == all(c.ok for c in rep.checks)
+    json.dumps(rep.to_json(), default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o))
+    for k, g in enumerate(rep.groups):
+        size = len(top.members(k))
+        if size < 2:
+            assert g["gamma_k"] == np.inf
+            continue
+        assert g["gamma_k"] == pytest.approx(2 * 3.0 * np.sin(np.pi / size), rel=1e-9)
+        # the rigorous bound is a guarantee for the nominal loop: never above the exact prediction
+        assert g["guaranteed_min_distance"] <= g["min_distance_predicted"] + 1e-9
+        assert abs(g["min_distance_predicted"] - g["gamma_k"]) <= np.sqrt(2) * g["bound_rigorous_E"] + 1e-9
