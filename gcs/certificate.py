@@ -98,9 +98,9 @@ def _inter_group_min(Pt: np.ndarray, labels: np.ndarray, names: list[str], times
     """Smallest distance between points of different labels over all times; Pt (T, K, d).
 
     Branch and bound: each label's points at time t lie in a ball (centre c, radius rho),
-    so ||c_k - c_s|| - rho_k - rho_s bounds the pair (k, s) at t from below. Candidate
-    (k, s, t) are examined in increasing order of that bound until it exceeds the best
-    exact distance found, so well-separated groups cost almost nothing.
+    so ||c_k - c_s|| - rho_k - rho_s bounds the pair (k, s) at t from below. Pairs are
+    examined in increasing order of that bound, each vectorised over the times where it
+    can still beat the best exact distance found, so well-separated groups cost little.
     """
     labs = np.unique(labels)
     if len(labs) < 2:
@@ -111,18 +111,24 @@ def _inter_group_min(Pt: np.ndarray, labels: np.ndarray, names: list[str], times
                     for q, ix in enumerate(idx)], axis=1)                      # (T, G)
     ga, gb = np.triu_indices(len(labs), 1)
     lb = np.linalg.norm(C[:, ga, :] - C[:, gb, :], axis=2) - rho[:, ga] - rho[:, gb]   # (T, pairs)
-    order = np.argsort(lb, axis=None)
     best = (np.inf, -1, -1, float("nan"))
-    for flat in order:
-        ti, pi = divmod(int(flat), lb.shape[1])
-        if lb[ti, pi] >= best[0]:
-            break
+    for pi in np.argsort(lb.min(axis=0)):
+        live = np.flatnonzero(lb[:, pi] < best[0])          # times where this pair could beat the best
+        if len(live) == 0:
+            if lb[:, pi].min() >= best[0]:
+                break                                        # pairs are sorted: no later pair can either
+            continue
         ia, ib = idx[ga[pi]], idx[gb[pi]]
-        d = np.linalg.norm(Pt[ti, ia][:, None, :] - Pt[ti, ib][None, :, :], axis=2)
-        q = int(np.argmin(d))
-        a, b = divmod(q, d.shape[1])
-        if d[a, b] < best[0]:
-            best = (float(d[a, b]), int(ia[a]), int(ib[b]), float(times[ti]))
+        chunk = max(1, int(2e6 // (len(ia) * len(ib))))    # bounded memory for large groups
+        for c0 in range(0, len(live), chunk):
+            tl = live[c0:c0 + chunk]
+            Pa, Pb = Pt[tl][:, ia, :], Pt[tl][:, ib, :]
+            d = np.linalg.norm(Pa[:, :, None, :] - Pb[:, None, :, :], axis=3)   # (times, a, b)
+            q = int(np.argmin(d))
+            tq, rem = divmod(q, d.shape[1] * d.shape[2])
+            a, b = divmod(rem, d.shape[2])
+            if d[tq, a, b] < best[0]:
+                best = (float(d[tq, a, b]), int(ia[a]), int(ib[b]), float(times[tl[tq]]))
     v, i, j, t = best
     return MinDistance(v, names[i], names[j], t)
 
@@ -148,7 +154,7 @@ class GroupBound:
 
 def paper_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[float], r_min: float) -> list[GroupBound]:
     """Theorem 1, eq. (10), exactly as published. e0 (M, n)."""
-    s_min, s_max = sym_extreme_eigs(design.S)
+    s_min, s_max = design.S_eigs if np.isfinite(design.S_eigs[0]) else sym_extreme_eigs(design.S)
     P_eig = np.linalg.eigvalsh(design.P)
     k_e = float(np.sqrt(s_max * P_eig.max() / (s_min * P_eig.min())))
     out = []

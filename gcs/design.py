@@ -37,6 +37,7 @@ class Design:
     S: np.ndarray
     riccati_residual: float
     max_real_eig: float
+    S_eigs: tuple[float, float] = (float("nan"), float("nan"))   # (lambda_min, lambda_max) of S
 
     @property
     def hurwitz(self) -> bool:
@@ -243,9 +244,9 @@ def design(A: np.ndarray, B: np.ndarray, top: Topology,
         d = optimise_D(top.L1, d)
     L1 = top.L1
     S = d[:, None] * L1 + L1.T * d[None, :]
-    lam_min_S, _ = sym_extreme_eigs(S)
+    lam_min_S, lam_max_S = sym_extreme_eigs(S)
     gamma = float(d.max() / lam_min_S)
     K = -gamma * np.linalg.solve(R_, B.T @ P)
     eigs = closed_loop_eigenvalues(A, B, K, top)
     return Design(P=P, K=K, gamma=gamma, D=d, S=S, riccati_residual=res,
-                  max_real_eig=float(eigs.real.max()))
+                  max_real_eig=float(eigs.real.max()), S_eigs=(lam_min_S, lam_max_S))

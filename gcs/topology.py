@@ -14,6 +14,7 @@ leader of group k is leader k.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import networkx as nx
 import numpy as np
@@ -53,8 +54,9 @@ class Topology:
     def N(self) -> int:
         return self.W0.shape[1]
 
-    @property
+    @cached_property
     def L1(self) -> np.ndarray:
+        """(M, M); computed once (the topology is immutable; do not modify the array)."""
         W = self.W.copy()
         np.fill_diagonal(W, 0.0)
         return np.diag(W.sum(axis=1) + self.W0.sum(axis=1)) - W
@@ -65,10 +67,18 @@ class Topology:
 
     def members(self, k: int) -> np.ndarray:
         """Follower indices of group k, ascending."""
-        return np.flatnonzero(self.group_of == k)
+        return self._members[k]
+
+    @cached_property
+    def _members(self) -> list[np.ndarray]:
+        return [np.flatnonzero(self.group_of == k) for k in range(self.N)]
 
     def group_graph(self) -> nx.DiGraph:
         """Directed graph of groups: s -> k when a follower of k receives from a follower of s."""
+        return self._group_graph
+
+    @cached_property
+    def _group_graph(self) -> nx.DiGraph:
         G = nx.DiGraph()
         G.add_nodes_from(range(self.N))
         rows, cols = np.nonzero(self.W)
@@ -138,23 +148,19 @@ def check_A5(top: Topology) -> Check:
 
 def check_A6(top: Topology, tol: float = 1e-9) -> Check:
     """Assumption 6: every row of every inter-group block L_fij sums to zero."""
-    bad = []
-    for i in range(top.M):
-        gi = top.group_of[i]
-        for s in range(top.N):
-            if s == gi:
-                continue
-            cols = top.members(s)
-            row = top.W[i, cols]
-            if np.any(row != 0) and abs(row.sum()) > tol:
-                bad.append((top.follower_names[i], top.group_names[s], float(-row.sum())))
-    if bad:
+    onehot = np.zeros((top.M, top.N))
+    onehot[np.arange(top.M), top.group_of] = 1.0
+    sums = top.W @ onehot                                   # (M, N): sum_j in group s of w_ij
+    present = (top.W != 0).astype(float) @ onehot > 0       # follower i hears group s
+    foreign = onehot == 0
+    bad_i, bad_s = np.nonzero(present & foreign & (np.abs(sums) > tol))
+    if len(bad_i):
+        bad = [(top.follower_names[i], top.group_names[s], float(-sums[i, s])) for i, s in zip(bad_i, bad_s)]
         txt = "; ".join(f"row {f} of block to group {g} sums to {v:+.6g}" for f, g, v in bad)
         return Check("A6", False, txt + " (inter-group weights into one follower from one group must sum to 0)",
                      {"rows": [{"follower": f, "from_group": g, "sum": v} for f, g, v in bad]})
-    n_inter = int(sum(1 for i in range(top.M) for j in range(top.M)
-                      if top.W[i, j] != 0 and top.group_of[i] != top.group_of[j]))
-    return Check("A6", True, f"all inter-group blocks have zero row sums ({n_inter} inter-group edges)")
+    inter = (top.W != 0) & (top.group_of[:, None] != top.group_of[None, :])
+    return Check("A6", True, f"all inter-group blocks have zero row sums ({int(inter.sum())} inter-group edges)")
 
 
 def check_pinning(top: Topology) -> Check:
