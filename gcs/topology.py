@@ -170,9 +170,8 @@ def check_pinning(top: Topology) -> Check:
         for k in np.flatnonzero(top.W0[i]):
             if k != top.group_of[i] or top.W0[i, k] < 0:
                 bad.append(f"{top.follower_names[i]} <- leader of {top.group_names[k]} (w={top.W0[i, k]:g})")
-    neg_intra = [f"{top.follower_names[i]} <- {top.follower_names[j]} (w={top.W[i, j]:g})"
-                 for i in range(top.M) for j in range(top.M)
-                 if top.W[i, j] < 0 and top.group_of[i] == top.group_of[j]]
+    ni, nj = np.nonzero((top.W < 0) & (top.group_of[:, None] == top.group_of[None, :]))
+    neg_intra = [f"{top.follower_names[i]} <- {top.follower_names[j]} (w={top.W[i, j]:g})" for i, j in zip(ni, nj)]
     if bad or neg_intra:
         parts = []
         if bad:
