@@ -74,10 +74,11 @@ def _group_min_over_time(Pt: np.ndarray, idx: np.ndarray, times: np.ndarray):
     if g < 2:
         return np.inf, -1, -1, float("nan")
     iu = np.triu_indices(g, 1)
-    d = np.linalg.norm(sub[:, iu[0], :] - sub[:, iu[1], :], axis=2)   # (T, pairs)
-    flat = int(np.argmin(d))
-    ti, pi = divmod(flat, d.shape[1])
-    return float(d[ti, pi]), int(idx[iu[0][pi]]), int(idx[iu[1][pi]]), float(times[ti])
+    diff = sub[:, iu[0], :] - sub[:, iu[1], :]
+    d2 = np.einsum("tpd,tpd->tp", diff, diff)                          # (T, pairs), squared
+    flat = int(np.argmin(d2))
+    ti, pi = divmod(flat, d2.shape[1])
+    return float(np.sqrt(d2[ti, pi])), int(idx[iu[0][pi]]), int(idx[iu[1][pi]]), float(times[ti])
 
 
 def formation_separation(Hpos: np.ndarray, top: Topology, times: np.ndarray) -> list[MinDistance]:
@@ -123,12 +124,15 @@ def _inter_group_min(Pt: np.ndarray, labels: np.ndarray, names: list[str], times
         for c0 in range(0, len(live), chunk):
             tl = live[c0:c0 + chunk]
             Pa, Pb = Pt[tl][:, ia, :], Pt[tl][:, ib, :]
-            d = np.linalg.norm(Pa[:, :, None, :] - Pb[:, None, :, :], axis=3)   # (times, a, b)
-            q = int(np.argmin(d))
-            tq, rem = divmod(q, d.shape[1] * d.shape[2])
-            a, b = divmod(rem, d.shape[2])
-            if d[tq, a, b] < best[0]:
-                best = (float(d[tq, a, b]), int(ia[a]), int(ib[b]), float(times[tl[tq]]))
+            # squared distances |a|^2 + |b|^2 - 2 a.b as one batched matrix product (times, a, b)
+            d2 = (np.einsum("tad,tad->ta", Pa, Pa)[:, :, None] + np.einsum("tbd,tbd->tb", Pb, Pb)[:, None, :]
+                  - 2.0 * np.matmul(Pa, Pb.transpose(0, 2, 1)))
+            q = int(np.argmin(d2))
+            tq, rem = divmod(q, d2.shape[1] * d2.shape[2])
+            a, b = divmod(rem, d2.shape[2])
+            v = float(np.linalg.norm(Pa[tq, a] - Pb[tq, b]))    # exact value of the winner
+            if v < best[0]:
+                best = (v, int(ia[a]), int(ib[b]), float(times[tl[tq]]))
     v, i, j, t = best
     return MinDistance(v, names[i], names[j], t)
 
