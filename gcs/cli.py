@@ -14,6 +14,7 @@ import sys
 import numpy as np
 
 from .mission import MissionError
+from .runlog import json_default
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT = 0, 1, 2
 
@@ -66,18 +67,10 @@ def _cmd_check(args) -> int:
     ms = load_mission(args.mission)
     rep = run_check(ms, horizon=args.horizon)
     if args.json:
-        print(json.dumps(rep.to_json(), indent=2, default=_json_default))
+        print(json.dumps(rep.to_json(), indent=2, default=json_default))
     else:
         print(format_report(rep))
     return EXIT_OK if rep.ok else EXIT_FAIL
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
 
 
 # ----------------------------------------------------------------------------- parser

@@ -68,11 +68,12 @@ def load_timeseries(folder: Path) -> dict:
 
 def write_summary(folder: Path, summary: dict) -> Path:
     p = Path(folder) / "summary.json"
-    p.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n", encoding="utf-8")
+    p.write_text(json.dumps(summary, indent=2, default=json_default) + "\n", encoding="utf-8")
     return p
 
 
-def _json_default(o):
+def json_default(o):
+    """json.dumps default= for numpy scalars and arrays."""
     if isinstance(o, np.generic):
         return o.item()
     if isinstance(o, np.ndarray):

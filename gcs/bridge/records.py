@@ -27,6 +27,8 @@ import time
 import numpy as np
 import yaml
 
+from ..runlog import json_default
+
 
 class RunRecorder:
     def __init__(self, folder: str):
@@ -63,7 +65,7 @@ class RunRecorder:
 
     def write_json(self, name: str, obj) -> None:
         with open(self.path(name), "w") as fh:
-            json.dump(obj, fh, indent=2, default=_json_default)
+            json.dump(obj, fh, indent=2, default=json_default)
             fh.write("\n")
 
     def write_mission(self, path: str) -> None:
@@ -89,13 +91,3 @@ class RunRecorder:
             if not fh.closed:
                 fh.flush()
                 fh.close()
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    raise TypeError(type(o).__name__)
