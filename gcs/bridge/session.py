@@ -524,9 +524,11 @@ class Session:
         self.t_form = self.now()
         self.phase = "formation"
         for i, v in self.followers.items():
-            v.sp_kind = "formation"
+            if v.held is None:              # a vehicle held before the start (e.g. geofence) stays held
+                v.sp_kind = "formation"
         for k, v in self.leaders.items():
-            v.sp_kind = "leader"
+            if v.held is None:
+                v.sp_kind = "leader"
         self.formation_started = True
         self.event("info", f"formation started: {len(self.followers)} followers, {self.ms.top.N} groups, "
                            f"{self.opt.rate:g} Hz, {self.opt.duration:g} s, {self.opt.setpoint} setpoints")
