@@ -212,18 +212,9 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    """``python -m gcs.fly`` = ``tvgf fly`` (same exit codes)."""
-    from .cli import EXIT_INPUT
-    from .mission import MissionError
-    p = add_arguments(argparse.ArgumentParser(prog="tvgf fly", description=__doc__.strip().splitlines()[0]))
-    args = p.parse_args(argv)
-    try:
-        return run(args)
-    except (InputError, MissionError) as exc:
-        print(f"tvgf fly: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except KeyboardInterrupt:
-        return 130
+    """``python -m gcs.fly`` = ``tvgf fly``: the CLI's entry point, same exit codes and errors."""
+    from .cli import main as cli_main
+    return cli_main(["fly", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
