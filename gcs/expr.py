@@ -329,11 +329,12 @@ def parse_formula(text) -> Formula:
         tree = ast.parse(text.strip().replace("^", "**"), mode="eval")
     except SyntaxError as exc:
         raise FormulaError(f"syntax error in formula {text!r}: {exc.msg}") from None
-    if sum(1 for _ in ast.walk(tree)) > _MAX_NODES:
+    # an expression has at most 2 syntax nodes per character plus the root ('t' is Expression,
+    # Name, Load); with a 2x margin only texts longer than _MAX_NODES / 4 are walked and counted
+    if 4 * len(text) + 1 > _MAX_NODES and sum(1 for _ in ast.walk(tree)) > _MAX_NODES:
         raise FormulaError(f"formula has more than {_MAX_NODES} syntax nodes")
     params: list[float] = []
-    key_tree = _placeholders(tree)
-    key = ast.dump(key_tree)
+    key = _shape_key(tree)
     tpl = Template._registry.get(key)
     if tpl is None:
         tpl = Template.get(key, lambda: _to_sympy(tree, params))
@@ -362,14 +363,23 @@ def _constants(node: ast.AST) -> list[float]:
     return []
 
 
-def _placeholders(tree: ast.AST) -> ast.AST:
-    """A copy of the tree with every number replaced by 0 (the template's key)."""
-    import copy
-    t2 = copy.deepcopy(tree)
-    keep = {id(c) for n in ast.walk(t2) if _const_exponent(n) for c in ast.walk(n.right)}
-    for n in ast.walk(t2):
-        if id(n) in keep:
-            continue
-        if isinstance(n, ast.Constant) and isinstance(n.value, (int, float)) and not isinstance(n.value, bool):
-            n.value = 0
-    return t2
+def _shape_key(node: ast.AST) -> str:
+    """The template key of a whitelisted tree: its structure with every number written as 0,
+    except inside constant exponents (those stay part of the template, see :func:`_to_sympy`).
+    One recursive pass, no copy; two formulas share a template exactly when their keys agree."""
+    if isinstance(node, ast.Expression):
+        return _shape_key(node.body)
+    if isinstance(node, ast.Constant):
+        if isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
+            return "0"
+        return "?" + repr(node.value)
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.UnaryOp):
+        return f"({type(node.op).__name__} {_shape_key(node.operand)})"
+    if isinstance(node, ast.BinOp):
+        right = ("=" + ast.dump(node.right)) if _const_exponent(node) else _shape_key(node.right)
+        return f"({type(node.op).__name__} {_shape_key(node.left)} {right})"
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
+        return f"({node.func.id} " + " ".join(_shape_key(a) for a in node.args) + ")"
+    return "?" + ast.dump(node)       # not in the grammar: _to_sympy refuses it with the reason
