@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--altitude", type=float, metavar="M", help="formation altitude (default: mission's)")
     p.add_argument("--setpoint", choices=("accel", "velocity"))
     p.add_argument("--model", choices=("px4", "ideal"), default="px4", help="fleet dynamics model (default px4)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="fleet MAVLink persona: px4 (default) or ardupilot (ArduCopter-like, flown in GUIDED)")
     p.add_argument("--loss", type=float, default=0.0, metavar="PCT", help="fleet packet loss %% (default 0)")
     p.add_argument("--faults", metavar="FILE", help="fleet fault file (sim/faults.py format)")
     p.add_argument("--signing-key", metavar="HEX|@FILE", help="sign the fleet and the bridge with this key")
@@ -80,12 +82,14 @@ class Fleet:
     127.0.0.1:(api_base + i) and listens on listen_base + i."""
 
     def __init__(self, mission_path: str, count: int, model: str, loss: float, faults: str | None,
-                 key: str | None, extra: list[str]):
+                 key: str | None, extra: list[str], autopilot: str = "px4"):
         base = _free_base(2 * count + 2)
         self.api_base, self.listen_base = base, base + count + 1
         self.args = [sys.executable, "-m", "sim.fleet", "--mission", mission_path,
                      "--api-port-base", str(self.api_base), "--listen-port-base", str(self.listen_base),
                      "--no-gcs-link", "--boot-delay", "0", "--arm-delay", "0.5", "--model", model, "--quiet"]
+        if autopilot != "px4":
+            self.args += ["--autopilot", autopilot]
         if loss:
             self.args += ["--loss", f"{loss:g}"]
         if faults:
@@ -125,14 +129,15 @@ def run(args) -> int:
         connect=[], port_base=14540, signing_key=args.signing_key, require_signed=bool(args.signing_key),
         connect_timeout=15.0, arm_timeout=20.0, takeoff_timeout=60.0, land_timeout=90.0,
         rate=args.rate, duration=args.duration, altitude=args.altitude, setpoint=args.setpoint,
-        max_velocity=None, max_acceleration=None, velocity_gain=1.8, stale_after=None, on_rmin=None,
+        max_velocity=None, max_acceleration=None, velocity_gain=None, stale_after=None, on_rmin=None,
         on_stale="land", on_finish="land", geofence_radius=None, tolerance=None, force=args.force,
         out=args.out, json=args.json, quiet=args.quiet)
     opt = options_from_args(fa, mission)
     fleet = Fleet(path, len(mission.vehicles), args.model, args.loss, args.faults, args.signing_key,
-                  args.fleet_arg)
+                  args.fleet_arg, getattr(args, "autopilot", "px4"))
     opt.urls = {v.agent: f"udpin:127.0.0.1:{fleet.api_base + i}" for i, v in enumerate(mission.vehicles)}
     opt.extra_summary = {"demo": {"fleet_model": args.model, "fleet_loss_pct": args.loss,
+                                  "fleet_autopilot": getattr(args, "autopilot", "px4"),
                                   "criterion": f"final_error_max <= {opt.tolerance:g} m and no follower "
                                                f"distance below r_min = {mission.r_min:g} m"}}
     old = signal.getsignal(signal.SIGINT)

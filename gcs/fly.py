@@ -47,8 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     f.add_argument("--setpoint", choices=("accel", "velocity"))
     f.add_argument("--max-velocity", type=float, metavar="M/S")
     f.add_argument("--max-acceleration", type=float, metavar="M/S2")
-    f.add_argument("--velocity-gain", type=float, default=1.8, metavar="1/S",
-                   help="velocity mode: the vehicle's horizontal velocity-loop gain k_v (PX4 MPC_XY_VEL_P_ACC, default 1.8)")
+    f.add_argument("--velocity-gain", type=float, default=None, metavar="1/S",
+                   help="velocity mode: the vehicle's horizontal velocity-loop gain k_v (default: the autopilot's "
+                        "default, PX4 MPC_XY_VEL_P_ACC 1.8, ArduCopter PSC_VELXY_P 2.0)")
     f.add_argument("--stale-after", type=float, metavar="S", help="telemetry/neighbour age limit")
     f.add_argument("--on-rmin", choices=("hold", "warn", "land"))
     f.add_argument("--on-stale", choices=("land", "hold"), default="land",

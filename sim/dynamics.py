@@ -96,6 +96,12 @@ class Limits:
             lim.set_from_params(i, p)
         return lim
 
+    def set_values(self, i: int, **values: float) -> None:
+        """Set vehicle ``i``'s limits by field name (SI units: m/s, m/s^2, rad, 1/s); used by
+        personas whose parameters are not PX4's (:mod:`sim.ardupilot_params`)."""
+        for name, value in values.items():
+            getattr(self, name)[i] = value
+
     def set_from_params(self, i: int, p) -> None:
         """Copy vehicle ``i``'s values from a :class:`sim.params.ParamStore`."""
         self.xy_vel_max[i] = p["MPC_XY_VEL_MAX"]

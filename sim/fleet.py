@@ -50,7 +50,12 @@ from .dynamics import MODELS, FleetDynamics
 from .errors import FleetInputError
 from .faults import FaultSpec, load_fault_file
 from .link import Endpoint, FaultGate, VehicleLink, make_encoder
+from .ardupilot import ArduCopterVehicle
 from .vehicle import Vehicle, default_streams
+
+#: MAVLink personas: --autopilot NAME -> vehicle class
+PERSONAS = {"px4": Vehicle, "ardupilot": ArduCopterVehicle}
+AUTOPILOTS = tuple(PERSONAS)
 
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 default SITL home (lat deg, lon deg, alt m AMSL)
 GRID_SPACING = 5.0  # m between vehicles in the default placement
@@ -77,6 +82,7 @@ class VehicleSpec:
     home: Tuple[float, float, float]
     start_ned: Tuple[float, float, float] = (0.0, 0.0, 0.0)
     params: Dict[str, float] = field(default_factory=dict)
+    autopilot: Optional[str] = None  # persona of this vehicle (None: FleetOptions.autopilot)
 
 
 @dataclass
@@ -104,6 +110,8 @@ class FleetOptions:
     seed: int = 0
     faults: Optional[List[FaultSpec]] = None  # one per vehicle
     default_fault: FaultSpec = field(default_factory=FaultSpec)
+    autopilot: str = "px4"  # MAVLink persona of every vehicle (see PERSONAS; VehicleSpec.autopilot overrides)
+    params: Dict[str, float] = field(default_factory=dict)  # parameter overrides for every vehicle
 
 
 def grid_specs(count: int, base_sysid: int = 1,
@@ -170,6 +178,11 @@ class Fleet:
         self.opt = opt = options or FleetOptions()
         if opt.model not in MODELS:
             raise FleetInputError(f"model: expected one of {', '.join(MODELS)}, got {opt.model!r}")
+        for s in [None, *specs]:
+            ap = opt.autopilot if s is None or s.autopilot is None else s.autopilot
+            if ap not in PERSONAS:
+                where = "autopilot" if s is None else f"vehicle {s.name!r}: autopilot"
+                raise FleetInputError(f"{where}: expected one of {', '.join(AUTOPILOTS)}, got {ap!r}")
         n = len(specs)
         if n == 0:
             raise FleetInputError("count: expected at least one vehicle")
@@ -216,8 +229,9 @@ class Fleet:
         self.vehicles: List[Vehicle] = []
         self.by_sysid: Dict[int, Vehicle] = {}
         for i, s in enumerate(specs):
-            v = Vehicle(self, i, s.sysid, s.name, tuple(homes[i]), faults[i], opt.boot_delay, opt.arm_delay,
-                        opt.position_rate, s.params)
+            cls = PERSONAS[s.autopilot or opt.autopilot]
+            v = cls(self, i, s.sysid, s.name, tuple(homes[i]), faults[i], opt.boot_delay, opt.arm_delay,
+                    opt.position_rate, {**opt.params, **s.params})
             self.vehicles.append(v)
             self.by_sysid[s.sysid] = v
         try:
@@ -654,6 +668,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--physics-rate", type=_positive, default=100.0, metavar="HZ",
                    help="physics integration rate (default 100)")
     g.add_argument("--model", choices=MODELS, default="px4", help="dynamics model (default px4)")
+    g.add_argument("--autopilot", choices=AUTOPILOTS, default="px4",
+                   help="MAVLink persona: px4 (PX4-like, default) or ardupilot (ArduCopter-like; see sim/ardupilot.py)")
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter of every vehicle at boot (repeatable; names of the chosen persona)")
     g.add_argument("--wind", type=_wind, default=None, metavar="N,E[,D[,GUST]]",
                    help="constant wind m/s NED and optional gust std m/s")
     g.add_argument("--noise", type=_nonneg, default=0.0, metavar="M",
@@ -710,6 +728,8 @@ def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
         print(f"warning: API port of instance {args.gcs_port - args.api_port_base} is the GCS port "
               f"{args.gcs_port} (as in PX4 SITL with more than 10 instances)", file=sys.stderr)
     key = parse_signing_key(args.signing_key) if args.signing_key else None
+    autopilot = getattr(args, "autopilot", "px4")
+    params = parse_params(getattr(args, "param", []) or [], autopilot)
     wind, gust = None, 0.0
     if args.wind is not None:
         wind, gust = tuple(args.wind[:3]), float(args.wind[3])
@@ -719,8 +739,34 @@ def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
         shared_link=args.shared_link, position_rate=args.position_rate, model=args.model,
         wind=wind, gust=gust, noise=args.noise, gps_offset=args.gps_offset, signing_key=key,
         boot_delay=args.boot_delay, arm_delay=args.arm_delay, reboot_duration=args.reboot_duration,
-        physics_rate=args.physics_rate, seed=args.seed, faults=faults, default_fault=base)
+        physics_rate=args.physics_rate, seed=args.seed, faults=faults, default_fault=base,
+        autopilot=autopilot, params=params)
     return specs, opt
+
+
+def parse_params(items: Sequence[str], autopilot: str) -> Dict[str, float]:
+    """'NAME=VALUE' strings -> {NAME: value}, names checked against the persona's parameters."""
+    store = PERSONAS[autopilot]._new_params(_ParamProbe())
+    out: Dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not math.isfinite(value):
+            raise FleetInputError(f"--param {item}: expected NAME=VALUE with a finite number")
+        if name not in store:
+            raise FleetInputError(f"--param {item}: {name!r} is not a parameter of the {autopilot} persona")
+        out[name] = value
+    return out
+
+
+class _ParamProbe:
+    """Stand-in 'vehicle' for asking a persona class which parameters it has."""
+
+    param_overrides: Dict[str, float] = {}
 
 
 def run(args) -> int:
@@ -751,7 +797,8 @@ def run(args) -> int:
             pass
     try:
         if not getattr(args, "quiet", False):
-            print(f"tvgf fleet: {len(specs)} vehicle(s), model {opt.model}, "
+            persona = "" if opt.autopilot == "px4" else f"autopilot {opt.autopilot}, "
+            print(f"tvgf fleet: {len(specs)} vehicle(s), {persona}model {opt.model}, "
                   f"position {opt.position_rate:g} Hz, physics {opt.physics_rate:g} Hz"
                   f"{', signing on' if opt.signing_key else ''}")
             print(fleet.table(), flush=True)
@@ -770,7 +817,7 @@ def run(args) -> int:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim.fleet",
-                                     description="Simulated PX4 multicopter fleet over MAVLink/UDP on 127.0.0.1")
+                                     description="Simulated PX4 (or ArduCopter) multicopter fleet over MAVLink/UDP on 127.0.0.1")
     add_arguments(parser)
     return run(parser.parse_args(argv))
 

@@ -81,6 +81,9 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
 )
 
 _BY_NAME: Dict[str, int] = {p.name: i for i, p in enumerate(PARAM_DEFS)}
+_INDEXES: Dict[int, Dict[str, int]] = {id(PARAM_DEFS): _BY_NAME}   # name -> index per definition table
+_INT_TYPES = (mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT16,
+              mavlink.MAV_PARAM_TYPE_UINT16, mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32)
 
 
 def int_to_wire(value: int) -> float:
@@ -104,41 +107,54 @@ def _name(raw) -> str:
 
 
 class ParamStore:
-    """Parameter values of one vehicle (floats for REAL32, ints for INT32)."""
+    """Parameter values of one vehicle (floats for REAL32, ints for the integer types).
 
-    def __init__(self, overrides: Optional[Dict[str, float]] = None):
-        self._values: List[float] = [p.default for p in PARAM_DEFS]
+    ``defs`` is the persona's definition table (default: the PX4 one above); ``bytewise``
+    selects how integer values travel in PARAM_VALUE.param_value: PX4 copies the bytes
+    (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), ArduPilot casts to float
+    (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)."""
+
+    def __init__(self, overrides: Optional[Dict[str, float]] = None,
+                 defs: Tuple[ParamDef, ...] = PARAM_DEFS, bytewise: bool = True):
+        self.defs = defs
+        self.bytewise = bytewise
+        by_name = _INDEXES.get(id(defs))
+        if by_name is None:
+            by_name = _INDEXES[id(defs)] = {p.name: i for i, p in enumerate(defs)}
+        self._by_name = by_name
+        self._values: List[float] = [p.default for p in defs]
         for name, value in (overrides or {}).items():
             self.set(name, value)
 
     def __len__(self) -> int:
-        return len(PARAM_DEFS)
+        return len(self.defs)
 
     def __getitem__(self, name: str) -> float:
-        return self._values[_BY_NAME[name]]
+        return self._values[self._by_name[name]]
+
+    def __contains__(self, name: str) -> bool:
+        return _name(name) in self._by_name
 
     def index(self, name: str) -> Optional[int]:
-        return _BY_NAME.get(_name(name))
+        return self._by_name.get(_name(name))
 
     def set(self, name: str, value: float) -> bool:
-        """Set by name; INT32 params are rounded.  False if unknown/not finite."""
-        i = _BY_NAME.get(_name(name))
+        """Set by name; integer params are rounded.  False if unknown/not finite."""
+        i = self._by_name.get(_name(name))
         if i is None or not math.isfinite(float(value)):
             return False
-        d = PARAM_DEFS[i]
-        self._values[i] = int(round(value)) if d.ptype == INT32 else float(value)
+        d = self.defs[i]
+        self._values[i] = int(round(value)) if d.ptype in _INT_TYPES else float(value)
         return True
 
     def set_from_wire(self, name: str, wire_value: float, wire_type: int) -> Optional[int]:
         """Apply a PARAM_SET.  Returns the param index, or None if unknown."""
-        i = _BY_NAME.get(_name(name))
+        i = self._by_name.get(_name(name))
         if i is None:
             return None
-        d = PARAM_DEFS[i]
-        if d.ptype == INT32:
-            if wire_type in (mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32,
-                             mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT16,
-                             mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT8):
+        d = self.defs[i]
+        if d.ptype in _INT_TYPES and self.bytewise:
+            if wire_type in _INT_TYPES:
                 value = wire_to_int(wire_value)
             else:  # a client sending an int param as a plain float
                 value = wire_value
@@ -149,10 +165,11 @@ class ParamStore:
 
     def wire(self, index: int) -> Tuple[str, float, int]:
         """(param_id, param_value as sent, param_type) for PARAM_VALUE."""
-        d = PARAM_DEFS[index]
+        d = self.defs[index]
         v = self._values[index]
-        return d.name, (int_to_wire(v) if d.ptype == INT32 else float(v)), d.ptype
+        bytewise = self.bytewise and d.ptype in _INT_TYPES
+        return d.name, (int_to_wire(v) if bytewise else float(v)), d.ptype
 
     def items(self) -> Iterator[Tuple[str, float]]:
-        for d, v in zip(PARAM_DEFS, self._values):
+        for d, v in zip(self.defs, self._values):
             yield d.name, v

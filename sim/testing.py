@@ -207,6 +207,17 @@ class Client:
         return self.command(sysid, mavlink.MAV_CMD_DO_SET_MODE,
                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode.main, mode.sub, **kw)
 
+    def set_acm_mode(self, sysid: int, name: str, **kw):
+        """MAV_CMD_DO_SET_MODE to ArduCopter mode ``name`` (number from mavutil.mode_mapping_acm)."""
+        number = {v: k for k, v in mavutil.mode_mapping_acm.items()}[name]
+        return self.command(sysid, mavlink.MAV_CMD_DO_SET_MODE,
+                            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number, **kw)
+
+    def wait_acm_mode(self, sysid: int, name: str, timeout: float = 3.0):
+        number = {v: k for k, v in mavutil.mode_mapping_acm.items()}[name]
+        return self.wait(lambda m: m.get_srcSystem() == sysid and m.custom_mode == number,
+                         timeout, ("HEARTBEAT",))
+
     def heartbeat(self, sysid: int, timeout: float = 3.0):
         return self.wait(lambda m: m.get_srcSystem() == sysid, timeout, ("HEARTBEAT",))
 

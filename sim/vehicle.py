@@ -116,6 +116,12 @@ class Vehicle:
     """
 
     compid = M.MAV_COMP_ID_AUTOPILOT1
+    #: persona hooks (overridden by :class:`sim.ardupilot.ArduCopterVehicle`)
+    autopilot_name = "px4"
+    boot_mode = pm.HOLD
+    sysid_param = "MAV_SYS_ID"
+    capabilities = CAPABILITIES
+    flight_sw_version = FLIGHT_SW_VERSION
 
     def __init__(self, fleet, index: int, sysid: int, name: str,
                  home: Tuple[float, float, float], faults: FaultSpec,
@@ -141,13 +147,13 @@ class Vehicle:
     def boot(self, now: float) -> None:
         """(Re)start: disarmed, landed where it is, Hold mode, default params."""
         self.boot_time = now
-        self.params = ParamStore(self.param_overrides)
-        self.params.set("MAV_SYS_ID", self.sysid)
-        self.dyn.limits.set_from_params(self.i, self.params)
+        self.params = self._new_params()
+        self.params.set(self.sysid_param, self.sysid)
+        self._apply_limits()
         pos = self.dyn.pos[self.i].copy()
         pos[2] = 0.0
         self.dyn.reset_vehicle(self.i, pos, float(self.dyn.yaw[self.i]))
-        self.mode = pm.HOLD
+        self.mode = self.boot_mode
         self.armed = False
         self.arm_time = -1.0
         self.landed_since: Optional[float] = now
@@ -162,6 +168,14 @@ class Vehicle:
         self.rebooting_until = -1.0
         self.booted = False  # becomes True at the first heartbeat
         self._hold_here()
+
+    def _new_params(self) -> ParamStore:
+        """This persona's parameter store with the vehicle's overrides."""
+        return ParamStore(self.param_overrides)
+
+    def _apply_limits(self) -> None:
+        """Copy the parameters that shape the dynamics into the fleet's arrays."""
+        self.dyn.limits.set_from_params(self.i, self.params)
 
     @property
     def alive(self) -> bool:
@@ -448,7 +462,7 @@ class Vehicle:
         if idx is None:
             self.statustext(M.MAV_SEVERITY_WARNING, f"Param set rejected: {str(msg.param_id)[:16]}")
             return
-        self.dyn.limits.set_from_params(self.i, self.params)
+        self._apply_limits()
         self._send_param(idx)
 
     def _send_param(self, k: int) -> None:
@@ -615,19 +629,25 @@ class Vehicle:
             vz = P["MPC_LAND_SPEED"] if -cur[2] < P["MPC_LAND_ALT1"] else P["MPC_Z_VEL_MAX_DN"]
             d.set_setpoint(i, pos=(0.0, 0.0, math.nan), vel=(0.0, 0.0, vz))
 
-    def update(self, now: float) -> None:
-        """Commander/navigator step (called at the fleet's commander rate)."""
+    def _lifecycle(self, now: float) -> bool:
+        """Boot delay, reboot silence and injected reboots; True when the commander may run."""
         if not self.booted:
             if self.rebooting_until >= 0.0 and now < self.rebooting_until:
-                return
+                return False
             if now - self.boot_time >= self.boot_delay:
                 self.booted = True
                 self.rebooting_until = -1.0
                 self.fleet.start_streams(self, now)
-            return
+            return False
         if self.reboot_times and self.fleet.elapsed() >= self.reboot_times[0]:
             self.reboot_times.pop(0)
             self.start_reboot(now)
+            return False
+        return True
+
+    def update(self, now: float) -> None:
+        """Commander/navigator step (called at the fleet's commander rate)."""
+        if not self._lifecycle(now):
             return
         d, i, P = self.dyn, self.i, self.params
         on_ground = bool(d.on_ground[i])
@@ -811,11 +831,14 @@ class Vehicle:
         return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, ls)
 
     def battery_status_msg(self):
-        cells = int(self.params["BAT1_N_CELLS"])
+        cells = self._battery_cells()
         volts = [4050] * min(cells, 10) + [65535] * (10 - min(cells, 10))
         return M.MAVLink_battery_status_message(
             0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, volts,
             500 if self.armed else 50, -1, -1, 90, 0, M.MAV_BATTERY_CHARGE_STATE_OK, [0] * 4, 0, 0)
+
+    def _battery_cells(self) -> int:
+        return int(self.params["BAT1_N_CELLS"])
 
     def gps_raw_msg(self):
         lat, lon, alt = self.fleet.geodetic(self.i)
@@ -865,7 +888,7 @@ class Vehicle:
     def autopilot_version_msg(self):
         uid = 0x5349_4D00_0000_0000 | self.sysid
         return M.MAVLink_autopilot_version_message(
-            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
+            self.capabilities, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
 
     _emitters = {
         M.MAVLINK_MSG_ID_HEARTBEAT: heartbeat_msg,

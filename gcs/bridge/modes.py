@@ -5,6 +5,17 @@ PX4: HEARTBEAT.custom_mode = (main_mode << 16) | (sub_mode << 24) (PX4-Autopilot
 :mod:`sim.px4_modes` (OFFBOARD main 6; AUTO main 4 with sub LOITER 3, TAKEOFF 2, LAND 6, RTL 5).
 ArduCopter: custom_mode is the mode number of pymavlink's ``mavutil.mode_mapping_acm``
 (GUIDED 4, LAND 9, BRAKE 17, RTL 6).
+
+What differs for ArduCopter besides the numbers (https://ardupilot.org/dev/docs/copter-commands-in-guided-mode.html,
+ArduCopter/GCS_Mavlink.cpp ``handle_message_set_position_target_local_ned``):
+
+* SET_POSITION_TARGET_*: "When providing Pos, Vel and/or Accel all 3 axis must be provided";
+  a mask ignoring only some axes of a vector (PX4's per-axis NaN handling) is invalid and makes
+  ArduCopter stop (``mode_guided.init(true)``): :attr:`Autopilot.whole_vectors`.
+* GUIDED is chosen before arming and taking off (the wiki's sequence: GUIDED, arm, takeoff);
+  MAV_CMD_NAV_TAKEOFF is accepted only in GUIDED and param7 is the altitude above home.
+* The horizontal velocity loop gain is PSC_VELXY_P (default 2.0) instead of PX4's
+  MPC_XY_VEL_P_ACC (1.8): :attr:`Autopilot.velocity_gain`.
 """
 from __future__ import annotations
 
@@ -52,6 +63,21 @@ class Autopilot:
             dm = px4.decode_custom_mode(custom_mode)
             return px4.mode_name(dm.main, dm.sub)
         return mavutil.mode_mapping_acm.get(int(custom_mode), f"MODE{custom_mode}")
+
+    @property
+    def whole_vectors(self) -> bool:
+        """True if position, velocity and acceleration setpoints must each give all three axes."""
+        return self.kind == "ardupilot"
+
+    @property
+    def offboard_before_arming(self) -> bool:
+        """ArduCopter: switch to GUIDED before arming (takeoff is refused in other modes)."""
+        return self.kind == "ardupilot"
+
+    @property
+    def velocity_gain(self) -> float:
+        """Default horizontal velocity-loop P gain (1/s): PX4 MPC_XY_VEL_P_ACC, ArduCopter PSC_VELXY_P."""
+        return 1.8 if self.kind == "px4" else 2.0
 
     @property
     def takeoff_alt_is_amsl(self) -> bool:

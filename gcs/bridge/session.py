@@ -90,7 +90,8 @@ class FlyOptions:
     takeoff_timeout: float = 60.0
     land_timeout: float = 90.0
     stream_lead: float = 1.5        # s of setpoints before the offboard request (PX4: > 1 s of > 2 Hz)
-    velocity_gain: float = 1.8      # 1/s, the vehicle's horizontal velocity-loop P gain (PX4 MPC_XY_VEL_P_ACC)
+    velocity_gain: float | None = None  # 1/s, the vehicle's horizontal velocity-loop P gain; None: the
+                                        # autopilot's default (PX4 MPC_XY_VEL_P_ACC 1.8, ArduCopter PSC_VELXY_P 2.0)
     source_system: int = 255
     quiet: bool = False
     json_out: bool = False
@@ -411,6 +412,9 @@ class Session:
     async def arm(self, v: Vehicle) -> None:
         end = self.now() + self.opt.arm_timeout
         tries, last = 0, None
+        if v.autopilot.offboard_before_arming and not await self.set_mode(v, "offboard"):
+            raise FlightError(f"vehicle {v.label()}: {v.autopilot.offboard_name} refused before arming "
+                              f"(mode {v.mode_name}, {v.last_text()!r})")
         while self.now() < end:
             if v.armed:
                 return
@@ -481,7 +485,9 @@ class Session:
         if bad:
             raise FlightError("; ".join(f"vehicle {v.label()}: {v.autopilot.offboard_name} refused "
                                         f"(mode {v.mode_name}, {v.last_text()!r})" for v in bad))
-        self.log(f"all {len(self.vehicles)} vehicles in {self.vehicles[0].autopilot.offboard_name}")
+        names = sorted({v.autopilot.offboard_name for v in self.vehicles})
+        self.event("info", f"all {len(self.vehicles)} vehicles in {'/'.join(names)} "
+                           f"({', '.join(sorted({v.autopilot.kind for v in self.vehicles}))})")
 
     # ================================================================ formation
     def setup_controllers(self, rep) -> None:
@@ -530,6 +536,7 @@ class Session:
             if v.held is None:
                 v.sp_kind = "leader"
         self.formation_started = True
+        self.formation_modes = {v.name: v.mode_name for v in self.vehicles}
         self.event("info", f"formation started: {len(self.followers)} followers, {self.ms.top.N} groups, "
                            f"{self.opt.rate:g} Hz, {self.opt.duration:g} s, {self.opt.setpoint} setpoints")
         await asyncio.sleep(max(0.0, self.t_form + self.opt.duration - self.now()))
@@ -659,24 +666,34 @@ class Session:
             a3[k] = acc[c]
         vh = vel[:2]
         target_p = np.array([v.hold_target[0], v.hold_target[1], -opt.altitude])
+        whole = v.autopilot.whole_vectors and 2 not in self.axes     # altitude cannot be a position then
         if opt.setpoint == "accel":
             ah, clipped = spt.clip_accel(a3[:2], vh, opt.max_acceleration, opt.max_velocity)
             a3[:2] = ah
+            if whole:
+                a3[2] = spt.altitude_accel(-opt.altitude, p[2], vel[2])
             v.last_acc = a3.copy()
             al = v.frame.vec_to_local(a3)
             pl = v.frame.to_local(target_p)
-            if 2 in self.axes:
+            if whole:
+                msg = spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL, a=al)
+            elif 2 in self.axes:
                 msg = spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL_XY_POS_Z & ~spt._AZ | spt._Z, a=al)
             else:
                 msg = spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL_XY_POS_Z, p=pl, a=al)
             return msg, ah, clipped
-        vsp = vel + a3 / opt.velocity_gain
+        kv = opt.velocity_gain or v.autopilot.velocity_gain
+        vsp = vel + a3 / kv
         vh_sp, clipped = spt.clip_velocity(vsp[:2], opt.max_velocity)
         vsp[:2] = vh_sp
-        v.last_acc = (vsp - vel) * opt.velocity_gain
+        if whole:
+            vsp[2] = spt.altitude_velocity(-opt.altitude, p[2])
+        v.last_acc = (vsp - vel) * kv
         vl = v.frame.vec_to_local(vsp)
         pl = v.frame.to_local(target_p)
-        if 2 in self.axes:
+        if whole:
+            msg = spt.message(v.sysid, v.compid, tb, spt.MASK_VELOCITY, v=vl)
+        elif 2 in self.axes:
             msg = spt.message(v.sysid, v.compid, tb, spt.MASK_VEL_XY_POS_Z & ~spt._VZ | spt._Z, v=vl)
         else:
             msg = spt.message(v.sysid, v.compid, tb, spt.MASK_VEL_XY_POS_Z, p=pl, v=vl)
@@ -982,6 +999,8 @@ class Session:
                      "tick_work_p99": _f(np.percentile(self.tick_work, 99)) if self.tick_work else None,
                      "tick_parts_p99": {k: _f(np.percentile(v, 99)) if v else None
                                         for k, v in self.part_times.items()}},
+            "autopilot": {v.name: (v.autopilot.kind if v.autopilot else None) for v in self.vehicles},
+            "formation_mode": dict(getattr(self, "formation_modes", {})),
             "landed_at_end": {v.name: bool(v.landed()) for v in self.vehicles if v.hb_time is not None},
             "armed_at_end": [v.name for v in self.vehicles if v.armed],
             "run_folder": os.path.abspath(self.rec.folder),

@@ -6,8 +6,11 @@ POSITION_TARGET_TYPEMASK_* flags of the common dialect (a set bit = "ignore this
 
 Kinds:
 * ``position``: p (3,) only (hold; takeoff hover before offboard);
-* ``accel``: horizontal acceleration a (2,) m/s^2, altitude by position p_z;
-* ``velocity``: horizontal velocity v (2,) m/s, altitude by position p_z;
+* ``accel``: horizontal acceleration a (2,) m/s^2, altitude by position p_z (PX4);
+* ``velocity``: horizontal velocity v (2,) m/s, altitude by position p_z (PX4);
+* ``accel3`` / ``velocity3``: all three acceleration / velocity axes, for autopilots that take
+  whole vectors only (ArduCopter: "When providing Pos, Vel and/or Accel all 3 axis must be
+  provided", copter-commands-in-guided-mode); the bridge holds the altitude itself then;
 * ``pva``: position, velocity and acceleration (3,) each (leaders along x_0k(t)).
 """
 from __future__ import annotations
@@ -27,6 +30,23 @@ MASK_POSITION = _VX | _VY | _VZ | _AX | _AY | _AZ | _YAW
 MASK_ACCEL_XY_POS_Z = _X | _Y | _VX | _VY | _VZ | _AZ | _YAW
 MASK_VEL_XY_POS_Z = _X | _Y | _VZ | _AX | _AY | _AZ | _YAW
 MASK_PVA = _YAW
+MASK_ACCEL = _X | _Y | _Z | _VX | _VY | _VZ | _YAW          # ArduCopter "Use Acceleration" (0x0C3F)
+MASK_VELOCITY = _X | _Y | _Z | _AX | _AY | _AZ | _YAW       # ArduCopter "Use Velocity" (0x0DC7)
+
+# altitude hold when the vertical axis cannot be a position (whole-vector autopilots)
+ALT_ACC_KP, ALT_ACC_KD = 1.0, 2.0   # a_z = KP (z_sp - z) - KD v_z  (1/s^2, 1/s), as the MAVSDK backend
+ALT_VEL_KP, ALT_VEL_MAX = 1.0, 1.0  # v_z = KP (z_sp - z), |v_z| <= MAX  (1/s, m/s; ArduCopter PSC_POSZ_P)
+ALT_ACC_MAX = 2.0                   # m/s^2
+
+
+def altitude_accel(z_sp: float, z: float, vz: float) -> float:
+    """Vertical acceleration (NED, m/s^2) holding z_sp by a PD."""
+    return float(np.clip(ALT_ACC_KP * (z_sp - z) - ALT_ACC_KD * vz, -ALT_ACC_MAX, ALT_ACC_MAX))
+
+
+def altitude_velocity(z_sp: float, z: float) -> float:
+    """Vertical velocity (NED, m/s) holding z_sp by a P."""
+    return float(np.clip(ALT_VEL_KP * (z_sp - z), -ALT_VEL_MAX, ALT_VEL_MAX))
 
 
 def message(target_system: int, target_component: int, time_boot_ms: int, mask: int,
