@@ -73,6 +73,7 @@ def main() -> None:
             best[key] = min(best.get(key, np.inf), v)
     M = ms.top.M
     S = rep.design.S if rep.design is not None else np.eye(M)
+    S = S.toarray() if hasattr(S, "toarray") else S
     tb = np.inf
     for _ in range(a.repeat):
         t0 = time.perf_counter()

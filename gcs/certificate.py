@@ -15,7 +15,7 @@ Three figures per group, and they mean different things:
                and two followers of group k are never closer than gamma_k - sqrt(2) E_k.
                A guarantee for the nominal linear closed loop.
 ``predicted``  the nominal closed loop e' = (I (x) A + L1 (x) B K) e is linear and autonomous, so
-               e(t) = expm(A_cl t) e(0) exactly (sparse expm_multiply); positions x_i = e_i + x_0k + h_i
+               e(t) = expm(A_cl t) e(0) exactly (sparse truncated Taylor, gcs.propagator); positions x_i = e_i + x_0k + h_i
                on a grid over the horizon, minima refined between samples by cubic Hermite
                interpolation with the exact derivatives. A prediction, not a guarantee:
                real vehicles deviate from the model.
@@ -30,9 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sps
-from scipy.sparse.linalg import expm_multiply
 
 from .design import DENSE_MAX, Design, sym_extreme_eigs
+from .propagator import expm_grid
+from .separation import Closest, Samples, closest_between_labels, closest_pair, closest_within
 from .topology import Topology
 
 __all__ = [
@@ -67,74 +68,27 @@ def leader_states(A: np.ndarray, x0: np.ndarray, times: np.ndarray) -> np.ndarra
     return np.stack([x0 @ sla.expm(A * t).T for t in times])
 
 
-def _group_min_over_time(Pt: np.ndarray, idx: np.ndarray, times: np.ndarray):
-    """Min over time of pairwise distances among rows ``idx`` of Pt (T, M, d): (value, i, j, t)."""
-    sub = Pt[:, idx, :]
-    g = len(idx)
-    if g < 2:
-        return np.inf, -1, -1, float("nan")
-    iu = np.triu_indices(g, 1)
-    diff = sub[:, iu[0], :] - sub[:, iu[1], :]
-    d2 = np.einsum("tpd,tpd->tp", diff, diff)                          # (T, pairs), squared
-    flat = int(np.argmin(d2))
-    ti, pi = divmod(flat, d2.shape[1])
-    return float(np.sqrt(d2[ti, pi])), int(idx[iu[0][pi]]), int(idx[iu[1][pi]]), float(times[ti])
+def _min_distance(c: Closest, names, times: np.ndarray) -> MinDistance:
+    if c.i < 0:
+        return MinDistance(np.inf, "-", "-", float("nan"))
+    return MinDistance(c.value, names[c.i], names[c.j], float(times[c.q]))
 
 
 def formation_separation(Hpos: np.ndarray, top: Topology, times: np.ndarray) -> list[MinDistance]:
     """Assumption 2: gamma_k = min over t and over pairs i != j of group k of ||h_i(t) - h_j(t)||.
 
     Hpos (T, M, d) formation components used for distances. One MinDistance per group
-    (value inf for a group with a single follower).
+    (value inf for a group with a single follower). Exact over the samples
+    (:mod:`gcs.separation`).
     """
-    out = []
-    for k in range(top.N):
-        v, i, j, t = _group_min_over_time(Hpos, top.members(k), times)
-        names = (top.follower_names[i], top.follower_names[j]) if i >= 0 else ("-", "-")
-        out.append(MinDistance(v, names[0], names[1], t))
-    return out
+    found = closest_within(Hpos, [top.members(k) for k in range(top.N)])
+    return [_min_distance(c, top.follower_names, times) for c in found]
 
 
-def _inter_group_min(Pt: np.ndarray, labels: np.ndarray, names: list[str], times: np.ndarray) -> MinDistance:
-    """Smallest distance between points of different labels over all times; Pt (T, K, d).
-
-    Branch and bound: each label's points at time t lie in a ball (centre c, radius rho),
-    so ||c_k - c_s|| - rho_k - rho_s bounds the pair (k, s) at t from below. Pairs are
-    examined in increasing order of that bound, each vectorised over the times where it
-    can still beat the best exact distance found, so well-separated groups cost little.
-    """
-    labs = np.unique(labels)
-    if len(labs) < 2:
-        return MinDistance(np.inf, "-", "-", float("nan"))
-    idx = [np.flatnonzero(labels == lab) for lab in labs]
-    C = np.stack([Pt[:, ix, :].mean(axis=1) for ix in idx], axis=1)             # (T, G, d)
-    rho = np.stack([np.linalg.norm(Pt[:, ix, :] - C[:, q:q + 1, :], axis=2).max(axis=1)
-                    for q, ix in enumerate(idx)], axis=1)                      # (T, G)
-    ga, gb = np.triu_indices(len(labs), 1)
-    lb = np.linalg.norm(C[:, ga, :] - C[:, gb, :], axis=2) - rho[:, ga] - rho[:, gb]   # (T, pairs)
-    best = (np.inf, -1, -1, float("nan"))
-    for pi in np.argsort(lb.min(axis=0)):
-        live = np.flatnonzero(lb[:, pi] < best[0])          # times where this pair could beat the best
-        if len(live) == 0:
-            if lb[:, pi].min() >= best[0]:
-                break                                        # pairs are sorted: no later pair can either
-            continue
-        ia, ib = idx[ga[pi]], idx[gb[pi]]
-        chunk = max(1, int(2e6 // (len(ia) * len(ib))))    # bounded memory for large groups
-        for c0 in range(0, len(live), chunk):
-            tl = live[c0:c0 + chunk]
-            Pa, Pb = Pt[tl][:, ia, :], Pt[tl][:, ib, :]
-            # squared distances |a|^2 + |b|^2 - 2 a.b as one batched matrix product (times, a, b)
-            d2 = (np.einsum("tad,tad->ta", Pa, Pa)[:, :, None] + np.einsum("tbd,tbd->tb", Pb, Pb)[:, None, :]
-                  - 2.0 * np.matmul(Pa, Pb.transpose(0, 2, 1)))
-            q = int(np.argmin(d2))
-            tq, rem = divmod(q, d2.shape[1] * d2.shape[2])
-            a, b = divmod(rem, d2.shape[2])
-            v = float(np.linalg.norm(Pa[tq, a] - Pb[tq, b]))    # exact value of the winner
-            if v < best[0]:
-                best = (v, int(ia[a]), int(ib[b]), float(times[tl[tq]]))
-    v, i, j, t = best
-    return MinDistance(v, names[i], names[j], t)
+def _inter_group_min(Pt, labels: np.ndarray, names: list[str], times: np.ndarray) -> MinDistance:
+    """Smallest distance between points of different labels over all times; Pt (T, K, d) or a
+    prepared :class:`gcs.separation.Samples` (exact over the samples)."""
+    return _min_distance(closest_between_labels(Pt, labels), names, times)
 
 
 def reference_separation(Rpos: np.ndarray, labels: np.ndarray, names: list[str],
@@ -175,15 +129,17 @@ def paper_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[flo
 def rigorous_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[float],
                    r_min: float) -> list[GroupBound]:
     """The bound that follows from (14) for every initial state (see module docstring)."""
-    L1 = top.L1
     lam_P = np.linalg.eigvalsh(design.P)
     out = []
     for k in range(top.N):
         groups = sorted(top.ancestors(k) | {k})
         U = np.concatenate([top.members(s) for s in groups])
-        LU = L1[np.ix_(U, U)]
-        LUs = sps.csr_matrix(LU)
-        W = (LUs.T @ sps.diags(design.D[U]) @ LUs) if len(U) > DENSE_MAX else LU.T @ (design.D[U][:, None] * LU)
+        if len(U) > DENSE_MAX:
+            LU = top.L1_sparse[U][:, U]
+            W = LU.T @ sps.diags(design.D[U]) @ LU
+        else:
+            LU = top.L1[np.ix_(U, U)]
+            W = LU.T @ (design.D[U][:, None] * LU)
         w_min, w_max = sym_extreme_eigs(W, positive_definite=True)   # L_U nonsingular, D_U > 0
         eU = e0[U]
         delta = LU @ eU                                # (|U|, n): rows delta_i
@@ -212,18 +168,19 @@ class Prediction:
 
 def _error_trajectory(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.ndarray,
                       times: np.ndarray) -> np.ndarray:
-    """e(t) = expm(A_cl t) e(0) on a uniform grid, sparse (expm_multiply); (T, M, n)."""
+    """e(t) = expm(A_cl t) e(0) on a uniform grid ``times`` (s), sparse (:func:`gcs.propagator.expm_grid`);
+    e0 (M, n) at t = 0, result (T, M, n)."""
     M, n = e0.shape
     BK = B @ design.K
     Acl = sps.kron(sps.identity(M), sps.csr_matrix(A)) + sps.kron(sps.csr_matrix(top.L1), sps.csr_matrix(BK))
-    Acl = sps.csr_matrix(Acl)
-    # first go to times[0], then sweep from 0: expm_multiply's interval mode with start != 0
-    # returned wrong values (errors of 1e3) for this stiff, non-normal A_cl (scipy 1.17)
+    times = np.asarray(times, dtype=float)
+    steps = len(times) - 1
+    dt = float(times[1] - times[0]) if steps else 1.0
+    if steps and not np.allclose(np.diff(times), dt, rtol=1e-9, atol=1e-12):
+        raise ValueError("_error_trajectory needs a uniform time grid")
     t0 = float(times[0])
-    e_start = e0.reshape(-1) if t0 == 0.0 else expm_multiply(Acl * t0, e0.reshape(-1))
-    traj = expm_multiply(Acl, e_start, start=0.0, stop=float(times[-1]) - t0,
-                         num=len(times), endpoint=True)
-    return np.asarray(traj).reshape(len(times), M, n)
+    e_start = e0.reshape(-1) if t0 == 0.0 else expm_grid(Acl, e0.reshape(-1), t0, 1)[1]
+    return expm_grid(Acl, e_start, dt, steps).reshape(len(times), M, n)
 
 
 def _forced_error_trajectory(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.ndarray,
@@ -252,7 +209,8 @@ def _window(t: float, dt: float, horizon: float, k: int) -> np.ndarray:
 
 def predict(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.ndarray,
             h_fn, x0_leaders: np.ndarray, dist_index: list[int], horizon: float,
-            samples: int = 601, refine: int = 41, forcing=None, hdot_fn=None) -> Prediction:
+            samples: int = 601, refine: int = 41, forcing=None, hdot_fn=None,
+            grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Prediction:
     """Exact prediction of the nominal closed loop; see the module docstring.
 
     h_fn(times) -> (T, M, n) formation; x0_leaders (N, n); dist_index: state components
@@ -261,21 +219,32 @@ def predict(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.
     ODE solver instead of the matrix exponential. ``hdot_fn(t) -> (M, n)`` is dh/dt (default:
     the ``hdot`` of the Formation whose bound ``h`` was passed); minima are refined between
     grid samples by cubic Hermite interpolation with these exact derivatives (error O(dt^4)).
+    ``grid`` = (times, h(times), dh/dt(times)) with times uniform from 0 to ``horizon``: the
+    prediction then uses these samples instead of ``samples`` new ones (no re-evaluation).
     """
     if hdot_fn is None:
         hdot_fn = getattr(getattr(h_fn, "__self__", None), "hdot", None)
     if hdot_fn is None:
         raise TypeError("predict needs hdot_fn (dh/dt) unless h_fn is a bound Formation.h")
-    times = np.linspace(0.0, horizon, samples)
+    if grid is not None:
+        times, Hg, Hdg = grid
+        if not (len(times) > 1 and times[0] == 0.0 and np.isclose(times[-1], horizon)
+                and np.allclose(np.diff(times), times[1] - times[0])):
+            raise ValueError("predict: grid times must be uniform from 0 to the horizon")
+    else:
+        times = np.linspace(0.0, horizon, samples)
+        Hg = h_fn(times)
+        Hdg = None
     dt = times[1] - times[0]
     if forcing is None:
         e = _error_trajectory(design, A, B, top, e0, times)
     else:
         e = _forced_error_trajectory(design, A, B, top, e0, times, forcing)
     XL = leader_states(A, x0_leaders, times)
-    Pt = (e + XL[:, top.group_of, :] + h_fn(times))[..., dist_index]
+    di = list(dist_index)
+    Pt = e[..., di] + XL[:, top.group_of][..., di] + Hg[..., di]       # (T, M, d) positions
     BK = B @ design.K
-    L1 = top.L1
+    L1 = top.L1_sparse if top.M > DENSE_MAX else top.L1
 
     def velocity(q: int) -> np.ndarray:
         """d/dt of the distance components at grid index q, exact: e' = A_cl e, x0' = A x0."""
@@ -284,7 +253,7 @@ def predict(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.
         if forcing is not None:
             de = de + forcing(times[q])
         dxl = XL[q] @ A.T
-        dh = hdot_fn(times[q])
+        dh = hdot_fn(times[q]) if Hdg is None else Hdg[q]
         return (de + dxl[top.group_of] + dh)[..., dist_index]
 
     def positions(ts):
@@ -304,19 +273,18 @@ def predict(design: Design, A: np.ndarray, B: np.ndarray, top: Topology, e0: np.
             out[r] = h00 * Pt[q] + h10 * dt * vel[q] + h01 * Pt[q + 1] + h11 * dt * vel[q + 1]
         return out
 
+    names = list(top.follower_names)
+    samples = Samples(Pt)                                # shared by the searches inside and between groups
     intra = []
-    for k in range(top.N):
-        mem = top.members(k)
-        v, i, j, t = _group_min_over_time(Pt, mem, times)
-        if i >= 0 and refine:
-            fine = _window(t, dt, horizon, refine)
-            Pf = positions(fine)
-            v2, i2, j2, t2 = _group_min_over_time(Pf, mem, fine)
-            if v2 < v:
-                v, i, j, t = v2, i2, j2, t2
-        names = (top.follower_names[i], top.follower_names[j]) if i >= 0 else ("-", "-")
-        intra.append(MinDistance(v, names[0], names[1], t))
-    inter = _inter_group_min(Pt, top.group_of, list(top.follower_names), times)
+    for k, c in enumerate(closest_within(samples, [top.members(k) for k in range(top.N)])):
+        md = _min_distance(c, names, times)
+        if c.i >= 0 and refine:
+            fine = _window(md.t, dt, horizon, refine)
+            c2 = closest_pair(positions(fine), top.members(k))
+            if c2.value < md.value:
+                md = _min_distance(c2, names, fine)
+        intra.append(md)
+    inter = _inter_group_min(samples, top.group_of, names, times)
     if np.isfinite(inter.value) and refine:
         fine = _window(inter.t, dt, horizon, refine)
         Pf = positions(fine)

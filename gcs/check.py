@@ -112,7 +112,8 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
         notes.append(f"Lemma 3 (-L1^-1 L2 = blockdiag(1_gk)) holds to {r3:.1e}")
 
     # --- (7) over the horizon
-    res, tres = residual_7(dyn, ms.formation, times)
+    Hfull, Hdot = ms.formation.h(times), ms.formation.hdot(times)    # (T, M, n), used by every check below
+    res, tres = residual_7(dyn, ms.formation, times, Hfull, Hdot)
     worst = int(np.argmax(res)) if len(res) else 0
     if np.all(res <= FEASIBILITY_TOL):
         checks.append(Check("feasibility_7", True, f"Bhat (A h_i - dh_i/dt) = 0 for every follower (max residual {res.max():.1e})",
@@ -126,7 +127,6 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
                             {"residual": res.tolist(), "time": tres.tolist(), "worst": top.follower_names[worst]}))
 
     # --- A2: formation separation per group
-    Hfull = ms.formation.h(times)                                     # (T, M, n)
     di = ms.dist_index
     seps = formation_separation(Hfull[..., di], top, times)
     gamma_k = [s.value for s in seps]
@@ -184,7 +184,7 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
             notes.append("condition (7) fails: the prediction integrates e' = A_cl e + (I - B Bbar)(A h - dh/dt) "
                          "(DOP853, rtol 1e-10); the tracking error does not converge to 0")
         pred = predict(des, dyn.A, dyn.B, top, e0, ms.formation.h, xL, di, H, forcing=forcing,
-                       hdot_fn=ms.formation.hdot)
+                       hdot_fn=ms.formation.hdot, grid=(times, Hfull, Hdot))
         for k, g in enumerate(groups):
             g.update({
                 "e0_norm": pb[k].e0_norm, "bound_paper": pb[k].bound, "margin_paper": pb[k].margin,

@@ -26,7 +26,7 @@ class Design:
     """Result of Algorithm 1 (Step 3).
 
     P : (n, n) Riccati solution, K : (m, n) gain, gamma : float, D : (M,) diagonal of D,
-    S : (M, M) = D L1 + L1^T D, riccati_residual : max |residual of (9)|,
+    S : (M, M) = D L1 + L1^T D (a numpy array up to DENSE_MAX followers, scipy CSR above), riccati_residual : max |residual of (9)|,
     max_real_eig : the largest real part of the eigenvalues of I (x) A + L1 (x) B K.
     """
 
@@ -34,7 +34,7 @@ class Design:
     K: np.ndarray
     gamma: float
     D: np.ndarray
-    S: np.ndarray
+    S: "np.ndarray | sps.csr_matrix"
     riccati_residual: float
     max_real_eig: float
     S_eigs: tuple[float, float] = (float("nan"), float("nan"))   # (lambda_min, lambda_max) of S
@@ -58,28 +58,51 @@ def riccati(A: np.ndarray, B: np.ndarray, Q: np.ndarray | None = None, R: np.nda
 DENSE_MAX = 400
 
 
-def sym_extreme_eigs(S, positive_definite: bool = False) -> tuple[float, float]:
+def pd_factor(S):
+    """Sparse proof that a symmetric matrix is positive definite, and its factorisation.
+
+    SuperLU with a symmetric fill-reducing ordering and diagonal pivots only gives
+    P S P^T = L U with U = D L^T; S > 0 exactly when every pivot d_i > 0 (Sylvester's
+    criterion on P S P^T, whose leading minors are products of the d_i). Returns the
+    factorisation (its ``solve`` applies S^-1) or None when S is not positive definite
+    (a non-positive or zero pivot, or a row exchange).
+    """
+    import scipy.sparse as sps
+    from scipy.sparse.linalg import splu
+    try:
+        lu = splu(sps.csc_matrix(S), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True})
+    except RuntimeError:                     # exactly singular
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c) or not np.all(lu.U.diagonal() > 0):
+        return None
+    return lu
+
+
+def sym_extreme_eigs(S, positive_definite: bool = False, need_max: bool = True) -> tuple[float, float]:
     """(lambda_min, lambda_max) of a symmetric matrix: dense up to DENSE_MAX rows; above,
-    a dense Cholesky proves positive definiteness, then ARPACK shift-invert at 0 gives
-    lambda_min and Lanczos lambda_max (dense eigvalsh when S is indefinite or ARPACK fails)."""
+    a sparse factorisation proves positive definiteness (:func:`pd_factor`), ARPACK
+    shift-invert at 0 with that factorisation gives lambda_min and Lanczos lambda_max
+    (dense eigvalsh when S is indefinite or ARPACK fails). ``need_max=False`` skips
+    lambda_max (returned as nan) on the sparse path."""
     import scipy.sparse as sps
     n = S.shape[0]
     if n <= DENSE_MAX:
         Sd = S.toarray() if sps.issparse(S) else S
         w = np.linalg.eigvalsh(0.5 * (Sd + Sd.T))
         return float(w[0]), float(w[-1])
-    from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
     Ss = sps.csc_matrix(S)
-    Ss = 0.5 * (Ss + Ss.T)
-    if not positive_definite:                # known PD (e.g. L^T D L, L nonsingular) skips the proof
-        try:
-            np.linalg.cholesky(Ss.toarray())  # positive definite: lambda_min is the eigenvalue nearest 0
-        except np.linalg.LinAlgError:
-            w = np.linalg.eigvalsh(Ss.toarray())
-            return float(w[0]), float(w[-1])
+    Ss = sps.csc_matrix(0.5 * (Ss + Ss.T))
+    lu = pd_factor(Ss)
+    if lu is None:
+        w = np.linalg.eigvalsh(Ss.toarray())
+        return float(w[0]), float(w[-1])
     try:
-        lo = eigsh(Ss, k=1, sigma=0.0, which="LM", tol=1e-12, return_eigenvectors=False)[0]
-        hi = eigsh(Ss, k=1, which="LA", tol=1e-10, maxiter=50 * n, return_eigenvectors=False)[0]
+        inv = LinearOperator(Ss.shape, matvec=lu.solve, dtype=float)
+        lo = eigsh(Ss, k=1, sigma=0.0, which="LM", OPinv=inv, tol=1e-12, return_eigenvectors=False)[0]
+        hi = (eigsh(Ss, k=1, which="LA", tol=1e-10, maxiter=50 * n, return_eigenvectors=False)[0]
+              if need_max else np.nan)
         return float(lo), float(hi)
     except (ArpackNoConvergence, RuntimeError):
         w = np.linalg.eigvalsh(Ss.toarray())
@@ -97,15 +120,15 @@ def _mmatrix_weights(L: np.ndarray) -> np.ndarray:
     return xi / theta
 
 
-def _solve_columns(G: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Columns ``cols`` of G^-1 (G symmetric positive definite), sparse LU when G is large."""
+def _solve_columns(G, cols: np.ndarray) -> np.ndarray:
+    """Columns ``cols`` of G^-1 (G symmetric positive definite, dense or sparse), sparse LU when G is large."""
+    import scipy.sparse as sps
     rhs = np.zeros((G.shape[0], len(cols)))
     rhs[cols, np.arange(len(cols))] = 1.0
     if G.shape[0] <= DENSE_MAX:
-        return np.linalg.solve(G, rhs)
-    import scipy.sparse as sps
+        return np.linalg.solve(G.toarray() if sps.issparse(G) else G, rhs)
     from scipy.sparse.linalg import splu
-    return splu(sps.csc_matrix(G)).solve(rhs)
+    return splu(sps.csc_matrix(G), permc_spec="MMD_AT_PLUS_A").solve(rhs)
 
 
 def lemma2_D(top: Topology) -> np.ndarray:
@@ -119,22 +142,23 @@ def lemma2_D(top: Topology) -> np.ndarray:
     stays positive definite for epsilon_k = min(1, lambda_min(S_k) / (2 lambda_max(X G^-1 X^T))).
     Returns the diagonal (M,).
     """
-    L1 = top.L1
+    import scipy.sparse as sps
+    L1, L1s = top.L1, top.L1_sparse
     d = np.zeros(top.M)
     done: list[int] = []
     for k in top.group_order():
         mem = top.members(k)
         Lk = L1[np.ix_(mem, mem)]
         dk = _mmatrix_weights(Lk)
-        Sk = np.diag(dk) @ Lk + Lk.T @ np.diag(dk)
+        Sk = dk[:, None] * Lk + Lk.T * dk[None, :]
         eps = 1.0
         if done:
-            X = np.diag(dk) @ L1[np.ix_(mem, done)]
+            X = dk[:, None] * L1[np.ix_(mem, done)]
             cols = np.flatnonzero(np.any(X != 0, axis=0))     # the few upstream followers heard
             if len(cols):
-                Dd = d[done]
-                Ldd = L1[np.ix_(done, done)]
-                G = Dd[:, None] * Ldd + Ldd.T * Dd[None, :]
+                Dd = sps.diags(d[done])
+                Ldd = L1s[done][:, done]
+                G = Dd @ Ldd + Ldd.T @ Dd
                 # X G^-1 X^T needs G^-1 only on the columns X touches
                 Ginv_cols = _solve_columns(G, cols)            # (len(done), len(cols))
                 Xc = X[:, cols]
@@ -147,11 +171,25 @@ def lemma2_D(top: Topology) -> np.ndarray:
     return d / d.max()
 
 
-def gamma_of(L1: np.ndarray, d: np.ndarray) -> float:
+def _S(top: Topology, d: np.ndarray):
+    """S = D L1 + L1^T D, dense for small M, sparse CSR above DENSE_MAX."""
+    import scipy.sparse as sps
+    if top.M <= DENSE_MAX:
+        L1 = top.L1
+        return d[:, None] * L1 + L1.T * d[None, :]
+    L1s = top.L1_sparse
+    Dg = sps.diags(d)
+    return sps.csr_matrix(Dg @ L1s + L1s.T @ Dg)
+
+
+def gamma_of(L1: np.ndarray, d: np.ndarray, top: Topology | None = None) -> float:
     """gamma = lmax(D) / lmin(D L1 + L1^T D) of Algorithm 1, inf if D L1 + L1^T D is not > 0."""
     if np.any(d <= 0) or not np.all(np.isfinite(d)):
         return np.inf
-    lo, _ = sym_extreme_eigs(d[:, None] * L1 + L1.T * d[None, :])
+    S = _S(top, d) if top is not None else d[:, None] * L1 + L1.T * d[None, :]
+    if S.shape[0] > DENSE_MAX and pd_factor(S) is None:
+        return np.inf
+    lo, _ = sym_extreme_eigs(S, positive_definite=True, need_max=False)
     return float(d.max() / lo) if lo > 0 else np.inf
 
 
@@ -163,16 +201,21 @@ def best_D(top: Topology) -> np.ndarray:
     inter-group coupling is weak), and the classical d = (L1^-T 1) / (L1^-1 1) applied to
     the whole L1 when both vectors are positive.
     """
+    from scipy.sparse.linalg import splu
     L1 = top.L1
     cands = [lemma2_D(top), np.ones(top.M)]
     try:
         one = np.ones(top.M)
-        theta, xi = np.linalg.solve(L1, one), np.linalg.solve(L1.T, one)
+        if top.M > DENSE_MAX:
+            lu = splu(top.L1_sparse.tocsc())
+            theta, xi = lu.solve(one), lu.solve(one, trans="T")
+        else:
+            theta, xi = np.linalg.solve(L1, one), np.linalg.solve(L1.T, one)
         if np.all(theta > 0) and np.all(xi > 0):
             cands.append(xi / theta)
-    except np.linalg.LinAlgError:
+    except (np.linalg.LinAlgError, RuntimeError):
         pass
-    scored = [(gamma_of(L1, c), q) for q, c in enumerate(cands)]
+    scored = [(gamma_of(L1, c, top), q) for q, c in enumerate(cands)]
     g, q = min(scored)
     if not np.isfinite(g):
         return cands[0] / cands[0].max()
@@ -242,8 +285,7 @@ def design(A: np.ndarray, B: np.ndarray, top: Topology,
     d = best_D(top)
     if optimise or (optimise is None and top.M <= OPTIMISE_D_MAX_FOLLOWERS):
         d = optimise_D(top.L1, d)
-    L1 = top.L1
-    S = d[:, None] * L1 + L1.T * d[None, :]
+    S = _S(top, d)
     lam_min_S, lam_max_S = sym_extreme_eigs(S)
     gamma = float(d.max() / lam_min_S)
     K = -gamma * np.linalg.solve(R_, B.T @ P)

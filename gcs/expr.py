@@ -179,6 +179,10 @@ def _compile(expr: sp.Expr) -> Callable[[np.ndarray, tuple], np.ndarray]:
     if expr.is_number:
         v = float(expr)
         return lambda t, c: v
+    if isinstance(expr, (sp.Add, sp.Mul)):
+        # t-free arguments first: they combine at the size of the parameters, not of t
+        args = sorted(expr.args, key=lambda a: T in a.free_symbols)
+        expr = expr.func(*args, evaluate=False)
     if isinstance(expr, sp.Add):
         parts = [_compile(a) for a in expr.args]
         def f_add(t, c, parts=parts):

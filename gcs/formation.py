@@ -158,17 +158,29 @@ class Formation:
         plan = []
         for tpl, order, ii, cc, coef, params in groups.values():
             P = np.array(params, dtype=float).T if params and params[0] else np.zeros((0, len(ii)))
-            unique = len(set(zip(ii, cc))) == len(ii)
-            plan.append((tpl.fn(order), np.array(ii), np.array(cc), np.array(coef), P, unique))
+            ii, cc, coef = np.array(ii), np.array(cc), np.array(coef, dtype=float)
+            if len(set(zip(ii.tolist(), cc.tolist()))) != len(ii):
+                where = "add.at"                                   # an (agent, component) gets several terms
+            elif np.array_equal(ii, np.arange(self.M)) and np.all(cc == cc[0]):
+                where = int(cc[0])                                 # every agent, one component: a plain slice
+            else:
+                where = "fancy"
+            plan.append((tpl.fn(order), ii, cc, None if np.all(coef == 1.0) else coef, P, where))
         return plan
 
     def _eval(self, attr: str, t) -> np.ndarray:
         t_arr = np.asarray(t, dtype=float)
         out = np.zeros(t_arr.shape + (self.M, self.n))
         tt = t_arr[..., None]
-        for fn, ii, cc, coef, P, unique in self._plan[attr]:
-            vals = coef * fn(tt, P) * np.ones(len(ii))        # (..., G)
-            if unique:
+        for fn, ii, cc, coef, P, where in self._plan[attr]:
+            vals = fn(tt, P)                                       # (..., G), or less if constant
+            if coef is not None:
+                vals = coef * vals
+            if np.shape(vals)[-1:] != (len(ii),):
+                vals = vals * np.ones(len(ii))
+            if isinstance(where, int):
+                out[..., where] += vals
+            elif where == "fancy":
                 out[..., ii, cc] += vals
             else:
                 np.add.at(out, (Ellipsis, ii, cc), vals)
@@ -186,16 +198,20 @@ class Formation:
         return Formation([self.agents[i] for i in index])
 
 
-def residual_7(dyn: Dynamics, formation: Formation, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def residual_7(dyn: Dynamics, formation: Formation, times: np.ndarray,
+               H: np.ndarray | None = None, Hd: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Condition (7): max over ``times`` of ||Bhat (A h_i - dh_i/dt)|| per follower.
 
     Returns (residual (M,), time of the maximum (M,)). The residual is zero for
-    a feasible formation; units are those of dx/dt.
+    a feasible formation; units are those of dx/dt. H, Hd: h(times), dh/dt(times)
+    (T, M, n) if the caller already has them.
     """
     _, Bhat = input_transform(dyn.B)
-    H, Hd = formation.h(times), formation.hdot(times)          # (T, M, n)
-    v = np.einsum("ij,tmj->tmi", Bhat, np.einsum("ij,tmj->tmi", dyn.A, H) - Hd)
-    norms = np.linalg.norm(v, axis=2) if v.shape[2] else np.zeros(H.shape[:2])
+    H = formation.h(times) if H is None else H                 # (T, M, n)
+    Hd = formation.hdot(times) if Hd is None else Hd
+    W = Bhat @ dyn.A                                           # Bhat (A h - dh/dt) = W h - Bhat dh/dt
+    v = H @ W.T - Hd @ Bhat.T                                  # (T, M, n - m)
+    norms = np.sqrt(np.einsum("tmi,tmi->tm", v, v)) if v.shape[2] else np.zeros(H.shape[:2])
     k = np.argmax(norms, axis=0)
     return norms[k, np.arange(formation.M)], np.asarray(times)[k]
 

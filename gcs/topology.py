@@ -61,6 +61,12 @@ class Topology:
         np.fill_diagonal(W, 0.0)
         return np.diag(W.sum(axis=1) + self.W0.sum(axis=1)) - W
 
+    @cached_property
+    def L1_sparse(self):
+        """L1 as a scipy CSR matrix (computed once; large topologies are sparse)."""
+        import scipy.sparse as sps
+        return sps.csr_matrix(self.L1)
+
     @property
     def L2(self) -> np.ndarray:
         return -self.W0.copy()
