@@ -140,7 +140,7 @@ def rigorous_bound(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[
         else:
             LU = top.L1[np.ix_(U, U)]
             W = LU.T @ (design.D[U][:, None] * LU)
-        w_min, w_max = sym_extreme_eigs(W, positive_definite=True)   # L_U nonsingular, D_U > 0
+        w_min, w_max = sym_extreme_eigs(W)   # > 0: L_U nonsingular, D_U > 0
         eU = e0[U]
         delta = LU @ eU                                # (|U|, n): rows delta_i
         V0 = float(np.einsum("i,ij,jk,ik->", design.D[U], delta, design.P, delta))

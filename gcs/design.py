@@ -79,12 +79,12 @@ def pd_factor(S):
     return lu
 
 
-def sym_extreme_eigs(S, positive_definite: bool = False, need_max: bool = True) -> tuple[float, float]:
+def sym_extreme_eigs(S, need_max: bool = True, factor=None) -> tuple[float, float]:
     """(lambda_min, lambda_max) of a symmetric matrix: dense up to DENSE_MAX rows; above,
     a sparse factorisation proves positive definiteness (:func:`pd_factor`), ARPACK
     shift-invert at 0 with that factorisation gives lambda_min and Lanczos lambda_max
     (dense eigvalsh when S is indefinite or ARPACK fails). ``need_max=False`` skips
-    lambda_max (returned as nan) on the sparse path."""
+    lambda_max (returned as nan) on the sparse path; ``factor``: a :func:`pd_factor` of S already made."""
     import scipy.sparse as sps
     n = S.shape[0]
     if n <= DENSE_MAX:
@@ -94,7 +94,7 @@ def sym_extreme_eigs(S, positive_definite: bool = False, need_max: bool = True) 
     from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
     Ss = sps.csc_matrix(S)
     Ss = sps.csc_matrix(0.5 * (Ss + Ss.T))
-    lu = pd_factor(Ss)
+    lu = factor if factor is not None else pd_factor(Ss)
     if lu is None:
         w = np.linalg.eigvalsh(Ss.toarray())
         return float(w[0]), float(w[-1])
@@ -187,9 +187,12 @@ def gamma_of(L1: np.ndarray, d: np.ndarray, top: Topology | None = None) -> floa
     if np.any(d <= 0) or not np.all(np.isfinite(d)):
         return np.inf
     S = _S(top, d) if top is not None else d[:, None] * L1 + L1.T * d[None, :]
-    if S.shape[0] > DENSE_MAX and pd_factor(S) is None:
-        return np.inf
-    lo, _ = sym_extreme_eigs(S, positive_definite=True, need_max=False)
+    factor = None
+    if S.shape[0] > DENSE_MAX:
+        factor = pd_factor(S)
+        if factor is None:
+            return np.inf
+    lo, _ = sym_extreme_eigs(S, need_max=False, factor=factor)
     return float(d.max() / lo) if lo > 0 else np.inf
 
 
