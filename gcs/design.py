@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from .topology import Topology
@@ -45,7 +44,11 @@ class Design:
 
 
 def riccati(A: np.ndarray, B: np.ndarray, Q: np.ndarray | None = None, R: np.ndarray | None = None):
-    """P of eq. (9) with python-control's CARE solver; returns (P, max |residual|)."""
+    """P of eq. (9) with python-control's CARE solver; returns (P, max |residual|).
+
+    python-control is imported here, not at module level: importing it costs about 1 s
+    (it loads scipy.signal), which every ``tvgf`` command would otherwise pay."""
+    import control
     n, m = B.shape
     Q = np.eye(n) if Q is None else Q
     R = np.eye(m) if R is None else R

@@ -19,6 +19,10 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+# libyaml's C implementation of the safe loader when PyYAML was built with it (7x faster on
+# large missions); both build only plain YAML types (no Python objects)
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 from .dynamics import Dynamics, paper_3d, uav
 from .expr import FormulaError, parse_formula
 from .formation import (AgentFormation, Formation, FormationError, from_flat_output, from_positions,
@@ -284,7 +288,7 @@ def load_mission(path: str | Path) -> Mission:
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(p, "", f"cannot read file ({exc.__class__.__name__}: {exc})") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_SAFE_LOADER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "?"

@@ -7,7 +7,8 @@ term per output sample in Python; here the same truncated-Taylor scheme is organ
 that every output sample of a sub-step comes from one dense product:
 
 * shift: A = mu I + As with mu = trace(A)/N, so exp(A t) = exp(mu t) exp(As t);
-* sub-steps of length tau = j dt (j samples each) with theta = ||As tau||_1 <= THETA;
+* sub-steps of length tau = j dt (j samples each) with theta = ||As tau||_1 <= THETA, or, when one
+  sample step is already longer, r sub-steps tau = dt / r per sample;
 * in a sub-step, with Z = x at its start and K_p = (As tau)^p Z / p! (p = 0..m, m matvecs),
   x(start + k dt) = exp(mu k dt) sum_p (k/j)^p K_p for k = 1..j: one (j, m+1) @ (m+1, N) product.
 
@@ -66,23 +67,37 @@ def expm_grid(A, x0: np.ndarray, dt: float, steps: int) -> np.ndarray:
     if steps == 0 or N == 0:
         return out
     norm = float(abs(As).sum(axis=0).max()) * dt if As.nnz else 0.0     # ||As dt||_1
-    j = max(1, min(steps, int(THETA // norm))) if norm > 0 else steps   # samples per sub-step
+    if norm > THETA:
+        # one sample step is too long for one Taylor polynomial: r sub-steps per sample
+        j, r_sub = 1, int(math.ceil(norm / THETA))
+    else:
+        j, r_sub = (max(1, min(steps, int(THETA // norm))) if norm > 0 else steps), 1   # samples per sub-step
     m = M_TERMS if norm > 0 else 0
-    tau = j * dt                                                         # sub-step, ||As tau||_1 <= THETA
+    tau = j * dt / r_sub                                                 # sub-step, ||As tau||_1 <= THETA
     Atau = As * tau
     p = np.arange(m + 1)
     W = (np.arange(1, j + 1, dtype=float)[:, None] / j) ** p[None, :]    # (j, m+1): (k/j)^p <= 1
     decay = np.exp(mu * dt * np.arange(1, j + 1))                        # (j,)
     flat = x0.reshape(N, -1)
     Kp = np.empty((m + 1,) + flat.shape)
+
+    def taylor(Z: np.ndarray, jj: int) -> np.ndarray:
+        """exp(As k tau / j) Z for k = 1..jj: (jj, N, R)."""
+        Kp[0] = Z
+        for r in range(1, m + 1):
+            Kp[r] = (Atau @ Kp[r - 1]) / r                               # (As tau)^r Z / r!
+        return np.tensordot(W[:jj], Kp, axes=(1, 0))
+
     q = 0
     Z = flat
     while q < steps:
         jj = min(j, steps - q)
-        Kp[0] = Z
-        for r in range(1, m + 1):
-            Kp[r] = (Atau @ Kp[r - 1]) / r                               # (As tau)^r Z / r!
-        X = np.tensordot(W[:jj], Kp, axes=(1, 0)) * decay[:jj, None, None]   # (jj, N, R)
+        if r_sub == 1:
+            X = taylor(Z, jj) * decay[:jj, None, None]                   # (jj, N, R)
+        else:
+            for _ in range(r_sub):
+                Z = taylor(Z, 1)[0]
+            X = (Z * decay[0])[None]
         out[q + 1:q + 1 + jj] = X.reshape((jj,) + x0.shape)
         Z = X[-1]
         q += jj

@@ -21,11 +21,12 @@ def test_double_integrator_hand_checked():
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), N=st.integers(1, 25), scale=st.sampled_from([0.1, 1.0, 10.0]),
+@given(seed=st.integers(0, 2**31 - 1), N=st.integers(1, 25), scale=st.sampled_from([0.1, 1.0, 10.0, 200.0]),
        dt=st.sampled_from([0.001, 0.05, 0.4]), steps=st.integers(0, 40), rhs=st.integers(0, 3))
 def test_expm_grid_matches_expm(seed, N, scale, dt, steps, rhs):
     rng = np.random.default_rng(seed)
-    A = rng.normal(size=(N, N)) * scale - np.eye(N) * scale       # stiff and non-normal for large scale
+    # stiff and non-normal for large scale; scale 200 with dt 0.4 needs several sub-steps per sample
+    A = rng.normal(size=(N, N)) * scale - np.eye(N) * scale * np.sqrt(N)
     x0 = rng.normal(size=(N,) if rhs == 0 else (N, rhs))
     X = expm_grid(sps.csr_matrix(A), x0, dt, steps)
     assert X.shape == (steps + 1,) + x0.shape
@@ -38,3 +39,12 @@ def test_zero_matrix_and_zero_steps():
     x0 = np.array([1.0, -1.0])
     np.testing.assert_allclose(expm_grid(np.zeros((2, 2)), x0, 0.1, 5), np.tile(x0, (6, 1)))
     assert expm_grid(np.eye(2), x0, 0.1, 0).shape == (1, 2)
+
+
+def test_sample_step_longer_than_one_taylor_step():
+    # ||A dt||_1 = 60 dt = 30 > THETA: several Taylor sub-steps per sample
+    A = np.array([[-30.0, 20.0], [0.0, -10.0]])
+    x0 = np.array([1.0, 1.0])
+    X = expm_grid(A, x0, 0.5, 3)
+    for k in range(4):
+        np.testing.assert_allclose(X[k], sla.expm(A * 0.5 * k) @ x0, rtol=1e-10, atol=1e-14)
