@@ -106,6 +106,18 @@ class FleetProcess:
         return Client(port, target, **kw)
 
 
+def _big_receive_buffer(sock, size: int = 8 << 20) -> None:
+    """Enlarge a UDP socket's receive buffer (SO_RCVBUFFORCE as root, else up to rmem_max)."""
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            return
+        except OSError:
+            continue
+
+
 class Client:
     """A pymavlink GCS/offboard client: listens on 127.0.0.1:port, sends to
     127.0.0.1:target_port."""
@@ -117,6 +129,7 @@ class Client:
                                                source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER,
                                                dialect="common")
         self.target = ("127.0.0.1", target_port)
+        _big_receive_buffer(self.conn.port)  # a client not read for seconds must not drop what comes next
         # mavutil's udpin only sends to addresses it has heard from: register the vehicle now
         self.conn.last_address = self.target
         if hasattr(self.conn, "clients"):
@@ -144,10 +157,24 @@ class Client:
     def recv(self, timeout: float = 0.1):
         m = self.conn.recv_match(blocking=True, timeout=timeout)
         if m is not None:
-            self.last[(m.get_srcSystem(), m.get_type())] = m
-            if m.get_type() == "STATUSTEXT":
-                self.texts.append((m.get_srcSystem(), m.text, time.monotonic()))
+            self._note(m)
         return m
+
+    def _note(self, m) -> None:
+        self.last[(m.get_srcSystem(), m.get_type())] = m
+        if m.get_type() == "STATUSTEXT":
+            self.texts.append((m.get_srcSystem(), m.text, time.monotonic()))
+
+    def flush(self) -> int:
+        """Read (and record) everything already queued on the socket, without waiting."""
+        n = 0
+        while True:
+            m = self.conn.recv_msg()
+            if m is None:
+                return n
+            if m.get_type() != "BAD_DATA":
+                self._note(m)
+            n += 1
 
     def wait_text(self, pred: Callable[[str], bool], timeout: float, since: float = 0.0):
         """First STATUSTEXT (already received after ``since`` or arriving
