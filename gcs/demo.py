@@ -76,9 +76,23 @@ def resolve_mission(path: str) -> str:
     return alt if os.path.exists(alt) else path
 
 
+def _die_with_parent() -> None:
+    """In the fleet child (Linux): SIGTERM it when the demo process dies, however it dies (the
+    bridge's third Ctrl-C leaves with os._exit, which skips every finally), so no simulator is
+    left running. Elsewhere a no-op."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except Exception:
+        pass
+
+
 class Fleet:
     """The built-in fleet as a child process in its own session (terminal Ctrl-C reaches only the
-    bridge, which lands the vehicles first). Vehicle i (the mission's vehicle order) sends to
+    bridge, which lands the vehicles first), terminated with the demo if the demo dies first. Vehicle i (the mission's vehicle order) sends to
     127.0.0.1:(api_base + i) and listens on listen_base + i."""
 
     def __init__(self, mission_path: str, count: int, model: str, loss: float, faults: str | None,
@@ -103,7 +117,7 @@ class Fleet:
         env = dict(os.environ)
         env["PYTHONPATH"] = REPO_ROOT + os.pathsep + env.get("PYTHONPATH", "")
         self.proc = subprocess.Popen(self.args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                     text=True, start_new_session=True)
+                                     text=True, start_new_session=True, preexec_fn=_die_with_parent)
         time.sleep(0.3)
         if self.proc.poll() is not None:
             err = (self.proc.stderr.read() or "").strip().splitlines()

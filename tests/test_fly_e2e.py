@@ -224,3 +224,87 @@ def test_mavsdk_backend_flies_the_same_mission(tmp_path):
     assert s["link"]["setpoint_gap_max"] < 0.5
     assert s["armed_at_end"] == [] and all(s["landed_at_end"].values())
     assert "Debug" not in r.stderr
+
+
+def test_demo_sigint_lands_everything_stops_its_fleet_and_flushes_the_run_folder(tmp_path):
+    """Ctrl-C on `tvgf demo` (which starts the fleet itself): exit 130, every vehicle landed and
+    disarmed, the fleet process gone, summary.json written and saying 'interrupted'."""
+    import psutil
+    import threading
+    out = tmp_path / "r"
+    p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "demo", "--duration", "60", "--altitude", "3",
+                          "--out", str(out)], cwd=str(ROOT), env=_env(), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    started = threading.Event()
+
+    def read():
+        for ln in p.stdout:
+            lines.append(ln)
+            if "formation started" in ln:
+                started.set()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert started.wait(90), "formation never started:\n" + "".join(lines[-20:])
+        children = psutil.Process(p.pid).children(recursive=True)
+        fleets = [c for c in children if "sim.fleet" in " ".join(c.cmdline())]
+        assert len(fleets) == 1, [c.cmdline() for c in children]
+        time.sleep(2.0)
+        p.send_signal(signal.SIGINT)
+        p.wait(120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    reader.join(5)
+    stderr = p.stderr.read()
+    assert p.returncode == 130, stderr[-2000:]
+    text = "".join(lines)
+    assert "Ctrl-C: stopping the formation, landing everything" in text
+    assert "all vehicles landed and disarmed" in text
+    assert "flight demo-uav: interrupted" in text                       # the summary was printed
+    s = summary(out)                                                    # logs flushed on this path too
+    assert s["status"] == "interrupted" and s["exit_code"] == 130
+    assert s["armed_at_end"] == [] and len(s["landed_at_end"]) == 13 and all(s["landed_at_end"].values())
+    assert any(json.loads(ln)["text"].startswith("interrupted") for ln in
+               (out / "events.jsonl").read_text().splitlines())
+    assert (out / "ticks.csv").read_text().count(",formation,") > 20
+    for f in fleets:                                                    # no orphan fleet process
+        assert not f.is_running() or f.status() == psutil.STATUS_ZOMBIE, f.cmdline()
+
+
+def test_demo_third_ctrl_c_quits_at_once_and_takes_its_fleet_along(tmp_path):
+    """Ctrl-C three times ("quit without waiting"): exit 130 at once, summary written, and the fleet
+    the demo started does not outlive it (no orphan simulator left running)."""
+    import psutil
+    out = tmp_path / "r"
+    p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "demo", "--duration", "60", "--altitude", "3",
+                          "--out", str(out), "--quiet"], cwd=str(ROOT), env=_env(), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 90
+        while time.monotonic() < end:
+            ev = out / "events.jsonl"
+            if ev.exists() and "formation started" in ev.read_text():
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("formation never started")
+        fleets = [c for c in psutil.Process(p.pid).children(recursive=True) if "sim.fleet" in " ".join(c.cmdline())]
+        assert len(fleets) == 1
+        for _ in range(3):
+            p.send_signal(signal.SIGINT)
+            time.sleep(0.3)
+        p.wait(20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, p.stderr.read()[-2000:]
+    s = summary(out)
+    assert s["status"] == "interrupted"
+    gone, alive = psutil.wait_procs(fleets, timeout=10)
+    for a in alive:                      # do not leave it behind even when the test fails
+        a.kill()
+    assert not alive, f"fleet still running after the demo exited: {[a.pid for a in alive]}"

@@ -167,6 +167,7 @@ class Session:
         self.formation_end_t = None
         self.held_groups: dict[int, str] = {}
         self._stop_ticker = False
+        self._links_closed = False
         self.status = None
 
     # ================================================================ helpers
@@ -228,6 +229,7 @@ class Session:
                 v.handle(m, now)
 
     def close_links(self) -> None:
+        self._links_closed = True
         loop = asyncio.get_running_loop()
         for link in self.links.values():
             try:
@@ -319,8 +321,11 @@ class Session:
         while True:
             now = self.now()
             for v in self.vehicles:
-                if v.hb_time is not None and (v.origin_source != "GPS_GLOBAL_ORIGIN" or v.n_local < 2) \
-                        and now - requested.get(id(v), -9.0) > 1.0:
+                # streams are asked for once per vehicle in any case (the rates matter: without it a
+                # PX4 onboard link keeps its defaults), then every second until the origin is known
+                if v.hb_time is not None and (id(v) not in requested or (
+                        (v.origin_source != "GPS_GLOBAL_ORIGIN" or v.n_local < 2)
+                        and now - requested[id(v)] > 1.0)):
                     requested[id(v)] = now
                     self._request_streams(v)
             missing = [(v, self._missing(v)) for v in self.vehicles]
@@ -545,6 +550,21 @@ class Session:
 
     # ================================================================ the tick
     async def tick_loop(self) -> None:
+        """The fixed-rate loop. While it runs, telemetry is read only at the start of each tick
+        (the links' readers are removed): one batch per tick instead of an event-loop wake-up per
+        datagram (5 000/s at 100 vehicles and 50 Hz), so nothing competes with the tick for its
+        start time. Acknowledgements awaited by other tasks then arrive within one period."""
+        loop = asyncio.get_running_loop()
+        for link in self.links.values():
+            loop.remove_reader(link.fileno())
+        try:
+            await self._tick_loop()
+        finally:
+            if not self._links_closed:
+                for link in self.links.values():
+                    loop.add_reader(link.fileno(), self._on_readable, link)
+
+    async def _tick_loop(self) -> None:
         dt = 1.0 / self.opt.rate
         nxt = self.now()
         last = None
@@ -1021,6 +1041,13 @@ class Session:
                          "without waiting)")
                 main.cancel()
             elif self.interrupted >= 3:
+                try:                       # quitting without waiting: the run folder still gets its summary
+                    summ = self.summary("interrupted", 130)
+                    summ["error"] = "quit without waiting for the landing (third Ctrl-C)"
+                    summ["landing_confirmed"] = False
+                    self.rec.write_json("summary.json", summ)
+                except Exception:
+                    pass
                 self.rec.flush()
                 self.tlog.close()
                 os._exit(130)
