@@ -112,6 +112,8 @@ def bench(count: int, rate: float, duration: float, backend: str, tmp: Path) -> 
            "max_gap_ms": 1000 * s["link"]["setpoint_gap_max"], "overruns": s["loop"]["overruns"],
            "tick_work_p50_ms": 1000 * (s["loop"].get("tick_work_p50") or math.nan),
            "tick_work_p99_ms": 1000 * (s["loop"].get("tick_work_p99") or math.nan),
+           "tick_parts_p50_ms": {k: round(1000 * v, 2) for k, v in (s["loop"].get("tick_parts_p50") or {}).items()
+                                 if v is not None},
            "tick_parts_p99_ms": {k: round(1000 * v, 2) for k, v in (s["loop"].get("tick_parts_p99") or {}).items()
                                  if v is not None},
            "rss_mb": rss / 2 ** 20, "rss_kb_per_vehicle": rss / 1024 / count,

@@ -293,8 +293,8 @@ def test_fastpath_decodes_local_position_exactly_like_pymavlink():
     for m in msgs:
         frames.append(m.pack(enc))
         enc.seq = (enc.seq + 1) % 256
-    fast, other, bad, seqs = fastpath.split(b"".join(frames))
-    assert bad == 0 and len(fast) == 2 and [q for _, _, q in seqs] == [0, 1, 2]
+    fast, other, bad, seqs, raw = fastpath.split(b"".join(frames))
+    assert bad == 0 and len(fast) == 2 and [q for _, _, q in seqs] == [0, 1, 2] and raw == []
     ref = [m for m in M.MAVLink(None).parse_buffer(b"".join(frames)) if m.get_type() == "LOCAL_POSITION_NED"]
     for f, r in zip(fast, ref):
         assert (f.time_boot_ms, f.x, f.y, f.z, f.vx, f.vy, f.vz) == (r.time_boot_ms, r.x, r.y, r.z, r.vx, r.vy, r.vz)
@@ -304,3 +304,49 @@ def test_fastpath_decodes_local_position_exactly_like_pymavlink():
     broken[-1] ^= 0xFF
     assert fastpath.split(bytes(broken))[2] == 1
     assert fastpath.split(b"\x00garbage") is None
+    # frames not in ``decode`` come back raw (for the log), are not decoded, still counted in seqs
+    only = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
+    fast, other, bad, seqs, raw = fastpath.split(b"".join(frames), only)
+    assert len(fast) == 2 and other == b"" and raw == [frames[1]] and len(seqs) == 3
+
+
+def test_link_logs_undecoded_frames_and_counts_them(tmp_path):
+    """A link told to decode only what the bridge handles still logs and counts everything."""
+    import socket
+    from gcs.bridge.link import Link, TlogWriter
+    tlog = TlogWriter(str(tmp_path / "t.tlog"))
+    rx = Link("udpin:127.0.0.1:47611", tlog=tlog)
+    rx.decode = {M.MAVLINK_MSG_ID_HEARTBEAT}
+    enc = M.MAVLink(None, srcSystem=7, srcComponent=1)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    frames = []
+    for m in (M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3), M.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0)):
+        frames.append(m.pack(enc))
+        enc.seq += 1
+        tx.sendto(frames[-1], ("127.0.0.1", 47611))
+    import time
+    got, t0 = [], time.monotonic()
+    while len(got) < 1 and time.monotonic() - t0 < 2.0:
+        got += rx.read()
+        time.sleep(0.01)
+    time.sleep(0.05)
+    got += rx.read()
+    tx.close()
+    rx.close()
+    tlog.close()
+    assert [m.get_type() for m in got] == ["HEARTBEAT"]
+    assert rx.received[7] == 2 and rx.lost.get(7, 0) == 0
+    logged = [m.get_type() for m in M.MAVLink(None).parse_buffer(
+        b"".join(fr[8:] for fr in _tlog_frames((tmp_path / "t.tlog").read_bytes())))]
+    assert logged == ["HEARTBEAT", "ATTITUDE"]
+
+
+def _tlog_frames(data: bytes):
+    """Split a .tlog into its records (8-byte timestamp + one MAVLink 2 frame)."""
+    out, k = [], 0
+    while k < len(data):
+        plen = data[k + 8 + 1]
+        n = 8 + 10 + plen + 2
+        out.append(data[k:k + n])
+        k += n
+    return out

@@ -1,10 +1,16 @@
-"""Hot-path decoding of LOCAL_POSITION_NED without pymavlink message objects.
+"""Hot paths of the bridge's MAVLink I/O without pymavlink message objects.
+
+Receive: decoding of LOCAL_POSITION_NED (below); sending stays with pymavlink (its pack is
+~4 us a message, not worth a second implementation).
+
 
 At 100-250 vehicles x 30-50 Hz the ground station receives 3 000-12 500 LOCAL_POSITION_NED per
 second; pymavlink's generic parser costs ~80 us each. This decodes only that message, unsigned
 MAVLink 2 frames, with pymavlink's own wire format, CRC_EXTRA and CRC function (fastcrc's C
 implementation when installed): what it accepts is exactly what pymavlink would. Everything else
 (other messages, signed frames, MAVLink 1, anything odd) goes to pymavlink unchanged.
+Frames whose message id is not in ``decode`` (what the caller handles) are not decoded at all:
+they are returned raw, for the telemetry log and the loss count only.
 """
 from __future__ import annotations
 
@@ -57,13 +63,14 @@ class FastLocalPosition:
         return self._buf
 
 
-def split(data: bytes):
+def split(data: bytes, decode=None):
     """(fast LOCAL_POSITION_NED list, other frames joined as bytes, bad count, (src, comp, seq) of
-    every frame in wire order), or None when the datagram is not a clean sequence of MAVLink 2
-    frames (the caller then uses pymavlink)."""
+    every frame in wire order, raw frames not to decode), or None when the datagram is not a clean
+    sequence of MAVLink 2 frames (the caller then uses pymavlink). ``decode``: message ids the
+    caller wants decoded (None: all); the others come back as raw frames."""
     n = len(data)
     k = 0
-    fast, other, bad, seqs = [], [], 0, []
+    fast, other, bad, seqs, raw = [], [], 0, [], []
     while k < n:
         if data[k] != STX_V2 or k + HEADER_LEN + CRC_LEN > n:
             return None
@@ -83,7 +90,10 @@ def split(data: bytes):
                                               data[k:k + flen]))
             else:
                 bad += 1
+        elif decode is not None and msgid not in decode:
+            raw.append(data[k:k + flen])
         else:
             other.append(data[k:k + flen])
         k += flen
-    return fast, b"".join(other), bad, seqs
+    return fast, b"".join(other), bad, seqs, raw
+

@@ -109,6 +109,7 @@ class Link:
                     return False
                 return True
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
+        self.decode: set[int] | None = None       # message ids to decode (None: all); see fastpath.split
         self.addr: dict[int, tuple] = {}          # sysid -> UDP address last heard from
         self.last_seq: dict[tuple[int, int], int] = {}
         self.received: dict[int, int] = {}        # sysid -> messages received
@@ -145,11 +146,11 @@ class Link:
         return out
 
     def _parse(self, data, addr, out) -> None:
-        msgs, seqs = [], None
+        msgs, seqs, raw = [], None, ()
         if self.sock is not None and not self.signed:      # whole frames per datagram: fast path
-            res = fastpath.split(data)
+            res = fastpath.split(data, self.decode)
             if res is not None:
-                msgs, data, nbad, seqs = res
+                msgs, data, nbad, seqs, raw = res
                 self.bad += nbad
         if data:
             try:
@@ -168,6 +169,11 @@ class Link:
                     self.lost[src] = self.lost.get(src, 0) + gap
             self.last_seq[key] = seq
         now = time.time()
+        for frame in raw:                                    # not decoded: logged and counted only
+            src = frame[5]
+            self.received[src] = self.received.get(src, 0) + 1
+            if self.tlog is not None:
+                self.tlog.write(frame, now)
         for m in msgs:
             src = m.get_srcSystem()
             if addr is not None and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:

@@ -48,7 +48,7 @@ from .link import Link, LinkError, TlogWriter
 from .realtime import freeze_heap, single_thread_blas
 from .records import RunRecorder
 from .safety import DistanceMonitor, outside_geofence
-from .vehicle import Vehicle, result_name
+from .vehicle import HANDLED, Vehicle, result_name
 
 M = mavlink
 AXIS = {"north": 0, "east": 1, "down": 2}
@@ -104,7 +104,10 @@ class TabulatedController(AgentController):
     shipped formations). Outside the table the formulas are evaluated exactly."""
 
     def set_table(self, t0: float, dt: float, H: np.ndarray, Hd: np.ndarray) -> None:
+        """H, Hd (T, n): h_i and dh_i/dt at t0 + k dt. Stored as the Hermite coefficient rows
+        C[k] = [h_k, dt hd_k, h_k+1, dt hd_k+1] (T-1, 4, n), so that h(t) is one (4,) @ (4, n) product."""
         self._t0, self._dt, self._H, self._Hd = t0, dt, H, Hd
+        self._C = np.stack([H[:-1], dt * Hd[:-1], H[1:], dt * Hd[1:]], axis=1)
 
     def h(self, t: float):
         k = (t - self._t0) / self._dt
@@ -112,11 +115,9 @@ class TabulatedController(AgentController):
         if j < 0 or j + 1 >= len(self._H):
             return super().h(t)
         s = k - j
-        h0, h1, d0, d1 = self._H[j], self._H[j + 1], self._Hd[j], self._Hd[j + 1]
         s2, s3 = s * s, s * s * s
-        h = (2 * s3 - 3 * s2 + 1) * h0 + (s3 - 2 * s2 + s) * self._dt * d0 + (-2 * s3 + 3 * s2) * h1 \
-            + (s3 - s2) * self._dt * d1
-        return h, d0 + s * (d1 - d0)
+        w = np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2])   # h00 h10 h01 h11
+        return w @ self._C[j], self._Hd[j] + s * (self._Hd[j + 1] - self._Hd[j])
 
 
 class Session:
@@ -205,6 +206,7 @@ class Session:
                     link = Link(url, self.opt.source_system, self.opt.key, self.opt.require_signed, self.tlog)
                 except LinkError as exc:
                     raise LinkError(f"vehicle {spec.agent} (sysid {spec.sysid}): {exc}") from None
+                link.decode = HANDLED
                 self.links[url] = link
             v = Vehicle(spec, link, url, frame)
             key = (id(link), spec.sysid)
@@ -1017,6 +1019,8 @@ class Session:
                      "nominal": 1.0 / self.opt.rate, "overruns": self.overruns,
                      "tick_work_p50": _f(np.percentile(self.tick_work, 50)) if self.tick_work else None,
                      "tick_work_p99": _f(np.percentile(self.tick_work, 99)) if self.tick_work else None,
+                     "tick_parts_p50": {k: _f(np.percentile(v, 50)) if v else None
+                                        for k, v in self.part_times.items()},
                      "tick_parts_p99": {k: _f(np.percentile(v, 99)) if v else None
                                         for k, v in self.part_times.items()}},
             "autopilot": {v.name: (v.autopilot.kind if v.autopilot else None) for v in self.vehicles},

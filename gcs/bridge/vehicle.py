@@ -20,6 +20,14 @@ from .modes import Autopilot, autopilot_of
 
 M = mavlink
 
+# the telemetry Vehicle.handle reads; links decode only these (the rest is logged raw: a PX4
+# onboard link streams a dozen other messages the bridge has no use for)
+HANDLED = frozenset({
+    M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_STATUSTEXT, M.MAVLINK_MSG_ID_COMMAND_ACK,
+})
+
 
 class Vehicle:
     """One vehicle: its spec (agent name, role, sysid), link, latest telemetry and status."""
