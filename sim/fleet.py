@@ -1,4 +1,8 @@
-"""A fleet of simulated PX4 multicopters in one process and one event loop.
+"""A fleet of simulated PX4 (or ArduCopter) multicopters in one process and one event loop.
+
+Each vehicle speaks as one MAVLink persona (``FleetOptions.autopilot`` / ``VehicleSpec.autopilot``,
+``--autopilot``): ``px4`` (:class:`sim.vehicle.Vehicle`) or ``ardupilot``
+(:class:`sim.ardupilot.ArduCopterVehicle`); both share the links and the dynamics below.
 
 One ``selectors`` loop (no thread per vehicle) serves every UDP socket, steps
 the vectorised physics (:mod:`sim.dynamics`) at a fixed rate, runs each

@@ -10,6 +10,10 @@ two :class:`sim.link.VehicleLink` objects.  The fleet calls
 
 Frames: local NED metres relative to the vehicle's own home (= its local
 origin, on the ground); global positions are WGS-84 from pymap3d.
+
+This class is the PX4 persona; :class:`sim.ardupilot.ArduCopterVehicle` specialises it through
+the class attributes and hooks marked "persona hooks" (parameters, limits, boot mode, dispatch
+tables of handlers, commands and emitters).
 """
 
 from __future__ import annotations
