@@ -23,6 +23,8 @@ class DistanceMonitor:
         self.same = same
         self.pair_group = np.where(same, self.labels[self.ia], -1)
         N = len(self.group_names)
+        self.group_pairs = [np.flatnonzero(self.pair_group == k) for k in range(N)]   # pair indices per group
+        self.between = np.flatnonzero(~same)                                          # pairs of different groups
         # smallest distances, in tvgf simulate's summary format {value m, a, b names, t s}
         self.min_group = [dict(value=None, a=None, b=None, t=None) for _ in range(N)]
         self.min_between = dict(value=None, a=None, b=None, t=None)
@@ -38,10 +40,9 @@ class DistanceMonitor:
             d = np.where(ok, d, np.inf)
         N = len(self.group_names)
         gmins = np.full(N, np.inf)
-        for k in range(N):
-            sel = self.pair_group == k
-            if sel.any():
-                j = int(np.argmin(np.where(sel, d, np.inf)))
+        for k, sel in enumerate(self.group_pairs):
+            if len(sel):
+                j = int(sel[np.argmin(d[sel])])
                 gmins[k] = d[j]
                 if np.isfinite(d[j]) and (self.min_group[k]["value"] is None or d[j] < self.min_group[k]["value"]):
                     self.min_group[k] = dict(value=float(d[j]), a=self.names[self.ia[j]], b=self.names[self.ib[j]],
@@ -49,10 +50,9 @@ class DistanceMonitor:
                 if d[j] < r_min:
                     self.time_below[k] += dt
         bmin = np.inf
-        if (~self.same).any():
-            db = np.where(~self.same, d, np.inf)
-            j = int(np.argmin(db))
-            bmin = db[j]
+        if len(self.between):
+            j = int(self.between[np.argmin(d[self.between])])
+            bmin = d[j]
             if np.isfinite(bmin) and (self.min_between["value"] is None or bmin < self.min_between["value"]):
                 self.min_between = dict(value=float(bmin), a=self.names[self.ia[j]], b=self.names[self.ib[j]],
                                         t=float(t))
