@@ -86,12 +86,21 @@ def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
     assert sum(1 for ln in rows if ",formation," in ln) > 300
     log = mavutil.mavlink_connection(str(out / "telemetry.tlog"))
     types = set()
+    gpi: dict[int, list[float]] = {}         # GLOBAL_POSITION_INT receive times per vehicle
     while True:
         m = log.recv_match()
         if m is None:
             break
         types.add(m.get_type())
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            gpi.setdefault(m.get_srcSystem(), []).append(m._timestamp)
     assert {"HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_ACK"} <= types
+    # the bridge's stream requests took effect: GLOBAL_POSITION_INT asked for at 2 Hz (the fleet's
+    # default is 10 Hz, as PX4's onboard link streams it faster than the bridge needs)
+    assert len(gpi) == 13
+    for sysid, ts in gpi.items():
+        late = [x for x in ts if x > ts[0] + 15.0]
+        assert late and len(late) / (late[-1] - late[0] + 1e-9) < 3.0, (sysid, len(late))
     assert (out / "preflight-hover.json").exists() and (out / "mission.yaml").exists()
 
 
