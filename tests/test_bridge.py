@@ -95,6 +95,26 @@ def test_clipping_limits_acceleration_and_speed():
     assert c and np.isclose(np.hypot(*v), 5.0)
 
 
+def test_batched_clipping_and_altitude_hold_equal_one_vehicle_at_a_time():
+    """The tick clips all followers at once: row j of the batch is the single-vehicle answer."""
+    rng = np.random.default_rng(3)
+    A, V = rng.normal(0, 4, (50, 2)), rng.normal(0, 4, (50, 2))
+    V[:5] = [[5.0, 0.0], [0.0, 0.0], [3.0, 4.0], [0.0, -6.0], [1e-9, 0.0]]
+    ab, cb = spt.clip_accel(A, V, 3.0, 5.0)
+    vb, cvb = spt.clip_velocity(V, 5.0)
+    assert cb.shape == (50,) and cvb.shape == (50,) and cb.any() and not cb.all()
+    for j in range(50):
+        a1, c1 = spt.clip_accel(A[j], V[j], 3.0, 5.0)
+        v1, cv1 = spt.clip_velocity(V[j], 5.0)
+        assert np.allclose(ab[j], a1) and cb[j] == c1 and np.allclose(vb[j], v1) and cvb[j] == cv1
+    z, vz = rng.normal(-3, 2, 50), rng.normal(0, 1, 50)
+    np.testing.assert_allclose(spt.altitude_accel(-3.0, z, vz), [spt.altitude_accel(-3.0, a, b) for a, b in zip(z, vz)])
+    np.testing.assert_allclose(spt.altitude_velocity(-3.0, z), [spt.altitude_velocity(-3.0, a) for a in z])
+    assert isinstance(spt.altitude_accel(-3.0, -2.0, 0.1), float)
+    P = np.array([[150.0, 150.0, 0.0], [10.0, 0.0, -3.0]])
+    assert outside_geofence(P, 200).tolist() == [True, False]
+
+
 # ----------------------------------------------------------------------------- safety
 def test_distance_monitor_groups_between_and_time_below():
     mon = DistanceMonitor(["a", "b", "c", "d"], [0, 0, 1, 1], ["G1", "G2"])

@@ -65,6 +65,9 @@ class DistanceMonitor:
         return [(int(self.ia[j]), int(self.ib[j]), float(d[j])) for j in idx]
 
 
-def outside_geofence(p_ne: np.ndarray, radius: float) -> bool:
-    """True when the horizontal distance from the mission origin exceeds ``radius`` m."""
-    return float(np.hypot(p_ne[0], p_ne[1])) > radius
+def outside_geofence(p_ne: np.ndarray, radius: float):
+    """True when the horizontal distance from the mission origin exceeds ``radius`` m; p_ne (2+,)
+    for one vehicle (bool), or (K, 2+) for K vehicles ((K,) bool array)."""
+    p = np.asarray(p_ne, dtype=float)
+    out = np.hypot(p[..., 0], p[..., 1]) > radius
+    return bool(out) if out.ndim == 0 else out

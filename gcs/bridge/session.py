@@ -373,6 +373,34 @@ class Session:
             cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / rate)
 
     # ================================================================ states
+    def mission_states(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(P, V, has) for every vehicle, in the order of ``self.vehicles``: the latest
+        LOCAL_POSITION_NED as mission-frame NED position P (K, 3) m and velocity V (K, 3) m/s,
+        p = R_i p_local + o_i in one batched product; ``has`` (K,) False (and NaN rows) for a
+        vehicle without a position or a known origin yet."""
+        vs = self.vehicles
+        frames = [v.frame for v in vs]
+        if getattr(self, "_frames", None) != frames:            # an origin arrived or changed
+            self._frames = frames
+            self._R = np.stack([f.R if f is not None else np.full((3, 3), np.nan) for f in frames])
+            self._off = np.stack([f.offset if f is not None else np.full(3, np.nan) for f in frames])
+        nan3 = np.full(3, np.nan)
+        Pl = np.stack([v.local_p if v.local_t is not None else nan3 for v in vs])
+        Vl = np.stack([v.local_v if v.local_t is not None else nan3 for v in vs])
+        P = np.einsum("kij,kj->ki", self._R, Pl) + self._off
+        V = np.einsum("kij,kj->ki", self._R, Vl)
+        return P, V, ~np.isnan(P[:, 0])
+
+    def states_from(self, P: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """Mission states x (K, n) from mission-frame positions and velocities (K, 3): the model's
+        position axes (down measured from the formation plane) and velocities (as :meth:`state_of`)."""
+        X = np.zeros((len(P), self.dyn.n))
+        for c, (pi, vi) in enumerate(zip(self.dyn.position_index, self.dyn.velocity_index)):
+            k = self.axes[c]
+            X[:, pi] = P[:, k] + (self.opt.altitude if k == 2 else 0.0)
+            X[:, vi] = V[:, k]
+        return X
+
     def state_of(self, v: Vehicle, ground: bool = False) -> np.ndarray:
         """Mission state x (n,) of a vehicle: its position axes (down from the formation plane) and
         velocities. ``ground``: position mapped to the formation altitude, at rest."""
@@ -602,6 +630,12 @@ class Session:
         for v in self.vehicles:
             if v.sp_kind is not None and v.failsafe is None and v.age(now) > opt.stale_after and v.armed is not None:
                 self.stale_failsafe(v, now)
+        if getattr(self, "_row", None) is None:
+            self._row = {id(v): j for j, v in enumerate(self.vehicles)}   # vehicle -> row of the batch arrays
+        P, V, has = self.mission_states()                             # (K, 3) each, once per tick
+        Xv = self.states_from(P, V)                                     # (K, n) mission states
+        self._tick_states = (P, V, has)
+        row = self._row
         leaders_sh: dict[int, Shared] = {}
         XL = None
         XLm = {}
@@ -611,15 +645,15 @@ class Session:
                 v = self.leaders.get(k)
                 if v is None:
                     leaders_sh[k] = Shared(XL[k], t)                   # virtual leader: exact (2)
-                elif v.local_t is not None:
-                    XLm[k] = self.state_of(v)
+                elif has[row[id(v)]]:
+                    XLm[k] = Xv[row[id(v)]]
                     leaders_sh[k] = Shared(XLm[k], v.local_t - self.t_form)
         fol_sh: dict[int, Shared] = {}
         X = np.zeros((ms.top.M, dyn.n))
         for i, v in self.followers.items():
-            if v.local_t is None:
+            if not has[row[id(v)]]:
                 continue
-            X[i] = self.state_of(v)
+            X[i] = Xv[row[id(v)]]
             if form:
                 # what follower i shares: x_i - h_i at the time it was measured, with that stamp
                 fol_sh[i] = self.controllers[i].shared(v.local_t - self.t_form, X[i])
@@ -631,6 +665,7 @@ class Session:
         CLIP = np.zeros(ms.top.M)
         tb = self.time_boot_ms()
         pidx = list(dyn.position_index)
+        flying: list[int] = []                    # followers that get a formation setpoint this tick
         for i, v in self.followers.items():
             if form and v.sp_kind == "formation":
                 out = self.controllers[i].control(t, X[i], fol_sh, leaders_sh)
@@ -645,16 +680,23 @@ class Session:
                     self.hold_group(k, f"pinned leader {ms.leader_names[k]} stale (no state within "
                                        f"{opt.stale_after:g} s)")
                     continue
-                xdot = dyn.A @ X[i] + dyn.B @ out.u                     # model (21): p' = v, v' = beta1 p + beta2 v + u
-                acc = np.array([xdot[vi] for vi in dyn.velocity_index])
-                msg, sp, clipped = self.formation_setpoint(v, acc, X[i])
-                SP[i, :len(sp)] = sp[:2]
-                CLIP[i] = clipped
-                v.clipped += int(clipped)
-                self.effort += float(out.u @ out.u) * dt
-                self.send_sp(v, msg, now)
+                flying.append(i)
             elif v.sp_kind is not None:
                 self.send_sp(v, self.hold_setpoint(v, tb), now)
+        if flying:
+            fi = np.array(flying)
+            # model (21): p' = v, v' = beta1 p + beta2 v + u; the setpoint is the acceleration it asks for
+            acc = (X[fi] @ dyn.A.T + U[fi] @ dyn.B.T)[:, list(dyn.velocity_index)]
+            vs_f = [self.followers[i] for i in flying]
+            rows = np.array([row[id(v)] for v in vs_f])
+            msgs, sp, clipped = self.formation_setpoints(vs_f, acc, P[rows], V[rows], tb)
+            SP[fi] = sp
+            CLIP[fi] = clipped
+            Uf = U[fi]
+            self.effort += float(np.sum(Uf * Uf)) * dt
+            for v, msg, c in zip(vs_f, msgs, clipped):
+                v.clipped += int(c)
+                self.send_sp(v, msg, now)
         for k, v in self.leaders.items():
             if form and v.sp_kind == "leader":
                 self.send_sp(v, self.leader_setpoint(v, XL[k], tb), now)
@@ -674,52 +716,60 @@ class Session:
         self.record(t, now, dt, X, U, SP, ERR, CLIP, XL)
         self.part_times["record"].append(self.now() - t_s)
 
-    def formation_setpoint(self, v: Vehicle, acc: np.ndarray, x: np.ndarray):
-        """(message, horizontal setpoint in the mission frame, clipped) for follower v.
+    def formation_setpoints(self, vs: list[Vehicle], acc: np.ndarray, P: np.ndarray, V: np.ndarray, tb: int):
+        """(messages, horizontal setpoints (F, 2) in the mission frame, clipped (F,)) for followers vs.
 
-        accel: a = (A x + B u)_v clipped to max_acceleration (and no speed-up beyond max_velocity);
+        acc (F, m): (A x + B u)_v of model (21); P, V (F, 3) their mission-frame positions and
+        velocities. accel: a clipped to max_acceleration (and no speed-up beyond max_velocity);
         velocity: v_sp = v + a / k_v (k_v = the vehicle's velocity-loop P gain), |v_sp| <= max_velocity.
-        Altitude (if not a modelled axis) by a position setpoint at the formation plane."""
+        Altitude (if not a modelled axis) by a position setpoint at the formation plane, or, for an
+        autopilot that takes whole vectors only, by the bridge's own altitude hold. The arithmetic is
+        done for all followers at once; the messages go out one per vehicle."""
         opt = self.opt
-        tb = self.time_boot_ms()
-        p, vel = v.mission_pos_vel()
-        a3 = np.zeros(3)
-        for c, k in enumerate(self.axes):
-            a3[k] = acc[c]
-        vh = vel[:2]
-        target_p = np.array([v.hold_target[0], v.hold_target[1], -opt.altitude])
-        whole = v.autopilot.whole_vectors and 2 not in self.axes     # altitude cannot be a position then
-        if opt.setpoint == "accel":
-            ah, clipped = spt.clip_accel(a3[:2], vh, opt.max_acceleration, opt.max_velocity)
-            a3[:2] = ah
-            if whole:
-                a3[2] = spt.altitude_accel(-opt.altitude, p[2], vel[2])
-            v.last_acc = a3.copy()
-            al = v.frame.vec_to_local(a3)
-            pl = v.frame.to_local(target_p)
-            if whole:
-                msg = spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL, a=al)
-            elif 2 in self.axes:
-                msg = spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL_XY_POS_Z & ~spt._AZ | spt._Z, a=al)
-            else:
-                msg = spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL_XY_POS_Z, p=pl, a=al)
-            return msg, ah, clipped
-        kv = opt.velocity_gain or v.autopilot.velocity_gain
-        vsp = vel + a3 / kv
-        vh_sp, clipped = spt.clip_velocity(vsp[:2], opt.max_velocity)
-        vsp[:2] = vh_sp
-        if whole:
-            vsp[2] = spt.altitude_velocity(-opt.altitude, p[2])
-        v.last_acc = (vsp - vel) * kv
-        vl = v.frame.vec_to_local(vsp)
-        pl = v.frame.to_local(target_p)
-        if whole:
-            msg = spt.message(v.sysid, v.compid, tb, spt.MASK_VELOCITY, v=vl)
-        elif 2 in self.axes:
-            msg = spt.message(v.sysid, v.compid, tb, spt.MASK_VEL_XY_POS_Z & ~spt._VZ | spt._Z, v=vl)
+        F = len(vs)
+        rows = np.array([self._row[id(v)] for v in vs])
+        R, off = self._R[rows], self._off[rows]                        # (F, 3, 3), (F, 3)
+        a3 = np.zeros((F, 3))
+        a3[:, self.axes] = acc
+        target = np.array([[v.hold_target[0], v.hold_target[1], -opt.altitude] for v in vs])
+        whole = np.array([v.autopilot.whole_vectors for v in vs]) & (2 not in self.axes)
+        pl = np.einsum("fji,fj->fi", R, target - off)                  # R^T (p - o): vehicles' local NED
+        p_sent = np.zeros_like(pl) if 2 in self.axes else pl            # a modelled altitude: no position
+        if 2 in self.axes:
+            mask_part = spt.MASK_ACCEL_XY_POS_Z & ~spt._AZ | spt._Z if opt.setpoint == "accel" else \
+                spt.MASK_VEL_XY_POS_Z & ~spt._VZ | spt._Z
         else:
-            msg = spt.message(v.sysid, v.compid, tb, spt.MASK_VEL_XY_POS_Z, p=pl, v=vl)
-        return msg, vh_sp, clipped
+            mask_part = spt.MASK_ACCEL_XY_POS_Z if opt.setpoint == "accel" else spt.MASK_VEL_XY_POS_Z
+        if opt.setpoint == "accel":
+            ah, clipped = spt.clip_accel(a3[:, :2], V[:, :2], opt.max_acceleration, opt.max_velocity)
+            a3[:, :2] = ah
+            if whole.any():
+                a3[whole, 2] = spt.altitude_accel(-opt.altitude, P[whole, 2], V[whole, 2])
+            al = np.einsum("fji,fj->fi", R, a3)
+            msgs = []
+            for j, v in enumerate(vs):
+                v.last_acc = a3[j]
+                if whole[j]:
+                    msgs.append(spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL, a=al[j]))
+                else:
+                    msgs.append(spt.message(v.sysid, v.compid, tb, mask_part, p=p_sent[j], a=al[j]))
+            return msgs, ah, clipped
+        kv = np.array([opt.velocity_gain or v.autopilot.velocity_gain for v in vs])[:, None]
+        vsp = V + a3 / kv
+        vh_sp, clipped = spt.clip_velocity(vsp[:, :2], opt.max_velocity)
+        vsp[:, :2] = vh_sp
+        if whole.any():
+            vsp[whole, 2] = spt.altitude_velocity(-opt.altitude, P[whole, 2])
+        last_acc = (vsp - V) * kv
+        vl = np.einsum("fji,fj->fi", R, vsp)
+        msgs = []
+        for j, v in enumerate(vs):
+            v.last_acc = last_acc[j]
+            if whole[j]:
+                msgs.append(spt.message(v.sysid, v.compid, tb, spt.MASK_VELOCITY, v=vl[j]))
+            else:
+                msgs.append(spt.message(v.sysid, v.compid, tb, mask_part, p=p_sent[j], v=vl[j]))
+        return msgs, vh_sp, clipped
 
     def hold_setpoint(self, v: Vehicle, tb: int):
         v.last_acc = np.zeros(3)
@@ -798,12 +848,9 @@ class Session:
     def safety(self, t: float, now: float, dt: float, form: bool) -> None:
         opt = self.opt
         vs = self.vehicles
-        P = np.zeros((len(vs), 3))
-        valid = np.zeros(len(vs), dtype=bool)
-        for j, v in enumerate(vs):
-            if v.local_t is not None and v.frame is not None:
-                P[j] = v.mission_pos_vel()[0]
-                valid[j] = v.sp_kind is not None and v.failsafe is None
+        P, _, has = self._tick_states                                   # this tick's batch (tick())
+        P = np.where(has[:, None], P, 0.0)
+        valid = has & np.array([v.sp_kind is not None and v.failsafe is None for v in vs])
         if not hasattr(self, "mon_all"):
             labels = [self.group_of_vehicle(v) for v in vs]
             self.mon_all = DistanceMonitor([v.name for v in vs], labels, self.ms.top.group_names)
@@ -834,8 +881,10 @@ class Session:
                 elif key not in self.warned_pairs:
                     self.warned_pairs.add(key)
                     self.event("warn", f"{va.name}-{vb.name} {dist:.2f} m < r_min + margin = {r + opt.warn_margin:g} m")
-        for j, v in enumerate(vs):
-            if valid[j] and outside_geofence(P[j], opt.geofence_radius) and v.held is None:
+        out = valid & outside_geofence(P, opt.geofence_radius)
+        for j in np.flatnonzero(out):
+            v = vs[j]
+            if v.held is None:
                 self.event("failsafe", f"outside the geofence ({np.hypot(*P[j, :2]):.1f} m > "
                                        f"{opt.geofence_radius:g} m from the origin): holding", v)
                 self.hold(v, "geofence")
@@ -858,9 +907,10 @@ class Session:
     def record(self, t, now, dt, X, U, SP, ERR, CLIP, XL) -> None:
         row = [t, time.time(), self.phase, dt]
         dyn = self.dyn
-        for v in self.vehicles:
-            if v.local_t is not None and v.frame is not None:
-                p, vel = v.mission_pos_vel()
+        P, V, has = self._tick_states
+        for j, v in enumerate(self.vehicles):
+            if has[j]:
+                p, vel = P[j], V[j]
                 row += [p[0], p[1], p[2], vel[0], vel[1], min(v.age(now), 99.0)]
             else:
                 row += [math.nan] * 5 + [99.0]

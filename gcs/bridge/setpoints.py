@@ -39,14 +39,20 @@ ALT_VEL_KP, ALT_VEL_MAX = 1.0, 1.0  # v_z = KP (z_sp - z), |v_z| <= MAX  (1/s, m
 ALT_ACC_MAX = 2.0                   # m/s^2
 
 
-def altitude_accel(z_sp: float, z: float, vz: float) -> float:
-    """Vertical acceleration (NED, m/s^2) holding z_sp by a PD."""
-    return float(np.clip(ALT_ACC_KP * (z_sp - z) - ALT_ACC_KD * vz, -ALT_ACC_MAX, ALT_ACC_MAX))
+def _scalar_or_array(x):
+    x = np.asarray(x, dtype=float)
+    return float(x) if x.ndim == 0 else x
 
 
-def altitude_velocity(z_sp: float, z: float) -> float:
-    """Vertical velocity (NED, m/s) holding z_sp by a P."""
-    return float(np.clip(ALT_VEL_KP * (z_sp - z), -ALT_VEL_MAX, ALT_VEL_MAX))
+def altitude_accel(z_sp, z, vz):
+    """Vertical acceleration (NED, m/s^2) holding z_sp by a PD (floats, or arrays of vehicles)."""
+    return _scalar_or_array(np.clip(ALT_ACC_KP * (np.subtract(z_sp, z)) - ALT_ACC_KD * np.asarray(vz),
+                                    -ALT_ACC_MAX, ALT_ACC_MAX))
+
+
+def altitude_velocity(z_sp, z):
+    """Vertical velocity (NED, m/s) holding z_sp by a P (floats, or arrays of vehicles)."""
+    return _scalar_or_array(np.clip(ALT_VEL_KP * np.subtract(z_sp, z), -ALT_VEL_MAX, ALT_VEL_MAX))
 
 
 def message(target_system: int, target_component: int, time_boot_ms: int, mask: int,
@@ -60,29 +66,28 @@ def message(target_system: int, target_component: int, time_boot_ms: int, mask: 
         p[0], p[1], p[2], v[0], v[1], v[2], a[0], a[1], a[2], 0.0, 0.0)
 
 
-def clip_accel(a: np.ndarray, v: np.ndarray, a_max: float, v_max: float) -> tuple[np.ndarray, bool]:
-    """Horizontal acceleration a (2,) limited to |a| <= a_max; at or above v_max (|v|, m/s) the
-    component that would increase the speed is removed. Returns (a, clipped)."""
-    a = np.asarray(a, dtype=float).copy()
-    clipped = False
-    speed = float(np.hypot(*v))
-    if speed >= v_max and speed > 0:
-        vhat = np.asarray(v) / speed
-        along = float(a @ vhat)
-        if along > 0:
-            a -= along * vhat
-            clipped = True
-    na = float(np.hypot(*a))
-    if na > a_max:
-        a *= a_max / na
-        clipped = True
-    return a, clipped
+def clip_accel(a: np.ndarray, v: np.ndarray, a_max: float, v_max: float):
+    """Horizontal acceleration a (..., 2) limited to |a| <= a_max; at or above v_max (|v|, m/s) the
+    component that would increase the speed is removed. Returns (a, clipped): clipped is a bool for
+    one vehicle (a of shape (2,)), a (...,) bool array for a batch."""
+    a = np.array(a, dtype=float)
+    v = np.asarray(v, dtype=float)
+    speed = np.hypot(v[..., 0], v[..., 1])
+    vhat = v / np.where(speed > 0, speed, 1.0)[..., None]
+    along = np.sum(a * vhat, axis=-1)
+    cut = (speed >= v_max) & (speed > 0) & (along > 0)
+    a -= np.where(cut, along, 0.0)[..., None] * vhat
+    na = np.hypot(a[..., 0], a[..., 1])
+    big = na > a_max
+    a *= np.where(big, a_max / np.where(big, na, 1.0), 1.0)[..., None]
+    clipped = cut | big
+    return a, (bool(clipped) if clipped.ndim == 0 else clipped)
 
 
-def clip_velocity(v: np.ndarray, v_max: float) -> tuple[np.ndarray, bool]:
-    """|v| <= v_max (horizontal, m/s). Returns (v, clipped)."""
-    v = np.asarray(v, dtype=float).copy()
-    nv = float(np.hypot(*v))
-    if nv > v_max:
-        return v * (v_max / nv), True
-    return v, False
+def clip_velocity(v: np.ndarray, v_max: float):
+    """|v| <= v_max (horizontal, m/s; v (..., 2)). Returns (v, clipped) as :func:`clip_accel`."""
+    v = np.array(v, dtype=float)
+    nv = np.hypot(v[..., 0], v[..., 1])
+    big = nv > v_max
+    v *= np.where(big, v_max / np.where(big, nv, 1.0), 1.0)[..., None]
+    return v, (bool(big) if big.ndim == 0 else big)
