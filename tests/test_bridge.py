@@ -64,18 +64,15 @@ def test_local_frames_with_different_origins_map_to_one_mission_frame():
 
 # ----------------------------------------------------------------------------- setpoints
 def test_type_masks_name_what_is_ignored():
-    m = spt.MASK_ACCEL_XY_POS_Z
-    for bit in (M.POSITION_TARGET_TYPEMASK_X_IGNORE, M.POSITION_TARGET_TYPEMASK_Y_IGNORE,
-                M.POSITION_TARGET_TYPEMASK_VX_IGNORE, M.POSITION_TARGET_TYPEMASK_VZ_IGNORE,
-                M.POSITION_TARGET_TYPEMASK_AZ_IGNORE, M.POSITION_TARGET_TYPEMASK_YAW_IGNORE):
-        assert m & bit
-    for bit in (M.POSITION_TARGET_TYPEMASK_Z_IGNORE, M.POSITION_TARGET_TYPEMASK_AX_IGNORE,
-                M.POSITION_TARGET_TYPEMASK_AY_IGNORE):
-        assert not m & bit
-    assert not spt.MASK_VEL_XY_POS_Z & M.POSITION_TARGET_TYPEMASK_VX_IGNORE
-    assert spt.MASK_VEL_XY_POS_Z & M.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    assert spt.MASK_PVA & (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE) == 0
-    msg = spt.message(7, 1, 1234, spt.MASK_ACCEL_XY_POS_Z, p=(math.nan, 0, -10), a=(1.5, -0.5, math.nan))
+    # whole vectors only: PX4's documented multicopter inputs and ArduCopter's rule
+    for mask, used in ((spt.MASK_ACCEL, ("AX", "AY", "AZ")), (spt.MASK_VELOCITY, ("VX", "VY", "VZ")),
+                       (spt.MASK_POSITION, ("X", "Y", "Z")), (spt.MASK_PVA, ("X", "Y", "Z", "VX", "VY", "VZ", "AX", "AY", "AZ"))):
+        for ax in ("X", "Y", "Z", "VX", "VY", "VZ", "AX", "AY", "AZ"):
+            bit = getattr(M, f"POSITION_TARGET_TYPEMASK_{ax}_IGNORE")
+            assert bool(mask & bit) == (ax not in used), (mask, ax)
+        assert mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE and mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+    assert (spt.MASK_ACCEL, spt.MASK_VELOCITY) == (0x0C3F, 0x0DC7)   # ArduCopter's "Use Acceleration/Velocity"
+    msg = spt.message(7, 1, 1234, spt.MASK_ACCEL, p=(math.nan, 0, -10), a=(1.5, -0.5, math.nan))
     assert msg.coordinate_frame == M.MAV_FRAME_LOCAL_NED and msg.target_system == 7
     assert (msg.afx, msg.afy, msg.z, msg.x, msg.afz) == (1.5, -0.5, -10, 0.0, 0.0)
     msg.pack(M.MAVLink(None))          # valid on the wire

@@ -87,6 +87,7 @@ def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
     log = mavutil.mavlink_connection(str(out / "telemetry.tlog"))
     types = set()
     gpi: dict[int, list[float]] = {}         # GLOBAL_POSITION_INT receive times per vehicle
+    masks = set()
     while True:
         m = log.recv_match()
         if m is None:
@@ -94,7 +95,13 @@ def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
         types.add(m.get_type())
         if m.get_type() == "GLOBAL_POSITION_INT":
             gpi.setdefault(m.get_srcSystem(), []).append(m._timestamp)
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            masks.add(m.type_mask)
     assert {"HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_ACK"} <= types
+    # only the input combinations PX4 documents for multicopters (position, velocity, acceleration
+    # only; position + velocity; position + velocity + acceleration; yaw ignored): no partial vectors
+    assert masks and masks <= {0x0DF8, 0x0DC7, 0x0C3F, 0x0DC0, 0x0C00}, masks
+    assert 0x0C3F in masks                   # the formation itself: accelerations on all three axes
     # the bridge's stream requests took effect: GLOBAL_POSITION_INT asked for at 2 Hz (the fleet's
     # default is 10 Hz, as PX4's onboard link streams it faster than the bridge needs)
     assert len(gpi) == 13

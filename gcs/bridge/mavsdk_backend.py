@@ -29,8 +29,6 @@ from .modes import Autopilot, px4
 from .session import FlightError, Session
 from .vehicle import Vehicle
 
-Z_KP, Z_KD = 1.0, 2.0
-
 
 def mavsdk_url(url: str) -> str:
     """pymavlink form -> MAVSDK form: udpin:H:P -> udpin://H:P, udpout:H:P -> udpout://H:P,
@@ -296,14 +294,10 @@ class MavsdkSession(Session):
             v.sp_gaps_over += gap > 0.1
         off = v.plug[3]
         mask = msg.type_mask
-        z, vz = v.local_p[2], v.local_v[2]
         if mask == spt.MASK_POSITION:
             off.set_position_ned(PositionNedYaw(msg.x, msg.y, msg.z, 0.0))
-        elif mask == spt.MASK_ACCEL_XY_POS_Z:
-            az = Z_KP * (msg.z - z) - Z_KD * vz
-            off.set_acceleration_ned(AccelerationNed(msg.afx, msg.afy, az))
-        elif mask == spt.MASK_VEL_XY_POS_Z:
-            off.set_velocity_ned(VelocityNedYaw(msg.vx, msg.vy, Z_KP * (msg.z - z), 0.0))
+        elif mask == spt.MASK_VELOCITY:
+            off.set_velocity_ned(VelocityNedYaw(msg.vx, msg.vy, msg.vz, 0.0))
         elif mask == spt.MASK_PVA:
             off.set_position_velocity_acceleration_ned(PositionNedYaw(msg.x, msg.y, msg.z, 0.0),
                                                        VelocityNedYaw(msg.vx, msg.vy, msg.vz, 0.0),

@@ -10,8 +10,12 @@ What differs for ArduCopter besides the numbers (https://ardupilot.org/dev/docs/
 ArduCopter/GCS_Mavlink.cpp ``handle_message_set_position_target_local_ned``):
 
 * SET_POSITION_TARGET_*: "When providing Pos, Vel and/or Accel all 3 axis must be provided";
-  a mask ignoring only some axes of a vector (PX4's per-axis NaN handling) is invalid and makes
-  ArduCopter stop (``mode_guided.init(true)``): :attr:`Autopilot.whole_vectors`.
+  a mask ignoring only some axes of a vector is invalid and makes ArduCopter stop
+  (``mode_guided.init(true)``). PX4's offboard page lists for multicopters exactly position only,
+  velocity only, acceleration only (afx, afy, afz), position + velocity and position + velocity +
+  acceleration (https://docs.px4.io/main/en/flight_modes/offboard), so a horizontal acceleration
+  with a vertical position is not a documented PX4 input either: the bridge sends whole vectors
+  to both families (:mod:`gcs.bridge.setpoints`).
 * GUIDED is chosen before arming and taking off (the wiki's sequence: GUIDED, arm, takeoff);
   MAV_CMD_NAV_TAKEOFF is accepted only in GUIDED and param7 is the altitude above home.
 * The horizontal velocity loop gain is PSC_VELXY_P (default 2.0) instead of PX4's
@@ -63,11 +67,6 @@ class Autopilot:
             dm = px4.decode_custom_mode(custom_mode)
             return px4.mode_name(dm.main, dm.sub)
         return mavutil.mode_mapping_acm.get(int(custom_mode), f"MODE{custom_mode}")
-
-    @property
-    def whole_vectors(self) -> bool:
-        """True if position, velocity and acceleration setpoints must each give all three axes."""
-        return self.kind == "ardupilot"
 
     @property
     def offboard_before_arming(self) -> bool:

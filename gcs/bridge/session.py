@@ -722,53 +722,40 @@ class Session:
         acc (F, m): (A x + B u)_v of model (21); P, V (F, 3) their mission-frame positions and
         velocities. accel: a clipped to max_acceleration (and no speed-up beyond max_velocity);
         velocity: v_sp = v + a / k_v (k_v = the vehicle's velocity-loop P gain), |v_sp| <= max_velocity.
-        Altitude (if not a modelled axis) by a position setpoint at the formation plane, or, for an
-        autopilot that takes whole vectors only, by the bridge's own altitude hold. The arithmetic is
-        done for all followers at once; the messages go out one per vehicle."""
+        Every setpoint is a whole vector (PX4's and ArduCopter's documented inputs); when the model
+        has no vertical axis the bridge holds the formation plane's altitude itself (a PD on a_z, a P
+        on v_z, :mod:`gcs.bridge.setpoints`). The arithmetic is done for all followers at once; the
+        messages go out one per vehicle."""
         opt = self.opt
         F = len(vs)
         rows = np.array([self._row[id(v)] for v in vs])
-        R, off = self._R[rows], self._off[rows]                        # (F, 3, 3), (F, 3)
+        R = self._R[rows]                                               # (F, 3, 3) local -> mission
         a3 = np.zeros((F, 3))
         a3[:, self.axes] = acc
-        target = np.array([[v.hold_target[0], v.hold_target[1], -opt.altitude] for v in vs])
-        whole = np.array([v.autopilot.whole_vectors for v in vs]) & (2 not in self.axes)
-        pl = np.einsum("fji,fj->fi", R, target - off)                  # R^T (p - o): vehicles' local NED
-        p_sent = np.zeros_like(pl) if 2 in self.axes else pl            # a modelled altitude: no position
-        if 2 in self.axes:
-            mask_part = spt.MASK_ACCEL_XY_POS_Z & ~spt._AZ | spt._Z if opt.setpoint == "accel" else \
-                spt.MASK_VEL_XY_POS_Z & ~spt._VZ | spt._Z
-        else:
-            mask_part = spt.MASK_ACCEL_XY_POS_Z if opt.setpoint == "accel" else spt.MASK_VEL_XY_POS_Z
+        hold_alt = 2 not in self.axes
         if opt.setpoint == "accel":
             ah, clipped = spt.clip_accel(a3[:, :2], V[:, :2], opt.max_acceleration, opt.max_velocity)
             a3[:, :2] = ah
-            if whole.any():
-                a3[whole, 2] = spt.altitude_accel(-opt.altitude, P[whole, 2], V[whole, 2])
-            al = np.einsum("fji,fj->fi", R, a3)
+            if hold_alt:
+                a3[:, 2] = spt.altitude_accel(-opt.altitude, P[:, 2], V[:, 2])
+            al = np.einsum("fji,fj->fi", R, a3)                         # R^T a: each vehicle's local NED
             msgs = []
             for j, v in enumerate(vs):
                 v.last_acc = a3[j]
-                if whole[j]:
-                    msgs.append(spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL, a=al[j]))
-                else:
-                    msgs.append(spt.message(v.sysid, v.compid, tb, mask_part, p=p_sent[j], a=al[j]))
+                msgs.append(spt.message(v.sysid, v.compid, tb, spt.MASK_ACCEL, a=al[j]))
             return msgs, ah, clipped
         kv = np.array([opt.velocity_gain or v.autopilot.velocity_gain for v in vs])[:, None]
         vsp = V + a3 / kv
         vh_sp, clipped = spt.clip_velocity(vsp[:, :2], opt.max_velocity)
         vsp[:, :2] = vh_sp
-        if whole.any():
-            vsp[whole, 2] = spt.altitude_velocity(-opt.altitude, P[whole, 2])
+        if hold_alt:
+            vsp[:, 2] = spt.altitude_velocity(-opt.altitude, P[:, 2])
         last_acc = (vsp - V) * kv
         vl = np.einsum("fji,fj->fi", R, vsp)
         msgs = []
         for j, v in enumerate(vs):
             v.last_acc = last_acc[j]
-            if whole[j]:
-                msgs.append(spt.message(v.sysid, v.compid, tb, spt.MASK_VELOCITY, v=vl[j]))
-            else:
-                msgs.append(spt.message(v.sysid, v.compid, tb, mask_part, p=p_sent[j], v=vl[j]))
+            msgs.append(spt.message(v.sysid, v.compid, tb, spt.MASK_VELOCITY, v=vl[j]))
         return msgs, vh_sp, clipped
 
     def hold_setpoint(self, v: Vehicle, tb: int):

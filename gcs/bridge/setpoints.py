@@ -4,13 +4,13 @@ Every setpoint is in the vehicle's OWN local NED frame (MAV_FRAME_LOCAL_NED): po
 converted with its origin offset, vectors rotated (see :mod:`.geodesy`). type_mask bits are the
 POSITION_TARGET_TYPEMASK_* flags of the common dialect (a set bit = "ignore this field").
 
-Kinds:
+Kinds (every vector is given on all three axes: the input combinations PX4 documents for
+multicopters, and what ArduCopter requires: "When providing Pos, Vel and/or Accel all 3 axis must
+be provided", copter-commands-in-guided-mode):
 * ``position``: p (3,) only (hold; takeoff hover before offboard);
-* ``accel``: horizontal acceleration a (2,) m/s^2, altitude by position p_z (PX4);
-* ``velocity``: horizontal velocity v (2,) m/s, altitude by position p_z (PX4);
-* ``accel3`` / ``velocity3``: all three acceleration / velocity axes, for autopilots that take
-  whole vectors only (ArduCopter: "When providing Pos, Vel and/or Accel all 3 axis must be
-  provided", copter-commands-in-guided-mode); the bridge holds the altitude itself then;
+* ``accel``: acceleration a (3,) m/s^2 only; when the model has no vertical axis the bridge holds
+  the altitude itself (a_z from a PD on the formation plane);
+* ``velocity``: velocity v (3,) m/s only; without a vertical model axis v_z from a P on the altitude;
 * ``pva``: position, velocity and acceleration (3,) each (leaders along x_0k(t)).
 """
 from __future__ import annotations
@@ -27,14 +27,12 @@ _AX, _AY, _AZ = M.POSITION_TARGET_TYPEMASK_AX_IGNORE, M.POSITION_TARGET_TYPEMASK
 _YAW = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 
 MASK_POSITION = _VX | _VY | _VZ | _AX | _AY | _AZ | _YAW
-MASK_ACCEL_XY_POS_Z = _X | _Y | _VX | _VY | _VZ | _AZ | _YAW
-MASK_VEL_XY_POS_Z = _X | _Y | _VZ | _AX | _AY | _AZ | _YAW
 MASK_PVA = _YAW
-MASK_ACCEL = _X | _Y | _Z | _VX | _VY | _VZ | _YAW          # ArduCopter "Use Acceleration" (0x0C3F)
-MASK_VELOCITY = _X | _Y | _Z | _AX | _AY | _AZ | _YAW       # ArduCopter "Use Velocity" (0x0DC7)
+MASK_ACCEL = _X | _Y | _Z | _VX | _VY | _VZ | _YAW          # PX4 "acceleration setpoint", ArduCopter "Use Acceleration" (0x0C3F)
+MASK_VELOCITY = _X | _Y | _Z | _AX | _AY | _AZ | _YAW       # PX4 "velocity setpoint", ArduCopter "Use Velocity" (0x0DC7)
 
-# altitude hold when the vertical axis cannot be a position (whole-vector autopilots)
-ALT_ACC_KP, ALT_ACC_KD = 1.0, 2.0   # a_z = KP (z_sp - z) - KD v_z  (1/s^2, 1/s), as the MAVSDK backend
+# altitude hold by the bridge when the model has no vertical axis (setpoints are whole vectors)
+ALT_ACC_KP, ALT_ACC_KD = 1.0, 2.0   # a_z = KP (z_sp - z) - KD v_z  (1/s^2, 1/s)
 ALT_VEL_KP, ALT_VEL_MAX = 1.0, 1.0  # v_z = KP (z_sp - z), |v_z| <= MAX  (1/s, m/s; ArduCopter PSC_POSZ_P)
 ALT_ACC_MAX = 2.0                   # m/s^2
 
