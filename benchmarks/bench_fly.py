@@ -59,14 +59,14 @@ def make_mission(count: int, path: Path) -> Path:
     return path
 
 
-def bench(count: int, rate: float, duration: float, backend: str, tmp: Path) -> dict:
+def bench(count: int, rate: float, duration: float, backend: str, tmp: Path, realtime: bool = False) -> dict:
     mpath = make_mission(count, tmp / f"bench-{count}.yaml")
     ms = load_mission(mpath)
     fleet = Fleet(str(mpath), len(ms.vehicles), "px4", 0.0, None, None, [])
     out = tmp / f"run-{count}-{backend}"
     args = [sys.executable, "-m", "gcs.cli", "fly", str(mpath), "--rate", str(rate), "--duration", str(duration),
             "--altitude", "3", "--out", str(out), "--quiet", "--json", "--backend", backend,
-            "--connect-timeout", "60", "--arm-timeout", "60", "--takeoff-timeout", "90"]
+            "--connect-timeout", "60", "--arm-timeout", "60", "--takeoff-timeout", "90"] + (["--realtime"] if realtime else [])
     for i, v in enumerate(ms.vehicles):
         args += ["--connect", f"{v.agent}=udpin:127.0.0.1:{fleet.api_base + i}"]
     env = dict(os.environ)
@@ -108,6 +108,7 @@ def bench(count: int, rate: float, duration: float, backend: str, tmp: Path) -> 
         return {"count": count, "backend": backend, "error": (stderr.strip().splitlines() or ["?"])[-1]}
     load = os.getloadavg()[0]
     res = {"count": count, "backend": backend, "rate": rate, "status": s["status"],
+           "scheduling": s["loop"].get("scheduling"),
            "p50_ms": 1000 * (s["loop"]["period_p50"] or math.nan), "p99_ms": 1000 * (s["loop"]["period_p99"] or math.nan),
            "max_gap_ms": 1000 * s["link"]["setpoint_gap_max"], "overruns": s["loop"]["overruns"],
            "tick_work_p50_ms": 1000 * (s["loop"].get("tick_work_p50") or math.nan),
@@ -134,12 +135,13 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--backends", nargs="+", default=["pymavlink", "mavsdk"], choices=["pymavlink", "mavsdk"])
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--realtime", action="store_true", help="tvgf fly --realtime (SCHED_RR)")
     a = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as td:
         for c in a.counts:
             for b in a.backends:
-                r = bench(c, a.rate, a.duration, b, Path(td))
+                r = bench(c, a.rate, a.duration, b, Path(td), a.realtime)
                 rows.append(r)
                 print(json.dumps(r) if a.json else
                       "  ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()),

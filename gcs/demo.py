@@ -41,6 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="HEX|@FILE", help="sign the fleet and the bridge with this key")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     p.add_argument("--force", action="store_true", help="fly even if the preflight fails (recorded)")
+    p.add_argument("--realtime", action="store_true", help="the bridge at real-time priority (as tvgf fly)")
     p.add_argument("--out", metavar="DIR", help="run folder (default runs/MISSION-UTCSTAMP)")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the text summary")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
@@ -145,6 +146,7 @@ def run(args) -> int:
         rate=args.rate, duration=args.duration, altitude=args.altitude, setpoint=args.setpoint,
         max_velocity=None, max_acceleration=None, velocity_gain=None, stale_after=None, on_rmin=None,
         on_stale="land", on_finish="land", geofence_radius=None, tolerance=None, force=args.force,
+        realtime=getattr(args, "realtime", False),
         out=args.out, json=args.json, quiet=args.quiet)
     opt = options_from_args(fa, mission)
     fleet = Fleet(path, len(mission.vehicles), args.model, args.loss, args.faults, args.signing_key,

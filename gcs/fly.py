@@ -59,6 +59,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     f.add_argument("--tolerance", type=float, metavar="M", help="final tracking error for 'formation reached'")
     f.add_argument("--force", action="store_true",
                    help="fly even if the preflight fails (recorded in the run folder; voids every guarantee)")
+    f.add_argument("--realtime", action="store_true",
+                   help="run at real-time priority (SCHED_RR 10) so other processes cannot delay a tick; needs "
+                        "root, CAP_SYS_NICE or an rtprio limit (refused: normal priority, logged)")
     o = p.add_argument_group("output")
     o.add_argument("--out", metavar="DIR", help="run folder (default runs/MISSION-UTCSTAMP)")
     o.add_argument("--json", action="store_true", help="print summary.json on stdout (progress on stderr)")
@@ -139,7 +142,7 @@ def options_from_args(args, mission):
         tolerance=pick(args.tolerance, fl.tolerance), force=args.force, key=key,
         require_signed=args.require_signed, connect_timeout=args.connect_timeout, arm_timeout=args.arm_timeout,
         takeoff_timeout=args.takeoff_timeout, land_timeout=args.land_timeout, velocity_gain=args.velocity_gain,
-        quiet=args.quiet, json_out=args.json)
+        realtime=getattr(args, "realtime", False), quiet=args.quiet, json_out=args.json)
 
 
 def format_summary(s: dict) -> str:

@@ -76,6 +76,7 @@ def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
     assert s["min_distance"]["between_groups"]["value"] > s["r_min"]
     assert all(v == 0 for v in s["time_below_rmin"].values())
     assert s["link"]["setpoint_gap_max"] < 0.5
+    assert s["loop"]["scheduling"] == "normal priority"          # --realtime is opt-in
     assert s["failsafes"] == [] and s["forced"] == []
     assert all(s["landed_at_end"].values()) and s["armed_at_end"] == []
     assert s["preflight"]["ground"]["ok"] and s["preflight"]["hover"]["ok"]

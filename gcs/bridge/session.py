@@ -45,7 +45,7 @@ from ..protocol import AgentController, Shared, controllers_for
 from . import setpoints as spt
 from .geodesy import MissionFrame
 from .link import Link, LinkError, TlogWriter
-from .realtime import freeze_heap, single_thread_blas
+from .realtime import freeze_heap, realtime_priority, single_thread_blas
 from .records import RunRecorder
 from .safety import DistanceMonitor, outside_geofence
 from .vehicle import HANDLED, Vehicle, result_name
@@ -93,6 +93,7 @@ class FlyOptions:
     velocity_gain: float | None = None  # 1/s, the vehicle's horizontal velocity-loop P gain; None: the
                                         # autopilot's default (PX4 MPC_XY_VEL_P_ACC 1.8, ArduCopter PSC_VELXY_P 2.0)
     source_system: int = 255
+    realtime: bool = False          # ask for SCHED_RR (gcs.bridge.realtime.realtime_priority)
     quiet: bool = False
     json_out: bool = False
     extra_summary: dict = field(default_factory=dict)
@@ -1054,6 +1055,7 @@ class Session:
             "loop": {"ticks": self.tick_count, "period_p50": _f(np.nanpercentile(per, 50)),
                      "period_p99": _f(np.nanpercentile(per, 99)), "period_max": _f(np.nanmax(per)),
                      "nominal": 1.0 / self.opt.rate, "overruns": self.overruns,
+                     "scheduling": getattr(self, "scheduling", "normal priority"),
                      "tick_work_p50": _f(np.percentile(self.tick_work, 50)) if self.tick_work else None,
                      "tick_work_p99": _f(np.percentile(self.tick_work, 99)) if self.tick_work else None,
                      "tick_parts_p50": {k: _f(np.percentile(v, 50)) if v else None
@@ -1101,6 +1103,11 @@ class Session:
             pass
         hb = None
         self.rec.write_mission(self.ms.path)
+        self.scheduling = "normal priority"
+        if self.opt.realtime:
+            self.scheduling = realtime_priority()
+            self.event("info" if self.scheduling.startswith("SCHED_RR") else "warn",
+                       f"--realtime: {self.scheduling}")
         try:
             try:
                 self.open_links()
