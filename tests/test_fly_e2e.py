@@ -199,10 +199,14 @@ def test_refused_arm_names_the_vehicle_and_disarms_the_others(tmp_path):
 def test_missing_vehicle_is_named(tmp_path):
     with running_fleet() as fl:
         r = tvgf("fly", DEMO, *connect_args(DEMO, fl, {"F3": "udpin:127.0.0.1:%d" % (fl.api_base - 1)}),
-                    "--connect-timeout", "3", "--out", str(tmp_path / "r"))
+                    "--connect-timeout", "3", "--out", str(tmp_path / "r"), "--realtime")
     assert r.returncode == 1
     err = r.stderr.strip().splitlines()[-1]
     assert "1 of 13 vehicle(s) not ready" in err and "F3 (sysid 3" in err and "no HEARTBEAT" in err, err
+    # --realtime: what the kernel granted is logged and in the summary, whichever it was
+    sched = summary(tmp_path / "r")["loop"]["scheduling"]
+    assert sched == "SCHED_RR priority 10" or sched.startswith("normal priority (SCHED_RR refused")
+    assert f"--realtime: {sched}" in (tmp_path / "r" / "events.jsonl").read_text()
 
 
 def test_bad_url_is_one_line_exit_2(tmp_path):
