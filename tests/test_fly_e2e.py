@@ -59,6 +59,17 @@ class running_fleet:
         self.fleet.stop()
 
 
+def formation_started(out: Path, timeout: float) -> bool:
+    """Wait until the run folder's events.jsonl says the formation started (False on timeout)."""
+    end = time.monotonic() + timeout
+    ev = out / "events.jsonl"
+    while time.monotonic() < end:
+        if ev.exists() and "formation started" in ev.read_text():
+            return True
+        time.sleep(0.2)
+    return False
+
+
 def summary(folder) -> dict:
     return json.loads((Path(folder) / "summary.json").read_text())
 
@@ -166,13 +177,7 @@ def test_sigint_lands_everything(tmp_path):
         p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", DEMO, *connect_args(DEMO, fl), "--duration", "60",
                               "--altitude", "3", "--out", str(out)], cwd=str(ROOT), env=_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        end = time.monotonic() + 60
-        while time.monotonic() < end:
-            ev = out / "events.jsonl"
-            if ev.exists() and "formation started" in ev.read_text():
-                break
-            time.sleep(0.2)
-        else:
+        if not formation_started(out, 60):
             p.kill()
             pytest.fail("formation never started")
         time.sleep(2.0)
@@ -304,13 +309,7 @@ def test_demo_third_ctrl_c_quits_at_once_and_takes_its_fleet_along(tmp_path):
                           "--out", str(out), "--quiet"], cwd=str(ROOT), env=_env(), stdout=subprocess.DEVNULL,
                          stderr=subprocess.PIPE, text=True)
     try:
-        end = time.monotonic() + 90
-        while time.monotonic() < end:
-            ev = out / "events.jsonl"
-            if ev.exists() and "formation started" in ev.read_text():
-                break
-            time.sleep(0.2)
-        else:
+        if not formation_started(out, 90):
             pytest.fail("formation never started")
         fleets = [c for c in psutil.Process(p.pid).children(recursive=True) if "sim.fleet" in " ".join(c.cmdline())]
         assert len(fleets) == 1
