@@ -394,7 +394,7 @@ class Session:
 
     def states_from(self, P: np.ndarray, V: np.ndarray) -> np.ndarray:
         """Mission states x (K, n) from mission-frame positions and velocities (K, 3): the model's
-        position axes (down measured from the formation plane) and velocities (as :meth:`state_of`)."""
+        position axes (down measured from the formation plane) and velocities."""
         X = np.zeros((len(P), self.dyn.n))
         for c, (pi, vi) in enumerate(zip(self.dyn.position_index, self.dyn.velocity_index)):
             k = self.axes[c]
@@ -406,12 +406,9 @@ class Session:
         """Mission state x (n,) of a vehicle: its position axes (down from the formation plane) and
         velocities. ``ground``: position mapped to the formation altitude, at rest."""
         p, vel = v.mission_pos_vel()
-        x = np.zeros(self.dyn.n)
-        for c, (pi, vi) in enumerate(zip(self.dyn.position_index, self.dyn.velocity_index)):
-            k = self.axes[c]
-            x[pi] = (0.0 if ground else p[2] + self.opt.altitude) if k == 2 else p[k]
-            x[vi] = 0.0 if ground else vel[k]
-        return x
+        if ground:                                    # on the formation plane, at rest
+            p, vel = np.array([p[0], p[1], -self.opt.altitude]), np.zeros(3)
+        return self.states_from(p[None], vel[None])[0]
 
     def measured_initial(self, ground: bool) -> tuple[np.ndarray, np.ndarray]:
         ms = self.ms
