@@ -7,11 +7,14 @@ For each (count, backend): a generated mission (groups of 1 leader vehicle + 3 f
 4 m triangles, groups 20 m apart), the fleet (`python -m sim.fleet --mission`, model px4) and
 `tvgf fly` as two processes on 127.0.0.1. Printed: loop period p50/p99 (target: p99 within 10 %
 of nominal), largest setpoint gap while in offboard (target <= 100 ms), CPU of the ground station
-during the formation phase (target < 1 core), its peak RSS and RSS per vehicle, final error.
+during the formation phase (target < 1 core), its peak RSS and RSS per vehicle, final error, and
+a baseline measured in the same run: the p99 period of a bare asyncio loop on the same schedule
+(no work), with the ratio of the bridge's p99 to it.
 """
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import math
 import os
@@ -59,6 +62,22 @@ def make_mission(count: int, path: Path) -> Path:
     return path
 
 
+def bare_loop_p99(rate: float, seconds: float = 3.0) -> float:
+    """Baseline: p99 period (s) of an asyncio loop that only sleeps to the same fixed-rate schedule
+    as the bridge's tick, on this machine now (timer and scheduler jitter, no work)."""
+    async def run():
+        dt, periods = 1.0 / rate, []
+        nxt = last = time.monotonic()
+        while len(periods) < seconds * rate:
+            nxt += dt
+            await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+            now = time.monotonic()
+            periods.append(now - last)
+            last = now
+        return sorted(periods)[int(0.99 * (len(periods) - 1))]
+    return asyncio.run(run())
+
+
 def bench(count: int, rate: float, duration: float, backend: str, tmp: Path, realtime: bool = False) -> dict:
     mpath = make_mission(count, tmp / f"bench-{count}.yaml")
     ms = load_mission(mpath)
@@ -72,6 +91,7 @@ def bench(count: int, rate: float, duration: float, backend: str, tmp: Path, rea
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     fleet.start()
+    base_p99 = bare_loop_p99(rate)             # same machine, fleet process running, no bridge yet
     try:
         fout = open(tmp / f"fly-{count}-{backend}.out", "w+")        # a file: a big summary must not fill a pipe
         ferr = open(tmp / f"fly-{count}-{backend}.err", "w+")
@@ -108,8 +128,11 @@ def bench(count: int, rate: float, duration: float, backend: str, tmp: Path, rea
         return {"count": count, "backend": backend, "error": (stderr.strip().splitlines() or ["?"])[-1]}
     load = os.getloadavg()[0]
     res = {"count": count, "backend": backend, "rate": rate, "status": s["status"],
+           "error": s.get("error"),
            "scheduling": s["loop"].get("scheduling"),
            "p50_ms": 1000 * (s["loop"]["period_p50"] or math.nan), "p99_ms": 1000 * (s["loop"]["period_p99"] or math.nan),
+           "baseline_bare_loop_p99_ms": 1000 * base_p99,
+           "p99_over_baseline": (s["loop"]["period_p99"] or math.nan) / base_p99,
            "max_gap_ms": 1000 * s["link"]["setpoint_gap_max"], "overruns": s["loop"]["overruns"],
            "tick_work_p50_ms": 1000 * (s["loop"].get("tick_work_p50") or math.nan),
            "tick_work_p99_ms": 1000 * (s["loop"].get("tick_work_p99") or math.nan),
