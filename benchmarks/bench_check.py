@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from gcs.check import run_check
-from gcs.mission import mission_from_dict
+from gcs.preflight.check import run_check
+from gcs.mission.loader import mission_from_dict
 
 
 def big_mission(followers: int = 1000, groups: int = 20, seed: int = 0) -> dict:

@@ -1,9 +1,9 @@
 """Fleet benchmark: CPU share and achieved message rates of the simulated fleet.
 
 For each fleet size (default 10, 50, 250 vehicles) it starts
-``python -m sim.fleet`` (50 Hz LOCAL_POSITION_NED, no GCS link, per-vehicle
-ports like PX4 SITL on free port bases) and a load generator in ANOTHER
-process that listens on every vehicle's API port and streams 50 Hz
+``tvgf fleet`` (50 Hz LOCAL_POSITION_NED, no GCS link, per-vehicle
+ports chosen by the OS) and a load generator in ANOTHER
+process that talks to every vehicle's port and streams 50 Hz
 SET_POSITION_TARGET_LOCAL_NED to every vehicle (after arming them and
 switching them to OFFBOARD, so the physics and offboard paths are live).
 
@@ -57,8 +57,9 @@ def raw_pymavlink_us(n: int = 20000) -> float:
 
 
 # ----------------------------------------------------------------- load generator
-def loadgen(count: int, api_base: int, listen_base: int, seconds: float, warmup: float, shared: bool) -> None:
-    """Runs in its own process; prints one JSON line with its counts."""
+def loadgen(count: int, ports: list[int], seconds: float, warmup: float, shared: bool) -> None:
+    """Runs in its own process; sends to the vehicles' listen ``ports`` from ports the OS chooses (the
+    vehicles answer there); prints one JSON line with its counts."""
     enc = M.MAVLink(None, srcSystem=245, srcComponent=M.MAV_COMP_ID_ONBOARD_COMPUTER)
     sel = selectors.DefaultSelector()
     socks = []
@@ -66,11 +67,11 @@ def loadgen(count: int, api_base: int, listen_base: int, seconds: float, warmup:
     for i in range(nsock):
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-        s.bind(("127.0.0.1", api_base + i))
+        s.bind(("127.0.0.1", 0))
         s.setblocking(False)
         sel.register(s, selectors.EVENT_READ)
         socks.append(s)
-    dest = [("127.0.0.1", listen_base if shared else listen_base + i) for i in range(count)]
+    dest = [("127.0.0.1", ports[0] if shared else ports[i]) for i in range(count)]
     sock_of = [socks[0] if shared else socks[i] for i in range(count)]
     tm = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
           M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
@@ -149,23 +150,17 @@ def loadgen(count: int, api_base: int, listen_base: int, seconds: float, warmup:
 # ------------------------------------------------------------------------ driver
 def run_size(count: int, seconds: float, shared: bool) -> dict:
     import psutil
-    from sim.testing import free_port_base
+    from gcs.cli.fleet_process import FleetProcess
 
-    span = 2 * count + 4
-    base = free_port_base(span)
-    api_base, listen_base = base, base + count + 2
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    fleet_cmd = [sys.executable, "-m", "sim.fleet", "--count", str(count), "--api-port-base", str(api_base),
-                 "--listen-port-base", str(listen_base), "--no-gcs-link", "--position-rate", str(POSITION_RATE),
-                 "--boot-delay", "0", "--arm-delay", "0", "--quiet", "--stats"]
-    if shared:
-        fleet_cmd.append("--shared-link")
-    fleet = subprocess.Popen(fleet_cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    fp = FleetProcess(["--count", str(count), "--position-rate", str(POSITION_RATE), "--quiet", "--stats"],
+                      arm_delay=0.0, shared=shared, own_session=False).start(60.0)
+    fleet = fp.proc
+    ports = ",".join(str(fp.port(i)) for i in range(1 if shared else count))
     warmup = 3.0
     try:
-        time.sleep(1.0)  # imports
-        gen = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--loadgen", str(count), str(api_base),
-                                str(listen_base), str(seconds), str(warmup)] + (["--shared"] if shared else []),
+        gen = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--loadgen", str(count), ports,
+                                str(seconds), str(warmup)] + (["--shared"] if shared else []),
                                cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
         pf = psutil.Process(fleet.pid)
         pg = psutil.Process(gen.pid)
@@ -178,8 +173,8 @@ def run_size(count: int, seconds: float, shared: bool) -> dict:
         out, _ = gen.communicate(timeout=30)
         lg = json.loads(out.strip().splitlines()[-1])
     finally:
-        fleet.terminate()
-        fout, ferr = fleet.communicate(timeout=30)
+        fp.stop(30.0)
+        fout, ferr = fp.stdout, fp.stderr
     snaps = [json.loads(line[6:]) for line in fout.splitlines() if line.startswith("stats ")]
     stats = dict(snaps[-1]) if snaps else {}
     if len(snaps) >= 3:  # window start, window end, exit
@@ -201,11 +196,11 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--shared", action="store_true", help="fleet in shared-link mode (one socket)")
     ap.add_argument("--verbose", action="store_true", help="also print raw counters")
-    ap.add_argument("--loadgen", nargs=5, metavar=("COUNT", "API", "LISTEN", "SECONDS", "WARMUP"))
+    ap.add_argument("--loadgen", nargs=4, metavar=("COUNT", "PORTS", "SECONDS", "WARMUP"))
     a = ap.parse_args()
     if a.loadgen:
-        c, api, lis, sec, wu = a.loadgen
-        loadgen(int(c), int(api), int(lis), float(sec), float(wu), a.shared)
+        c, ports, sec, wu = a.loadgen
+        loadgen(int(c), [int(p) for p in ports.split(",")], float(sec), float(wu), a.shared)
         return 0
     import platform
     base_us = raw_pymavlink_us()

@@ -4,7 +4,7 @@
     python benchmarks/bench_fly.py --counts 100 250 --backends pymavlink
 
 For each (count, backend): a generated mission (groups of 1 leader vehicle + 3 followers on
-4 m triangles, groups 20 m apart), the fleet (`python -m sim.fleet --mission`, model px4) and
+4 m triangles, groups 20 m apart), the fleet (`tvgf fleet --mission`, model px4) and
 `tvgf fly` as two processes on 127.0.0.1. Printed: loop period p50/p99 (target: p99 within 10 %
 of nominal), largest setpoint gap while in offboard (target <= 100 ms), CPU of the ground station
 during the formation phase (target < 1 core), its peak RSS and RSS per vehicle, final error, and
@@ -30,8 +30,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gcs.demo import Fleet  # noqa: E402
-from gcs.mission import load_mission  # noqa: E402
+from gcs.cli.fleet_process import FleetProcess  # noqa: E402
+from gcs.mission.loader import load_mission  # noqa: E402
 
 
 def make_mission(count: int, path: Path) -> Path:
@@ -81,16 +81,17 @@ def bare_loop_p99(rate: float, seconds: float = 3.0) -> float:
 def bench(count: int, rate: float, duration: float, backend: str, tmp: Path, realtime: bool = False) -> dict:
     mpath = make_mission(count, tmp / f"bench-{count}.yaml")
     ms = load_mission(mpath)
-    fleet = Fleet(str(mpath), len(ms.vehicles), "px4", 0.0, None, None, [])
+    fleet = FleetProcess(["--mission", str(mpath), "--model", "px4", "--quiet"], own_session=False)
     out = tmp / f"run-{count}-{backend}"
     args = [sys.executable, "-m", "gcs.cli", "fly", str(mpath), "--rate", str(rate), "--duration", str(duration),
             "--altitude", "3", "--out", str(out), "--quiet", "--json", "--backend", backend,
             "--connect-timeout", "60", "--arm-timeout", "60", "--takeoff-timeout", "90"] + (["--realtime"] if realtime else [])
-    for i, v in enumerate(ms.vehicles):
-        args += ["--connect", f"{v.agent}=udpin:127.0.0.1:{fleet.api_base + i}"]
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    fleet.start()
+    fleet.start(120.0)
+    urls = fleet.urls_by_name()
+    for v in ms.vehicles:
+        args += ["--connect", f"{v.agent}={urls[v.agent]}"]
     base_p99 = bare_loop_p99(rate)             # same machine, fleet process running, no bridge yet
     try:
         fout = open(tmp / f"fly-{count}-{backend}.out", "w+")        # a file: a big summary must not fill a pipe

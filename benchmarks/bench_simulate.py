@@ -13,8 +13,8 @@ Timed in the same run:
   1. RK45 (scipy.integrate.solve_ivp, default rtol 1e-3 / atol 1e-6, and rtol 1e-6) on the
      continuous closed loop, leaders in the ODE state, u from protocol_vectorised, h(t) and
      dh/dt from the exact Formation at every right-hand-side call;
-  2. gcs.simulate, vectorised path (protocol_vectorised, exact ZOH), dt = 0.01 s;
-  3. gcs.simulate, per-agent path (10 AgentControllers, what `tvgf simulate` runs), dt = 0.01 s;
+  2. gcs.simulation.loop, vectorised path (protocol_vectorised, exact ZOH), dt = 0.01 s;
+  3. gcs.simulation.loop, per-agent path (10 AgentControllers, what `tvgf simulate` runs), dt = 0.01 s;
   1b. RK45 with the leanest right-hand side we could write (see rk45_lean);
   4. RK45 with the per-agent controllers in the right-hand side (h served the same way: one
      vectorised Formation call per evaluation, sliced per agent), for the per-agent ratio;
@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from gcs.design import design
-from gcs.mission import load_mission
-from gcs.montecarlo import distribution_for, run_montecarlo
-from gcs.protocol import Shared, controllers_for, protocol_vectorised
-from gcs.simulate import continuous_reference, simulate
+from gcs.core.design import design
+from gcs.mission.loader import load_mission
+from gcs.simulation.montecarlo import distribution_for, run_montecarlo
+from gcs.core.protocol import Shared, controllers_for, protocol_vectorised
+from gcs.simulation.loop import continuous_reference, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,11 +58,11 @@ def rk45_lean(ms, des, T, t_eval, rtol=1e-3, atol=1e-6):
     """The fastest RHS we could write for RK45: the linear part of (6) as one matrix
     (fleet_operator), Bbar precomputed; only h(t), dh/dt (exact Formation) per call.
     (A benchmark-side re-expression of (6) for the competitor, checked against the others.)"""
-    from gcs.dynamics import input_transform
-    from gcs.simulate import fleet_operator
+    from gcs.core.dynamics import input_transform
+    from gcs.core.sampled import fleet_operator
     A, B = ms.dyn.A, ms.dyn.B
     M, n, N = ms.top.M, ms.dyn.n, ms.top.N
-    G = fleet_operator(ms, des.K)
+    G = fleet_operator(ms.dyn, ms.top, des.K)
     L1K, L2K = np.kron(ms.top.L1, des.K), np.kron(ms.top.L2, des.K)
     Bbar, _ = input_transform(B)
     IA, IB = np.kron(np.eye(M), A), np.kron(np.eye(M), B)

@@ -2,36 +2,26 @@
 
 ``tvgf report RUN`` reads a run folder of ``tvgf fly``/``tvgf demo`` (ticks.csv, summary.json,
 mission.yaml, preflight-hover.json), rebuilds the follower states x_i(t), h_i(t), the leaders'
-x_0k(t) and the inputs u_i(t) of the formation phase, and draws with :mod:`gcs.plots` the same
+x_0k(t) and the inputs u_i(t) of the formation phase, and draws with :mod:`gcs.simulation.plots` the same
 figures as ``tvgf simulate`` (trajectories, snapshots, errors, distances). It then simulates the
-mission (``gcs.simulate``, exact sampled-data loop at the flight's loop period) from the measured
+mission (``gcs.simulation.loop``, exact sampled-data loop at the flight's loop period) from the measured
 hover states the flight started from, draws the same figures for it, and one comparison figure
 (tracking error and smallest distances, flight against ideal). Output: RUN/report/ (or --out).
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from .cli import InputError
-from .mission import MissionError, load_mission
+from gcs.errors import InputError
+from gcs.mission.loader import load_mission
 
 AXIS = {"north": "n", "east": "e", "down": "d"}
 VEL = {"north": "vn", "east": "ve", "down": "vd"}
-
-
-def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    p.add_argument("run", help="run folder written by tvgf fly / tvgf demo")
-    p.add_argument("--out", metavar="DIR", help="figure folder (default RUN/report)")
-    p.add_argument("--no-ideal", action="store_true", help="only the flight's figures, no simulation")
-    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
-    return p
 
 
 def load_run(folder: str):
@@ -61,9 +51,9 @@ def load_run(folder: str):
 
 
 def flight_record(ms, summ: dict, cols: dict, pre: dict | None) -> dict:
-    """The flight in the arrays of gcs.runlog (t, x, h, e, u, x_leaders, dist, pairs, ...)."""
-    from .certificate import leader_states
-    from .simulate import inter_min_series, intra_pairs, pair_distances
+    """The flight in the arrays of gcs.simulation.timeseries (t, x, h, e, u, x_leaders, dist, pairs, ...)."""
+    from gcs.core.certificate import leader_states
+    from gcs.simulation.loop import inter_min_series, intra_pairs, pair_distances
     dyn, top = ms.dyn, ms.top
     t = cols["t"]
     T = len(t)
@@ -103,7 +93,7 @@ def flight_record(ms, summ: dict, cols: dict, pre: dict | None) -> dict:
             "group_of": top.group_of, "state_names": np.array(dyn.state_names)}
 
 
-def _stats(ms, rec: dict) -> dict:
+def flight_stats(ms, rec: dict) -> dict:
     en = np.linalg.norm(rec["e"], axis=2)
     ep = np.linalg.norm(rec["e"][..., list(ms.dyn.position_index)], axis=2)
     out = {"final_error_max": float(np.nanmax(en[-1])), "final_position_error_max": float(np.nanmax(ep[-1])),
@@ -121,7 +111,7 @@ def compare_figure(ms, fl: dict, sim: dict, path: Path) -> Path:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .plots import group_colours
+    from gcs.simulation.plots import group_colours
     top = ms.top
     cols = group_colours(top.N)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
@@ -150,66 +140,3 @@ def compare_figure(ms, fl: dict, sim: dict, path: Path) -> Path:
     plt.close(fig)
     return Path(path)
 
-
-def run(args) -> int:
-    from . import plots
-    try:
-        ms, summ, cols, pre = load_run(args.run)
-    except MissionError as exc:
-        raise InputError(f"{args.run}: mission.yaml: {exc}") from None
-    out = Path(args.out) if args.out else Path(args.run) / "report"
-    out.mkdir(parents=True, exist_ok=True)
-    fl = flight_record(ms, summ, cols, pre)
-    files = [plots.trajectories(ms, fl, out / "flight-trajectories.png", title="flight"),
-             plots.snapshots(ms, fl, out / "flight-snapshots.png",
-                             at=tuple(np.linspace(0, fl["t"][-1], 4).round(1))),
-             plots.errors(ms, fl, out / "flight-errors.png"),
-             plots.distances(ms, fl, out / "flight-distances.png")]
-    result = {"flight": _stats(ms, fl)}
-    if not args.no_ideal:
-        from .design import design
-        from .simulate import record, simulate
-        x_init = np.asarray(pre["measured"]["x_init"]) if pre else None
-        xL0 = np.asarray(pre["measured"]["x0_leaders"]) if pre else None
-        des = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
-        dt = 1.0 / float(summ.get("rate", ms.flight.rate))
-        res = simulate(ms, float(fl["t"][-1]), dt, x_init=x_init, x0_leaders=xL0, des=des)
-        sim = record(ms, res)
-        files += [plots.trajectories(ms, sim, out / "ideal-trajectories.png", title="ideal simulation"),
-                  plots.errors(ms, sim, out / "ideal-errors.png"),
-                  plots.distances(ms, sim, out / "ideal-distances.png"),
-                  compare_figure(ms, fl, sim, out / "flight-vs-ideal.png")]
-        result["ideal"] = _stats(ms, sim)
-    result["figures"] = [str(f) for f in files]
-    (out / "comparison.json").write_text(json.dumps(result, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        f, i = result["flight"], result.get("ideal")
-        print(f"report of {args.run} ({ms.name}, {f['duration']:.1f} s of formation flight)")
-        print(f"{'':<28} {'flight':>10} {'ideal':>10}")
-        print(f"{'final position error max (m)':<28} {f['final_position_error_max']:>10.3g} "
-              f"{(i['final_position_error_max'] if i else float('nan')):>10.3g}")
-        print(f"{'final error max ||e_i||':<28} {f['final_error_max']:>10.3g} "
-              f"{(i['final_error_max'] if i else float('nan')):>10.3g}")
-        for g, v in f["min_distance"].items():
-            iv = i["min_distance"][g] if i else None
-            print(f"{'min distance ' + g + ' (m)':<28} {v if v is not None else float('nan'):>10.3g} "
-                  f"{iv if iv is not None else float('nan'):>10.3g}")
-        print("figures: " + ", ".join(Path(p).name for p in result["figures"]) + f" in {out}")
-    return 0
-
-
-def main(argv=None) -> int:
-    from .cli import EXIT_INPUT
-    p = add_arguments(argparse.ArgumentParser(prog="tvgf report", description=__doc__.strip().splitlines()[0]))
-    args = p.parse_args(argv)
-    try:
-        return run(args)
-    except (InputError, MissionError) as exc:
-        print(f"tvgf report: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """``python -m sim`` = ``python -m sim.fleet``."""
 import sys
 
-from .fleet import main
+from sim.fleet import main
 
 sys.exit(main())

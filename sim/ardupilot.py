@@ -8,7 +8,7 @@ ArduPilot SITL and has never been compared against it.  What it follows, and whe
   number, base_mode and system_status as ``GCS_MAVLINK_Copter::base_mode()`` /
   ``vehicle_system_status()`` (ArduCopter/GCS_Mavlink.cpp): CRITICAL in a failsafe, STANDBY
   while landed, else ACTIVE.  Boots in STABILIZE (INITIAL_MODE 0).
-* Modes STABILIZE, GUIDED, LOITER, BRAKE, LAND, RTL (:mod:`sim.ardupilot_modes`) by
+* Modes STABILIZE, GUIDED, LOITER, BRAKE, LAND, RTL (:mod:`gcs.mavlink.ardupilot`) by
   MAV_CMD_DO_SET_MODE (param2 = mode number) and SET_MODE, which ArduPilot acknowledges with a
   COMMAND_ACK whose ``command`` is MAVLINK_MSG_ID_SET_MODE (GCS_Common.cpp handle_set_mode);
   a refused change is MAV_RESULT_FAILED, base_mode without CUSTOM_MODE_ENABLED DENIED.  There is
@@ -59,9 +59,9 @@ from typing import Dict, Optional
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from . import ardupilot_modes as am
-from . import ardupilot_params as ap
-from .vehicle import (ACC_BITS, FORCE_DISARM_MAGIC, NAN3, POS_BITS, RTL_ARRIVE_TOL, TAKEOFF_DONE_TOL,
+from gcs.mavlink import ardupilot as am
+from sim import ardupilot_params as ap
+from sim.vehicle import (ACC_BITS, FORCE_DISARM_MAGIC, NAN3, POS_BITS, RTL_ARRIVE_TOL, TAKEOFF_DONE_TOL,
                       VEL_BITS, Vehicle)
 
 M = mavlink

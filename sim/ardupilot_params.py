@@ -15,7 +15,7 @@ from typing import Dict, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .params import ParamDef, ParamStore
+from sim.params import ParamDef, ParamStore
 
 INT8 = mavlink.MAV_PARAM_TYPE_INT8
 INT16 = mavlink.MAV_PARAM_TYPE_INT16

@@ -88,7 +88,7 @@ class Limits:
 
     @classmethod
     def defaults(cls, n: int) -> "Limits":
-        from .params import ParamStore
+        from sim.params import ParamStore
 
         p = ParamStore()
         lim = cls(*[np.zeros(n) for _ in range(14)])

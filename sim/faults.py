@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any, List, Optional, Sequence, Tuple
 
-from .errors import FleetInputError
+from gcs.errors import InputError
 
 FAULT_KEYS = ("loss_pct", "latency_ms", "link_cut", "refuse_arm", "reboot_at")
 
@@ -59,10 +59,10 @@ class FaultSpec:
 
 def _number(where: str, value: Any, lo: float = -math.inf, hi: float = math.inf) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise FleetInputError(f"{where}: expected a number, got {value!r}")
+        raise InputError(f"{where}: expected a number, got {value!r}")
     v = float(value)
     if not (lo <= v <= hi) or math.isnan(v):
-        raise FleetInputError(f"{where}: expected a number in [{lo:g}, {hi:g}], got {value!r}")
+        raise InputError(f"{where}: expected a number in [{lo:g}, {hi:g}], got {value!r}")
     return v
 
 
@@ -70,7 +70,7 @@ def _parse_cuts(where: str, value: Any) -> List[Tuple[float, float]]:
     if isinstance(value, dict):
         value = [value.get("from"), value.get("to")]
     if not isinstance(value, (list, tuple)):
-        raise FleetInputError(f"{where}: expected [from_s, to_s] or a list of such pairs, got {value!r}")
+        raise InputError(f"{where}: expected [from_s, to_s] or a list of such pairs, got {value!r}")
     pairs: Sequence = value
     if len(value) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
         pairs = [value]
@@ -79,11 +79,11 @@ def _parse_cuts(where: str, value: Any) -> List[Tuple[float, float]]:
         if isinstance(pair, dict):
             pair = [pair.get("from"), pair.get("to")]
         if not isinstance(pair, (list, tuple)) or len(pair) != 2:
-            raise FleetInputError(f"{where}[{k}]: expected [from_s, to_s], got {pair!r}")
+            raise InputError(f"{where}[{k}]: expected [from_s, to_s], got {pair!r}")
         a = _number(f"{where}[{k}][0]", pair[0], 0.0)
         b = _number(f"{where}[{k}][1]", pair[1], 0.0)
         if b <= a:
-            raise FleetInputError(f"{where}[{k}]: expected from < to, got {pair!r}")
+            raise InputError(f"{where}[{k}]: expected from < to, got {pair!r}")
         cuts.append((a, b))
     return cuts
 
@@ -96,7 +96,7 @@ def parse_fault_mapping(where: str, data: Any, base: Optional[FaultSpec] = None)
     if data is None:
         return spec
     if not isinstance(data, dict):
-        raise FleetInputError(f"{where}: expected a mapping of {', '.join(FAULT_KEYS)}, got {data!r}")
+        raise InputError(f"{where}: expected a mapping of {', '.join(FAULT_KEYS)}, got {data!r}")
     for key, value in data.items():
         if key in ("sysid", "name", "index"):
             continue
@@ -109,38 +109,38 @@ def parse_fault_mapping(where: str, data: Any, base: Optional[FaultSpec] = None)
             spec.link_cuts = _parse_cuts(w, value)
         elif key == "refuse_arm":
             if not isinstance(value, bool):
-                raise FleetInputError(f"{w}: expected true or false, got {value!r}")
+                raise InputError(f"{w}: expected true or false, got {value!r}")
             spec.refuse_arm = value
         elif key == "reboot_at":
             times = value if isinstance(value, (list, tuple)) else [value]
             spec.reboot_at = [_number(f"{w}[{k}]", t, 0.0) for k, t in enumerate(times)]
         else:
-            raise FleetInputError(f"{w}: unknown fault key; expected one of {', '.join(FAULT_KEYS)}")
+            raise InputError(f"{w}: unknown fault key; expected one of {', '.join(FAULT_KEYS)}")
     return spec
 
 
 def load_fault_file(path: str, sysids: Sequence[int], names: Sequence[str],
                     base: Optional[FaultSpec] = None) -> List[FaultSpec]:
     """Read a YAML fault file; returns one FaultSpec per vehicle (same order
-    as ``sysids``/``names``).  Raises FleetInputError naming file and field."""
+    as ``sysids``/``names``).  Raises InputError naming file and field."""
     import yaml
 
     try:
         with open(path, "r", encoding="utf-8") as fh:
             data = yaml.safe_load(fh)
     except OSError as exc:
-        raise FleetInputError(f"{path}: cannot read fault file: {exc.strerror or exc}") from None
+        raise InputError(f"{path}: cannot read fault file: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" line {mark.line + 1}" if mark is not None else ""
-        raise FleetInputError(f"{path}:{at} invalid YAML: {getattr(exc, 'problem', exc)}") from None
+        raise InputError(f"{path}:{at} invalid YAML: {getattr(exc, 'problem', exc)}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise FleetInputError(f"{path}: expected a mapping with 'defaults' and/or 'vehicles', got {type(data).__name__}")
+        raise InputError(f"{path}: expected a mapping with 'defaults' and/or 'vehicles', got {type(data).__name__}")
     for key in data:
         if key not in ("defaults", "vehicles"):
-            raise FleetInputError(f"{path}: {key}: unknown top-level key; expected 'defaults' or 'vehicles'")
+            raise InputError(f"{path}: {key}: unknown top-level key; expected 'defaults' or 'vehicles'")
     default = parse_fault_mapping(f"{path}: defaults", data.get("defaults"), base)
     specs = [replace(default, link_cuts=list(default.link_cuts), reboot_at=list(default.reboot_at))
              for _ in sysids]
@@ -149,29 +149,29 @@ def load_fault_file(path: str, sysids: Sequence[int], names: Sequence[str],
         items = []
         for k, v in vehicles.items():
             if not isinstance(v, dict):
-                raise FleetInputError(f"{path}: vehicles.{k}: expected a mapping of fault keys, got {v!r}")
+                raise InputError(f"{path}: vehicles.{k}: expected a mapping of fault keys, got {v!r}")
             items.append(dict(v, sysid=k) if isinstance(k, int) else dict(v, name=k))
         vehicles = items
     if not isinstance(vehicles, list):
-        raise FleetInputError(f"{path}: vehicles: expected a list of mappings, got {vehicles!r}")
+        raise InputError(f"{path}: vehicles: expected a list of mappings, got {vehicles!r}")
     for k, entry in enumerate(vehicles):
         where = f"{path}: vehicles[{k}]"
         if not isinstance(entry, dict):
-            raise FleetInputError(f"{where}: expected a mapping, got {entry!r}")
+            raise InputError(f"{where}: expected a mapping, got {entry!r}")
         if "sysid" in entry:
             if entry["sysid"] not in sysids:
-                raise FleetInputError(f"{where}.sysid: no vehicle with sysid {entry['sysid']!r} (have {min(sysids)}..{max(sysids)})")
+                raise InputError(f"{where}.sysid: no vehicle with sysid {entry['sysid']!r} (have {min(sysids)}..{max(sysids)})")
             idx = list(sysids).index(entry["sysid"])
         elif "name" in entry:
             if entry["name"] not in names:
-                raise FleetInputError(f"{where}.name: no vehicle named {entry['name']!r}")
+                raise InputError(f"{where}.name: no vehicle named {entry['name']!r}")
             idx = list(names).index(entry["name"])
         elif "index" in entry:
             i = entry["index"]
             if not isinstance(i, int) or isinstance(i, bool) or not 0 <= i < len(sysids):
-                raise FleetInputError(f"{where}.index: expected an integer in [0, {len(sysids) - 1}], got {i!r}")
+                raise InputError(f"{where}.index: expected an integer in [0, {len(sysids) - 1}], got {i!r}")
             idx = i
         else:
-            raise FleetInputError(f"{where}: expected a 'sysid', 'name' or 'index' key")
+            raise InputError(f"{where}: expected a 'sysid', 'name' or 'index' key")
         specs[idx] = parse_fault_mapping(where, entry, specs[idx])
     return specs

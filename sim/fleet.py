@@ -22,26 +22,24 @@ sending to api_port_base), distinct sysids, incoming messages routed by
 
 Python API::
 
-    from sim.fleet import Fleet, FleetOptions, grid_specs
+    from sim.fleet import Fleet
+    from sim.spec import FleetOptions, grid_specs
     fleet = Fleet(grid_specs(3), FleetOptions(api_port_base=24540, ...))
     fleet.run(duration=10.0)        # or fleet.run() until fleet.stop()
 
-CLI: ``python -m sim.fleet --count 3`` (see :func:`add_arguments`).
+CLI: ``tvgf fleet --count 3`` (:mod:`gcs.cli.fleet`).
 """
 
 from __future__ import annotations
 
-import argparse
 import heapq
 import itertools
 import json
 import math
 import random
 import selectors
-import signal
 import sys
 import time
-from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -49,130 +47,21 @@ import pymap3d
 
 from pymavlink.dialects.v20 import common as M
 
-from . import fastpath
-from .dynamics import MODELS, FleetDynamics
-from .errors import FleetInputError
-from .faults import FaultSpec, load_fault_file
-from .link import Endpoint, FaultGate, VehicleLink, make_encoder
-from .ardupilot import ArduCopterVehicle
-from .vehicle import Vehicle, default_streams
+from sim import fastpath
+from sim.dynamics import MODELS, FleetDynamics
+from gcs.errors import InputError
+from sim.link import Endpoint, FaultGate, VehicleLink, make_encoder
+from sim.ardupilot import ArduCopterVehicle
+from sim.vehicle import Vehicle, default_streams
+from sim.spec import AUTOPILOTS, FleetOptions, VehicleSpec
 
 #: MAVLink personas: --autopilot NAME -> vehicle class
 PERSONAS = {"px4": Vehicle, "ardupilot": ArduCopterVehicle}
-AUTOPILOTS = tuple(PERSONAS)
 
-DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 default SITL home (lat deg, lon deg, alt m AMSL)
-GRID_SPACING = 5.0  # m between vehicles in the default placement
 GOLDEN = 0.6180339887498949  # fractional phase step between message ids' schedules
 INPUT_BUDGET_S = 0.008  # s of message handling per loop iteration before physics/telemetry run
 HEARTBEAT_ID = M.MAVLINK_MSG_ID_HEARTBEAT
 LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-PX4_SITL_API_PORT = 14540
-PX4_SITL_LISTEN_PORT = 14580
-PX4_SITL_GCS_PORT = 14550
-PX4_SITL_GCS_LISTEN_PORT = 18570
-
-
-@dataclass
-class VehicleSpec:
-    """Where one vehicle starts.
-
-    name, sysid; home = (lat_deg, lon_deg, alt_m AMSL) of its start point on
-    the ground (= its local NED origin); start_ned = (3,) start point in
-    metres NED relative to the mission/fleet origin (for display only)."""
-
-    name: str
-    sysid: int
-    home: Tuple[float, float, float]
-    start_ned: Tuple[float, float, float] = (0.0, 0.0, 0.0)
-    params: Dict[str, float] = field(default_factory=dict)
-    autopilot: Optional[str] = None  # persona of this vehicle (None: FleetOptions.autopilot)
-
-
-@dataclass
-class FleetOptions:
-    """Fleet configuration.  Rates in Hz, times in s, ports are UDP ports on 127.0.0.1."""
-
-    api_port_base: int = PX4_SITL_API_PORT
-    listen_port_base: int = PX4_SITL_LISTEN_PORT
-    gcs_link: bool = True
-    gcs_port: int = PX4_SITL_GCS_PORT
-    gcs_listen_base: int = PX4_SITL_GCS_LISTEN_PORT
-    shared_link: bool = False
-    position_rate: float = 30.0
-    model: str = "px4"
-    wind: Optional[Tuple[float, float, float]] = None  # m/s NED
-    gust: float = 0.0  # m/s std
-    noise: float = 0.0  # m std, white noise on reported positions
-    gps_offset: float = 0.0  # m std of a constant horizontal GNSS bias per vehicle (home and global positions)
-    signing_key: Optional[bytes] = None
-    boot_delay: float = 1.5
-    arm_delay: float = 3.0
-    reboot_duration: float = 3.0
-    physics_rate: float = 100.0
-    commander_rate: float = 20.0
-    seed: int = 0
-    faults: Optional[List[FaultSpec]] = None  # one per vehicle
-    default_fault: FaultSpec = field(default_factory=FaultSpec)
-    autopilot: str = "px4"  # MAVLink persona of every vehicle (see PERSONAS; VehicleSpec.autopilot overrides)
-    params: Dict[str, float] = field(default_factory=dict)  # parameter overrides for every vehicle
-
-
-def grid_specs(count: int, base_sysid: int = 1,
-               origin: Tuple[float, float, float] = DEFAULT_ORIGIN,
-               spacing: float = GRID_SPACING) -> List[VehicleSpec]:
-    """``count`` vehicles on a square grid ``spacing`` m apart, centred on ``origin``."""
-    cols = max(1, math.ceil(math.sqrt(count)))
-    rows = max(1, math.ceil(count / cols))
-    specs = []
-    for k in range(count):
-        n = (k // cols - (rows - 1) / 2.0) * spacing
-        e = (k % cols - (cols - 1) / 2.0) * spacing
-        lat, lon, alt = pymap3d.ned2geodetic(n, e, 0.0, *origin)
-        specs.append(VehicleSpec(f"uav{base_sysid + k}", base_sysid + k,
-                                 (float(lat), float(lon), float(alt)), (n, e, 0.0)))
-    return specs
-
-
-def mission_specs(path: str) -> List[VehicleSpec]:
-    """Vehicles where the mission's initial states put them (gcs.mission)."""
-    try:
-        from gcs.mission import load_mission  # lazy: sim works without gcs.mission
-    except ImportError as exc:
-        raise FleetInputError(f"{path}: cannot load missions: gcs.mission unavailable ({exc})") from None
-    try:
-        mission = load_mission(path)
-    except FleetInputError:
-        raise
-    except OSError as exc:
-        raise FleetInputError(f"{path}: cannot read mission: {exc.strerror or exc}") from None
-    except Exception as exc:  # the mission loader's own validation errors (one line, names file+field)
-        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise FleetInputError(text if text.startswith(str(path)) else f"{path}: invalid mission: {text}") from None
-    return specs_from_mission(mission, path)
-
-
-def specs_from_mission(mission, where: str = "mission") -> List[VehicleSpec]:
-    """Build specs from an object with ``origin`` (lat, lon, alt) and
-    ``vehicle_placements()`` -> objects with ``name``, ``sysid``, ``ned`` (3,)."""
-    try:
-        lat0, lon0, alt0 = (float(x) for x in mission.origin)
-    except Exception:
-        raise FleetInputError(f"{where}: origin: expected (lat_deg, lon_deg, alt_m)") from None
-    specs = []
-    seen = set()
-    for k, pl in enumerate(mission.vehicle_placements()):
-        ned = np.asarray(pl.ned, dtype=float).reshape(3)
-        sysid = int(pl.sysid)
-        if not 1 <= sysid <= 255 or sysid in seen:
-            raise FleetInputError(f"{where}: vehicle {pl.name!r}: sysid {sysid} invalid or duplicate (expected unique 1..255)")
-        seen.add(sysid)
-        lat, lon, alt = pymap3d.ned2geodetic(ned[0], ned[1], 0.0, lat0, lon0, alt0)  # home on the ground
-        specs.append(VehicleSpec(str(pl.name), sysid, (float(lat), float(lon), float(alt)),
-                                 (float(ned[0]), float(ned[1]), float(ned[2]))))
-    if not specs:
-        raise FleetInputError(f"{where}: no vehicles in mission")
-    return specs
 
 
 class Fleet:
@@ -181,15 +70,15 @@ class Fleet:
     def __init__(self, specs: Sequence[VehicleSpec], options: Optional[FleetOptions] = None):
         self.opt = opt = options or FleetOptions()
         if opt.model not in MODELS:
-            raise FleetInputError(f"model: expected one of {', '.join(MODELS)}, got {opt.model!r}")
+            raise InputError(f"model: expected one of {', '.join(MODELS)}, got {opt.model!r}")
         for s in [None, *specs]:
             ap = opt.autopilot if s is None or s.autopilot is None else s.autopilot
             if ap not in PERSONAS:
                 where = "autopilot" if s is None else f"vehicle {s.name!r}: autopilot"
-                raise FleetInputError(f"{where}: expected one of {', '.join(AUTOPILOTS)}, got {ap!r}")
+                raise InputError(f"{where}: expected one of {', '.join(AUTOPILOTS)}, got {ap!r}")
         n = len(specs)
         if n == 0:
-            raise FleetInputError("count: expected at least one vehicle")
+            raise InputError("count: expected at least one vehicle")
         self.specs = list(specs)
         self.rng = np.random.default_rng(opt.seed)
         self.dyn = FleetDynamics(n, opt.model, wind=opt.wind, gust=opt.gust, rng=self.rng)
@@ -242,7 +131,7 @@ class Fleet:
             self._make_links(pyrng)
         except OSError as exc:
             self.close()
-            raise FleetInputError(f"ports: cannot bind UDP port on 127.0.0.1: {exc.strerror or exc} "
+            raise InputError(f"ports: cannot bind UDP port on 127.0.0.1: {exc.strerror or exc} "
                                   "(choose other --listen-port-base/--gcs-listen-base)") from None
 
     # ------------------------------------------------------------------ links
@@ -271,7 +160,8 @@ class Fleet:
                 if opt.shared_link:
                     ep = shared_eps[k]
                 else:
-                    ep = self._endpoint(listen + i, remote + i if per_i else remote, v, k)
+                    ep = self._endpoint(listen + i if listen else 0,
+                                        (remote + i if per_i else remote) if remote else 0, v, k)
                 out_gate = FaultGate(v.faults, self.elapsed, random.Random(pyrng.random()))
                 v.in_gates.append(FaultGate(v.faults, self.elapsed, random.Random(pyrng.random())))
                 enc = make_encoder(v.sysid, v.compid, key, link_id=k)
@@ -409,10 +299,12 @@ class Fleet:
 
     # ------------------------------------------------------------- input
     def _on_datagram(self, ep: Endpoint, data: bytes, addr) -> None:
+        # like PX4's UDP receiver, a sender is learned from its datagram before any parsing or
+        # signature check (PX4 keeps the first one; the fleet keeps up to Endpoint.max_peers)
+        ep.learn(addr)
         msgs = ep.parse(data)
         if not msgs:
             return
-        ep.learn(addr)
         k = ep.link_k
         for m in msgs:
             if ep.owner is not None:
@@ -552,17 +444,27 @@ class Fleet:
         self.sel.close()
 
     # ------------------------------------------------------------- table
+    def ports(self) -> List[Dict]:
+        """Per vehicle: name, sysid and, per link, the UDP port it listens on and the port it sends
+        to by default (None: it only answers the peers it heard from), as bound (the OS chose
+        them where the options gave 0)."""
+        out = []
+        for v in self.vehicles:
+            row = {"name": v.name, "sysid": v.sysid}
+            for ln in v.links:
+                dr = ln.endpoint.default_remote
+                row[ln.name] = {"listen_port": ln.endpoint.bind_port, "send_port": dr[1] if dr else None}
+            out.append(row)
+        return out
+
     def table(self) -> str:
         opt = self.opt
         rows = [f"{'sysid':>5} {'name':<12} {'api send->listen':<19} {'gcs send->listen':<19} "
                 f"{'home lat':>12} {'home lon':>12} {'alt m':>8}  start NED m"]
-        for i, v in enumerate(self.vehicles):
-            if opt.shared_link:
-                api = f"{opt.api_port_base}<-{opt.listen_port_base}*"
-                gcs = f"{opt.gcs_port}<-{opt.gcs_listen_base}*" if opt.gcs_link else "-"
-            else:
-                api = f"{opt.api_port_base + i}<-{opt.listen_port_base + i}"
-                gcs = f"{opt.gcs_port}<-{opt.gcs_listen_base + i}" if opt.gcs_link else "-"
+        mark = "*" if opt.shared_link else ""
+        for i, (v, pr) in enumerate(zip(self.vehicles, self.ports())):
+            api = f"{pr['api']['send_port'] or '-'}<-{pr['api']['listen_port']}{mark}"
+            gcs = f"{pr['gcs']['send_port'] or '-'}<-{pr['gcs']['listen_port']}{mark}" if "gcs" in pr else "-"
             s = self.specs[i]
             ned = ", ".join(f"{x:.1f}" for x in s.start_ned)
             rows.append(f"{v.sysid:>5} {v.name:<12} {api:<19} {gcs:<19} {v.home[0]:12.7f} "
@@ -572,259 +474,3 @@ class Fleet:
         return "\n".join(rows)
 
 
-# ====================================================================== CLI
-def parse_signing_key(text: str) -> bytes:
-    """'HEX' (64 hex digits) or '@FILE' (file with 64 hex digits, or 32 raw bytes)."""
-    where = "--signing-key"
-    raw = text
-    if text.startswith("@"):
-        path = text[1:]
-        where = path
-        try:
-            with open(path, "rb") as fh:
-                data = fh.read()
-        except OSError as exc:
-            raise FleetInputError(f"{path}: cannot read signing key file: {exc.strerror or exc}") from None
-        if len(data) == 32:
-            try:
-                data.decode("ascii").strip()
-                if not all(c in "0123456789abcdefABCDEF" for c in data.decode("ascii").strip()):
-                    return data
-            except UnicodeDecodeError:
-                return data
-        try:
-            raw = data.decode("ascii").strip()
-        except UnicodeDecodeError:
-            raise FleetInputError(f"{path}: signing key: expected 64 hex digits or 32 raw bytes") from None
-    raw = raw.strip()
-    if raw.lower().startswith("0x"):
-        raw = raw[2:]
-    try:
-        key = bytes.fromhex(raw)
-    except ValueError:
-        key = b""
-    if len(key) != 32:
-        raise FleetInputError(f"{where}: signing key: expected 64 hex digits (32 bytes), got {len(raw)} characters")
-    return key
-
-
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a UDP port number 1..65535, got {text!r}")
-    if not 1 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a UDP port number 1..65535, got {v}")
-    return v
-
-
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    if not v >= 0 or math.isinf(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return v
-
-
-def _positive(text: str) -> float:
-    v = _nonneg(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
-
-
-def _wind(text: str) -> Tuple[float, float, float, float]:
-    """'N,E[,D[,GUST]]' m/s."""
-    try:
-        parts = [float(x) for x in text.split(",")]
-    except ValueError:
-        parts = []
-    if not 2 <= len(parts) <= 4 or not all(math.isfinite(x) for x in parts):
-        raise argparse.ArgumentTypeError(f"expected N,E[,D[,GUST]] in m/s, got {text!r}")
-    while len(parts) < 4:
-        parts.append(0.0)
-    return tuple(parts)  # type: ignore[return-value]
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the fleet's options to ``parser`` (used by ``tvgf fleet``)."""
-    g = parser.add_argument_group("fleet")
-    src = g.add_mutually_exclusive_group()
-    src.add_argument("--count", type=int, default=None, metavar="N",
-                     help="number of vehicles on a 5 m grid around the default origin (default 1)")
-    src.add_argument("--mission", metavar="PATH", help="place vehicles at a mission's initial states")
-    g.add_argument("--base-sysid", type=int, default=1, help="sysid of instance 0 (default 1)")
-    g.add_argument("--api-port-base", type=_port, default=PX4_SITL_API_PORT,
-                   help="instance i sends API traffic to 127.0.0.1:(this+i) (default 14540)")
-    g.add_argument("--listen-port-base", type=_port, default=PX4_SITL_LISTEN_PORT,
-                   help="instance i listens on 127.0.0.1:(this+i) (default 14580)")
-    g.add_argument("--gcs-link", action=argparse.BooleanOptionalAction, default=True,
-                   help="also send to the GCS port and listen on --gcs-listen-base+i (default on)")
-    g.add_argument("--gcs-port", type=_port, default=PX4_SITL_GCS_PORT, help="GCS port (default 14550)")
-    g.add_argument("--gcs-listen-base", type=_port, default=PX4_SITL_GCS_LISTEN_PORT,
-                   help="GCS-link listen port base (default 18570)")
-    g.add_argument("--shared-link", action="store_true",
-                   help="all vehicles on one socket per link (listen-port-base -> api-port-base)")
-    g.add_argument("--position-rate", type=_positive, default=30.0, metavar="HZ",
-                   help="LOCAL_POSITION_NED rate on the API link (default 30)")
-    g.add_argument("--physics-rate", type=_positive, default=100.0, metavar="HZ",
-                   help="physics integration rate (default 100)")
-    g.add_argument("--model", choices=MODELS, default="px4", help="dynamics model (default px4)")
-    g.add_argument("--autopilot", choices=AUTOPILOTS, default="px4",
-                   help="MAVLink persona: px4 (PX4-like, default) or ardupilot (ArduCopter-like; see sim/ardupilot.py)")
-    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a parameter of every vehicle at boot (repeatable; names of the chosen persona)")
-    g.add_argument("--wind", type=_wind, default=None, metavar="N,E[,D[,GUST]]",
-                   help="constant wind m/s NED and optional gust std m/s")
-    g.add_argument("--noise", type=_nonneg, default=0.0, metavar="M",
-                   help="std of white noise on reported positions, m")
-    g.add_argument("--gps-offset", type=_nonneg, default=0.0, metavar="M",
-                   help="std of a constant horizontal GNSS bias per vehicle, m (in home and all global positions; "
-                        "local NED stays exact)")
-    g.add_argument("--faults", metavar="FILE", help="YAML fault file (see sim/faults.py)")
-    g.add_argument("--loss", type=_nonneg, default=0.0, metavar="PCT", help="packet loss %% on every vehicle")
-    g.add_argument("--latency", type=_nonneg, default=0.0, metavar="MS", help="added one-way latency on every vehicle")
-    g.add_argument("--signing-key", metavar="HEX|@FILE", help="MAVLink 2 signing key (32 bytes)")
-    g.add_argument("--boot-delay", type=_nonneg, default=1.5, metavar="S", help="first heartbeat after (default 1.5)")
-    g.add_argument("--arm-delay", type=_nonneg, default=3.0, metavar="S",
-                   help="arming refused until this long after boot (default 3)")
-    g.add_argument("--reboot-duration", type=_nonneg, default=3.0, metavar="S",
-                   help="silence during an injected reboot (default 3)")
-    g.add_argument("--duration", type=_positive, default=None, metavar="S", help="exit after S seconds")
-    g.add_argument("--seed", type=int, default=0, help="random seed (noise, loss, gusts)")
-    g.add_argument("--quiet", action="store_true", help="do not print the vehicle table")
-    g.add_argument("--stats", action="store_true",
-                   help="print counters as one JSON line on exit (and on SIGUSR1)")
-    return parser
-
-
-def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
-    """Validate parsed CLI args into (specs, options); FleetInputError if bad."""
-    if args.mission:
-        specs = mission_specs(args.mission)
-    else:
-        count = 1 if args.count is None else args.count
-        if not 1 <= count <= 255:
-            raise FleetInputError(f"--count: expected 1..255 vehicles, got {count}")
-        if not 1 <= args.base_sysid or args.base_sysid + count - 1 > 255:
-            raise FleetInputError(f"--base-sysid: expected sysids within 1..255, got {args.base_sysid}..{args.base_sysid + count - 1}")
-        specs = grid_specs(count, args.base_sysid)
-    n = len(specs)
-    if args.loss > 100:
-        raise FleetInputError(f"--loss: expected a percentage 0..100, got {args.loss:g}")
-    base = FaultSpec(loss_pct=args.loss, latency_ms=args.latency)
-    faults = None
-    if args.faults:
-        faults = load_fault_file(args.faults, [s.sysid for s in specs], [s.name for s in specs], base)
-    if not args.shared_link:
-        top = max(args.listen_port_base, args.api_port_base) + n - 1
-        if top > 65535 or (args.gcs_link and args.gcs_listen_base + n - 1 > 65535):
-            raise FleetInputError("ports: port base + count exceeds 65535")
-        a = set(range(args.api_port_base, args.api_port_base + n))
-        lset = set(range(args.listen_port_base, args.listen_port_base + n))
-        if a & lset:
-            raise FleetInputError(f"ports: with {n} vehicles API ports {args.api_port_base}+i and listen ports "
-                                  f"{args.listen_port_base}+i collide; use --shared-link or other port bases")
-    if args.gcs_link and not args.shared_link and \
-            args.api_port_base <= args.gcs_port < args.api_port_base + n:
-        print(f"warning: API port of instance {args.gcs_port - args.api_port_base} is the GCS port "
-              f"{args.gcs_port} (as in PX4 SITL with more than 10 instances)", file=sys.stderr)
-    key = parse_signing_key(args.signing_key) if args.signing_key else None
-    autopilot = getattr(args, "autopilot", "px4")
-    params = parse_params(getattr(args, "param", []) or [], autopilot)
-    wind, gust = None, 0.0
-    if args.wind is not None:
-        wind, gust = tuple(args.wind[:3]), float(args.wind[3])
-    opt = FleetOptions(
-        api_port_base=args.api_port_base, listen_port_base=args.listen_port_base,
-        gcs_link=args.gcs_link, gcs_port=args.gcs_port, gcs_listen_base=args.gcs_listen_base,
-        shared_link=args.shared_link, position_rate=args.position_rate, model=args.model,
-        wind=wind, gust=gust, noise=args.noise, gps_offset=args.gps_offset, signing_key=key,
-        boot_delay=args.boot_delay, arm_delay=args.arm_delay, reboot_duration=args.reboot_duration,
-        physics_rate=args.physics_rate, seed=args.seed, faults=faults, default_fault=base,
-        autopilot=autopilot, params=params)
-    return specs, opt
-
-
-def parse_params(items: Sequence[str], autopilot: str) -> Dict[str, float]:
-    """'NAME=VALUE' strings -> {NAME: value}, names checked against the persona's parameters."""
-    store = PERSONAS[autopilot]._new_params(_ParamProbe())
-    out: Dict[str, float] = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        name = name.strip()
-        try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        if not sep or not math.isfinite(value):
-            raise FleetInputError(f"--param {item}: expected NAME=VALUE with a finite number")
-        if name not in store:
-            raise FleetInputError(f"--param {item}: {name!r} is not a parameter of the {autopilot} persona")
-        out[name] = value
-    return out
-
-
-class _ParamProbe:
-    """Stand-in 'vehicle' for asking a persona class which parameters it has."""
-
-    param_overrides: Dict[str, float] = {}
-
-
-def run(args) -> int:
-    """Run the fleet from parsed args; returns the exit code (0 ok, 2 bad input)."""
-    try:
-        specs, opt = options_from_args(args)
-        fleet = Fleet(specs, opt)
-    except FleetInputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    stop_reason = []
-
-    def on_signal(signum, frame):
-        stop_reason.append(signum)
-        fleet.stop()
-
-    def on_usr1(signum, frame):  # --stats: print counters now, keep running
-        fleet.stats_requested = True
-
-    old = {}
-    handlers = {signal.SIGINT: on_signal, signal.SIGTERM: on_signal}
-    if getattr(args, "stats", False) and hasattr(signal, "SIGUSR1"):
-        handlers[signal.SIGUSR1] = on_usr1
-    for sig, h in handlers.items():
-        try:
-            old[sig] = signal.signal(sig, h)
-        except ValueError:  # not the main thread
-            pass
-    try:
-        if not getattr(args, "quiet", False):
-            persona = "" if opt.autopilot == "px4" else f"autopilot {opt.autopilot}, "
-            print(f"tvgf fleet: {len(specs)} vehicle(s), {persona}model {opt.model}, "
-                  f"position {opt.position_rate:g} Hz, physics {opt.physics_rate:g} Hz"
-                  f"{', signing on' if opt.signing_key else ''}")
-            print(fleet.table(), flush=True)
-        try:
-            fleet.run(args.duration)
-        except KeyboardInterrupt:
-            pass
-    finally:
-        if getattr(args, "stats", False):
-            print("stats " + json.dumps(fleet.stats()), flush=True)
-        fleet.close()
-        for sig, h in old.items():
-            signal.signal(sig, h)
-    return 0
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sim.fleet",
-                                     description="Simulated PX4 (or ArduCopter) multicopter fleet over MAVLink/UDP on 127.0.0.1")
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

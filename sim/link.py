@@ -26,8 +26,8 @@ from typing import Callable, List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from . import fastpath
-from .faults import FaultSpec
+from sim import fastpath
+from sim.faults import FaultSpec
 
 LOOPBACK = "127.0.0.1"
 MTU = 1400  # bytes per bundled datagram
@@ -96,14 +96,14 @@ def make_encoder(sysid: int, compid: int, signing_key: Optional[bytes], link_id:
 class Endpoint:
     """One UDP socket on loopback.
 
-    bind_port: local port we listen on; remote_port: default destination.
+    bind_port: local port we listen on (0: the OS chooses; ``bind_port`` then holds its choice);
+    remote_port: default destination (0: none, the endpoint only answers the peers it heard from).
     """
 
     def __init__(self, bind_port: int, remote_port: int, signing_key: Optional[bytes] = None,
                  max_peers: int = 4):
-        self.bind_port = bind_port
-        self.default_remote: Addr = (LOOPBACK, remote_port)
-        self.remotes: List[Addr] = [self.default_remote]
+        self.default_remote: Optional[Addr] = (LOOPBACK, remote_port) if remote_port else None
+        self.remotes: List[Addr] = [self.default_remote] if self.default_remote else []
         self.max_peers = max_peers
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -116,6 +116,7 @@ class Endpoint:
         except OSError:
             self.sock.close()
             raise
+        self.bind_port = self.sock.getsockname()[1]      # the OS's choice when bind_port is 0
         self.sock.setblocking(False)
         self.parser = make_parser(signing_key)
         self.fast = signing_key is None  # unsigned traffic: hot messages bypass pymavlink
@@ -132,8 +133,9 @@ class Endpoint:
     def learn(self, addr: Addr) -> None:
         """Remember a sender so replies and telemetry reach it."""
         if addr not in self.remotes:
-            if len(self.remotes) > self.max_peers:
-                del self.remotes[1]  # drop the oldest learned peer, keep default
+            first = 1 if self.default_remote else 0       # the default destination is never dropped
+            if len(self.remotes) - first >= self.max_peers:
+                del self.remotes[first]                   # drop the oldest learned peer
             self.remotes.append(addr)
 
     # ------------------------------------------------------------------ output

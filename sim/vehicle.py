@@ -25,10 +25,10 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from . import fastpath
-from . import px4_modes as pm
-from .faults import FaultSpec
-from .params import OBL_DISARM, OBL_HOLD, OBL_LAND, OBL_TERMINATE, ParamStore
+from sim import fastpath
+from gcs.mavlink import px4 as pm
+from sim.faults import FaultSpec
+from sim.params import OBL_DISARM, OBL_HOLD, OBL_LAND, OBL_TERMINATE, ParamStore
 
 M = mavlink
 LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import strategies as st
 
-from gcs.topology import Topology
+from gcs.core.topology import Topology
 
 
 def random_topology(rng: np.random.Generator, n_groups: tuple[int, int] = (1, 4),

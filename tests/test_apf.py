@@ -7,10 +7,10 @@ import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from gcs.apf import ApfParams, input_map, repulsion, repulsion_input
-from gcs.dynamics import paper_3d, uav
-from gcs.mission import load_mission
-from gcs.simulate import simulate
+from gcs.core.apf import ApfParams, input_map, repulsion, repulsion_input
+from gcs.core.dynamics import paper_3d, uav
+from gcs.mission.loader import load_mission
+from gcs.simulation.loop import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 vec = st.lists(st.floats(-5, 5), min_size=3, max_size=3).map(np.array)

@@ -16,12 +16,12 @@ from pymavlink.dialects.v20 import common as M
 from gcs.bridge import setpoints as spt
 from gcs.bridge.geodesy import MissionFrame
 from gcs.bridge.link import Link, LinkError, TlogWriter, check_url
-from gcs.bridge.modes import Autopilot, autopilot_of
+from gcs.mavlink.modes import Autopilot, autopilot_of
 from gcs.bridge.safety import DistanceMonitor, outside_geofence
-from gcs.bridge.signing import KeyError_, parse_key
+from gcs.mavlink.signing import SigningKeyError, parse_key
 from gcs.bridge.vehicle import Vehicle
-from gcs.cli import InputError
-from gcs.mission import load_mission
+from gcs.errors import InputError
+from gcs.mission.loader import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "demo-uav.yaml"
@@ -38,10 +38,10 @@ def test_signing_key_forms_and_errors_never_show_the_key(tmp_path):
     raw = bytes(range(200, 232))
     (tmp_path / "k.bin").write_bytes(raw)
     assert parse_key("@k.bin", base_dir=str(tmp_path)) == raw
-    with pytest.raises(KeyError_) as e:
+    with pytest.raises(SigningKeyError) as e:
         parse_key(KEY_HEX[:-2])
     assert KEY_HEX[:-2] not in str(e.value) and "64 hex digits" in str(e.value)
-    with pytest.raises(KeyError_, match="cannot read key file"):
+    with pytest.raises(SigningKeyError, match="cannot read key file"):
         parse_key("@" + str(tmp_path / "missing"))
 
 
@@ -138,7 +138,7 @@ def test_url_syntax():
 
 
 def test_default_urls_follow_px4_sitl_ports_and_overrides():
-    from gcs.fly import resolve_urls
+    from gcs.cli.fly import resolve_urls
     ms = load_mission(DEMO)
     u = resolve_urls(ms, [], 14540)
     assert u["F1"] == "udpin:127.0.0.1:14540" and u["L3"] == "udpin:127.0.0.1:14552"   # sysid 13
@@ -276,8 +276,8 @@ def test_modes_by_autopilot():
 
 # ----------------------------------------------------------------------------- controller
 def test_tabulated_controller_is_the_same_protocol():
-    from gcs.check import run_check
-    from gcs.protocol import Shared, controllers_for
+    from gcs.preflight.check import run_check
+    from gcs.core.protocol import Shared, controllers_for
     from gcs.bridge.session import TabulatedController
     ms = load_mission(DEMO)
     K = run_check(ms).design.K
@@ -301,7 +301,7 @@ def test_tabulated_controller_is_the_same_protocol():
 
 
 def test_fastpath_decodes_local_position_exactly_like_pymavlink():
-    from gcs.bridge import fastpath
+    from gcs.mavlink import framing as fastpath
     enc = M.MAVLink(None, srcSystem=9, srcComponent=1)
     msgs = [M.MAVLink_local_position_ned_message(1234, 1.5, -2.25, -10.0, 0.1, 0.0, 0.0),   # truncated zeros
             M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3),

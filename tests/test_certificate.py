@@ -1,16 +1,16 @@
-"""gcs.certificate: A1/A2 separations, paper bound (10), rigorous bound, exact prediction."""
+"""gcs.core.certificate: A1/A2 separations, paper bound (10), rigorous bound, exact prediction."""
 import numpy as np
 import pytest
 import scipy.linalg as sla
 from hypothesis import given, settings, strategies as st
 
 from conftest import random_topology, seeds
-from gcs.certificate import (formation_separation, leader_states, paper_bound, predict, reference_separation,
+from gcs.core.certificate import (formation_separation, leader_states, paper_bound, predict, reference_separation,
                              rigorous_bound)
-from gcs.design import closed_loop_matrix, design
-from gcs.dynamics import paper_3d, uav
-from gcs.formation import Formation, from_positions, polygon_positions
-from gcs.mission import load_mission
+from gcs.core.design import closed_loop_matrix, design
+from gcs.core.dynamics import paper_3d, uav
+from gcs.core.formation import Formation, from_positions, polygon_positions
+from gcs.mission.loader import load_mission
 
 
 def test_leader_states_are_expm():
@@ -30,7 +30,7 @@ def test_leader_states_are_expm():
 @pytest.mark.parametrize("g, R", [(2, 3.0), (3, 4.0), (4, 5.0), (7, 1.0)])
 def test_A2_gamma_k_is_polygon_side(g, R):
     d = uav(0.0, 0.0)
-    from gcs.topology import Topology
+    from gcs.core.topology import Topology
     f = Formation([from_positions(f"F{q}", d, polygon_positions(d, q, g, R, 0.4, 0.3, spin_up=2.0)) for q in range(g)]
                   + [from_positions("X", d, ["100", "0"])])
     top = Topology(W=np.zeros((g + 1, g + 1)), W0=np.zeros((g + 1, 2)), group_of=np.array([0] * g + [1]),
@@ -175,7 +175,7 @@ def test_prediction_zero_error_is_reference():
 
 
 def test_paper_bound_10_is_conservative_on_the_shipped_topology():
-    """Not a proof of (10) (it does not follow from (14), see gcs.certificate), but what the exact
+    """Not a proof of (10) (it does not follow from (14), see gcs.core.certificate), but what the exact
     closed loop shows for paper-3d-corrected: the largest ||e_i(t) - e_j(t)|| that initial errors of
     any single group s with ||e_s(0)|| = 1/(k_e sqrt(g_s)) can cause in any group k, over all t, is
     far below 1, so at the (10) bound no pair loses (gamma_k - r_min). Upstream coupling is real

@@ -1,4 +1,4 @@
-"""gcs.check + gcs.cli: the preflight report and `tvgf check` end to end (subprocesses)."""
+"""gcs.preflight.check + gcs.cli: the preflight report and `tvgf check` end to end (subprocesses)."""
 import copy
 import json
 import os
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs.check import run_check, time_grid
-from gcs.cli import main
-from gcs.mission import load_mission, mission_from_dict
+from gcs.preflight.check import run_check, time_grid
+from gcs.cli.main import main
+from gcs.mission.loader import load_mission, mission_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECK_IDS = ["A1", "A2", "A3", "A4", "A5", "A6", "pinning", "feasibility_7", "hurwitz", "collision_paper",

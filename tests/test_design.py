@@ -1,14 +1,14 @@
-"""gcs.design: Riccati (9), Lemma 2's D, gamma, K, closed-loop spectrum, Lyapunov decrease."""
+"""gcs.core.design: Riccati (9), Lemma 2's D, gamma, K, closed-loop spectrum, Lyapunov decrease."""
 import numpy as np
 import pytest
 import scipy.linalg as sla
 from hypothesis import given, settings, strategies as st
 
 from conftest import random_topology, seeds
-from gcs.design import (best_D, closed_loop_eigenvalues, closed_loop_matrix, design, gamma_of, lemma2_D,
+from gcs.core.design import (best_D, closed_loop_eigenvalues, closed_loop_matrix, design, gamma_of, lemma2_D,
                         optimise_D, riccati)
-from gcs.dynamics import paper_3d, uav
-from gcs.mission import load_mission
+from gcs.core.dynamics import paper_3d, uav
+from gcs.mission.loader import load_mission
 
 MISSIONS = ["missions/paper-3d-corrected.yaml", "missions/demo-uav.yaml", "missions/paper-uav.yaml"]
 
@@ -58,7 +58,7 @@ def test_demo_uav_R_weight_changes_K():
 
 def test_hand_checked_single_group_gamma():
     """One follower pinned with weight 2: L1 = [2], D = [1], S = [4], gamma = 1/4, K = -B^T P / 4."""
-    from gcs.topology import Topology
+    from gcs.core.topology import Topology
     top = Topology(W=np.zeros((1, 1)), W0=np.array([[2.0]]), group_of=np.array([0]),
                    follower_names=("F",), group_names=("G",))
     d = paper_3d()

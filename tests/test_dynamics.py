@@ -1,11 +1,11 @@
-"""gcs.dynamics: presets, input transform, PBH (Assumption 3), flat outputs."""
+"""gcs.core.dynamics: presets, input transform, PBH (Assumption 3), flat outputs."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.integrate import solve_ivp
 
-from gcs.design import riccati
-from gcs.dynamics import flat_outputs, input_transform, paper_3d, uav, uncontrollable_unstable_modes
+from gcs.core.design import riccati
+from gcs.core.dynamics import flat_outputs, input_transform, paper_3d, uav, uncontrollable_unstable_modes
 
 
 def test_paper_3d_matrices_and_printed_P():

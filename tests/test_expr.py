@@ -1,10 +1,10 @@
-"""gcs.expr: safe formulas, exact derivatives, templates, refusals."""
+"""gcs.core.expr: safe formulas, exact derivatives, templates, refusals."""
 import numpy as np
 import pytest
 import sympy as sp
 from hypothesis import given, settings, strategies as st
 
-from gcs.expr import T, Formula, FormulaError, parse_formula
+from gcs.core.expr import T, Formula, FormulaError, parse_formula
 
 TS = np.linspace(-3.0, 7.0, 41)
 

@@ -11,7 +11,10 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from sim.testing import FleetProcess
+from gcs.cli.fleet_process import FleetProcess
+from mavclient import client_for
+
+pytestmark = pytest.mark.e2e
 
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 ACM = {name: num for num, name in mavutil.mode_mapping_acm.items()}
@@ -63,7 +66,8 @@ def speed(c, sysid=1):
 
 
 def test_heartbeat_params_modes_arming_and_takeoff_rules():
-    with FleetProcess(count=1, arm_delay=1.5, extra=AP) as f, f.client(0) as c:
+    with FleetProcess(["--count", "1", *AP], arm_delay=4.0) as f, client_for(f, 0) as c:
+        t_boot = time.monotonic()
         hb = c.heartbeat(1, 5.0)
         assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
         assert hb.custom_mode == ACM["STABILIZE"]                     # ArduCopter boots in STABILIZE
@@ -89,7 +93,7 @@ def test_heartbeat_params_modes_arming_and_takeoff_rules():
         assert c.wait_text(lambda t: t == "Mode change to GUIDED failed: requires position", 1.0)
         assert result(c.command(1, ARM, 1)) == M.MAV_RESULT_FAILED
         assert c.wait_text(lambda t: t.startswith("PreArm: "), 1.0)
-        time.sleep(1.5)
+        time.sleep(max(0.0, t_boot + 4.2 - time.monotonic()))          # the position estimate is there
         # modes not emulated, and base_mode without CUSTOM_MODE_ENABLED
         assert result(c.set_acm_mode(1, "AUTO")) == M.MAV_RESULT_FAILED
         assert result(c.command(1, M.MAV_CMD_DO_SET_MODE, 0, ACM["GUIDED"])) == M.MAV_RESULT_DENIED
@@ -139,7 +143,7 @@ def test_heartbeat_params_modes_arming_and_takeoff_rules():
 
 
 def test_guided_targets_whole_vectors_and_guid_timeout():
-    with FleetProcess(count=1, arm_delay=0.0, extra=AP) as f, f.client(0) as c:
+    with FleetProcess(["--count", "1", *AP], arm_delay=0.0) as f, client_for(f, 0) as c:
         assert c.heartbeat(1, 5.0)
         guided_hover(c)
         # no "stream before the switch": a single position target is flown; it never expires
@@ -198,8 +202,8 @@ def test_disarm_delay_and_gcs_failsafe():
     """DISARM_DELAY (armed, never taken off) and the GCS failsafe: only after our GCS (SYSID_MYGCS
     255) was heard, FS_GCS_TIMEOUT s without its HEARTBEAT -> the FS_GCS_ENABLE action."""
     params = ["--param", "DISARM_DELAY=2", "--param", "FS_GCS_ENABLE=1"]
-    with FleetProcess(count=3, arm_delay=0.0, extra=AP + params) as f, \
-            f.client(0, source_system=255) as c1, f.client(1, source_system=255) as c2, f.client(2) as c3:
+    with FleetProcess(["--count", "3", *AP + params], arm_delay=0.0) as f, \
+            client_for(f, 0, source_system=255) as c1, client_for(f, 1, source_system=255) as c2, client_for(f, 2) as c3:
         assert c1.heartbeat(1, 5.0) and c2.heartbeat(2, 5.0) and c3.heartbeat(3, 5.0)
         # DISARM_DELAY: armed in GUIDED on the ground, no takeoff -> disarmed after ~2 s
         assert result(c3.set_acm_mode(3, "GUIDED")) == M.MAV_RESULT_ACCEPTED

@@ -6,8 +6,11 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from sim import px4_modes as pm
-from sim.testing import Client, FleetProcess
+from gcs.mavlink import px4 as pm
+from gcs.cli.fleet_process import FleetProcess
+from mavclient import Client, client_for
+
+pytestmark = pytest.mark.e2e
 
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 KEY_HEX = "11" * 16 + "22" * 16
@@ -38,9 +41,9 @@ def test_each_fault_kind(tmp_path):
         "  - {sysid: 3, link_cut: [5.0, 7.0]}\n"
         "  - {sysid: 4, refuse_arm: true}\n"
         "  - {name: uav5, reboot_at: 5.5}\n")
-    with FleetProcess(count=5, arm_delay=0.0, extra=["--faults", str(faults), "--reboot-duration", "1.5",
-                                                      "--seed", "7"]) as f:
-        cs = [f.client(i) for i in range(5)]
+    with FleetProcess(["--count", "5", "--faults", str(faults), "--reboot-duration", "1.5",
+                                                      "--seed", "7"], arm_delay=0.0) as f:
+        cs = [client_for(f, i) for i in range(5)]
         try:
             for k, c in enumerate(cs):
                 if k != 2 and k != 0:
@@ -95,9 +98,9 @@ def test_each_fault_kind(tmp_path):
 
 
 def test_loss_and_latency_options_for_all():
-    with FleetProcess(count=2, arm_delay=0.0, extra=["--latency", "200", "--loss", "0"]) as f:
+    with FleetProcess(["--count", "2", "--latency", "200", "--loss", "0"], arm_delay=0.0) as f:
         for i in range(2):
-            with f.client(i) as c:
+            with client_for(f, i) as c:
                 assert c.heartbeat(i + 1, 3.0)
                 t0 = time.monotonic()
                 ack = c.command(i + 1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
@@ -109,7 +112,7 @@ def _frame(mav, msg):
 
 
 def test_garbage_does_not_crash():
-    with FleetProcess(count=2, arm_delay=0.0) as f, f.client(0) as c:
+    with FleetProcess(["--count", "2"], arm_delay=0.0) as f, client_for(f, 0) as c:
         assert c.heartbeat(1, 3.0)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         rng = random.Random(3)
@@ -126,7 +129,7 @@ def test_garbage_does_not_crash():
                    bytes(truncated) + bytes(good)[:3], b"\xfd\xff" + b"\x00" * 60000]
         for _ in range(200):
             samples.append(bytes(rng.getrandbits(8) for _ in range(rng.randrange(1, 300))))
-        for port in (f.listen_base, f.listen_base + 1):
+        for port in (f.port(0), f.port(1)):
             for data in samples:
                 s.sendto(data, ("127.0.0.1", port))
         # the bad-CRC arm command must not have armed it
@@ -136,7 +139,7 @@ def test_garbage_does_not_crash():
         # still answers a good command
         ack = c.command(1, ARM, 1)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-        with f.client(1) as c1:
+        with client_for(f, 1) as c1:
             assert c1.heartbeat(2, 3.0)
         s.close()
         assert f.proc.poll() is None
@@ -148,20 +151,20 @@ def test_signing(tmp_path):
     keyfile = tmp_path / "key.hex"
     keyfile.write_text(KEY_HEX + "\n")
     key = bytes.fromhex(KEY_HEX)
-    with FleetProcess(count=1, arm_delay=0.0, extra=["--signing-key", "@" + str(keyfile)]) as f:
-        with Client(f.api_base, f.listen_base) as plain:
+    with FleetProcess(["--count", "1", "--signing-key", "@" + str(keyfile)], arm_delay=0.0) as f:
+        with Client(f.port(0)) as plain:
             hb = plain.heartbeat(1, 3.0)
             assert hb is not None and hb.get_header().incompat_flags & M.MAVLINK_IFLAG_SIGNED  # vehicle signs
             # unsigned commands are ignored: no ack, not armed
             assert plain.command(1, ARM, 1, timeout=1.0) is None
             plain.close()
-        with Client(f.api_base, f.listen_base, signing_key=bytes(32)) as wrong:
+        with Client(f.port(0), signing_key=bytes(32)) as wrong:
             # a forged frame on the good client's stream (same link id 0, sysid, compid)
             # with a far-future timestamp must not lock the good client out
             wrong.mav.signing.link_id = 0
             wrong.mav.signing.timestamp += 10 ** 12
             assert wrong.command(1, ARM, 1, timeout=1.0) is None
-        with Client(f.api_base, f.listen_base, signing_key=key) as good:
+        with Client(f.port(0), signing_key=key) as good:
             good.mav.signing.link_id = 0
             ack = good.command(1, ARM, 1)
             assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
@@ -169,7 +172,7 @@ def test_signing(tmp_path):
             assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
             assert good.wait(lambda m: m.z < -2.0, 6.0, ("LOCAL_POSITION_NED",))
         # an unsigned force-disarm and unsigned setpoints do nothing: it keeps flying
-        with Client(f.api_base, f.listen_base) as plain:
+        with Client(f.port(0)) as plain:
             plain.mav.command_long_send(1, 1, ARM, 0, 0, 21196, 0, 0, 0, 0, 0)
             plain.stream_for(1.0, lambda: plain.velocity_setpoint(1, 5.0, 0, 0))
             plain.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, pm.OFFBOARD.custom_mode)
@@ -182,7 +185,7 @@ def test_signing(tmp_path):
 
 
 def test_unsigned_accepted_without_key():
-    with FleetProcess(count=1, arm_delay=0.0) as f, f.client(0) as c:
+    with FleetProcess(["--count", "1"], arm_delay=0.0) as f, client_for(f, 0) as c:
         hb = c.heartbeat(1, 3.0)
         assert hb is not None and not hb.get_header().incompat_flags & M.MAVLINK_IFLAG_SIGNED
         ack = c.command(1, ARM, 1)
@@ -190,8 +193,8 @@ def test_unsigned_accepted_without_key():
 
 
 def test_shared_link_routes_by_target_system():
-    with FleetProcess(count=3, arm_delay=0.0, shared=True) as f:
-        with Client(f.api_base, f.listen_base) as c:
+    with FleetProcess(["--count", "3"], arm_delay=0.0, shared=True) as f:
+        with Client(f.port(0)) as c:
             seen = set()
             c.wait(lambda m: seen.add(m.get_srcSystem()) or len(seen) == 3, 4.0, ("HEARTBEAT",))
             assert seen == {1, 2, 3}

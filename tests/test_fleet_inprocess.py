@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from sim import px4_modes as pm
-from sim.fleet import Fleet, FleetOptions, grid_specs
-from sim.testing import Client, free_port_base
+from gcs.mavlink import px4 as pm
+from mavclient import Client
+from sim.fleet import Fleet
+from sim.spec import FleetOptions, grid_specs
 
 
 def start(fleet, seconds):
@@ -19,13 +20,12 @@ def start(fleet, seconds):
 
 def test_in_process_fleet_with_gcs_link_noise_and_gps_offset():
     n = 3
-    b = free_port_base(4 * n + 4)
-    opt = FleetOptions(api_port_base=b, listen_port_base=b + n, gcs_link=True, gcs_port=b + 2 * n,
-                       gcs_listen_base=b + 2 * n + 1, boot_delay=0.0, arm_delay=0.0, noise=0.5,
-                       gps_offset=3.0, seed=3)
+    gcs = Client(0, listen=True)     # one GCS port for all vehicles (the OS chose it)
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=True, gcs_port=gcs.port,
+                       gcs_listen_base=0, boot_delay=0.0, arm_delay=0.0, noise=0.5, gps_offset=3.0, seed=3)
     fleet = Fleet(grid_specs(n), opt)
-    gcs = Client(b + 2 * n, b + 2 * n + 1 + 1)  # one GCS port for all vehicles, talks to vehicle 2
-    api = Client(b, b + n)
+    gcs.talk_to(fleet.ports()[1]["gcs"]["listen_port"])   # commands go to vehicle 2's GCS listen port
+    api = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 3.0)
     try:
         seen = set()
@@ -58,9 +58,15 @@ def test_in_process_fleet_with_gcs_link_noise_and_gps_offset():
 def test_sending_to_closed_ports_keeps_running():
     """Nobody listens on any of the fleet's destination ports (ECONNREFUSED
     on Linux for connected/ICMP-reporting sockets): it keeps going."""
-    b = free_port_base(6)
-    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=True, gcs_port=b + 4,
-                       gcs_listen_base=b + 5, boot_delay=0.0, arm_delay=0.0)
+    import socket
+    closed = []
+    for _ in range(2):                      # two ports the OS gave out and nobody holds any more
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        closed.append(s.getsockname()[1])
+        s.close()
+    opt = FleetOptions(api_port_base=closed[0], listen_port_base=0, gcs_link=True, gcs_port=closed[1],
+                       gcs_listen_base=0, boot_delay=0.0, arm_delay=0.0)
     fleet = Fleet(grid_specs(1), opt)
     fleet.run(1.0)
     st = fleet.stats()
@@ -69,24 +75,22 @@ def test_sending_to_closed_ports_keeps_running():
 
 
 def test_bad_port_is_input_error():
-    b = free_port_base(4)
     import socket
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", b + 2))
+    s.bind(("127.0.0.1", 0))
     try:
-        from sim.errors import FleetInputError
-        with pytest.raises(FleetInputError, match="bind"):
-            Fleet(grid_specs(1), FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False))
+        from gcs.errors import InputError
+        with pytest.raises(InputError, match="bind"):
+            Fleet(grid_specs(1), FleetOptions(api_port_base=0, listen_port_base=s.getsockname()[1], gcs_link=False))
     finally:
         s.close()
 
 
 def test_reboot_command_when_disarmed():
-    b = free_port_base(4)
-    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False, boot_delay=0.0,
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay=0.0,
                        arm_delay=0.0, reboot_duration=0.8)
     fleet = Fleet(grid_specs(1), opt)
-    c = Client(b, b + 2)
+    c = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 4.0)
     try:
         assert c.heartbeat(1, 2.0)
@@ -103,11 +107,10 @@ def test_reboot_command_when_disarmed():
 
 
 def test_failsafe_hold_action_and_command_int():
-    b = free_port_base(4)
-    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False, boot_delay=0.0,
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay=0.0,
                        arm_delay=0.0, model="ideal")
     fleet = Fleet(grid_specs(1), opt)
-    c = Client(b, b + 2)
+    c = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 8.0)
     try:
         assert c.heartbeat(1, 2.0)
@@ -145,10 +148,9 @@ def test_failsafe_hold_action_and_command_int():
 
 
 def test_command_results_denied_and_failed():
-    b = free_port_base(4)
-    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False, boot_delay=0.0, arm_delay=0.0)
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay=0.0, arm_delay=0.0)
     fleet = Fleet(grid_specs(1), opt)
-    c = Client(b, b + 2)
+    c = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 4.0)
     try:
         assert c.heartbeat(1, 2.0)
@@ -174,8 +176,7 @@ def test_command_results_denied_and_failed():
 
 
 def test_hold_target_is_the_braking_point():
-    b = free_port_base(4)
-    fleet = Fleet(grid_specs(1), FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False))
+    fleet = Fleet(grid_specs(1), FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False))
     try:
         v = fleet.vehicles[0]
         v.armed = True
@@ -191,10 +192,9 @@ def test_hold_target_is_the_braking_point():
 
 
 def test_preflight_auto_disarm_and_stream_off():
-    b = free_port_base(4)
-    opt = FleetOptions(api_port_base=b, listen_port_base=b + 2, gcs_link=False, boot_delay=0.0, arm_delay=0.0)
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay=0.0, arm_delay=0.0)
     fleet = Fleet(grid_specs(1), opt)
-    c = Client(b, b + 2)
+    c = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 6.0)
     try:
         assert c.heartbeat(1, 2.0)

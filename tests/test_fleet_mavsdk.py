@@ -5,12 +5,15 @@ import time
 
 import pytest
 
-from sim.testing import FleetProcess
+from gcs.cli.fleet_process import FleetProcess
+from mavclient import client_for
 
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
+
+pytestmark = pytest.mark.e2e
 
 
 def wait_until(pred, timeout, period=0.1):
@@ -24,12 +27,12 @@ def wait_until(pred, timeout, period=0.1):
 
 
 def test_mavsdk_full_flight():
-    with FleetProcess(count=2, arm_delay=0.5) as f:
+    with FleetProcess(["--count", "2"], arm_delay=0.5) as f:
         m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
-            # vehicle 2 (instance 1), on its PX4-SITL-style port api_base + 1.
-            # MAVSDK users type udpin://0.0.0.0:14541; loopback binding is allowed and enough here.
-            m.add_any_connection(f"udpin://127.0.0.1:{f.api_base + 1}")
+            # vehicle 2 (instance 1): MAVSDK sends to its listening port and is answered there
+            # (against PX4 SITL users type udpin://0.0.0.0:14541 instead).
+            m.add_any_connection(f"udpout://127.0.0.1:{f.port(1)}")
             system = m.first_autopilot(10.0)
             assert system is not None
             assert system.get_system_id() == 2

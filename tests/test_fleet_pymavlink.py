@@ -5,9 +5,12 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from sim import px4_modes as pm
+from gcs.mavlink import px4 as pm
 from sim.params import wire_to_int
-from sim.testing import FleetProcess
+from gcs.cli.fleet_process import FleetProcess
+from mavclient import client_for
+
+pytestmark = pytest.mark.e2e
 
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 
@@ -28,7 +31,8 @@ def take_off(c, sysid=1, alt=None):
 def test_full_flow_offboard_and_failsafe():
     """Heartbeat format, health/arm delay, NaN takeoff -> 2.5 m then LOITER,
     velocity offboard moves the vehicle, stop streaming -> failsafe RTL."""
-    with FleetProcess(count=1, arm_delay=1.0) as f, f.client(0) as c:
+    with FleetProcess(["--count", "1"], arm_delay=3.0) as f, client_for(f, 0) as c:
+        t_boot = time.monotonic()
         hb = c.heartbeat(1, 5.0)
         assert hb is not None
         assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
@@ -40,7 +44,7 @@ def test_full_flow_offboard_and_failsafe():
         ack = c.command(1, ARM, 1)
         assert ack_result(ack) == M.MAV_RESULT_TEMPORARILY_REJECTED
         assert c.wait_text(lambda t: t.startswith("Arming denied"), 2.0)
-        time.sleep(1.0)
+        time.sleep(max(0.0, t_boot + 3.2 - time.monotonic()))         # healthy now
         # takeoff with every param NaN = MIS_TAKEOFF_ALT (2.5 m)
         take_off(c)
         seen = set()
@@ -80,7 +84,7 @@ def test_offboard_rules_disarmed_and_either_order():
     """Measured PX4 SITL behaviour: OFFBOARD while disarmed accepted without
     setpoints, then arming refused; with a stream, arm->offboard and
     offboard->arm both work; armed offboard without stream is rejected."""
-    with FleetProcess(count=2, arm_delay=0.0) as f, f.client(0) as c0, f.client(1) as c1:
+    with FleetProcess(["--count", "2"], arm_delay=0.0) as f, client_for(f, 0) as c0, client_for(f, 1) as c1:
         assert c0.heartbeat(1) and c1.heartbeat(2)
         # vehicle 1: offboard while disarmed, no setpoints
         assert ack_result(c0.set_mode(1, pm.OFFBOARD)) == M.MAV_RESULT_ACCEPTED
@@ -104,7 +108,7 @@ def test_offboard_rules_disarmed_and_either_order():
 
 
 def test_land_disarms_after_touchdown_and_failsafe_land_action():
-    with FleetProcess(count=1, arm_delay=0.0) as f, f.client(0) as c:
+    with FleetProcess(["--count", "1"], arm_delay=0.0) as f, client_for(f, 0) as c:
         assert c.heartbeat(1)
         # failsafe action = Land (4)
         c.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", 4.0, M.MAV_PARAM_TYPE_REAL32)
@@ -129,7 +133,7 @@ def test_land_disarms_after_touchdown_and_failsafe_land_action():
 
 
 def test_duplicates_component0_params_and_requests():
-    with FleetProcess(count=1, arm_delay=0.0) as f, f.client(0) as c:
+    with FleetProcess(["--count", "1"], arm_delay=0.0) as f, client_for(f, 0) as c:
         assert c.heartbeat(1)
         # a client resending a command 4 times: every copy acked, no harm
         for _ in range(4):
@@ -199,7 +203,7 @@ def test_duplicates_component0_params_and_requests():
 
 
 def test_setpoint_frames_and_global_int():
-    with FleetProcess(count=1, arm_delay=0.0, extra=["--model", "ideal"]) as f, f.client(0) as c:
+    with FleetProcess(["--count", "1", "--model", "ideal"], arm_delay=0.0) as f, client_for(f, 0) as c:
         assert c.heartbeat(1)
         take_off(c)
         assert c.wait_mode(1, pm.HOLD, 6.0) and c.wait(lambda m: m.z < -2.3, 3, ("LOCAL_POSITION_NED",))

@@ -9,12 +9,16 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
-
-from gcs.demo import Fleet
-from gcs.mission import load_mission
 from test_fly_e2e import DEMO, connect_args, summary, tvgf
+
+from gcs.cli.demo import fleet_arguments
+from gcs.cli.fleet_process import FleetProcess
+from gcs.mission.loader import load_mission
+
+pytestmark = pytest.mark.e2e
 
 # ArduCopter's documented SET_POSITION_TARGET type_masks (copter-commands-in-guided-mode):
 # position, velocity, acceleration, pos+vel, pos+vel+accel
@@ -24,10 +28,9 @@ FS_ON = ["--param", "FS_GCS_ENABLE=1", "--param", "FS_GCS_TIMEOUT=2"]
 
 class ardupilot_fleet:
     def __init__(self, mission=DEMO, extra=()):
-        n = len(load_mission(mission).vehicles)
-        self.fleet = Fleet(mission, n, "px4", 0.0, None, None, list(extra), autopilot="ardupilot")
+        self.fleet = FleetProcess(fleet_arguments(mission, "px4", 0.0, None, None, list(extra), autopilot="ardupilot"))
 
-    def __enter__(self) -> Fleet:
+    def __enter__(self) -> FleetProcess:
         self.fleet.start()
         return self.fleet
 

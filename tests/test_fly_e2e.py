@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -16,8 +17,11 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from gcs.demo import Fleet
-from gcs.mission import load_mission
+from gcs.cli.demo import fleet_arguments
+from gcs.cli.fleet_process import FleetProcess
+from gcs.mission.loader import load_mission
+
+pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = str(ROOT / "missions" / "demo-uav.yaml")
@@ -37,21 +41,21 @@ def tvgf(cmd: str, *args, timeout=240):
                           capture_output=True, text=True, timeout=timeout)
 
 
-def connect_args(mission_path: str, fleet: Fleet, override: dict | None = None) -> list[str]:
+def connect_args(mission_path: str, fleet: FleetProcess, override: dict | None = None) -> list[str]:
     ms = load_mission(mission_path)
+    urls = fleet.urls_by_name()
     out = []
-    for i, v in enumerate(ms.vehicles):
-        url = (override or {}).get(v.agent, f"udpin:127.0.0.1:{fleet.api_base + i}")
+    for v in ms.vehicles:
+        url = (override or {}).get(v.agent, urls[v.agent])
         out += ["--connect", f"{v.agent}={url}"]
     return out
 
 
 class running_fleet:
     def __init__(self, mission=DEMO, faults=None, loss=0.0, key=None, model="px4"):
-        n = len(load_mission(mission).vehicles)
-        self.fleet = Fleet(mission, n, model, loss, faults, key, [])
+        self.fleet = FleetProcess(fleet_arguments(mission, model, loss, faults, key, []))
 
-    def __enter__(self) -> Fleet:
+    def __enter__(self) -> FleetProcess:
         self.fleet.start()
         return self.fleet
 
@@ -202,9 +206,11 @@ def test_refused_arm_names_the_vehicle_and_disarms_the_others(tmp_path):
 
 
 def test_missing_vehicle_is_named(tmp_path):
-    with running_fleet() as fl:
-        r = tvgf("fly", DEMO, *connect_args(DEMO, fl, {"F3": "udpin:127.0.0.1:%d" % (fl.api_base - 1)}),
-                    "--connect-timeout", "3", "--out", str(tmp_path / "r"), "--realtime")
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)     # a port that answers nothing
+    silent.bind(("127.0.0.1", 0))
+    with silent, running_fleet() as fl:
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl, {"F3": "udpout:127.0.0.1:%d" % silent.getsockname()[1]}),
+                 "--connect-timeout", "3", "--out", str(tmp_path / "r"), "--realtime")
     assert r.returncode == 1
     err = r.stderr.strip().splitlines()[-1]
     assert "1 of 13 vehicle(s) not ready" in err and "F3 (sysid 3" in err and "no HEARTBEAT" in err, err
@@ -274,7 +280,7 @@ def test_demo_sigint_lands_everything_stops_its_fleet_and_flushes_the_run_folder
     try:
         assert started.wait(90), "formation never started:\n" + "".join(lines[-20:])
         children = psutil.Process(p.pid).children(recursive=True)
-        fleets = [c for c in children if "sim.fleet" in " ".join(c.cmdline())]
+        fleets = [c for c in children if "gcs.cli fleet" in " ".join(c.cmdline())]
         assert len(fleets) == 1, [c.cmdline() for c in children]
         time.sleep(2.0)
         p.send_signal(signal.SIGINT)
@@ -311,7 +317,7 @@ def test_demo_third_ctrl_c_quits_at_once_and_takes_its_fleet_along(tmp_path):
     try:
         if not formation_started(out, 90):
             pytest.fail("formation never started")
-        fleets = [c for c in psutil.Process(p.pid).children(recursive=True) if "sim.fleet" in " ".join(c.cmdline())]
+        fleets = [c for c in psutil.Process(p.pid).children(recursive=True) if "gcs.cli fleet" in " ".join(c.cmdline())]
         assert len(fleets) == 1
         for _ in range(3):
             p.send_signal(signal.SIGINT)

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import yaml
-
 from test_fly_e2e import DEMO, connect_args, running_fleet, summary, tvgf
+
+pytestmark = pytest.mark.e2e
 
 
 def _events(folder):

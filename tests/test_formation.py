@@ -1,10 +1,10 @@
-"""gcs.formation: h_i(t) builders, condition (7) and the compensation (8)."""
+"""gcs.core.formation: h_i(t) builders, condition (7) and the compensation (8)."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from gcs.dynamics import input_transform, paper_3d, uav
-from gcs.formation import (Formation, FormationError, compensation, from_flat_output, from_positions,
+from gcs.core.dynamics import input_transform, paper_3d, uav
+from gcs.core.formation import (Formation, FormationError, compensation, from_flat_output, from_positions,
                            from_state, polygon_positions, residual_7)
 
 TIMES = np.linspace(0, 2 * np.pi, 2001)      # contains t = pi/2 (index 500) exactly enough

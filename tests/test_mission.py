@@ -1,4 +1,4 @@
-"""gcs.mission: YAML -> Mission, strict validation, one-line MissionError naming the field."""
+"""gcs.mission.loader: YAML -> Mission, strict validation, one-line MissionError naming the field."""
 import copy
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 import yaml
 from hypothesis import given, settings, strategies as st
 
-from gcs.mission import MissionError, load_mission, mission_from_dict
+from gcs.mission.loader import MissionError, load_mission, mission_from_dict
 
 BASE = {
     "name": "t",

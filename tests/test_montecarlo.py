@@ -1,4 +1,4 @@
-"""Monte Carlo: the batched exact prediction against gcs.certificate, draws, and the loud report."""
+"""Monte Carlo: the batched exact prediction against gcs.core.certificate, draws, and the loud report."""
 from __future__ import annotations
 
 import subprocess
@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import gcs.montecarlo as mc
-from gcs.certificate import predict
-from gcs.design import design
-from gcs.mission import load_mission
+import gcs.simulation.montecarlo as mc
+from gcs.core.certificate import predict
+from gcs.core.design import design
+from gcs.mission.loader import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,7 +84,7 @@ def test_contradiction_is_reported_loudly_with_its_seed(corrected, monkeypatch):
 
 def test_cli_prints_contradictions_loudly(tmp_path):
     code = (
-        "import sys, gcs.montecarlo as mc\n"
+        "import sys, gcs.simulation.montecarlo as mc\n"
         "real = mc.paper_bound\n"
         "mc.paper_bound = lambda *a, **k: [b.__class__(b.group, b.e0_norm, b.bound, b.margin, True, b.extra) "
         "for b in real(*a, **k)]\n"

@@ -5,9 +5,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs import plots
-from gcs.mission import load_mission
-from gcs.simulate import record, simulate
+from gcs.simulation import plots
+from gcs.mission.loader import load_mission
+from gcs.simulation.loop import simulate
+from gcs.simulation.summary import record
 
 ROOT = Path(__file__).resolve().parents[1]
 

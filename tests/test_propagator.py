@@ -1,11 +1,11 @@
-"""gcs.propagator: expm_grid equals the matrix exponential on every sample."""
+"""gcs.core.propagator: expm_grid equals the matrix exponential on every sample."""
 import numpy as np
 import pytest
 import scipy.linalg as sla
 import scipy.sparse as sps
 from hypothesis import given, settings, strategies as st
 
-from gcs.propagator import THETA, _tail, expm_grid
+from gcs.core.propagator import THETA, _tail, expm_grid
 
 
 def test_truncation_bound_holds_for_the_chosen_theta():

@@ -1,14 +1,14 @@
-"""gcs.protocol: per-agent controller (6) vs the whole-fleet reference; stale messages."""
+"""gcs.core.protocol: per-agent controller (6) vs the whole-fleet reference; stale messages."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
 from conftest import random_topology, seeds
-from gcs.design import design
-from gcs.dynamics import paper_3d, uav
-from gcs.formation import Formation, from_flat_output, from_positions, polygon_positions
-from gcs.mission import load_mission
-from gcs.protocol import Shared, controllers_for, protocol_vectorised
+from gcs.core.design import design
+from gcs.core.dynamics import paper_3d, uav
+from gcs.core.formation import Formation, from_flat_output, from_positions, polygon_positions
+from gcs.mission.loader import load_mission
+from gcs.core.protocol import Shared, controllers_for, protocol_vectorised
 
 
 def _inputs(ctrls, t, x, x0):
@@ -74,7 +74,7 @@ def test_per_agent_equals_vectorised_on_shipped_missions():
 
 def _ring():
     """uav, one group F0 <- leader, F1 <- F0 (1), F1 <- F2 (2), F2 <- F1 (0.5)."""
-    from gcs.topology import Topology
+    from gcs.core.topology import Topology
     W = np.zeros((3, 3))
     W[1, 0], W[1, 2], W[2, 1] = 1.0, 2.0, 0.5
     W0 = np.array([[1.5], [0.0], [0.0]])

@@ -1,10 +1,10 @@
-"""gcs.separation: the pruned search returns exactly the brute-force minimum over samples."""
+"""gcs.core.separation: the pruned search returns exactly the brute-force minimum over samples."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-import gcs.separation as sep
-from gcs.separation import Samples, closest_between_labels, closest_pair, closest_within
+import gcs.core.separation as sep
+from gcs.core.separation import Samples, closest_between_labels, closest_pair, closest_within
 
 
 def brute(P, ia, ib=None):

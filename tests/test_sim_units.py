@@ -3,7 +3,7 @@ import argparse
 import math
 import subprocess
 import sys
-import types
+from pathlib import Path
 
 import numpy as np
 import pymap3d
@@ -11,12 +11,15 @@ import pytest
 from hypothesis import given, strategies as st
 from pymavlink.dialects.v20 import common as M
 
-from sim import fleet as simfleet
-from sim import px4_modes as pm
-from sim.errors import FleetInputError
+from gcs.cli import fleet as fleetcli
+from sim import spec as simspec
+from gcs.mavlink import px4 as pm
+from gcs.errors import InputError
 from sim.faults import load_fault_file
 from sim.params import PARAM_DEFS, ParamStore, int_to_wire, wire_to_int
-from sim.testing import REPO_ROOT
+
+
+REPO_ROOT = str(Path(__file__).resolve().parents[1])
 
 
 def test_px4_custom_mode_encoding():
@@ -75,30 +78,19 @@ def test_fault_file_ok(tmp_path):
 def test_fault_file_errors_name_file_and_field(tmp_path, text, needle):
     f = tmp_path / "bad.yaml"
     f.write_text(text)
-    with pytest.raises(FleetInputError) as e:
+    with pytest.raises(InputError) as e:
         load_fault_file(str(f), [1, 2], ["uav1", "uav2"])
     msg = str(e.value)
     assert str(f) in msg and needle in msg and "\n" not in msg
 
 
-def test_signing_key_parsing(tmp_path):
-    k = simfleet.parse_signing_key("ab" * 32)
-    assert k == bytes([0xAB]) * 32
-    raw = tmp_path / "raw.key"
-    raw.write_bytes(bytes(range(32)))
-    assert simfleet.parse_signing_key("@" + str(raw)) == bytes(range(32))
-    for bad in ("abc", "zz" * 32, "ab" * 31, "@" + str(tmp_path / "missing")):
-        with pytest.raises(FleetInputError):
-            simfleet.parse_signing_key(bad)
-
-
 def test_grid_placement():
-    specs = simfleet.grid_specs(4, base_sysid=7)
+    specs = simspec.grid_specs(4, base_sysid=7)
     assert [s.sysid for s in specs] == [7, 8, 9, 10]
     ned = np.array([s.start_ned for s in specs])
     assert np.allclose(ned.mean(axis=0), 0.0)
     d = np.linalg.norm(ned[0] - ned[1])
-    assert d == pytest.approx(simfleet.GRID_SPACING)
+    assert d == pytest.approx(simspec.GRID_SPACING)
 
 
 class FakePlacement:
@@ -114,7 +106,7 @@ class FakeMission:
 
 
 def test_mission_placement_homes_on_ground():
-    specs = simfleet.specs_from_mission(FakeMission())
+    specs = fleetcli.specs_from_mission(FakeMission())
     assert [(s.name, s.sysid) for s in specs] == [("L1", 11), ("F1", 3)]
     lat, lon, alt = pymap3d.ned2geodetic(10.0, -20.0, 0.0, 47.0, 8.0, 400.0)
     assert specs[1].home == pytest.approx((lat, lon, alt))
@@ -123,38 +115,30 @@ def test_mission_placement_homes_on_ground():
     assert (n, e, d) == pytest.approx((10.0, -20.0, 0.0), abs=1e-6)
 
 
-def test_mission_option_uses_gcs_mission_lazily(monkeypatch):
-    fake = types.ModuleType("gcs.mission")
-    fake.load_mission = lambda path: FakeMission()
-    monkeypatch.setitem(sys.modules, "gcs.mission", fake)
-    specs = simfleet.mission_specs("whatever.yaml")
-    assert [s.sysid for s in specs] == [11, 3]
-
-
 def test_duplicate_sysid_in_mission_is_input_error():
     class Dup(FakeMission):
         def vehicle_placements(self):
             return [FakePlacement("a", 1, [0, 0, 0]), FakePlacement("b", 1, [1, 0, 0])]
-    with pytest.raises(FleetInputError):
-        simfleet.specs_from_mission(Dup())
+    with pytest.raises(InputError):
+        fleetcli.specs_from_mission(Dup())
 
 
 def test_add_arguments_and_options():
     p = argparse.ArgumentParser()
-    simfleet.add_arguments(p)
+    fleetcli.add_arguments(p)
     args = p.parse_args(["--count", "3", "--shared-link", "--model", "ideal", "--wind", "1,2,0,0.5",
                          "--loss", "5", "--signing-key", "01" * 32, "--position-rate", "50"])
-    specs, opt = simfleet.options_from_args(args)
+    specs, opt = fleetcli.options_from_args(args)
     assert len(specs) == 3 and opt.shared_link and opt.model == "ideal"
     assert opt.wind == (1.0, 2.0, 0.0) and opt.gust == 0.5 and opt.position_rate == 50
     assert opt.default_fault.loss_pct == 5 and opt.signing_key == bytes([1]) * 32
     args = p.parse_args(["--count", "41"])  # per-vehicle ports collide past 40
-    with pytest.raises(FleetInputError):
-        simfleet.options_from_args(args)
+    with pytest.raises(InputError):
+        fleetcli.options_from_args(args)
 
 
 def _cli(*argv, timeout=30):
-    return subprocess.run([sys.executable, "-m", "sim.fleet", *argv], cwd=REPO_ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "gcs.cli", "fleet", *argv], cwd=REPO_ROOT, capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -165,7 +149,7 @@ def _cli(*argv, timeout=30):
     (["--count", "0"], "--count"),
 ])
 def test_cli_bad_input_exit_2_one_line(argv, needle):
-    r = _cli(*argv, "--no-gcs-link", "--api-port-base", "41000", "--listen-port-base", "41100")
+    r = _cli(*argv, "--no-gcs-link", "--api-port-base", "0", "--listen-port-base", "0")
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr
@@ -173,12 +157,8 @@ def test_cli_bad_input_exit_2_one_line(argv, needle):
 
 def test_cli_runs_prints_table_and_stops_on_sigterm():
     import signal
-    import time
-    from sim.testing import free_port_base
-    b = free_port_base(8)
-    proc = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--count", "2", "--api-port-base", str(b),
-                             "--listen-port-base", str(b + 2), "--gcs-port", str(b + 4),
-                             "--gcs-listen-base", str(b + 5)], cwd=REPO_ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fleet", "--count", "2", "--api-port-base", "0",
+                             "--listen-port-base", "0", "--gcs-listen-base", "0"], cwd=REPO_ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
@@ -186,8 +166,7 @@ def test_cli_runs_prints_table_and_stops_on_sigterm():
         header = proc.stdout.readline()
         assert "sysid" in header and "home lat" in header
         row = proc.stdout.readline()
-        assert f"{b}<-{b + 2}" in row and "uav1" in row
-        time.sleep(0.5)
+        assert "-<-" in row and "14550<-" in row and "uav1" in row     # no API destination; GCS link to 14550
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 0
     finally:
@@ -195,6 +174,25 @@ def test_cli_runs_prints_table_and_stops_on_sigterm():
             proc.kill()
             proc.wait()
     assert "Traceback" not in proc.stderr.read()
-    r = _cli("--count", "1", "--duration", "0.5", "--quiet", "--api-port-base", str(b),
-             "--listen-port-base", str(b + 2), "--no-gcs-link")
+    r = _cli("--count", "1", "--duration", "0.5", "--quiet", "--api-port-base", "0", "--listen-port-base", "0",
+             "--no-gcs-link")
     assert r.returncode == 0
+
+
+def test_ready_fd_reports_the_ports_the_os_chose():
+    from gcs.cli.fleet_process import FleetProcess
+    with FleetProcess(["--count", "3"], gcs_link=True) as f:
+        ports = [f.port(i) for i in range(3)] + [f.port(i, "gcs") for i in range(3)]
+        assert len(set(ports)) == 6 and all(1024 <= p <= 65535 for p in ports)
+        assert [v["sysid"] for v in f.vehicles] == [1, 2, 3]
+        assert f.vehicles[0]["api"]["send_port"] is None          # answers only who talks to it
+        assert f.url(2) == f"udpout:127.0.0.1:{ports[2]}"
+        assert f.alive()
+    assert f.returncode == 0 and not f.alive()
+
+
+def test_fleet_process_reports_a_failed_start_in_one_line():
+    from gcs.cli.fleet_process import FleetProcess
+    from gcs.errors import InputError
+    with pytest.raises(InputError, match="fleet did not start: .*--count"):
+        FleetProcess(["--count", "0"]).start()

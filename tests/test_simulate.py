@@ -10,11 +10,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from gcs.design import design
-from gcs.mission import load_mission
-from gcs.protocol import controllers_for, protocol_vectorised
-from gcs.simulate import (continuous_reference, format_summary, intersample, pair_distances, intra_pairs,
-                          sampled_closed_loop_radius, simulate, summarize, zoh)
+from gcs.core.design import design
+from gcs.mission.loader import load_mission
+from gcs.core.protocol import controllers_for, protocol_vectorised
+from gcs.cli.simulate import format_summary
+from gcs.core.sampled import sampled_closed_loop_radius, zoh
+from gcs.simulation.loop import continuous_reference, intersample, intra_pairs, pair_distances, simulate
+from gcs.simulation.summary import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -109,7 +111,7 @@ def test_per_agent_equals_reference_on_uav_demo():
 def test_cached_formation_equals_exact_formulas(corrected):
     ms, des = corrected
     ctrls = controllers_for(ms.dyn, ms.top, ms.formation, des.K)
-    from gcs.simulate import _cache_formation
+    from gcs.simulation.loop import _cache_formation
     times = np.arange(0, 101) * 0.01
     H, Hd = ms.formation.h(times), ms.formation.hdot(times)
     for c in ctrls[:3]:
@@ -134,8 +136,8 @@ def test_sampled_loop_converges_to_the_continuous_loop(corrected):
 
 def test_unstable_period_is_detected(corrected):
     ms, des = corrected
-    assert sampled_closed_loop_radius(ms, des.K, 0.01) < 1.0
-    assert sampled_closed_loop_radius(ms, des.K, 0.2) > 1.0
+    assert sampled_closed_loop_radius(ms.dyn.A, ms.dyn.B, ms.top.L1, des.K, 0.01) < 1.0
+    assert sampled_closed_loop_radius(ms.dyn.A, ms.dyn.B, ms.top.L1, des.K, 0.2) > 1.0
 
 
 def test_intersample_distances_catch_what_ticks_miss(printed):
@@ -174,11 +176,11 @@ def test_stability_radius_equals_dense_spectrum(corrected):
     for dt in (0.01, 0.05):
         Ad, Bd = zoh(ms.dyn.A, ms.dyn.B, dt)
         dense = np.abs(np.linalg.eigvals(np.kron(np.eye(M), Ad) + np.kron(ms.top.L1, Bd @ des.K))).max()
-        assert sampled_closed_loop_radius(ms, des.K, dt) == pytest.approx(dense, rel=1e-9)
+        assert sampled_closed_loop_radius(ms.dyn.A, ms.dyn.B, ms.top.L1, des.K, dt) == pytest.approx(dense, rel=1e-9)
 
 
 def test_record_keeps_the_closest_pairs_when_capped(corrected, corrected_run):
-    from gcs.simulate import record
+    from gcs.simulation.summary import record
     ms, _ = corrected
     full = record(ms, corrected_run, 10)
     capped = record(ms, corrected_run, 10, max_pairs=3)          # one pair per group
@@ -190,8 +192,8 @@ def test_record_keeps_the_closest_pairs_when_capped(corrected, corrected_run):
 
 
 def test_leader_grid_equals_certificate_leader_states():
-    from gcs.certificate import leader_states
-    from gcs.simulate import leader_grid
+    from gcs.core.certificate import leader_states
+    from gcs.simulation.loop import leader_grid
     ms = load_mission(MISSIONS / "paper-uav.yaml")           # beta1 = -1: leaders oscillate
     for count in (1, 2, 5, 1025, 3001):
         a = leader_grid(ms.dyn.A, ms.x0_leaders, 0.01, count)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.cli import main
+from gcs.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 CORR = str(ROOT / "missions" / "paper-3d-corrected.yaml")

@@ -1,12 +1,12 @@
-"""gcs.topology: L1, L2, Assumptions 4-6, pinning, Lemmas 1 and 3; random graphs."""
+"""gcs.core.topology: L1, L2, Assumptions 4-6, pinning, Lemmas 1 and 3; random graphs."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
 from conftest import add_zero_sum_row, random_topology, seeds
-from gcs.design import best_D, closed_loop_eigenvalues, design, lemma2_D
-from gcs.dynamics import paper_3d, uav
-from gcs.topology import Topology, check_A4, check_A5, check_A6, check_pinning, lemma3_residual
+from gcs.core.design import best_D, closed_loop_eigenvalues, design, lemma2_D
+from gcs.core.dynamics import paper_3d, uav
+from gcs.core.topology import Topology, check_A4, check_A5, check_A6, check_pinning, lemma3_residual
 
 
 def two_groups(W_extra=None, W0_extra=None):

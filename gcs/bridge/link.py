@@ -21,14 +21,15 @@ os.environ.setdefault("MAVLINK20", "1")     # pymavlink: MAVLink 2 dialect (sign
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from . import fastpath  # noqa: E402
+from gcs.errors import InputError  # noqa: E402
+from gcs.mavlink import framing as fastpath  # noqa: E402
 
 __all__ = ["Link", "LinkError", "TlogWriter", "check_url"]
 
 GCS_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER
 
 
-class LinkError(ValueError):
+class LinkError(InputError):
     """A URL that cannot be opened; the text says which and what was expected."""
 
 

@@ -23,11 +23,12 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
-from . import setpoints as spt
-from .link import LinkError, check_url
-from .modes import Autopilot, px4
-from .session import FlightError, Session
-from .vehicle import Vehicle
+from gcs.bridge import setpoints as spt
+from gcs.bridge.link import LinkError, check_url
+from gcs.mavlink.modes import Autopilot, px4
+from gcs.bridge.session import Session
+from gcs.errors import FlightError
+from gcs.bridge.vehicle import Vehicle
 
 
 def mavsdk_url(url: str) -> str:

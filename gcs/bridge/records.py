@@ -26,7 +26,7 @@ import time
 
 import yaml
 
-from ..runlog import json_default
+from gcs.jsonable import json_default
 
 
 class RunRecorder:

@@ -39,28 +39,21 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from ..certificate import leader_states
-from ..check import run_check
-from ..protocol import AgentController, Shared, controllers_for
-from . import setpoints as spt
-from .geodesy import MissionFrame
-from .link import Link, LinkError, TlogWriter
-from .realtime import freeze_heap, realtime_priority, single_thread_blas
-from .records import RunRecorder
-from .safety import DistanceMonitor, outside_geofence
-from .vehicle import HANDLED, Vehicle, result_name
+from gcs.core.certificate import leader_states
+from gcs.preflight.check import run_check
+from gcs.core.protocol import AgentController, Shared, controllers_for
+from gcs.bridge import setpoints as spt
+from gcs.bridge.geodesy import MissionFrame
+from gcs.bridge.link import Link, LinkError, TlogWriter
+from gcs.errors import FlightError, PreflightFailed
+from gcs.bridge.realtime import freeze_heap, realtime_priority, single_thread_blas
+from gcs.bridge.records import RunRecorder
+from gcs.bridge.safety import DistanceMonitor, outside_geofence
+from gcs.bridge.vehicle import HANDLED, Vehicle, result_name
 
 M = mavlink
 AXIS = {"north": 0, "east": 1, "down": 2}
 STREAM_GAP_LIMIT = 0.5    # s: longest allowed pause of the setpoint stream while in offboard
-
-
-class FlightError(Exception):
-    """The flight cannot go on (missing vehicle, refused arm, ...): one line, exit 1."""
-
-
-class PreflightFailed(FlightError):
-    pass
 
 
 @dataclass
@@ -427,7 +420,7 @@ class Session:
         js = rep.to_json()
         js["measured"] = {"x_init": xi.tolist(), "x0_leaders": xL.tolist(), "which": which}
         self.rec.write_json(f"preflight-{which}.json", js)
-        from ..cli import format_report
+        from gcs.preflight.text import format_report
         self.log(f"\npreflight on the measured {which} states:")
         self.log(format_report(rep))
         if not rep.ok:

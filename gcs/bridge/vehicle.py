@@ -8,15 +8,14 @@ LOCAL_POSITION_NED taken together).
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
 
 import numpy as np
 import pymap3d
 from pymavlink.dialects.v20 import common as mavlink
 
-from .geodesy import LocalFrame, MissionFrame
-from .modes import Autopilot, autopilot_of
+from gcs.bridge.geodesy import LocalFrame, MissionFrame
+from gcs.mavlink.modes import Autopilot, autopilot_of
 
 M = mavlink
 

@@ -15,7 +15,7 @@ Three figures per group, and they mean different things:
                and two followers of group k are never closer than gamma_k - sqrt(2) E_k.
                A guarantee for the nominal linear closed loop.
 ``predicted``  the nominal closed loop e' = (I (x) A + L1 (x) B K) e is linear and autonomous, so
-               e(t) = expm(A_cl t) e(0) exactly (sparse truncated Taylor, gcs.propagator); positions x_i = e_i + x_0k + h_i
+               e(t) = expm(A_cl t) e(0) exactly (sparse truncated Taylor, gcs.core.propagator); positions x_i = e_i + x_0k + h_i
                on a grid over the horizon, minima refined between samples by cubic Hermite
                interpolation with the exact derivatives. A prediction, not a guarantee:
                real vehicles deviate from the model.
@@ -31,10 +31,10 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sps
 
-from .design import DENSE_MAX, Design, sym_extreme_eigs
-from .propagator import expm_grid
-from .separation import Closest, Samples, closest_between_labels, closest_pair, closest_within
-from .topology import Topology
+from gcs.core.design import DENSE_MAX, Design, sym_extreme_eigs
+from gcs.core.propagator import expm_grid
+from gcs.core.separation import Closest, Samples, closest_between_labels, closest_pair, closest_within
+from gcs.core.topology import Topology
 
 __all__ = [
     "MinDistance", "leader_states", "formation_separation", "reference_separation",
@@ -79,7 +79,7 @@ def formation_separation(Hpos: np.ndarray, top: Topology, times: np.ndarray) -> 
 
     Hpos (T, M, d) formation components used for distances. One MinDistance per group
     (value inf for a group with a single follower). Exact over the samples
-    (:mod:`gcs.separation`).
+    (:mod:`gcs.core.separation`).
     """
     found = closest_within(Hpos, [top.members(k) for k in range(top.N)])
     return [_min_distance(c, top.follower_names, times) for c in found]

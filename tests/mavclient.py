@@ -1,109 +1,22 @@
-"""Helpers for tests and benchmarks: run the fleet as a subprocess on
-loopback with free ports, and a small pymavlink client with wait helpers.
+"""A small raw-pymavlink client with wait helpers, for the fleet's and the bridge's tests.
 
-Only 127.0.0.1 is used.
+It talks to one UDP port on 127.0.0.1 from a port the OS chooses (``udpout`` semantics), sending
+a GCS HEARTBEAT first so the peer learns where to answer. Use :func:`client_for` with a running
+:class:`gcs.cli.fleet_process.FleetProcess`.
 """
 
 from __future__ import annotations
 
 import os
-import random
-import signal
 import socket
-import subprocess
-import sys
 import time
 from typing import Callable, List, Optional, Sequence
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from . import px4_modes as pm
+from gcs.mavlink import px4 as pm
 
-REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _ports_free(ports: Sequence[int]) -> bool:
-    socks = []
-    try:
-        for p in ports:
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            socks.append(s)
-            s.bind(("127.0.0.1", p))
-        return True
-    except OSError:
-        return False
-    finally:
-        for s in socks:
-            s.close()
-
-
-def free_port_base(span: int, rng: Optional[random.Random] = None) -> int:
-    """A base port b such that b .. b+span-1 are free UDP ports on 127.0.0.1."""
-    rng = rng or random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - span)
-        if _ports_free(range(base, base + span)):
-            return base
-    raise RuntimeError("no free UDP port range found")
-
-
-class FleetProcess:
-    """``python -m sim.fleet`` in a subprocess with free per-test ports.
-
-    Attributes: api_base (client listens on api_base+i), listen_base (vehicle
-    i listens on listen_base+i), gcs_port, gcs_listen_base.
-    """
-
-    def __init__(self, count: int = 1, extra: Sequence[str] = (), boot_delay: float = 0.0,
-                 arm_delay: float = 0.5, gcs_link: bool = False, shared: bool = False):
-        span = 4 * max(count, 1) + 4
-        base = free_port_base(span)
-        self.count = count
-        self.api_base = base
-        self.listen_base = base + count + 1
-        self.gcs_port = base + 2 * count + 2
-        self.gcs_listen_base = base + 2 * count + 3
-        args = [sys.executable, "-m", "sim.fleet", "--count", str(count),
-                "--api-port-base", str(self.api_base), "--listen-port-base", str(self.listen_base),
-                "--gcs-port", str(self.gcs_port), "--gcs-listen-base", str(self.gcs_listen_base),
-                "--boot-delay", str(boot_delay), "--arm-delay", str(arm_delay),
-                "--gcs-link" if gcs_link else "--no-gcs-link"]
-        if shared:
-            args.append("--shared-link")
-        args += list(extra)
-        self.args = args
-        self.proc: Optional[subprocess.Popen] = None
-
-    def __enter__(self) -> "FleetProcess":
-        env = dict(os.environ)
-        env["PYTHONPATH"] = REPO_ROOT + os.pathsep + env.get("PYTHONPATH", "")
-        self.proc = subprocess.Popen(self.args, cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
-        return self
-
-    def stop(self, timeout: float = 5.0) -> int:
-        p = self.proc
-        if p is None:
-            return 0
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        self.stdout, self.stderr = p.communicate()
-        return p.returncode
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    def client(self, i: int = 0, shared: bool = False, **kw) -> "Client":
-        """Client for instance i (in shared mode one client sees all)."""
-        port = self.api_base if shared else self.api_base + i
-        target = self.listen_base if shared else self.listen_base + i
-        return Client(port, target, **kw)
 
 
 def _big_receive_buffer(sock, size: int = 8 << 20) -> None:
@@ -119,26 +32,41 @@ def _big_receive_buffer(sock, size: int = 8 << 20) -> None:
 
 
 class Client:
-    """A pymavlink GCS/offboard client: listens on 127.0.0.1:port, sends to
-    127.0.0.1:target_port."""
+    """A pymavlink GCS/offboard client on 127.0.0.1.
 
-    def __init__(self, port: int, target_port: int, source_system: int = 245,
-                 signing_key: Optional[bytes] = None):
+    Default: sends to ``target_port`` from a port the OS chooses (``udpout``) and says hello with a
+    empty datagram so the peer learns where to answer. ``listen=True``: binds a port the OS chooses
+    (``port``) and waits to be talked to (``udpin``), as a GCS that vehicles send to; use
+    :meth:`talk_to` to say where its commands go.
+    """
+
+    def __init__(self, target_port: int, source_system: int = 245, signing_key: Optional[bytes] = None,
+                 listen: bool = False):
+        self.target = ("127.0.0.1", target_port)
         os.environ["MAVLINK20"] = "1"  # start in MAVLink 2 (else mavutil re-creates .mav on the first v2 frame)
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=source_system,
+        url = "udpin:127.0.0.1:0" if listen else f"udpout:127.0.0.1:{target_port}"
+        self.conn = mavutil.mavlink_connection(url, source_system=source_system,
                                                source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER,
                                                dialect="common")
-        self.target = ("127.0.0.1", target_port)
-        _big_receive_buffer(self.conn.port)  # a client not read for seconds must not drop what comes next
-        # mavutil's udpin only sends to addresses it has heard from: register the vehicle now
-        self.conn.last_address = self.target
-        if hasattr(self.conn, "clients"):
-            self.conn.clients.add(self.target)
-            self.conn.clients_last_alive[self.target] = time.time() + 1e9
-        if signing_key is not None:
-            self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.last = {}
         self.texts: List[tuple] = []  # every STATUSTEXT received: (sysid, text, monotonic time)
+        _big_receive_buffer(self.conn.port)  # a client not read for seconds must not drop what comes next
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        if listen:
+            if target_port:
+                self.talk_to(target_port)
+        else:   # the peer learns our address from our first datagram: an empty one says nothing else
+            self.conn.port.sendto(b"", self.target)
+        self.port = self.conn.port.getsockname()[1]
+
+    def talk_to(self, port: int) -> None:
+        """(listen mode) send to 127.0.0.1:port from now on."""
+        target = ("127.0.0.1", port)
+        self.conn.last_address = target
+        if hasattr(self.conn, "clients"):
+            self.conn.clients.add(target)
+            self.conn.clients_last_alive[target] = time.time() + 1e9
 
     @property
     def mav(self):
@@ -287,3 +215,8 @@ class Client:
             m = self.recv(max(0.0, min(nxt, end) - time.monotonic()))
             if m is not None and on_msg is not None:
                 on_msg(m)
+
+
+def client_for(fleet, i: int = 0, link: str = "api", **kw) -> Client:
+    """A Client for vehicle i of a started FleetProcess (in shared mode one client sees all)."""
+    return Client(fleet.port(i, link), **kw)

@@ -6,7 +6,7 @@ collision_paper, collision_rigorous, collision_predicted.
 
 Which figure is what (all three are checks; ``ok`` needs every check):
 * ``collision_paper``: Theorem 1's sufficient condition (10) exactly as printed. It is kept
-  because users follow the paper, but it is not a valid guarantee (see gcs.certificate).
+  because users follow the paper, but it is not a valid guarantee (see gcs.core.certificate).
 * ``collision_rigorous``: the guarantee that follows from the Lyapunov function (14).
 * ``collision_predicted``: the exact nominal trajectories over the horizon (a prediction).
 """
@@ -16,13 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .certificate import (GroupBound, Prediction, formation_separation, leader_states,
+from gcs.core.certificate import (GroupBound, Prediction, formation_separation, leader_states,
                           paper_bound, predict, reference_separation, rigorous_bound)
-from .design import Design, design
-from .dynamics import input_transform, uncontrollable_unstable_modes
-from .formation import residual_7
-from .mission import Mission
-from .topology import Check, check_A4, check_A5, check_A6, check_pinning, lemma3_residual
+from gcs.core.design import Design, design
+from gcs.core.dynamics import input_transform, uncontrollable_unstable_modes
+from gcs.core.formation import residual_7
+from gcs.mission.loader import Mission
+from gcs.core.topology import Check, check_A4, check_A5, check_A6, check_pinning, lemma3_residual
 
 __all__ = ["Report", "run_check", "time_grid"]
 

@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import Dynamics, input_transform
-from .formation import AgentFormation, Formation, compensation
-from .topology import Topology
+from gcs.core.dynamics import Dynamics, input_transform
+from gcs.core.formation import AgentFormation, Formation, compensation
+from gcs.core.topology import Topology
 
 __all__ = ["Shared", "AgentController", "ControlOutput", "controllers_for", "protocol_vectorised"]
 

@@ -2,7 +2,7 @@
 
 A mission file is untrusted input. It is read with ``yaml.safe_load``, validated
 with pydantic models that forbid unknown fields, and every formula goes through
-:mod:`gcs.expr` (no eval). Any problem raises :class:`MissionError`, whose text
+:mod:`gcs.core.expr` (no eval). Any problem raises :class:`MissionError`, whose text
 is one line: ``FILE: FIELD.PATH: what was expected``.
 
 Units: metres, seconds, radians; positions in the mission's NED frame around
@@ -23,22 +23,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 # large missions); both build only plain YAML types (no Python objects)
 _SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
-from .dynamics import Dynamics, paper_3d, uav
-from .expr import FormulaError, parse_formula
-from .formation import (AgentFormation, Formation, FormationError, from_flat_output, from_positions,
+from gcs.core.dynamics import Dynamics, paper_3d, uav
+from gcs.core.expr import FormulaError, parse_formula
+from gcs.core.formation import (AgentFormation, Formation, FormationError, from_flat_output, from_positions,
                         from_state, polygon_positions)
-from .topology import Topology
+from gcs.core.topology import Topology
+from gcs.errors import MissionError
 
 __all__ = ["MissionError", "Mission", "VehicleSpec", "Placement", "load_mission", "mission_from_dict"]
-
-
-class MissionError(ValueError):
-    """Unusable mission: ``str(err)`` is one line naming the file, the field and what was expected."""
-
-    def __init__(self, path: str, field_path: str, message: str):
-        self.path, self.field_path, self.message = path, field_path, message
-        where = f"{path}: {field_path}: " if field_path else f"{path}: "
-        super().__init__(where + message)
 
 
 # ----------------------------------------------------------------------------- schema

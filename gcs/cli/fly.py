@@ -16,8 +16,8 @@ import os
 import re
 import sys
 
-from .cli import InputError
-from .mission import load_mission
+from gcs.errors import InputError
+from gcs.mission.loader import load_mission
 
 DEFAULT_PORT_BASE = 14540
 
@@ -78,7 +78,7 @@ def _positive(name: str, v, hi=None):
 
 def resolve_urls(mission, connect: list[str], port_base: int) -> dict[str, str]:
     """agent name -> URL from --connect, the mission, and the PX4 SITL default."""
-    from .bridge.link import LinkError, check_url
+    from gcs.bridge.link import LinkError, check_url
     by_agent = {v.agent: v for v in mission.vehicles}
     by_sysid = {str(v.sysid): v for v in mission.vehicles}
     explicit, shared = {}, None
@@ -111,8 +111,8 @@ def resolve_urls(mission, connect: list[str], port_base: int) -> dict[str, str]:
 
 
 def options_from_args(args, mission):
-    from .bridge.session import FlyOptions
-    from .bridge.signing import KeyError_, parse_key
+    from gcs.bridge.session import FlyOptions
+    from gcs.mavlink.signing import SigningKeyError, parse_key
     fl = mission.flight
     _positive("--rate", args.rate, 50)
     for nm in ("duration", "altitude", "max_velocity", "max_acceleration", "stale_after", "geofence_radius",
@@ -124,7 +124,7 @@ def options_from_args(args, mission):
         try:
             key = parse_key(src, "--signing-key" if args.signing_key else f"{mission.path}: flight.signing_key",
                             base_dir=os.path.dirname(os.path.abspath(mission.path)))
-        except KeyError_ as exc:
+        except SigningKeyError as exc:
             raise InputError(str(exc)) from None
     if args.require_signed and key is None:
         raise InputError("--require-signed: needs a signing key (--signing-key or flight.signing_key)")
@@ -180,10 +180,10 @@ def format_summary(s: dict) -> str:
 
 def fly(mission, opt, backend: str = "pymavlink") -> tuple[int, dict]:
     """Fly ``mission`` with FlyOptions ``opt``; returns (exit code, summary dict)."""
-    from .bridge.link import LinkError
-    from .bridge.session import FlightError, Session
+    from gcs.bridge.link import LinkError
+    from gcs.bridge.session import FlightError, Session
     if backend == "mavsdk":
-        from .bridge.mavsdk_backend import MavsdkSession as Cls
+        from gcs.bridge.mavsdk_backend import MavsdkSession as Cls
     else:
         Cls = Session
     try:
@@ -213,13 +213,3 @@ def run(args) -> int:
     if summ.get("error"):
         print(f"tvgf fly: {summ['error']}", file=sys.stderr)
     return code
-
-
-def main(argv=None) -> int:
-    """``python -m gcs.fly`` = ``tvgf fly``: the CLI's entry point, same exit codes and errors."""
-    from .cli import main as cli_main
-    return cli_main(["fly", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

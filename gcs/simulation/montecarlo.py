@@ -30,11 +30,11 @@ import numpy as np
 import scipy.linalg as sla
 import yaml
 
-from .certificate import _forced_error_trajectory, formation_separation, paper_bound, rigorous_bound
-from .design import Design
-from .dynamics import input_transform
-from .formation import residual_7
-from .mission import Mission
+from gcs.core.certificate import _forced_error_trajectory, formation_separation, paper_bound, rigorous_bound
+from gcs.core.design import Design
+from gcs.core.dynamics import input_transform
+from gcs.core.formation import residual_7
+from gcs.mission.loader import Mission
 
 __all__ = ["InitialDistribution", "distribution_for", "MonteCarloResult", "run_montecarlo"]
 

@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import os
 
+from gcs.errors import InputError
 
-class KeyError_(ValueError):
+__all__ = ["SigningKeyError", "parse_key"]
+
+
+class SigningKeyError(InputError):
     """Unusable key; the message names where it came from, never the key itself."""
 
 
@@ -24,19 +28,19 @@ def parse_key(text: str, where: str = "--signing-key", base_dir: str | None = No
             with open(path, "rb") as fh:
                 data = fh.read()
         except OSError as exc:
-            raise KeyError_(f"{where}: cannot read key file {path}: {exc.strerror or exc}") from None
+            raise SigningKeyError(f"{where}: cannot read key file {path}: {exc.strerror or exc}") from None
         stripped = data.strip()
         if len(data) == 32 and not _is_hex(stripped):
             return data
         try:
             raw = stripped.decode("ascii")
         except UnicodeDecodeError:
-            raise KeyError_(f"{where}: key file {path}: expected 64 hex digits or 32 raw bytes") from None
+            raise SigningKeyError(f"{where}: key file {path}: expected 64 hex digits or 32 raw bytes") from None
         where = f"{where} ({path})"
     if raw.lower().startswith("0x"):
         raw = raw[2:]
     if len(raw) != 64 or not _is_hex(raw.encode("ascii", "replace")):
-        raise KeyError_(f"{where}: expected a 32-byte key as 64 hex digits (or @FILE), got {len(raw)} characters")
+        raise SigningKeyError(f"{where}: expected a 32-byte key as 64 hex digits (or @FILE), got {len(raw)} characters")
     return bytes.fromhex(raw)
 
 

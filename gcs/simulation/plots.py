@@ -1,6 +1,6 @@
 """Figures of ``tvgf simulate`` (matplotlib, Agg backend, PNG files).
 
-Each function takes recorded arrays (see :mod:`gcs.runlog`) and a file path, draws one
+Each function takes recorded arrays (see :mod:`gcs.simulation.timeseries`) and a file path, draws one
 figure and closes it. Colours: one per group (red, green, blue for the paper's three
 groups, as in its Fig. 3); leaders are black stars, followers circles at the start and
 filled dots at the end. Units on every axis: m for uav missions, the paper's abstract

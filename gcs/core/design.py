@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .topology import Topology
+from gcs.core.topology import Topology
 
 __all__ = ["Design", "riccati", "lemma2_D", "best_D", "gamma_of", "optimise_D", "design", "closed_loop_matrix", "closed_loop_eigenvalues"]
 
@@ -33,7 +33,7 @@ class Design:
     K: np.ndarray
     gamma: float
     D: np.ndarray
-    S: "np.ndarray | sps.csr_matrix"
+    S: object                       # (M, M) np.ndarray, or a scipy.sparse matrix for large M
     riccati_residual: float
     max_real_eig: float
     S_eigs: tuple[float, float] = (float("nan"), float("nan"))   # (lambda_min, lambda_max) of S

@@ -14,12 +14,14 @@ Shapes: ``h(t)`` is (M, n) for a scalar t and (T, M, n) for an array of T times.
 """
 from __future__ import annotations
 
+from gcs.errors import InputError
+
 from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import Dynamics, flat_outputs, input_transform
-from .expr import Formula, parse_formula
+from gcs.core.dynamics import Dynamics, flat_outputs, input_transform
+from gcs.core.expr import Formula, parse_formula
 
 __all__ = [
     "FormationError", "AgentFormation", "Formation", "from_state", "from_positions",
@@ -27,7 +29,7 @@ __all__ = [
 ]
 
 
-class FormationError(ValueError):
+class FormationError(InputError):
     """A formation that cannot be built as asked; the message says what to give instead."""
 
 

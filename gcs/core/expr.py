@@ -23,6 +23,8 @@ comprehensions, strings, keyword arguments, ...) is refused with
 """
 from __future__ import annotations
 
+from gcs.errors import InputError
+
 import ast
 from dataclasses import dataclass
 from typing import Callable
@@ -46,7 +48,7 @@ _MAX_LEN = 2000
 _MAX_NODES = 500
 
 
-class FormulaError(ValueError):
+class FormulaError(InputError):
     """A formula that is not in the allowed grammar; the message says why."""
 
 

@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.jsonable import json_default
+
 __all__ = ["write_timeseries", "load_timeseries", "write_summary", "csv_header"]
 
 
@@ -71,11 +73,3 @@ def write_summary(folder: Path, summary: dict) -> Path:
     p.write_text(json.dumps(summary, indent=2, default=json_default) + "\n", encoding="utf-8")
     return p
 
-
-def json_default(o):
-    """json.dumps default= for numpy scalars and arrays."""
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)

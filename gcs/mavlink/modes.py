@@ -2,7 +2,7 @@
 
 PX4: HEARTBEAT.custom_mode = (main_mode << 16) | (sub_mode << 24) (PX4-Autopilot
 ``src/modules/commander/px4_custom_mode.h``); the numbers live in one module,
-:mod:`sim.px4_modes` (OFFBOARD main 6; AUTO main 4 with sub LOITER 3, TAKEOFF 2, LAND 6, RTL 5).
+:mod:`gcs.mavlink.px4` (OFFBOARD main 6; AUTO main 4 with sub LOITER 3, TAKEOFF 2, LAND 6, RTL 5).
 ArduCopter: custom_mode is the mode number of pymavlink's ``mavutil.mode_mapping_acm``
 (GUIDED 4, LAND 9, BRAKE 17, RTL 6).
 
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim import px4_modes as px4
+from gcs.mavlink import px4
 
 __all__ = ["px4", "Autopilot", "autopilot_of", "ACM"]
 

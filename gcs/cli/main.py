@@ -1,0 +1,56 @@
+"""The ``tvgf`` console script: one parser, one error handler, six sub-commands.
+
+Each sub-command lives in its own module of this package (``gcs.cli.check``, ``.simulate``,
+``.fleet``, ``.fly``, ``.demo``, ``.report``) exposing ``add_arguments(parser)`` and
+``run(args) -> int``. :func:`main` catches one exception type, :class:`gcs.errors.TvgfError`,
+prints its one line and exits with its ``exit_code`` (0 success, 1 failed check or flight,
+2 unusable input, 130 interrupted); nothing below the CLI imports it.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from gcs.errors import EXIT_INTERRUPTED, TvgfError
+
+__all__ = ["main", "build_parser", "COMMANDS"]
+
+#: sub-command -> (module, one-line help)
+COMMANDS = {
+    "check": ("gcs.cli.check", "preflight certificate: Assumptions 1-6, Algorithm 1, the sound collision bounds"),
+    "simulate": ("gcs.cli.simulate", "offline closed loop with plots (protocol (6) per agent)"),
+    "fleet": ("gcs.cli.fleet", "the built-in simulated MAVLink vehicle fleet (stands in for PX4/ArduPilot SITL)"),
+    "fly": ("gcs.cli.fly", "fly a mission over MAVLink (the bridge)"),
+    "demo": ("gcs.cli.demo", "start the built-in fleet (or a SITL build) and fly a shipped mission on it"),
+    "report": ("gcs.cli.report", "draw figures of a recorded flight against the ideal simulation"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tvgf", description="Time-varying group formation ground station "
+                                "(distributed TVGF tracking with collision-avoidance feasibility conditions)")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, (modname, help_) in COMMANDS.items():
+        mod = importlib.import_module(modname)
+        sp = sub.add_parser(name, help=help_, description=(mod.__doc__ or help_).strip().splitlines()[0])
+        mod.add_arguments(sp)
+        sp.set_defaults(func=mod.run)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except TvgfError as exc:
+        print(f"tvgf {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"tvgf {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()

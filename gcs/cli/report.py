@@ -1,0 +1,70 @@
+"""``tvgf report RUN``: figures of a recorded flight and the flight against the ideal simulation
+(:mod:`gcs.report`); output in RUN/report/ (or ``--out``)."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gcs.errors import InputError, MissionError
+from gcs.core.design import design
+from gcs.report import compare_figure, flight_record, flight_stats, load_run
+from gcs.simulation import plots
+from gcs.simulation.loop import simulate
+from gcs.simulation.summary import record
+
+
+def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("run", help="run folder written by tvgf fly / tvgf demo")
+    p.add_argument("--out", metavar="DIR", help="figure folder (default RUN/report)")
+    p.add_argument("--no-ideal", action="store_true", help="only the flight's figures, no simulation")
+    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    return p
+
+
+def run(args) -> int:
+    try:
+        ms, summ, cols, pre = load_run(args.run)
+    except MissionError as exc:
+        raise InputError(f"{args.run}: mission.yaml: {exc}") from None
+    out = Path(args.out) if args.out else Path(args.run) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    fl = flight_record(ms, summ, cols, pre)
+    files = [plots.trajectories(ms, fl, out / "flight-trajectories.png", title="flight"),
+             plots.snapshots(ms, fl, out / "flight-snapshots.png",
+                             at=tuple(np.linspace(0, fl["t"][-1], 4).round(1))),
+             plots.errors(ms, fl, out / "flight-errors.png"),
+             plots.distances(ms, fl, out / "flight-distances.png")]
+    result = {"flight": flight_stats(ms, fl)}
+    if not args.no_ideal:
+        x_init = np.asarray(pre["measured"]["x_init"]) if pre else None
+        xL0 = np.asarray(pre["measured"]["x0_leaders"]) if pre else None
+        des = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
+        dt = 1.0 / float(summ.get("rate", ms.flight.rate))
+        res = simulate(ms, float(fl["t"][-1]), dt, x_init=x_init, x0_leaders=xL0, des=des)
+        sim = record(ms, res)
+        files += [plots.trajectories(ms, sim, out / "ideal-trajectories.png", title="ideal simulation"),
+                  plots.errors(ms, sim, out / "ideal-errors.png"),
+                  plots.distances(ms, sim, out / "ideal-distances.png"),
+                  compare_figure(ms, fl, sim, out / "flight-vs-ideal.png")]
+        result["ideal"] = flight_stats(ms, sim)
+    result["figures"] = [str(f) for f in files]
+    (out / "comparison.json").write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        f, i = result["flight"], result.get("ideal")
+        print(f"report of {args.run} ({ms.name}, {f['duration']:.1f} s of formation flight)")
+        print(f"{'':<28} {'flight':>10} {'ideal':>10}")
+        print(f"{'final position error max (m)':<28} {f['final_position_error_max']:>10.3g} "
+              f"{(i['final_position_error_max'] if i else float('nan')):>10.3g}")
+        print(f"{'final error max ||e_i||':<28} {f['final_error_max']:>10.3g} "
+              f"{(i['final_error_max'] if i else float('nan')):>10.3g}")
+        for g, v in f["min_distance"].items():
+            iv = i["min_distance"][g] if i else None
+            print(f"{'min distance ' + g + ' (m)':<28} {v if v is not None else float('nan'):>10.3g} "
+                  f"{iv if iv is not None else float('nan'):>10.3g}")
+        print("figures: " + ", ".join(Path(p).name for p in result["figures"]) + f" in {out}")
+    return 0

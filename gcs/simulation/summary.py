@@ -1,0 +1,152 @@
+"""What a simulated run says: ``summary.json`` (errors, distances inside and between groups,
+time below r_min, control effort, deviation from the continuous loop) and the arrays written
+to ``timeseries.npz``/``.csv`` (:mod:`gcs.simulation.timeseries`). Pure: a SimResult in, dicts out.
+
+Distances use the mission's distance components (positions, or the full state for paper-3d);
+times in s; effort = int ||u||^2 dt.
+"""
+from __future__ import annotations
+import numpy as np
+
+from gcs.simulation.loop import (CONTINUOUS_CHECK_MAX, INTERSAMPLE, SimResult, continuous_reference, inter_min_series, intersample, intra_pairs, pair_distances)
+from gcs.core.certificate import formation_separation, paper_bound, reference_separation, rigorous_bound
+from gcs.core.formation import residual_7
+from gcs.mission.loader import Mission
+
+
+def _finite(v):
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dict:
+    """summary.json of a run (pure). Distances use ms.dist_index (positions; the whole state
+    for paper-3d, as the paper's norm does); times in s; effort = int ||u||^2 dt."""
+    top = ms.top
+    di = ms.dist_index
+    dt = res.dt
+    E = res.errors(top.group_of)
+    en = np.linalg.norm(E, axis=2)                                    # (T, M)
+    # distances between ticks too (exact ZOH solution, `sub` points per step): a fast transient
+    # can bring two followers together and apart again within one controller period
+    T_, M_, n_ = res.X.shape
+    sub = int(max(1, min(INTERSAMPLE, 4e6 // max(1, T_ * M_ * n_))))
+    t, Xf = intersample(ms, res, sub)
+    dtf = dt / sub
+    P = Xf[..., di]
+    pairs = intra_pairs(top.group_of)
+    names = list(top.follower_names)
+    groups = {}
+    below = {}
+    for k, gname in enumerate(top.group_names):
+        sel = np.flatnonzero(top.group_of[pairs[:, 0]] == k) if len(pairs) else np.array([], int)
+        if len(sel) == 0:
+            groups[gname] = {"value": None, "a": None, "b": None, "t": None}
+            below[gname] = 0.0
+            continue
+        Dk = pair_distances(P, pairs[sel])                         # one group at a time (memory)
+        flat = int(np.argmin(Dk))
+        ti, pi = divmod(flat, Dk.shape[1])
+        a, b = pairs[sel[pi]]
+        groups[gname] = {"value": float(Dk[ti, pi]), "a": names[a], "b": names[b], "t": float(t[ti])}
+        # each sample stands for the hold interval that follows it (the last one for none)
+        below[gname] = float(dtf * np.count_nonzero(Dk[:-1].min(axis=1) < ms.r_min))
+    inter = reference_separation(P, top.group_of, names, t) if top.N > 1 else None
+    inter_d = (None if inter is None or not np.isfinite(inter.value)
+               else {"value": inter.value, "a": inter.a, "b": inter.b, "t": inter.t})
+    Ueff = res.U[:-1]
+    effort_i = (np.linalg.norm(Ueff, axis=2) ** 2).sum(axis=0) * dt   # (M,) exact under ZOH
+
+    res7, tres7 = residual_7(ms.dyn, ms.formation, res.times[:: max(1, len(res.times) // 2000)])
+    feasible = bool(np.all(res7 <= 1e-8))
+    tg = res.times
+    seps = formation_separation(res.H[..., di], top, tg)
+    gamma_k = [s.value for s in seps]
+    e0 = E[0]
+    pb = paper_bound(res.design, top, e0, gamma_k, ms.r_min)
+    rb = rigorous_bound(res.design, top, e0, gamma_k, ms.r_min)
+    out = {
+        "mission": ms.name,
+        "file": ms.path,
+        "controller": res.controller,
+        "integrator": f"exact zero-order-hold discretisation, dt = {dt:g} s (sampled-data loop)",
+        "dt": dt,
+        "duration": float(res.times[-1] - res.times[0]),
+        "steps": len(res.times) - 1,
+        "distance_samples_per_step": sub,
+        "r_min": ms.r_min,
+        "distance_components": [ms.dyn.state_names[i] for i in di],
+        "final_error_max": float(en[-1].max()),
+        "final_error": {names[i]: float(en[-1, i]) for i in range(top.M)},
+        "min_distance": {"groups": groups, "between_groups": inter_d},
+        "time_below_rmin": below,
+        "control_effort": float(effort_i.sum()),
+        "control_effort_per_follower": {names[i]: float(effort_i[i]) for i in range(top.M)},
+        "max_input_norm": float(np.linalg.norm(Ueff, axis=2).max()) if len(Ueff) else 0.0,
+        "feasibility_7": {"holds": feasible, "max_residual": float(res7.max()),
+                          "worst": names[int(np.argmax(res7))],
+                          "note": None if feasible else
+                          "condition (7) fails: u cannot cancel (I - B Bbar)(A h - dh/dt), the error keeps a residual"},
+        "theorem1_at_t0": {b.group: {"e0_norm": b.e0_norm, "bound_paper": b.bound, "holds_paper": b.ok,
+                                     "guaranteed_min_distance": rb[k].extra["guaranteed_min_distance"],
+                                     "holds_rigorous": rb[k].ok}
+                           for k, b in enumerate(pb)},
+        "gamma_k": {top.group_names[k]: _finite(g) for k, g in enumerate(gamma_k)},
+        "collision": bool(any(v > 0 for v in below.values())
+                          or any(g["value"] is not None and g["value"] < ms.r_min for g in groups.values())),
+        "wall_time_s": res.wall_time,
+    }
+    if res.apf is not None:
+        out["apf"] = {"radius": res.apf.radius, "gain": res.apf.gain, "u_max": res.apf.u_max}
+    if continuous_check and feasible and res.controller == "tvgf" and M_ * n_ <= CONTINUOUS_CHECK_MAX:
+        Xc = continuous_reference(ms, res.design, res.x_init, res.x0_leaders, res.times)
+        out["continuous_loop_deviation"] = float(np.abs(res.X - Xc).max())
+    return out
+
+
+def record(ms: Mission, res: SimResult, every: int = 1, max_pairs: int | None = None) -> dict:
+    """The arrays written to timeseries.npz/.csv (see gcs.simulation.timeseries), every ``every``-th sample.
+
+    With ``max_pairs`` and more intra-group pairs than that, each group keeps only its
+    max_pairs // N pairs that come closest during the run (``pairs`` says which).
+    """
+    top = ms.top
+    sl = slice(None, None, every)
+    idx = np.arange(len(res.times))[sl]
+    if idx[-1] != len(res.times) - 1:
+        idx = np.append(idx, len(res.times) - 1)
+    P = res.X[idx][..., ms.dist_index]
+    pairs = intra_pairs(top.group_of)
+    if max_pairs is not None and len(pairs) > max_pairs:
+        keep = []
+        per = max(1, max_pairs // top.N)
+        for k in range(top.N):
+            sel = np.flatnonzero(top.group_of[pairs[:, 0]] == k)
+            if len(sel):
+                dmin = pair_distances(P, pairs[sel]).min(axis=0)
+                keep.extend(sel[np.argsort(dmin)[:per]])
+        pairs = pairs[np.sort(np.asarray(keep, dtype=int))]
+    return {
+        "t": res.times[idx], "x": res.X[idx], "h": res.H[idx], "e": res.errors(top.group_of)[idx],
+        "u": res.U[idx], "x_leaders": res.XL[idx], "dist": pair_distances(P, pairs), "pairs": pairs,
+        "dist_inter_min": inter_min_series(P, top.group_of),
+        "follower_names": np.array(top.follower_names), "leader_names": np.array(ms.leader_names),
+        "group_of": top.group_of, "state_names": np.array(ms.dyn.state_names),
+    }
+
+
+def clean_json(o):
+    """inf/nan -> None, numpy -> python, recursively (summary.json is strict JSON)."""
+    if isinstance(o, dict):
+        return {str(k): clean_json(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [clean_json(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return clean_json(o.tolist())
+    if isinstance(o, (np.floating, float)):
+        return float(o) if np.isfinite(o) else None
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
