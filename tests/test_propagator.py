@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 import scipy.sparse as sps
-from hypothesis import given, settings, strategies as st
+from hypothesis import assume, given, settings, strategies as st
 
 from gcs.core.propagator import THETA, _tail, expm_grid
 
@@ -28,6 +28,9 @@ def test_expm_grid_matches_expm(seed, N, scale, dt, steps, rhs):
     # stiff and non-normal for large scale; scale 200 with dt 0.4 needs several sub-steps per sample
     A = rng.normal(size=(N, N)) * scale - np.eye(N) * scale * np.sqrt(N)
     x0 = rng.normal(size=(N,) if rhs == 0 else (N, rhs))
+    # an unstable random A can grow past 1e300 within the grid: no method represents that, and the
+    # preflight never propagates such a loop (it refuses a non-Hurwitz one first)
+    assume(np.all(np.isfinite(sla.expm(A * steps * dt))) and np.abs(sla.expm(A * steps * dt)).max() < 1e200)
     X = expm_grid(sps.csr_matrix(A), x0, dt, steps)
     assert X.shape == (steps + 1,) + x0.shape
     for k in range(steps + 1):
