@@ -52,7 +52,7 @@ def load_run(folder: str):
 
 def flight_record(ms, summ: dict, cols: dict, pre: dict | None) -> dict:
     """The flight in the arrays of gcs.simulation.timeseries (t, x, h, e, u, x_leaders, dist, pairs, ...)."""
-    from gcs.core.certificate import leader_states
+    from gcs.core.dynamics import leader_states
     from gcs.simulation.loop import inter_min_series, intra_pairs, pair_distances
     dyn, top = ms.dyn, ms.top
     t = cols["t"]

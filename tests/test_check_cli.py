@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs.preflight.check import run_check, time_grid
+from gcs.preflight.check import check_times, run_check
 from gcs.cli.main import main
 from gcs.mission.loader import load_mission, mission_from_dict
 
@@ -212,10 +212,10 @@ def test_main_in_process(capsys, tmp_path):
 
 
 # ------------------------------------------------------------------- run_check in process
-def test_time_grid():
-    g = time_grid(30.0)
+def test_check_times():
+    g = check_times(30.0)
     assert g[0] == 0 and g[-1] == 30.0 and len(g) == 601
-    assert len(time_grid(0.5)) == 201 and len(time_grid(1e4)) == 2001
+    assert len(check_times(0.5)) == 201 and len(check_times(1e4)) == 2001
 
 
 def test_run_check_measured_states_override():

@@ -108,20 +108,34 @@ def test_per_agent_equals_reference_on_uav_demo():
     assert np.abs(res.U - Uref).max() <= 1e-12 * np.abs(Uref).max()
 
 
-def test_cached_formation_equals_exact_formulas(corrected):
+def test_formation_table_served_to_controllers(corrected):
+    """One FormationTable shared by the controllers: exact on the grid, cubic Hermite h and linear
+    dh/dt in between (errors within their Taylor bounds), exact formulas outside."""
+    from gcs.core.formation import FormationTable
     ms, des = corrected
-    ctrls = controllers_for(ms.dyn, ms.top, ms.formation, des.K)
-    from gcs.simulation.loop import _cache_formation
-    times = np.arange(0, 101) * 0.01
-    H, Hd = ms.formation.h(times), ms.formation.hdot(times)
-    for c in ctrls[:3]:
-        exact = [c.h(float(t)) for t in times[::25]]
-        _cache_formation(c, H, Hd, 0.01)
-        for t, (h, hd) in zip(times[::25], exact):
+    dt = 0.01
+    table = FormationTable.of(ms.formation, 0.0, dt, 101)
+    ctrls = controllers_for(ms.dyn, ms.top, ms.formation, des.K, table=table)
+    exact = controllers_for(ms.dyn, ms.top, ms.formation, des.K)
+    for c, e in zip(ctrls[:3], exact[:3]):
+        for t in table.times[::25]:
+            h, hd = e.h(float(t))
             h2, hd2 = c.h(float(t))
             assert np.allclose(h2, h, atol=1e-12, rtol=1e-12) and np.allclose(hd2, hd, atol=1e-12, rtol=1e-12)
-        h3, _ = c.h(0.123456)                             # off the grid: exact formulas
-        assert np.allclose(h3, ms.formation.h(0.123456)[c.index])
+        for t in (0.123456, 0.5551, 0.9999):
+            h, hd = e.h(t)
+            h2, hd2 = c.h(t)
+            # |h| <= 16, derivatives of the sinusoids <= 16: dt^4/384 * 16 and dt^2/8 * 16
+            assert np.abs(h2 - h).max() <= 16 * dt**4 / 384 * 1.01 and np.abs(hd2 - hd).max() <= 16 * dt**2 / 8 * 1.01
+            assert np.abs(h2 - h).max() > 0                 # really interpolated, not exact
+        for t in (-0.5, 1.01, 3.0):                          # outside: exact formulas
+            h, hd = e.h(t)
+            h2, hd2 = c.h(t)
+            np.testing.assert_array_equal(h2, h)
+            np.testing.assert_array_equal(hd2, hd)
+    c0 = ctrls[0]
+    c0.use_table(None)
+    np.testing.assert_array_equal(c0.h(0.123456)[0], exact[0].h(0.123456)[0])
 
 
 def test_sampled_loop_converges_to_the_continuous_loop(corrected):
@@ -191,11 +205,14 @@ def test_record_keeps_the_closest_pairs_when_capped(corrected, corrected_run):
         assert len(q) == 1 and capped["dist"][:, q[0]].min() == pytest.approx(full["dist"][:, sel].min())
 
 
-def test_leader_grid_equals_certificate_leader_states():
-    from gcs.core.certificate import leader_states
-    from gcs.simulation.loop import leader_grid
-    ms = load_mission(MISSIONS / "paper-uav.yaml")           # beta1 = -1: leaders oscillate
-    for count in (1, 2, 5, 1025, 3001):
-        a = leader_grid(ms.dyn.A, ms.x0_leaders, 0.01, count)
-        b = leader_states(ms.dyn.A, ms.x0_leaders, np.arange(count) * 0.01)
-        assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())
+def test_leader_states_doubling_equals_expm():
+    import scipy.linalg as sla
+    from gcs.core.dynamics import leader_states
+    for path in ("paper-3d-corrected.yaml", "demo-uav.yaml"):
+        ms = load_mission(MISSIONS / path)
+        x0 = ms.x0_leaders + np.random.default_rng(1).normal(size=ms.x0_leaders.shape)
+        for count, t0 in ((1, 0.0), (2, 0.0), (3, 0.0), (1000, 0.0), (1025, 0.0), (700, -1.0)):
+            ts = t0 + np.arange(count) * 0.01
+            a = leader_states(ms.dyn.A, x0, ts)
+            for q in range(0, count, max(1, count // 17)):
+                np.testing.assert_allclose(a[q], x0 @ sla.expm(ms.dyn.A * ts[q]).T, rtol=1e-11, atol=1e-11)

@@ -28,10 +28,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sps
 
 from gcs.core.design import DENSE_MAX, Design, sym_extreme_eigs
+from gcs.core.dynamics import leader_states  # re-exported: eq. (2) lives in gcs.core.dynamics
 from gcs.core.propagator import expm_grid
 from gcs.core.separation import Closest, Samples, closest_between_labels, closest_pair, closest_within
 from gcs.core.topology import Topology
@@ -53,19 +53,6 @@ class MinDistance:
 
     def as_dict(self) -> dict:
         return {"value": self.value, "a": self.a, "b": self.b, "t": self.t}
-
-
-def leader_states(A: np.ndarray, x0: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """Virtual leaders of eq. (2): x_0k(t) = expm(A t) x_0k(0); x0 (N, n) -> (T, N, n)."""
-    times = np.asarray(times, dtype=float)
-    if len(times) > 1 and np.allclose(np.diff(times), times[1] - times[0]):
-        Phi = sla.expm(A * (times[1] - times[0]))
-        out = np.empty((len(times),) + x0.shape)
-        out[0] = x0 @ sla.expm(A * times[0]).T
-        for k in range(1, len(times)):
-            out[k] = out[k - 1] @ Phi.T
-        return out
-    return np.stack([x0 @ sla.expm(A * t).T for t in times])
 
 
 def _min_distance(c: Closest, names, times: np.ndarray) -> MinDistance:

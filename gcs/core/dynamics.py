@@ -21,7 +21,7 @@ import scipy.linalg as sla
 
 __all__ = [
     "Dynamics", "paper_3d", "uav", "input_transform", "uncontrollable_unstable_modes",
-    "FlatOutputs", "flat_outputs",
+    "FlatOutputs", "flat_outputs", "leader_states",
 ]
 
 
@@ -171,3 +171,37 @@ def flat_outputs(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> FlatOutputs
         M[k][:, j] = Tinv[:, col]
     C[np.abs(C) < 1e-12] = 0.0
     return FlatOutputs(C=C, kappa=kappa, M=tuple(M))
+
+
+def leader_states(A: np.ndarray, x0: np.ndarray, times) -> np.ndarray:
+    """Virtual leaders of eq. (2): x_0k(t) = expm(A t) x_0k(0) for every leader and time.
+
+    A (n, n); x0 (N, n) leader states at t = 0 (or (n,) for one leader); times (T,) in s.
+    Returns (T, N, n) (or (T, n)). This is the one implementation of (2) in the code base.
+
+    On a uniform grid t_q = t_0 + q dt the values come by doubling: rows [2^j, 2^(j+1)) are
+    rows [0, 2^j) times expm(A 2^j dt), so log2(T) matrix products and exponentials (each an
+    exact matrix exponential, not a step of an integrator); otherwise one expm per time.
+    """
+    times = np.atleast_1d(np.asarray(times, dtype=float))
+    x0 = np.asarray(x0, dtype=float)
+    T = len(times)
+    out = np.empty((T,) + x0.shape)
+    if T == 0:
+        return out
+    uniform = T > 2 and np.allclose(np.diff(times), times[1] - times[0], rtol=1e-12, atol=1e-12 * max(1.0, abs(times[-1])))
+    if not uniform:
+        for q, t in enumerate(times):
+            out[q] = x0 @ sla.expm(A * t).T
+        return out
+    out[0] = x0 if times[0] == 0.0 else x0 @ sla.expm(A * times[0]).T
+    dt = float(times[1] - times[0])
+    PhiT = sla.expm(A * dt).T
+    filled = 1
+    while filled < T:
+        take = min(filled, T - filled)
+        out[filled:filled + take] = out[:take] @ PhiT
+        filled += take
+        if filled < T:
+            PhiT = sla.expm(A * (filled * dt)).T
+    return out

@@ -25,7 +25,7 @@ from gcs.core.expr import Formula, parse_formula
 
 __all__ = [
     "FormationError", "AgentFormation", "Formation", "from_state", "from_positions",
-    "from_flat_output", "polygon_positions", "residual_7", "compensation",
+    "from_flat_output", "polygon_positions", "residual_7", "compensation", "FormationTable",
 ]
 
 
@@ -198,6 +198,57 @@ class Formation:
 
     def subset(self, index) -> "Formation":
         return Formation([self.agents[i] for i in index])
+
+
+class FormationTable:
+    """h_i(t) and dh_i/dt of M followers served from a table on the grid t_q = t0_s + q dt_s.
+
+    The one mechanism by which a controller that runs at a fixed rate (``tvgf simulate``,
+    ``tvgf fly``) avoids evaluating the formulas of :class:`Formation` agent by agent:
+
+    * on a grid point (within 1e-9 dt): the tabulated exact values;
+    * between grid points: cubic Hermite interpolation of h with the exact end slopes dh/dt
+      (error <= dt^4 max|h^(4)| / 384) and linear interpolation of dh/dt
+      (error <= dt^2 max|h^(3)| / 8);
+    * outside [t0_s, t0_s + (T - 1) dt_s]: :meth:`lookup` returns None and the caller
+      evaluates the exact formulas.
+
+    H, Hd: (T, M, n) arrays of h and dh/dt on the grid (exact, e.g. from :meth:`Formation.h`);
+    times in s, h in the units of the state.
+    """
+
+    def __init__(self, t0_s: float, dt_s: float, H: np.ndarray, Hd: np.ndarray):
+        H, Hd = np.asarray(H, dtype=float), np.asarray(Hd, dtype=float)
+        if H.ndim != 3 or H.shape != Hd.shape or len(H) < 2 or not dt_s > 0:
+            raise ValueError("FormationTable needs H, Hd of one shape (T >= 2, M, n) and dt_s > 0")
+        self.t0_s, self.dt_s, self.H, self.Hd = float(t0_s), float(dt_s), H, Hd
+        # Hermite coefficient rows C[q, i] = [h_q, dt hd_q, h_q+1, dt hd_q+1]: h(t) is one (4,) @ (4, n) product
+        self._C = np.stack([H[:-1], dt_s * Hd[:-1], H[1:], dt_s * Hd[1:]], axis=2)    # (T-1, M, 4, n)
+
+    @classmethod
+    def of(cls, formation: Formation, t0_s: float, dt_s: float, count: int) -> "FormationTable":
+        """Tabulate ``formation`` on ``count`` points t0_s + q dt_s (exact formulas on the grid)."""
+        times = t0_s + dt_s * np.arange(count)
+        return cls(t0_s, dt_s, formation.h(times), formation.hdot(times))
+
+    @property
+    def times(self) -> np.ndarray:
+        """The grid (T,) in s."""
+        return self.t0_s + self.dt_s * np.arange(len(self.H))
+
+    def lookup(self, i: int, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(h_i(t), dh_i/dt(t)) of follower i, both (n,), or None outside the table."""
+        x = (t - self.t0_s) / self.dt_s
+        q = int(round(x))
+        if abs(x - q) <= 1e-9:
+            return (self.H[q, i], self.Hd[q, i]) if 0 <= q < len(self.H) else None
+        j = int(np.floor(x))
+        if j < 0 or j + 1 >= len(self.H):
+            return None
+        s = x - j
+        s2, s3 = s * s, s * s * s
+        w = np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2])   # h00 h10 h01 h11
+        return w @ self._C[j, i], self.Hd[j, i] + s * (self.Hd[j + 1, i] - self.Hd[j, i])
 
 
 def residual_7(dyn: Dynamics, formation: Formation, times: np.ndarray,

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.core.dynamics import Dynamics, input_transform
-from gcs.core.formation import AgentFormation, Formation, compensation
+from gcs.core.formation import AgentFormation, Formation, FormationTable, compensation
 from gcs.core.topology import Topology
 
 __all__ = ["Shared", "AgentController", "ControlOutput", "controllers_for", "protocol_vectorised"]
@@ -53,7 +53,7 @@ class AgentController:
 
     def __init__(self, index: int, name: str, dyn: Dynamics, K: np.ndarray, formation: AgentFormation,
                  weights: dict[int, float], pins: dict[int, float], neighbour_names: dict[int, str] | None = None,
-                 stale_after: float = np.inf):
+                 stale_after: float = np.inf, table: FormationTable | None = None):
         self.index, self.name = index, name
         self.A, self.K = dyn.A, np.asarray(K, dtype=float)
         self.Bbar, _ = input_transform(dyn.B)
@@ -62,9 +62,19 @@ class AgentController:
         self.pins = dict(pins)
         self.names = neighbour_names or {}
         self.stale_after = float(stale_after)
+        self.table = table
+
+    def use_table(self, table: FormationTable | None) -> None:
+        """Serve h_i(t), dh_i/dt from ``table`` (a :class:`gcs.core.formation.FormationTable` of all
+        followers, indexed by this follower's ``index``); None: exact formulas again."""
+        self.table = table
 
     def h(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """h_i(t) and dh_i/dt (both (n,)), exact."""
+        """h_i(t) and dh_i/dt (both (n,)): from the table if one is set and covers t, else exact."""
+        if self.table is not None:
+            got = self.table.lookup(self.index, t)
+            if got is not None:
+                return got
         h = np.array([f.value(t) for f in self.formation.h], dtype=float)
         hd = np.array([f.value(t) for f in self.formation.hdot], dtype=float)
         return h, hd
@@ -105,11 +115,12 @@ def compensation_one(A: np.ndarray, Bbar: np.ndarray, h: np.ndarray, hd: np.ndar
 
 
 def controllers_for(dyn: Dynamics, top: Topology, formation: Formation, K: np.ndarray,
-                    stale_after: float = np.inf) -> list[AgentController]:
-    """One AgentController per follower, each knowing only its own row of the graph."""
+                    stale_after: float = np.inf, table: FormationTable | None = None) -> list[AgentController]:
+    """One AgentController per follower, each knowing only its own row of the graph (and, if
+    given, reading its h_i from the shared :class:`FormationTable`)."""
     names = dict(enumerate(top.follower_names))
     return [AgentController(i, top.follower_names[i], dyn, K, formation.agents[i], top.neighbours(i), top.pins(i),
-                            names, stale_after) for i in range(top.M)]
+                            names, stale_after, table) for i in range(top.M)]
 
 
 def protocol_vectorised(dyn: Dynamics, top: Topology, K: np.ndarray, x: np.ndarray, h: np.ndarray,

@@ -1,9 +1,13 @@
 """Mission files (YAML): validation and conversion into the arrays of the math core.
 
 A mission file is untrusted input. It is read with ``yaml.safe_load``, validated
-with pydantic models that forbid unknown fields, and every formula goes through
-:mod:`gcs.core.expr` (no eval). Any problem raises :class:`MissionError`, whose text
-is one line: ``FILE: FIELD.PATH: what was expected``.
+with the strict pydantic schema of :mod:`gcs.mission.schema` (unknown fields are errors),
+and every formula goes through :mod:`gcs.core.expr` (no eval). Any problem raises
+:class:`MissionError`, whose text is one line: ``FILE: FIELD.PATH: what was expected``.
+
+:func:`mission_from_dict` builds the :class:`gcs.mission.model.Mission` section by section,
+one small function each: dynamics, agents, formations (groups), topology, initial states,
+design weights, vehicles.
 
 Units: metres, seconds, radians; positions in the mission's NED frame around
 ``flight.origin`` (north, east, down), or abstract components for ``paper-3d``.
@@ -11,253 +15,32 @@ The README documents every field with an annotated example.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import ValidationError
 
 # libyaml's C implementation of the safe loader when PyYAML was built with it (7x faster on
 # large missions); both build only plain YAML types (no Python objects)
 _SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
+from gcs.core.choices import DistanceNorm
 from gcs.core.dynamics import Dynamics, paper_3d, uav
 from gcs.core.expr import FormulaError, parse_formula
 from gcs.core.formation import (AgentFormation, Formation, FormationError, from_flat_output, from_positions,
-                        from_state, polygon_positions)
+                                from_state, polygon_positions)
 from gcs.core.topology import Topology
 from gcs.errors import MissionError
+from gcs.mission.model import Mission, Placement, VehicleSpec
+from gcs.mission.schema import (DynamicsModel, EdgeModel, FlightModel, FollowerModel, GroupModel, MissionModel,
+                                RandomInitModel)
 
-__all__ = ["MissionError", "Mission", "VehicleSpec", "Placement", "load_mission", "mission_from_dict"]
-
-
-# ----------------------------------------------------------------------------- schema
-Number = Union[float, int]
-FormulaText = Union[str, float, int]
+__all__ = ["MissionError", "Mission", "VehicleSpec", "Placement", "FlightModel", "load_mission", "mission_from_dict"]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class VehicleModel(_Strict):
-    sysid: int = Field(ge=1, le=255)
-    url: str | None = None            # pymavlink connection string; default: PX4 SITL ports
-    compid: int = Field(default=1, ge=0, le=255)
-
-
-class DynamicsModel(_Strict):
-    preset: Literal["paper-3d", "uav", "explicit"]
-    beta1: float | None = None
-    beta2: float | None = None
-    axes: list[Literal["north", "east", "down"]] | None = None
-    A: list[list[float]] | None = None
-    B: list[list[float]] | None = None
-    state: list[str] | None = None
-    positions: list[Union[int, str]] | None = None
-
-
-class ShapeModel(_Strict):
-    shape: Literal["polygon"]
-    radius: float = Field(gt=0)
-    rate: float = 0.0                 # rad/s
-    phase: float = 0.0                # rad
-    plane: list[int] = Field(default_factory=lambda: [0, 1], min_length=2, max_length=2)
-    center: list[float] | None = None
-    spin_up: float = Field(default=0.0, ge=0)   # s; > 0 starts the rotation from rest
-
-
-class FollowerModel(_Strict):
-    name: str = Field(min_length=1)
-    h: list[FormulaText] | None = None
-    position: list[FormulaText] | None = None
-    flat_output: list[FormulaText] | None = None
-    x0: list[float] | None = None
-    vehicle: VehicleModel | None = None
-
-
-class LeaderModel(_Strict):
-    name: str = Field(min_length=1)
-    x0: list[float]
-    vehicle: VehicleModel | None = None
-
-
-class GroupModel(_Strict):
-    name: str = Field(min_length=1)
-    leader: LeaderModel
-    followers: list[FollowerModel] = Field(min_length=1)
-    formation: ShapeModel | None = None
-
-
-class EdgeModel(_Strict):
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
-    from_: str = Field(alias="from")
-    to: str
-    weight: float = 1.0
-
-
-class PinModel(_Strict):
-    leader: str
-    follower: str
-    weight: float = 1.0
-
-
-class TopologyModel(_Strict):
-    edges: list[Union[EdgeModel, Annotated[list, Field(min_length=2, max_length=3)]]] = Field(default_factory=list)
-    pins: list[Union[PinModel, Annotated[list, Field(min_length=2, max_length=3)]]] = Field(default_factory=list)
-
-
-class RandomInitModel(_Strict):
-    seed: int = 0
-    follower_scale: list[float]
-    leader_scale: list[float] | None = None
-
-
-class InitialModel(_Strict):
-    random: RandomInitModel | None = None
-
-
-class DesignModel(_Strict):
-    Q: Union[Literal["identity"], list[float], list[list[float]]] = "identity"
-    R: Union[Literal["identity"], list[float], list[list[float]]] = "identity"
-
-
-class OriginModel(_Strict):
-    lat: float = Field(ge=-90, le=90)
-    lon: float = Field(ge=-180, le=180)
-    alt: float = 0.0                  # metres AMSL
-
-
-class FlightModel(_Strict):
-    """How `tvgf fly` flies the mission (ignored by `check` and `simulate`)."""
-
-    origin: OriginModel = Field(default_factory=lambda: OriginModel(lat=47.397742, lon=8.545594, alt=488.0))
-    altitude: float = Field(default=10.0, gt=0)       # m above origin for the XY plane
-    rate: float = Field(default=20.0, gt=0, le=50)    # Hz of the formation loop
-    setpoint: Literal["accel", "velocity"] = "accel"
-    max_velocity: float = Field(default=5.0, gt=0)    # m/s, horizontal
-    max_acceleration: float = Field(default=4.0, gt=0)  # m/s^2, horizontal
-    duration: float = Field(default=60.0, gt=0)       # s of formation flight
-    spacing: float = Field(default=5.0, gt=0)         # m, default grid spacing of the built-in fleet
-    geofence_radius: float = Field(default=200.0, gt=0)  # m around origin
-    warn_margin: float = Field(default=0.5, ge=0)     # m above r_min that triggers a warning
-    stale_after: float = Field(default=1.0, gt=0)     # s without telemetry -> vehicle stale
-    on_rmin: Literal["hold", "warn", "land"] = "hold"
-    on_finish: Literal["land", "hold"] = "land"
-    tolerance: float = Field(default=1.0, gt=0)       # m of final tracking error for "formation reached"
-    signing_key: str | None = None                    # hex key or @file; never printed
-
-
-class MissionModel(_Strict):
-    name: str = Field(min_length=1)
-    description: str = ""
-    dynamics: DynamicsModel
-    groups: list[GroupModel] = Field(min_length=1)
-    topology: TopologyModel
-    r_min: float = Field(gt=0)
-    horizon: float = Field(default=30.0, gt=0)
-    distance: Literal["positions", "full_state"] = "positions"
-    design: DesignModel = Field(default_factory=DesignModel)
-    initial: InitialModel = Field(default_factory=InitialModel)
-    flight: FlightModel = Field(default_factory=FlightModel)
-
-    @field_validator("groups")
-    @classmethod
-    def _names_unique(cls, groups):
-        seen = set()
-        for g in groups:
-            for nm in [g.leader.name] + [f.name for f in g.followers]:
-                if nm in seen:
-                    raise ValueError(f"agent name '{nm}' is used twice")
-                seen.add(nm)
-        return groups
-
-
-# ----------------------------------------------------------------------------- result
-@dataclass(frozen=True)
-class VehicleSpec:
-    """An agent flown by a real (or simulated) vehicle."""
-
-    agent: str
-    role: Literal["leader", "follower"]
-    index: int          # follower index (0..M-1) or leader index (0..N-1)
-    sysid: int
-    compid: int
-    url: str | None
-
-
-@dataclass(frozen=True)
-class Placement:
-    """Where the built-in fleet puts a vehicle: NED metres from the mission origin."""
-
-    name: str
-    sysid: int
-    ned: np.ndarray
-
-
-@dataclass
-class Mission:
-    """A validated mission in the arrays of the math core.
-
-    x0_leaders (N, n), x_init (M, n), formation: M follower formations, top: Topology.
-    """
-
-    path: str
-    name: str
-    description: str
-    dyn: Dynamics
-    top: Topology
-    formation: Formation
-    leader_names: tuple[str, ...]
-    x0_leaders: np.ndarray
-    x_init: np.ndarray
-    r_min: float
-    horizon: float
-    full_state_distance: bool
-    Q: np.ndarray
-    R: np.ndarray
-    vehicles: list[VehicleSpec]
-    flight: FlightModel
-    notes: list[str] = field(default_factory=list)
-
-    @property
-    def origin(self) -> tuple[float, float, float]:
-        o = self.flight.origin
-        return (o.lat, o.lon, o.alt)
-
-    @property
-    def dist_index(self) -> list[int]:
-        """State components used for distances (positions, or all for the paper's norm)."""
-        return list(range(self.dyn.n)) if self.full_state_distance else list(self.dyn.position_index)
-
-    def ned_of(self, x: np.ndarray) -> np.ndarray:
-        """NED position (3,) of state x (n,) in the mission frame; missing axes are 0.
-
-        ``paper-3d`` maps its abstract components x1, x2, x3 onto north, east, down.
-        """
-        ned = np.zeros(3)
-        axes = self.dyn.position_axes
-        for c, idx in enumerate(self.dyn.position_index):
-            ax = axes[c]
-            k = {"north": 0, "east": 1, "down": 2, "x1": 0, "x2": 1, "x3": 2}.get(ax, c)
-            ned[k] = x[idx]
-        return ned
-
-    def vehicle_placements(self) -> list[Placement]:
-        """Start positions of the mission's vehicles (on the ground: down = 0 unless modelled)."""
-        out = []
-        for v in self.vehicles:
-            x = self.x_init[v.index] if v.role == "follower" else self.x0_leaders[v.index]
-            ned = self.ned_of(x)
-            if "down" not in self.dyn.position_axes:
-                ned[2] = 0.0
-            out.append(Placement(v.agent, v.sysid, ned))
-        return out
-
-
-# ----------------------------------------------------------------------------- loading
 def _loc(loc: tuple) -> str:
     out = ""
     for part in loc:
@@ -370,13 +153,50 @@ def _pair_list(p, fld, items, keys):
     return out
 
 
+@dataclass(frozen=True)
+class _Agents:
+    """Names and indices of the mission's agents, in file order (followers group by group)."""
+
+    follower_names: list[str]
+    group_of: list[int]
+    followers: list[tuple[int, int, FollowerModel]]   # (group k, position q in the group, model)
+    locations: list[str]                               # "groups[k].followers[q]" of each follower
+    leader_names: list[str]
+
+    @property
+    def follower_index(self) -> dict[str, int]:
+        return {nm: i for i, nm in enumerate(self.follower_names)}
+
+    @property
+    def leader_index(self) -> dict[str, int]:
+        return {nm: k for k, nm in enumerate(self.leader_names)}
+
+
 def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
-    """Validate a mission given as a plain dict (the parsed YAML)."""
+    """Validate a mission given as a plain dict (the parsed YAML) and build the :class:`Mission`."""
     p = path
+    mm = _validate(p, data)
+    dyn = _dynamics(p, mm.dynamics)
+    agents = _agents(mm)
+    notes: list[str] = []
+    x0L = _leader_states(p, mm, dyn)
+    formation = _formations(p, mm, dyn, agents, notes)
+    top = _topology(p, mm, agents)
+    xi, x0L = _initial_states(p, mm, dyn, agents, x0L, notes)
+    Q, R = _design_weights(p, mm, dyn)
+    vehicles = _vehicles(p, mm, agents)
+    return Mission(path=p, name=mm.name, description=mm.description, dyn=dyn, top=top,
+                   formation=formation, leader_names=tuple(agents.leader_names), x0_leaders=x0L, x_init=xi,
+                   r_min=mm.r_min, horizon=mm.horizon, full_state_distance=(DistanceNorm(mm.distance) is DistanceNorm.FULL_STATE),
+                   Q=Q, R=R, vehicles=vehicles, flight=mm.flight, notes=notes)
+
+
+def _validate(p: str, data: Any) -> MissionModel:
+    """The schema (:mod:`gcs.mission.schema`): the first pydantic error as one MissionError line."""
     if not isinstance(data, dict):
         raise MissionError(p, "", "expected a mapping of mission fields at the top level")
     try:
-        mm = MissionModel.model_validate(data)
+        return MissionModel.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
         msg = err["msg"]
@@ -386,13 +206,9 @@ def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
             msg = "required field is missing"
         raise MissionError(p, _loc(err["loc"]), msg) from None
 
-    dyn = _dynamics(p, mm.dynamics)
-    n, m = dyn.n, dyn.m
-    notes: list[str] = []
 
-    # --- agents
-    fnames, gof, fmods, flocs = [], [], [], []
-    lnames = []
+def _agents(mm: MissionModel) -> _Agents:
+    fnames, gof, fmods, flocs, lnames = [], [], [], [], []
     for k, g in enumerate(mm.groups):
         lnames.append(g.leader.name)
         for q, f in enumerate(g.followers):
@@ -400,65 +216,79 @@ def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
             gof.append(k)
             fmods.append((k, q, f))
             flocs.append(f"groups[{k}].followers[{q}]")
-    M, N = len(fnames), len(lnames)
-    fidx = {nm: i for i, nm in enumerate(fnames)}
-    lidx = {nm: k for k, nm in enumerate(lnames)}
+    return _Agents(fnames, gof, fmods, flocs, lnames)
 
-    x0L = np.zeros((N, n))
+
+def _leader_states(p: str, mm: MissionModel, dyn: Dynamics) -> np.ndarray:
+    """x_0k(0) of eq. (2), (N, n)."""
+    x0L = np.zeros((len(mm.groups), dyn.n))
     for k, g in enumerate(mm.groups):
-        if len(g.leader.x0) != n:
-            raise MissionError(p, f"groups[{k}].leader.x0", f"expected {n} numbers (state {', '.join(dyn.state_names)}), got {len(g.leader.x0)}")
+        if len(g.leader.x0) != dyn.n:
+            raise MissionError(p, f"groups[{k}].leader.x0", f"expected {dyn.n} numbers (state {', '.join(dyn.state_names)}), got {len(g.leader.x0)}")
         x0L[k] = g.leader.x0
+    return x0L
 
-    # --- formation
-    agents: list[AgentFormation] = []
-    completed: dict[str, list[str]] = {"positions": [], "flat": [], "polygon": []}
-    for (k, q, f), loc in zip(fmods, flocs):
-        given = [(key, getattr(f, key)) for key in ("h", "position", "flat_output") if getattr(f, key) is not None]
-        shape = mm.groups[k].formation
-        if len(given) > 1:
-            raise MissionError(p, loc, "give only one of h, position, flat_output")
+
+_COMPLETED = (("positions", "from the given positions"), ("polygon", "from polygon positions"),
+              ("flat", "from the given flat outputs y = C x"))
+
+
+def _formations(p: str, mm: MissionModel, dyn: Dynamics, agents: _Agents, notes: list[str]) -> Formation:
+    """h_i(t) of every follower (given as h, positions, flat outputs or a group shape)."""
+    out: list[AgentFormation] = []
+    completed: dict[str, list[str]] = {key: [] for key, _ in _COMPLETED}
+    for (k, q, f), loc in zip(agents.followers, agents.locations):
         try:
-            if given:
-                key, texts = given[0]
-                if key == "h":
-                    if len(texts) != n:
-                        raise MissionError(p, f"{loc}.h", f"expected {n} formulas (one per state component {', '.join(dyn.state_names)}), got {len(texts)}")
-                    for c, s in enumerate(texts):
-                        _check_formula(p, f"{loc}.h[{c}]", s)
-                    agents.append(from_state(f.name, texts))
-                elif key == "position":
-                    for c, s in enumerate(texts):
-                        _check_formula(p, f"{loc}.position[{c}]", s)
-                    agents.append(from_positions(f.name, dyn, texts))
-                    completed["positions"].append(f.name)
-                else:
-                    for c, s in enumerate(texts):
-                        _check_formula(p, f"{loc}.flat_output[{c}]", s)
-                    agents.append(from_flat_output(f.name, dyn, texts))
-                    completed["flat"].append(f.name)
-            elif shape is not None:
-                npos = len(dyn.position_index)
-                if any(not 0 <= a < npos for a in shape.plane) or shape.plane[0] == shape.plane[1]:
-                    raise MissionError(p, f"groups[{k}].formation.plane", f"expected two distinct position component indices in 0..{npos - 1}")
-                if shape.center is not None and len(shape.center) != npos:
-                    raise MissionError(p, f"groups[{k}].formation.center", f"expected {npos} numbers (one per position component)")
-                texts = polygon_positions(dyn, q, len(mm.groups[k].followers), shape.radius, shape.rate,
-                                          shape.phase, tuple(shape.plane), shape.center, shape.spin_up)
-                agents.append(from_positions(f.name, dyn, texts))
-                completed["polygon"].append(f.name)
-            else:
-                raise MissionError(p, loc, "no formation: give h, position or flat_output, or a group formation shape")
+            af, how = _follower_formation(p, dyn, mm.groups[k], k, q, f, loc)
         except FormationError as exc:
             raise MissionError(p, loc, str(exc)) from None
-
-    for key, what in (("positions", "from the given positions"), ("polygon", "from polygon positions"),
-                      ("flat", "from the given flat outputs y = C x")):
+        out.append(af)
+        if how is not None:
+            completed[how].append(f.name)
+    for key, what in _COMPLETED:
         if completed[key]:
             notes.append(f"h completed {what} so that (7) holds ({dyn.n} components, exact derivatives): "
                          + ", ".join(completed[key]))
+    return Formation(out)
 
-    # --- topology
+
+def _follower_formation(p: str, dyn: Dynamics, group: GroupModel, k: int, q: int, f: FollowerModel,
+                        loc: str) -> tuple[AgentFormation, str | None]:
+    """One follower's h_i and how it was completed (None: given as all n components)."""
+    n = dyn.n
+    given = [(key, getattr(f, key)) for key in ("h", "position", "flat_output") if getattr(f, key) is not None]
+    if len(given) > 1:
+        raise MissionError(p, loc, "give only one of h, position, flat_output")
+    if given:
+        key, texts = given[0]
+        if key == "h":
+            if len(texts) != n:
+                raise MissionError(p, f"{loc}.h", f"expected {n} formulas (one per state component {', '.join(dyn.state_names)}), got {len(texts)}")
+            for c, s in enumerate(texts):
+                _check_formula(p, f"{loc}.h[{c}]", s)
+            return from_state(f.name, texts), None
+        for c, s in enumerate(texts):
+            _check_formula(p, f"{loc}.{key}[{c}]", s)
+        if key == "position":
+            return from_positions(f.name, dyn, texts), "positions"
+        return from_flat_output(f.name, dyn, texts), "flat"
+    shape = group.formation
+    if shape is None:
+        raise MissionError(p, loc, "no formation: give h, position or flat_output, or a group formation shape")
+    npos = len(dyn.position_index)
+    if any(not 0 <= a < npos for a in shape.plane) or shape.plane[0] == shape.plane[1]:
+        raise MissionError(p, f"groups[{k}].formation.plane", f"expected two distinct position component indices in 0..{npos - 1}")
+    if shape.center is not None and len(shape.center) != npos:
+        raise MissionError(p, f"groups[{k}].formation.center", f"expected {npos} numbers (one per position component)")
+    texts = polygon_positions(dyn, q, len(group.followers), shape.radius, shape.rate,
+                              shape.phase, tuple(shape.plane), shape.center, shape.spin_up)
+    return from_positions(f.name, dyn, texts), "polygon"
+
+
+def _topology(p: str, mm: MissionModel, agents: _Agents) -> Topology:
+    """W (M, M) and W0 (M, N) from topology.edges and topology.pins."""
+    fidx, lidx = agents.follower_index, agents.leader_index
+    M, N = len(fidx), len(lidx)
     W = np.zeros((M, M))
     W0 = np.zeros((M, N))
     for q, (a, b, w) in enumerate(_pair_list(p, "topology.edges", mm.topology.edges, ("from", "to"))):
@@ -481,50 +311,67 @@ def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
         if not np.isfinite(w) or w == 0:
             raise MissionError(p, f"topology.pins[{q}].weight", "expected a finite non-zero number")
         W0[fidx[fn], lidx[ln]] = w
-    top = Topology(W=W, W0=W0, group_of=np.asarray(gof, dtype=int), follower_names=tuple(fnames),
-                   group_names=tuple(g.name for g in mm.groups))
+    return Topology(W=W, W0=W0, group_of=np.asarray(agents.group_of, dtype=int),
+                    follower_names=tuple(agents.follower_names), group_names=tuple(g.name for g in mm.groups))
 
-    # --- initial states
-    xi = np.full((M, n), np.nan)
-    for (k, q, f), loc in zip(fmods, flocs):
+
+def _initial_states(p: str, mm: MissionModel, dyn: Dynamics, agents: _Agents, x0L: np.ndarray,
+                    notes: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """x_i(0) (M, n) from the followers' x0, the rest drawn from initial.random; leaders (N, n)."""
+    n = dyn.n
+    fidx = agents.follower_index
+    xi = np.full((len(fidx), n), np.nan)
+    for (k, q, f), loc in zip(agents.followers, agents.locations):
         if f.x0 is not None:
             if len(f.x0) != n:
                 raise MissionError(p, f"{loc}.x0", f"expected {n} numbers (state {', '.join(dyn.state_names)}), got {len(f.x0)}")
             xi[fidx[f.name]] = f.x0
-    rnd = mm.initial.random
-    if rnd is not None:
-        if len(rnd.follower_scale) != n:
-            raise MissionError(p, "initial.random.follower_scale", f"expected {n} numbers, got {len(rnd.follower_scale)}")
-        if rnd.leader_scale is not None and len(rnd.leader_scale) != n:
-            raise MissionError(p, "initial.random.leader_scale", f"expected {n} numbers, got {len(rnd.leader_scale)}")
-        rng = np.random.default_rng(rnd.seed)
-        draw = rng.uniform(-0.5, 0.5, size=(M, n)) * np.asarray(rnd.follower_scale)
-        missing = np.isnan(xi).any(axis=1)
-        xi[missing] = draw[missing]
-        if rnd.leader_scale is not None:
-            x0L = rng.uniform(-0.5, 0.5, size=(N, n)) * np.asarray(rnd.leader_scale)
-            notes.append("leader initial states drawn from initial.random (leader x0 ignored)")
-        notes.append(f"follower initial states not given explicitly were drawn with seed {rnd.seed}")
+    if mm.initial.random is not None:
+        x0L = _draw_initial(p, mm.initial.random, n, xi, x0L, notes)
     if np.isnan(xi).any():
         i = int(np.flatnonzero(np.isnan(xi).any(axis=1))[0])
-        raise MissionError(p, f"{flocs[i]}.x0", "initial state missing (give x0, or initial.random)")
+        raise MissionError(p, f"{agents.locations[i]}.x0", "initial state missing (give x0, or initial.random)")
+    return xi, x0L
 
-    # --- design weights
-    Q = _matrix(p, "design.Q", mm.design.Q, (n, n))
-    R = _matrix(p, "design.R", mm.design.R, (m, m))
-    if np.abs(Q - Q.T).max() > 1e-12 or np.linalg.eigvalsh(Q).min() <= 0:
-        raise MissionError(p, "design.Q", "expected a symmetric positive definite matrix")
-    if np.abs(R - R.T).max() > 1e-12 or np.linalg.eigvalsh(R).min() <= 0:
-        raise MissionError(p, "design.R", "expected a symmetric positive definite matrix")
 
-    # --- vehicles
+def _draw_initial(p: str, rnd: RandomInitModel, n: int, xi: np.ndarray, x0L: np.ndarray, notes: list[str]) -> np.ndarray:
+    """Section 4.1's draw x = scale * U(-0.5, 0.5): fills the missing rows of xi in place; returns the leaders."""
+    if len(rnd.follower_scale) != n:
+        raise MissionError(p, "initial.random.follower_scale", f"expected {n} numbers, got {len(rnd.follower_scale)}")
+    if rnd.leader_scale is not None and len(rnd.leader_scale) != n:
+        raise MissionError(p, "initial.random.leader_scale", f"expected {n} numbers, got {len(rnd.leader_scale)}")
+    rng = np.random.default_rng(rnd.seed)
+    M, N = xi.shape[0], x0L.shape[0]
+    draw = rng.uniform(-0.5, 0.5, size=(M, n)) * np.asarray(rnd.follower_scale)
+    missing = np.isnan(xi).any(axis=1)
+    xi[missing] = draw[missing]
+    if rnd.leader_scale is not None:
+        x0L = rng.uniform(-0.5, 0.5, size=(N, n)) * np.asarray(rnd.leader_scale)
+        notes.append("leader initial states drawn from initial.random (leader x0 ignored)")
+    notes.append(f"follower initial states not given explicitly were drawn with seed {rnd.seed}")
+    return x0L
+
+
+def _design_weights(p: str, mm: MissionModel, dyn: Dynamics) -> tuple[np.ndarray, np.ndarray]:
+    """Q (n, n) and R (m, m) of the Riccati equation (9), symmetric positive definite."""
+    Q = _matrix(p, "design.Q", mm.design.Q, (dyn.n, dyn.n))
+    R = _matrix(p, "design.R", mm.design.R, (dyn.m, dyn.m))
+    for fld, X in (("design.Q", Q), ("design.R", R)):
+        if np.abs(X - X.T).max() > 1e-12 or np.linalg.eigvalsh(X).min() <= 0:
+            raise MissionError(p, fld, "expected a symmetric positive definite matrix")
+    return Q, R
+
+
+def _vehicles(p: str, mm: MissionModel, agents: _Agents) -> list[VehicleSpec]:
+    """One VehicleSpec per follower (automatic system ids skip the explicit ones) and per real leader."""
+    fidx = agents.follower_index
     vehicles: list[VehicleSpec] = []
     used: dict[int, str] = {}
     next_id = 1
-    entries = [("follower", fidx[f.name], f.name, f.vehicle, loc) for (k, q, f), loc in zip(fmods, flocs)]
+    entries = [("follower", fidx[f.name], f.name, f.vehicle, loc) for (k, q, f), loc in zip(agents.followers, agents.locations)]
     entries += [("leader", k, g.leader.name, g.leader.vehicle, f"groups[{k}].leader") for k, g in enumerate(mm.groups)
                 if g.leader.vehicle is not None]
-    explicit = {vm.sysid for *_, vm, _ in entries if vm is not None}   # automatic ids skip these
+    explicit = {vm.sysid for *_, vm, _ in entries if vm is not None}
     for role, idx, nm, vm, loc in entries:
         if vm is not None:
             sid, url, cid = vm.sysid, vm.url, vm.compid
@@ -536,11 +383,7 @@ def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
             raise MissionError(p, f"{loc}.vehicle.sysid", f"system id {sid} already used by {used[sid]}")
         used[sid] = nm
         vehicles.append(VehicleSpec(nm, role, idx, sid, cid, url))
-
-    return Mission(path=p, name=mm.name, description=mm.description, dyn=dyn, top=top,
-                   formation=Formation(agents), leader_names=tuple(lnames), x0_leaders=x0L, x_init=xi,
-                   r_min=mm.r_min, horizon=mm.horizon, full_state_distance=(mm.distance == "full_state"),
-                   Q=Q, R=R, vehicles=vehicles, flight=mm.flight, notes=notes)
+    return vehicles
 
 
 def _check_formula(p: str, fld: str, text) -> None:

@@ -21,8 +21,8 @@ holds), and it never drifts or goes unstable for lack of step-size control. h_i,
 and r_i come from :mod:`gcs.core.formation` (exact formulas) at every tick.
 
 Speed: h_i and dh_i/dt of all followers are evaluated once for the whole time grid by the
-vectorised :class:`gcs.formation.Formation`, and each AgentController is handed its slice
-(its ``h`` method is served from that cache; the control law itself is untouched).
+vectorised :class:`gcs.core.formation.Formation` and handed to every AgentController as one
+:class:`gcs.core.formation.FormationTable` (exact on the ticks; the control law is untouched).
 
 Two paths compute the same sampled-data loop: ``path="agents"`` (default, per-agent
 controllers; what the CLI runs) and ``path="vectorised"`` (the whole-fleet reference
@@ -49,12 +49,15 @@ import scipy.linalg as sla
 from gcs.core.sampled import fleet_operator, zoh
 
 from gcs.core.apf import ApfParams, input_map, repulsion_input
-from gcs.core.certificate import leader_states
+from gcs.core.dynamics import leader_states
 from gcs.core.design import Design, design
 from gcs.mission.loader import Mission
+from gcs.core.choices import Controller, SimPath
+from gcs.core.formation import FormationTable
 from gcs.core.protocol import AgentController, Shared, controllers_for, protocol_vectorised
 
-__all__ = ["SimResult", "zoh", "simulate", "summarize", "intra_pairs", "add_arguments", "run", "DEFAULT_DT"]
+__all__ = ["SimResult", "simulate", "tick_times", "intra_pairs", "pair_distances", "inter_min_series", "intersample",
+           "continuous_reference", "DEFAULT_DT"]
 
 DEFAULT_DT = 0.01
 INTERSAMPLE = 8           # distance samples per controller period in the summary (exact ZOH solution)
@@ -69,8 +72,7 @@ class SimResult:
     """A simulated run. times (T,), X (T, M, n), XL (T, N, n), H (T, M, n), U (T, M, m).
 
     U[k] is the input held on [t_k, t_k + dt); the last row is the controller's output at
-    the final time (not applied). ``controller`` is "tvgf" or "apf"; ``path`` "agents" or
-    "vectorised".
+    the final time (not applied). ``controller``: :class:`Controller`; ``path``: :class:`SimPath`.
     """
 
     times: np.ndarray
@@ -79,8 +81,8 @@ class SimResult:
     H: np.ndarray
     U: np.ndarray
     dt: float
-    controller: str
-    path: str
+    controller: Controller
+    path: SimPath
     design: Design
     x_init: np.ndarray
     x0_leaders: np.ndarray
@@ -93,29 +95,10 @@ class SimResult:
         return self.X - self.H - self.XL[:, group_of, :]
 
 
-def time_grid(duration: float, dt: float) -> np.ndarray:
-    """t_k = k dt, k = 0..ceil(duration/dt) (the last sample is >= duration)."""
-    steps = int(np.ceil(duration / dt - 1e-9))
-    return np.arange(steps + 1) * dt
-
-
-def leader_grid(A: np.ndarray, x0: np.ndarray, dt: float, count: int) -> np.ndarray:
-    """Leaders of (2) on t_k = k dt, k < count: x_0k(t_k) = expm(A k dt) x_0k(0); (count, N, n).
-
-    Same values as gcs.certificate.leader_states (exact matrix exponential), computed by
-    doubling: rows [2^j, 2^(j+1)) are rows [0, 2^j) times expm(A 2^j dt), so 12 matrix
-    products instead of 3,000 for a 30 s run at 10 ms.
-    """
-    out = np.empty((count,) + x0.shape)
-    out[0] = x0
-    PhiT = sla.expm(A * dt).T
-    filled = 1
-    while filled < count:
-        take = min(filled, count - filled)
-        out[filled:filled + take] = out[:take] @ PhiT
-        filled += take
-        PhiT = PhiT @ PhiT
-    return out
+def tick_times(duration_s: float, dt_s: float) -> np.ndarray:
+    """The controller's ticks t_k = k dt_s, k = 0..ceil(duration_s/dt_s) (the last is >= duration_s)."""
+    steps = int(np.ceil(duration_s / dt_s - 1e-9))
+    return np.arange(steps + 1) * dt_s
 
 
 def intra_pairs(group_of: np.ndarray) -> np.ndarray:
@@ -127,20 +110,6 @@ def intra_pairs(group_of: np.ndarray) -> np.ndarray:
             for b in mem[q + 1:]:
                 out.append((a, b))
     return np.asarray(out, dtype=int).reshape(-1, 2)
-
-
-def _cache_formation(ctrl: AgentController, H: np.ndarray, Hd: np.ndarray, dt: float) -> None:
-    """Serve ctrl.h(t) from the precomputed grid (H, Hd (T, M, n)); other times: exact formulas."""
-    i = ctrl.index
-    exact = ctrl.h
-
-    def h(t: float):
-        k = int(round(t / dt))
-        if 0 <= k < len(H) and abs(k * dt - t) <= 1e-9 * max(1.0, abs(t)):
-            return H[k, i], Hd[k, i]
-        return exact(t)
-
-    ctrl.h = h
 
 
 def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT, controller: str = "tvgf",
@@ -158,18 +127,20 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
     des = des or design(A, B, top, ms.Q, ms.R)
     K = des.K
     T_end = ms.horizon if duration is None else float(duration)
-    times = time_grid(T_end, dt)
+    times = tick_times(T_end, dt)
     steps = len(times) - 1
     xi = (ms.x_init if x_init is None else np.asarray(x_init, dtype=float)).copy()
     xL0 = (ms.x0_leaders if x0_leaders is None else np.asarray(x0_leaders, dtype=float)).copy()
     Ad, Bd = zoh(A, B, dt)
     H, Hd = ms.formation.h(times), ms.formation.hdot(times)          # (T, M, n) exact
-    XL = leader_grid(A, xL0, dt, len(times))                          # (T, N, n) exact
+    XL = leader_states(A, xL0, times)                                 # (T, N, n) exact, eq. (2)
     X = np.empty((len(times), M, n))
     U = np.empty((len(times), M, m))
     X[0] = xi
-    if controller not in ("tvgf", "apf"):
-        raise ValueError(f"unknown controller {controller!r}")
+    try:
+        controller, path = Controller(controller), SimPath(path)
+    except ValueError as exc:
+        raise ValueError(f"unknown controller or path: {exc}") from None
     if apf is None and controller == "apf":
         apf = ApfParams.default(ms.r_min, ms.dyn.preset)
 
@@ -189,10 +160,8 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
             x = Phi @ x + drive[k]
             Xf[k + 1] = x
         U[:] = (Xf @ G.T).reshape(len(times), M, m) + C
-    elif path == "agents":
-        ctrls = controllers_for(dyn, top, ms.formation, K)
-        for c in ctrls:
-            _cache_formation(c, H, Hd, dt)
+    else:                                                                   # SimPath.AGENTS
+        ctrls = controllers_for(dyn, top, ms.formation, K, table=FormationTable(0.0, dt, H, Hd))
         nbrs = [list(c.weights) for c in ctrls]
         pins = [list(c.pins) for c in ctrls]
         if controller == "apf":
@@ -215,8 +184,6 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
                 X[k + 1] = Xk @ Ad.T + U[k] @ Bd.T
             if progress is not None and (k % 200 == 0 or k == steps):
                 progress(k)
-    else:
-        raise ValueError(f"unknown path {path!r}")
     return SimResult(times=times, X=X, XL=XL, H=H, U=U, dt=dt, controller=controller, path=path, design=des,
                      x_init=xi, x0_leaders=xL0, apf=apf if controller == "apf" else None,
                      wall_time=time.perf_counter() - t_wall)

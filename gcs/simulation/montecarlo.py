@@ -31,6 +31,7 @@ import scipy.linalg as sla
 import yaml
 
 from gcs.core.certificate import _forced_error_trajectory, formation_separation, paper_bound, rigorous_bound
+from gcs.core.choices import DrawMode
 from gcs.core.design import Design
 from gcs.core.dynamics import input_transform
 from gcs.core.formation import residual_7
@@ -52,7 +53,7 @@ class InitialDistribution:
     mode "paper" with the mission's seed reproduces the mission's own initial states.
     """
 
-    mode: str
+    mode: DrawMode
     follower_scale: np.ndarray
     leader_scale: np.ndarray | None = None
 
@@ -92,8 +93,7 @@ def distribution_for(ms: Mission, mode: str | None = None, scale: list[float] | 
     else "slots" with unit scale; ``mode`` / ``scale`` override."""
     spec = mission_random_spec(ms)
     n = ms.dyn.n
-    if mode is None:
-        mode = "paper" if spec else "slots"
+    mode = DrawMode(mode) if mode is not None else (DrawMode.PAPER if spec else DrawMode.SLOTS)
     if scale is not None:
         fs = np.asarray(scale, float)
         if fs.size == 1:

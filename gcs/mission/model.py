@@ -1,0 +1,103 @@
+"""A validated mission in the arrays of the math core: :class:`Mission`, the vehicles that fly it
+(:class:`VehicleSpec`) and where the built-in fleet places them (:class:`Placement`).
+
+Frames: follower and leader states are in the mission frame (NED metres about
+``flight.origin`` for the uav preset, abstract components x1..x3 for paper-3d).
+Shapes: x0_leaders (N, n), x_init (M, n).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from gcs.core.dynamics import Dynamics
+from gcs.core.formation import Formation
+from gcs.core.topology import Topology
+from gcs.mission.schema import FlightModel
+
+__all__ = ["Mission", "VehicleSpec", "Placement"]
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """An agent flown by a real (or simulated) vehicle."""
+
+    agent: str
+    role: Literal["leader", "follower"]
+    index: int          # follower index (0..M-1) or leader index (0..N-1)
+    sysid: int
+    compid: int
+    url: str | None
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where the built-in fleet puts a vehicle: NED metres from the mission origin."""
+
+    name: str
+    sysid: int
+    ned: np.ndarray
+
+
+@dataclass
+class Mission:
+    """A validated mission in the arrays of the math core.
+
+    x0_leaders (N, n), x_init (M, n), formation: M follower formations, top: Topology.
+    """
+
+    path: str
+    name: str
+    description: str
+    dyn: Dynamics
+    top: Topology
+    formation: Formation
+    leader_names: tuple[str, ...]
+    x0_leaders: np.ndarray
+    x_init: np.ndarray
+    r_min: float
+    horizon: float
+    full_state_distance: bool
+    Q: np.ndarray
+    R: np.ndarray
+    vehicles: list[VehicleSpec]
+    flight: FlightModel
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def origin(self) -> tuple[float, float, float]:
+        o = self.flight.origin
+        return (o.lat, o.lon, o.alt)
+
+    @property
+    def dist_index(self) -> list[int]:
+        """State components used for distances (positions, or all for the paper's norm)."""
+        return list(range(self.dyn.n)) if self.full_state_distance else list(self.dyn.position_index)
+
+    def ned_of(self, x: np.ndarray) -> np.ndarray:
+        """NED position (3,) of state x (n,) in the mission frame; missing axes are 0.
+
+        ``paper-3d`` maps its abstract components x1, x2, x3 onto north, east, down.
+        """
+        ned = np.zeros(3)
+        axes = self.dyn.position_axes
+        for c, idx in enumerate(self.dyn.position_index):
+            ax = axes[c]
+            k = {"north": 0, "east": 1, "down": 2, "x1": 0, "x2": 1, "x3": 2}.get(ax, c)
+            ned[k] = x[idx]
+        return ned
+
+    def vehicle_placements(self) -> list[Placement]:
+        """Start positions of the mission's vehicles (on the ground: down = 0 unless modelled)."""
+        out = []
+        for v in self.vehicles:
+            x = self.x_init[v.index] if v.role == "follower" else self.x0_leaders[v.index]
+            ned = self.ned_of(x)
+            if "down" not in self.dyn.position_axes:
+                ned[2] = 0.0
+            out.append(Placement(v.agent, v.sysid, ned))
+        return out
+
+
