@@ -45,6 +45,7 @@ and an optional wind disturbance ``a_wind = WIND_DRAG (w - v)``.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 from typing import Optional
@@ -59,7 +60,22 @@ INT_LIMIT = 3.0  # m/s^2, clamp on the velocity integrator's contribution (anti-
 INT_SEPARATION = 0.5  # m/s, the velocity integrator only integrates errors smaller than this
 GROUND_EPS = 1e-3  # m, "on ground" tolerance
 
-MODELS = ("px4", "ideal")
+
+
+class DynamicsModel(str, enum.Enum):
+    """The dynamics model of the whole fleet (``--model``; see the module docstring)."""
+
+    PX4 = "px4"
+    IDEAL = "ideal"
+
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
+
+
+MODELS = tuple(m.value for m in DynamicsModel)
 
 
 def wrap_pi(angle):
@@ -88,36 +104,21 @@ class Limits:
 
     @classmethod
     def defaults(cls, n: int) -> "Limits":
-        from sim.params import ParamStore
+        """``n`` vehicles with the PX4 persona's default limits (each persona sets its own at boot)."""
+        from sim.autopilots import px4_params       # (the personas import this module's users)
 
-        p = ParamStore()
         lim = cls(*[np.zeros(n) for _ in range(14)])
-        for i in range(n):
-            lim.set_from_params(i, p)
+        for name, value in px4_params.limits({d.name: d.default for d in px4_params.PARAM_DEFS}).items():
+            getattr(lim, name)[:] = value
         return lim
 
     def set_values(self, i: int, **values: float) -> None:
-        """Set vehicle ``i``'s limits by field name (SI units: m/s, m/s^2, rad, 1/s); used by
-        personas whose parameters are not PX4's (:mod:`sim.ardupilot_params`)."""
+        """Set vehicle ``i``'s limits by field name (SI units: m/s, m/s^2, rad, 1/s), as a persona
+        computes them from its parameters (:func:`sim.autopilots.px4_params.limits`,
+        :func:`sim.autopilots.arducopter_params.limits`)."""
         for name, value in values.items():
             getattr(self, name)[i] = value
 
-    def set_from_params(self, i: int, p) -> None:
-        """Copy vehicle ``i``'s values from a :class:`sim.params.ParamStore`."""
-        self.xy_vel_max[i] = p["MPC_XY_VEL_MAX"]
-        self.z_vel_up[i] = p["MPC_Z_VEL_MAX_UP"]
-        self.z_vel_dn[i] = p["MPC_Z_VEL_MAX_DN"]
-        self.acc_up[i] = p["MPC_ACC_UP_MAX"]
-        self.acc_dn[i] = p["MPC_ACC_DOWN_MAX"]
-        self.tilt_max[i] = math.radians(p["MPC_TILTMAX_AIR"])
-        self.xy_p[i] = p["MPC_XY_P"]
-        self.z_p[i] = p["MPC_Z_P"]
-        self.xy_vel_p[i] = p["MPC_XY_VEL_P_ACC"]
-        self.xy_vel_i[i] = p["MPC_XY_VEL_I_ACC"]
-        self.z_vel_p[i] = p["MPC_Z_VEL_P_ACC"]
-        self.z_vel_i[i] = p["MPC_Z_VEL_I_ACC"]
-        self.yaw_p[i] = p["MC_YAW_P"]
-        self.yawrate_max[i] = math.radians(p["MPC_YAWRAUTO_MAX"])
 
 
 class FleetDynamics:
@@ -126,18 +127,18 @@ class FleetDynamics:
     Parameters
     ----------
     n : number of vehicles
-    model : "px4" or "ideal" (see module docstring)
+    model : DynamicsModel (or its value "px4" / "ideal"; see the module docstring)
     wind : (3,) m/s NED constant wind, or None
     gust : m/s, standard deviation of a random gust (first-order filtered, 2 s)
     rng : numpy Generator for gusts
     """
 
-    def __init__(self, n: int, model: str = "px4", wind: Optional[np.ndarray] = None,
+    def __init__(self, n: int, model: str = DynamicsModel.PX4, wind: Optional[np.ndarray] = None,
                  gust: float = 0.0, rng: Optional[np.random.Generator] = None):
         if model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
         self.n = n
-        self.model = model
+        self.model = DynamicsModel(model)
         self.pos = np.zeros((n, 3))
         self.vel = np.zeros((n, 3))
         self.acc = np.zeros((n, 3))

@@ -1,12 +1,12 @@
 """A fleet of simulated PX4 (or ArduCopter) multicopters in one process and one event loop.
 
 Each vehicle speaks as one MAVLink persona (``FleetOptions.autopilot`` / ``VehicleSpec.autopilot``,
-``--autopilot``): ``px4`` (:class:`sim.vehicle.Vehicle`) or ``ardupilot``
-(:class:`sim.ardupilot.ArduCopterVehicle`); both share the links and the dynamics below.
+``--autopilot``): ``px4`` (:class:`sim.autopilots.px4.Px4Persona`) or ``ardupilot``
+(:class:`sim.autopilots.arducopter.ArduCopterPersona`); both share the links and the dynamics below.
 
 One ``selectors`` loop (no thread per vehicle) serves every UDP socket, steps
 the vectorised physics (:mod:`sim.dynamics`) at a fixed rate, runs each
-vehicle's commander at ``commander_rate`` and sends telemetry streams from a
+vehicle's commander at ``commander_rate_hz`` and sends telemetry streams from a
 time-ordered heap.  Ports follow PX4 SITL multi-vehicle conventions:
 
 ============  ===========================  =========================
@@ -45,23 +45,22 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import pymap3d
 
-from pymavlink.dialects.v20 import common as M
+from pymavlink.dialects.v20 import common as mavlink
 
-from sim import fastpath
-from sim.dynamics import MODELS, FleetDynamics
 from gcs.errors import InputError
+from gcs.mavlink import framing
+from sim.autopilots import Persona, messages, persona_class
+from sim.dynamics import MODELS, FleetDynamics
 from sim.link import Endpoint, FaultGate, VehicleLink, make_encoder
-from sim.ardupilot import ArduCopterVehicle
-from sim.vehicle import Vehicle, default_streams
-from sim.spec import AUTOPILOTS, FleetOptions, VehicleSpec
+from sim.spec import FleetOptions, VehicleSpec
 
-#: MAVLink personas: --autopilot NAME -> vehicle class
-PERSONAS = {"px4": Vehicle, "ardupilot": ArduCopterVehicle}
+__all__ = ["Fleet"]
 
 GOLDEN = 0.6180339887498949  # fractional phase step between message ids' schedules
 INPUT_BUDGET_S = 0.008  # s of message handling per loop iteration before physics/telemetry run
-HEARTBEAT_ID = M.MAVLINK_MSG_ID_HEARTBEAT
-LPN_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MAX_PHYSICS_CATCH_UP = 20  # physics steps per loop iteration before dropping physics time
+HEARTBEAT_ID = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 
 class Fleet:
@@ -71,19 +70,17 @@ class Fleet:
         self.opt = opt = options or FleetOptions()
         if opt.model not in MODELS:
             raise InputError(f"model: expected one of {', '.join(MODELS)}, got {opt.model!r}")
-        for s in [None, *specs]:
-            ap = opt.autopilot if s is None or s.autopilot is None else s.autopilot
-            if ap not in PERSONAS:
-                where = "autopilot" if s is None else f"vehicle {s.name!r}: autopilot"
-                raise InputError(f"{where}: expected one of {', '.join(AUTOPILOTS)}, got {ap!r}")
+        classes = [persona_class(opt.autopilot if s.autopilot is None else s.autopilot,
+                                 f"vehicle {s.name!r}: autopilot") for s in specs]
+        persona_class(opt.autopilot)
         n = len(specs)
         if n == 0:
             raise InputError("count: expected at least one vehicle")
         self.specs = list(specs)
         self.rng = np.random.default_rng(opt.seed)
-        self.dyn = FleetDynamics(n, opt.model, wind=opt.wind, gust=opt.gust, rng=self.rng)
-        self.noise_sigma = opt.noise
-        self.reboot_duration = opt.reboot_duration
+        self.dyn = FleetDynamics(n, opt.model, wind=opt.wind_ned_m_s, gust=opt.gust_m_s, rng=self.rng)
+        self.noise_m = opt.noise_m
+        self.reboot_duration_s = opt.reboot_duration_s
         self.t0 = time.monotonic()
         self._now = self.t0
         self._delayed: List = []  # heap (due, seq, callback)
@@ -97,10 +94,13 @@ class Fleet:
         self.tick = 0
         self._rr = 0  # round-robin start among ready sockets
         self._running = False
+        self._stop_requested = False
         self.sel = selectors.DefaultSelector()
         self.endpoints: List[Endpoint] = []
         self._dirty: set = set()  # endpoints with bytes queued this iteration
         self.errors = 0
+        self.refused_inputs = 0  # messages refused for their values (non-finite, out of range)
+        self._refusals_logged: set = set()  # (sysid, kind) already told on stderr
         self.rx_msgs = 0  # messages delivered to vehicles
         self.physics_dropped = 0  # physics steps skipped because the loop fell behind
         self.slots_skipped = 0  # telemetry messages not sent because the loop woke too late
@@ -110,21 +110,20 @@ class Fleet:
         # reports and uses (home set at boot, GPS_GLOBAL_ORIGIN, GLOBAL_POSITION_INT,
         # GPS_RAW_INT, global setpoints) while the local NED position is exact.
         self.true_homes = np.array([s.home for s in specs], dtype=float)
-        off = self.rng.normal(0.0, opt.gps_offset, (n, 2)) if opt.gps_offset > 0 else np.zeros((n, 2))
+        off = self.rng.normal(0.0, opt.gps_offset_m, (n, 2)) if opt.gps_offset_m > 0 else np.zeros((n, 2))
         self.gps_offset_ne = off
         homes = self.true_homes.copy()
-        if opt.gps_offset > 0:
+        if opt.gps_offset_m > 0:
             lat, lon, alt = pymap3d.ned2geodetic(off[:, 0], off[:, 1], 0.0, homes[:, 0], homes[:, 1], homes[:, 2])
             homes = np.column_stack([lat, lon, alt])
         self.home_lat, self.home_lon, self.home_alt = homes[:, 0], homes[:, 1], homes[:, 2]
         faults = opt.faults or [opt.default_fault] * n
         pyrng = random.Random(opt.seed)
-        self.vehicles: List[Vehicle] = []
-        self.by_sysid: Dict[int, Vehicle] = {}
-        for i, s in enumerate(specs):
-            cls = PERSONAS[s.autopilot or opt.autopilot]
-            v = cls(self, i, s.sysid, s.name, tuple(homes[i]), faults[i], opt.boot_delay, opt.arm_delay,
-                    opt.position_rate, {**opt.params, **s.params})
+        self.vehicles: List[Persona] = []
+        self.by_sysid: Dict[int, Persona] = {}
+        for i, (s, cls) in enumerate(zip(specs, classes)):
+            v = cls(self, i, s.sysid, s.name, tuple(homes[i]), faults[i], opt.boot_delay_s, opt.arm_delay_s,
+                    opt.position_rate_hz, {**opt.params, **s.params})
             self.vehicles.append(v)
             self.by_sysid[s.sysid] = v
         try:
@@ -135,7 +134,7 @@ class Fleet:
                                   "(choose other --listen-port-base/--gcs-listen-base)") from None
 
     # ------------------------------------------------------------------ links
-    def _endpoint(self, bind_port: int, remote_port: int, owner: Optional[Vehicle], link_k: int) -> Endpoint:
+    def _endpoint(self, bind_port: int, remote_port: int, owner: Optional[Persona], link_k: int) -> Endpoint:
         ep = Endpoint(bind_port, remote_port, self.opt.signing_key)
         ep.owner = owner
         ep.link_k = link_k
@@ -166,7 +165,7 @@ class Fleet:
                 v.in_gates.append(FaultGate(v.faults, self.elapsed, random.Random(pyrng.random())))
                 enc = make_encoder(v.sysid, v.compid, key, link_id=k)
                 v.links.append(VehicleLink(name, ep, enc, out_gate, self.schedule, self.now))
-                v.stream_hz.append(default_streams(opt.position_rate, name == "gcs"))
+                v.stream_hz.append(messages.default_stream_rates(opt.position_rate_hz, name == "gcs"))
 
     # ------------------------------------------------------------------ clock
     def now(self) -> float:
@@ -188,9 +187,9 @@ class Fleet:
             p = self.dyn.pos
             n = p[:, 0]
             e = p[:, 1]
-            if self.noise_sigma > 0:
-                n = n + self.rng.normal(0.0, self.noise_sigma, n.shape)
-                e = e + self.rng.normal(0.0, self.noise_sigma, e.shape)
+            if self.noise_m > 0:
+                n = n + self.rng.normal(0.0, self.noise_m, n.shape)
+                e = e + self.rng.normal(0.0, self.noise_m, e.shape)
             lat, lon, alt = pymap3d.ned2geodetic(n, e, p[:, 2], self.home_lat, self.home_lon, self.home_alt)
             self._geo = (np.asarray(lat), np.asarray(lon), np.asarray(alt))
             self._geo_tick = self.tick
@@ -203,6 +202,7 @@ class Fleet:
         return float(n), float(e), float(d)
 
     def attitude(self, i: int) -> Tuple[float, float]:
+        """(roll, pitch) rad of vehicle i now; vectorised over the fleet once per physics tick."""
         if self._att_tick != self.tick:
             self._att = self.dyn.attitude()
             self._att_tick = self.tick
@@ -213,14 +213,14 @@ class Fleet:
     # on link ``k`` at the same interval share one heap entry, on a fleet-wide
     # time grid, so a tick emits e.g. every vehicle's LOCAL_POSITION_NED in one
     # batch (positions read from the numpy arrays once, frames packed by
-    # sim.fastpath).  SET_MESSAGE_INTERVAL moves one vehicle to another group.
-    def start_streams(self, v: Vehicle, now: float) -> None:
+    # gcs.mavlink.framing).  SET_MESSAGE_INTERVAL moves one vehicle to another group.
+    def start_streams(self, v: Persona, now: float) -> None:
         for k, rates in enumerate(v.stream_hz):
             for msgid in rates:
                 self.reschedule(v, k, msgid)
         v.emit_to_all(HEARTBEAT_ID)  # first heartbeat right at boot
 
-    def stop_streams(self, v: Vehicle) -> None:
+    def stop_streams(self, v: Persona) -> None:
         for k, rates in enumerate(v.stream_hz):
             for msgid in rates:
                 self._leave_group(v.i, k, msgid)
@@ -230,7 +230,7 @@ class Fleet:
         if key is not None:
             self._groups[key].discard(i)
 
-    def reschedule(self, v: Vehicle, k: int, msgid: int) -> None:
+    def reschedule(self, v: Persona, k: int, msgid: int) -> None:
         """(Re)place vehicle v's stream ``msgid`` on link k per v.stream_hz."""
         self._leave_group(v.i, k, msgid)
         hz = v.stream_hz[k].get(msgid, 0.0)
@@ -278,13 +278,13 @@ class Fleet:
     def _emit_local_positions(self, k: int, members) -> None:
         """LOCAL_POSITION_NED of every vehicle in ``members`` on link k (batched)."""
         pos = self.dyn.pos
-        if self.noise_sigma > 0.0:
-            pos = pos + self.rng.normal(0.0, self.noise_sigma, pos.shape)
+        if self.noise_m > 0.0:
+            pos = pos + self.rng.normal(0.0, self.noise_m, pos.shape)
         P = pos.tolist()
         V = self.dyn.vel.tolist()
         now = self._now
         vehicles = self.vehicles
-        pack = fastpath.pack_local_position
+        pack = framing.pack_local_position
         for i in tuple(members):
             v = vehicles[i]
             if not v.booted:
@@ -295,7 +295,7 @@ class Fleet:
             if link.fast:
                 link.send_bytes(pack(link.mav, t_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2]))
             else:
-                link.send(M.MAVLink_local_position_ned_message(t_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2]))
+                link.send(messages.local_position_ned(t_ms, p, vel))
 
     # ------------------------------------------------------------- input
     def _on_datagram(self, ep: Endpoint, data: bytes, addr) -> None:
@@ -328,7 +328,7 @@ class Fleet:
                 else:
                     self._deliver(v, m, link)
 
-    def _deliver(self, v: Vehicle, m, link) -> None:
+    def _deliver(self, v: Persona, m, link) -> None:
         self.rx_msgs += 1
         try:
             v.handle(m, link)
@@ -340,15 +340,26 @@ class Fleet:
         if self.errors <= 5:
             print(f"sim.fleet: internal error handled ({type(exc).__name__}: {exc})", file=sys.stderr)
 
+    def refused(self, v: Persona, kind: str, text: str) -> None:
+        """Vehicle ``v`` refused an input for its values (``kind``: 'setpoint', 'param', 'command
+        param'): counted; the first of each kind and vehicle is told on stderr."""
+        self.refused_inputs += 1
+        if (v.sysid, kind) not in self._refusals_logged:
+            self._refusals_logged.add((v.sysid, kind))
+            print(f"sim.fleet: vehicle {v.name} (sysid {v.sysid}) refused a {kind}: {text}", file=sys.stderr,
+                  flush=True)
+
     # -------------------------------------------------------------- loop
     def stop(self) -> None:
+        """End :meth:`run` (from a signal handler or another thread); also before it started."""
+        self._stop_requested = True
         self._running = False
 
     def run(self, duration: Optional[float] = None) -> None:
         """Run the loop until :meth:`stop` (or a signal) or ``duration`` s."""
-        dt = 1.0 / self.opt.physics_rate
-        cmd_div = max(1, int(round(self.opt.physics_rate / self.opt.commander_rate)))
-        self._running = True
+        dt = 1.0 / self.opt.physics_rate_hz
+        cmd_div = max(1, int(round(self.opt.physics_rate_hz / self.opt.commander_rate_hz)))
+        self._running = not self._stop_requested   # a stop() before run() (a signal at start-up) counts
         self._now = time.monotonic()
         end = self._now + duration if duration is not None else math.inf
         next_phys = self._now
@@ -399,7 +410,7 @@ class Fleet:
                             v.update(now)
                         except Exception as exc:
                             self._report(exc)
-                if steps >= 20:  # overloaded: drop physics time rather than spiral
+                if steps >= MAX_PHYSICS_CATCH_UP:  # overloaded: drop physics time rather than spiral
                     self.physics_dropped += int((now - next_phys) / dt) + 1
                     next_phys = now + dt
                     break
@@ -430,6 +441,7 @@ class Fleet:
             "physics_ticks": self.tick,
             "physics_dropped": self.physics_dropped,
             "telemetry_slots_skipped": self.slots_skipped,
+            "refused_inputs": self.refused_inputs,
             "internal_errors": self.errors,
         }
 

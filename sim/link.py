@@ -26,7 +26,7 @@ from typing import Callable, List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim import fastpath
+from gcs.mavlink import framing
 from sim.faults import FaultSpec
 
 LOOPBACK = "127.0.0.1"
@@ -185,7 +185,7 @@ class Endpoint:
         """Decode one datagram into MAVLink messages; never raises.
         Bad/unsigned/garbage frames are dropped (counted in rx_bad)."""
         if self.fast:
-            split = fastpath.split_unsigned(data)
+            split = framing.split_setpoints(data)
             if split is not None:
                 fast, other, bad = split
                 self.rx_bad += bad
@@ -262,7 +262,7 @@ class VehicleLink:
         self._schedule = schedule
         self._now = now
         self.tx = 0
-        self.fast = not encoder.signing.sign_outgoing  # unsigned: hot messages packed by fastpath
+        self.fast = not encoder.signing.sign_outgoing  # unsigned: hot messages packed by gcs.mavlink.framing
 
     def send(self, msg) -> None:
         """Encode and send one pymavlink message object (through the faults)."""

@@ -7,6 +7,7 @@ a GCS HEARTBEAT first so the peer learns where to answer. Use :func:`client_for`
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import time
@@ -41,8 +42,9 @@ class Client:
     """
 
     def __init__(self, target_port: int, source_system: int = 245, signing_key: Optional[bytes] = None,
-                 listen: bool = False):
+                 listen: bool = False, command_pad: float = math.nan):
         self.target = ("127.0.0.1", target_port)
+        self.command_pad = command_pad     # unused COMMAND_LONG params: NaN (PX4: "default"), 0 for ArduPilot
         os.environ["MAVLINK20"] = "1"  # start in MAVLink 2 (else mavutil re-creates .mav on the first v2 frame)
         url = "udpin:127.0.0.1:0" if listen else f"udpout:127.0.0.1:{target_port}"
         self.conn = mavutil.mavlink_connection(url, source_system=source_system,
@@ -147,8 +149,8 @@ class Client:
 
     def command(self, sysid: int, cmd: int, *params: float, compid: int = 1, timeout: float = 2.0,
                 resend: int = 1):
-        """COMMAND_LONG (params padded with NaN); returns the COMMAND_ACK or None."""
-        p = list(params) + [float("nan")] * (7 - len(params))
+        """COMMAND_LONG (params padded with ``command_pad``); returns the COMMAND_ACK or None."""
+        p = list(params) + [self.command_pad] * (7 - len(params))
         ack = None
         for _ in range(resend):
             self.mav.command_long_send(sysid, compid, cmd, 0, *p)

@@ -1,6 +1,6 @@
 """The fleet's ArduCopter persona (``--autopilot ardupilot``) driven by raw pymavlink on 127.0.0.1.
 
-What is checked is ArduCopter's documented MAVLink behaviour (see sim/ardupilot.py for the
+What is checked is ArduCopter's documented MAVLink behaviour (see sim/autopilots/arducopter.py for the
 sources): HEARTBEAT, mode changes and their acks, arming and takeoff rules, GUIDED targets
 (whole vectors only, GUID_TIMEOUT), DISARM_DELAY and the GCS failsafe.
 """
@@ -20,6 +20,7 @@ ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 ACM = {name: num for num, name in mavutil.mode_mapping_acm.items()}
 AP = ["--autopilot", "ardupilot"]
 NAN = math.nan
+
 TM_POS = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
           M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
           M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
@@ -35,13 +36,19 @@ TM_ACC_XY_POS_Z = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEM
                    M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
+def acm_client(f, i, **kw):
+    """A client whose unused COMMAND_LONG params are 0: ArduCopter computes with some of them (see
+    sim/autopilots/arducopter.py) and the persona refuses NaN there."""
+    return client_for(f, i, command_pad=0.0, **kw)
+
+
 def result(ack):
     assert ack is not None, "no COMMAND_ACK"
     return ack.result
 
 
 def takeoff(c, sysid, alt):
-    return result(c.command(sysid, M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, alt))
+    return result(c.command(sysid, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, alt))
 
 
 def guided_hover(c, sysid=1, alt=3.0):
@@ -66,7 +73,7 @@ def speed(c, sysid=1):
 
 
 def test_heartbeat_params_modes_arming_and_takeoff_rules():
-    with FleetProcess(["--count", "1", *AP], arm_delay=4.0) as f, client_for(f, 0) as c:
+    with FleetProcess(["--count", "1", *AP], arm_delay=4.0) as f, acm_client(f, 0) as c:
         t_boot = time.monotonic()
         hb = c.heartbeat(1, 5.0)
         assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -143,7 +150,7 @@ def test_heartbeat_params_modes_arming_and_takeoff_rules():
 
 
 def test_guided_targets_whole_vectors_and_guid_timeout():
-    with FleetProcess(["--count", "1", *AP], arm_delay=0.0) as f, client_for(f, 0) as c:
+    with FleetProcess(["--count", "1", *AP], arm_delay=0.0) as f, acm_client(f, 0) as c:
         assert c.heartbeat(1, 5.0)
         guided_hover(c)
         # no "stream before the switch": a single position target is flown; it never expires
@@ -203,7 +210,7 @@ def test_disarm_delay_and_gcs_failsafe():
     255) was heard, FS_GCS_TIMEOUT s without its HEARTBEAT -> the FS_GCS_ENABLE action."""
     params = ["--param", "DISARM_DELAY=2", "--param", "FS_GCS_ENABLE=1"]
     with FleetProcess(["--count", "3", *AP + params], arm_delay=0.0) as f, \
-            client_for(f, 0, source_system=255) as c1, client_for(f, 1, source_system=255) as c2, client_for(f, 2) as c3:
+            acm_client(f, 0, source_system=255) as c1, acm_client(f, 1, source_system=255) as c2, acm_client(f, 2) as c3:
         assert c1.heartbeat(1, 5.0) and c2.heartbeat(2, 5.0) and c3.heartbeat(3, 5.0)
         # DISARM_DELAY: armed in GUIDED on the ground, no takeoff -> disarmed after ~2 s
         assert result(c3.set_acm_mode(3, "GUIDED")) == M.MAV_RESULT_ACCEPTED

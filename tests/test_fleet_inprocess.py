@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import common as M
 from gcs.mavlink import px4 as pm
 from mavclient import Client
 from sim.fleet import Fleet
-from sim.spec import FleetOptions, grid_specs
+from sim.spec import DynamicsModel, FleetOptions, grid_specs
 
 
 def start(fleet, seconds):
@@ -22,7 +22,7 @@ def test_in_process_fleet_with_gcs_link_noise_and_gps_offset():
     n = 3
     gcs = Client(0, listen=True)     # one GCS port for all vehicles (the OS chose it)
     opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=True, gcs_port=gcs.port,
-                       gcs_listen_base=0, boot_delay=0.0, arm_delay=0.0, noise=0.5, gps_offset=3.0, seed=3)
+                       gcs_listen_base=0, boot_delay_s=0.0, arm_delay_s=0.0, noise_m=0.5, gps_offset_m=3.0, seed=3)
     fleet = Fleet(grid_specs(n), opt)
     gcs.talk_to(fleet.ports()[1]["gcs"]["listen_port"])   # commands go to vehicle 2's GCS listen port
     api = Client(fleet.ports()[0]["api"]["listen_port"])
@@ -66,7 +66,7 @@ def test_sending_to_closed_ports_keeps_running():
         closed.append(s.getsockname()[1])
         s.close()
     opt = FleetOptions(api_port_base=closed[0], listen_port_base=0, gcs_link=True, gcs_port=closed[1],
-                       gcs_listen_base=0, boot_delay=0.0, arm_delay=0.0)
+                       gcs_listen_base=0, boot_delay_s=0.0, arm_delay_s=0.0)
     fleet = Fleet(grid_specs(1), opt)
     fleet.run(1.0)
     st = fleet.stats()
@@ -87,8 +87,8 @@ def test_bad_port_is_input_error():
 
 
 def test_reboot_command_when_disarmed():
-    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay=0.0,
-                       arm_delay=0.0, reboot_duration=0.8)
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay_s=0.0,
+                       arm_delay_s=0.0, reboot_duration_s=0.8)
     fleet = Fleet(grid_specs(1), opt)
     c = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 4.0)
@@ -107,8 +107,8 @@ def test_reboot_command_when_disarmed():
 
 
 def test_failsafe_hold_action_and_command_int():
-    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay=0.0,
-                       arm_delay=0.0, model="ideal")
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay_s=0.0,
+                       arm_delay_s=0.0, model=DynamicsModel.IDEAL)
     fleet = Fleet(grid_specs(1), opt)
     c = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 8.0)
@@ -148,7 +148,7 @@ def test_failsafe_hold_action_and_command_int():
 
 
 def test_command_results_denied_and_failed():
-    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay=0.0, arm_delay=0.0)
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay_s=0.0, arm_delay_s=0.0)
     fleet = Fleet(grid_specs(1), opt)
     c = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 4.0)
@@ -192,7 +192,7 @@ def test_hold_target_is_the_braking_point():
 
 
 def test_preflight_auto_disarm_and_stream_off():
-    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay=0.0, arm_delay=0.0)
+    opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay_s=0.0, arm_delay_s=0.0)
     fleet = Fleet(grid_specs(1), opt)
     c = Client(fleet.ports()[0]["api"]["listen_port"])
     t = start(fleet, 6.0)

@@ -6,7 +6,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from gcs.mavlink import px4 as pm
-from sim.params import wire_to_int
+from sim.autopilots.params import wire_to_int
 from gcs.cli.fleet_process import FleetProcess
 from mavclient import client_for
 

@@ -16,7 +16,9 @@ from sim import spec as simspec
 from gcs.mavlink import px4 as pm
 from gcs.errors import InputError
 from sim.faults import load_fault_file
-from sim.params import PARAM_DEFS, ParamStore, int_to_wire, wire_to_int
+from sim.autopilots import ArduCopterPersona, Px4Persona
+from sim.autopilots.params import int_to_wire, wire_to_int
+from sim.autopilots.px4_params import PARAM_DEFS
 
 
 REPO_ROOT = str(Path(__file__).resolve().parents[1])
@@ -43,16 +45,40 @@ def test_bytewise_int_params_roundtrip(v):
 
 
 def test_param_store_defaults_and_set():
-    p = ParamStore()
+    p = Px4Persona.new_params()
     assert p["COM_OF_LOSS_T"] == 1.0 and p["MIS_TAKEOFF_ALT"] == 2.5
-    i = p.set_from_wire("COM_OBL_RC_ACT", int_to_wire(4), M.MAV_PARAM_TYPE_INT32)
-    assert i is not None and p["COM_OBL_RC_ACT"] == 4
-    assert p.set_from_wire("COM_OBL_RC_ACT", 5.0, M.MAV_PARAM_TYPE_REAL32) is not None  # float-sending client
+    i, why = p.set_from_wire("COM_OBL_RC_ACT", int_to_wire(4), M.MAV_PARAM_TYPE_INT32)
+    assert i is not None and why is None and p["COM_OBL_RC_ACT"] == 4
+    assert p.set_from_wire("COM_OBL_RC_ACT", 5.0, M.MAV_PARAM_TYPE_REAL32) == (i, None)  # float-sending client
     assert p["COM_OBL_RC_ACT"] == 5
-    assert p.set_from_wire("NOPE", 1.0, M.MAV_PARAM_TYPE_REAL32) is None
-    assert p.set_from_wire("MPC_XY_VEL_MAX", math.nan, M.MAV_PARAM_TYPE_REAL32) is None
+    assert p.set_from_wire("NOPE", 1.0, M.MAV_PARAM_TYPE_REAL32)[0] is None
     assert len({d.name for d in PARAM_DEFS}) == len(PARAM_DEFS)
     assert all(len(d.name) <= 16 for d in PARAM_DEFS)
+    for d in PARAM_DEFS:                      # every default inside its documented range
+        assert p.check(d.name, d.default) is None, d.name
+
+
+@pytest.mark.parametrize("name, value, needle", [
+    ("MPC_XY_VEL_MAX", math.nan, "finite"), ("COM_OF_LOSS_T", -1e30, "out of range [0, 60]"),
+    ("COM_OF_LOSS_T", math.inf, "finite"), ("COM_OBL_RC_ACT", 8, "out of range [0, 7]"),
+    ("MPC_TILTMAX_AIR", 90.0, "out of range [20, 89]"), ("BAT1_N_CELLS", 2**31, "out of range"),
+])
+def test_px4_params_refuse_values_outside_their_range(name, value, needle):
+    p = Px4Persona.new_params()
+    before = p[name]
+    idx, why = p.set_from_wire(name, value, M.MAV_PARAM_TYPE_REAL32)
+    assert idx == p.index(name) and needle in why
+    assert p[name] == before                 # unchanged
+
+
+def test_arducopter_params_clamp_integers_and_drop_non_finite():
+    p = ArduCopterPersona.new_params()
+    assert p.set("DISARM_DELAY", 1000.0) is None and p["DISARM_DELAY"] == 127      # INT8, AP_Param::set_float
+    assert p.set("LAND_SPEED", -1e9) is None and p["LAND_SPEED"] == -2**15          # INT16
+    assert p.set("FS_GCS_ENABLE", 4.996) is None and p["FS_GCS_ENABLE"] == 5        # + 0.01, truncated
+    assert p.set("FS_GCS_TIMEOUT", math.nan) == "not a finite number" and p["FS_GCS_TIMEOUT"] == 5.0
+    with pytest.raises(InputError, match="DISARM_DELAY"):
+        ArduCopterPersona.new_params({"DISARM_DELAY": 300})                          # overrides are checked
 
 
 def test_fault_file_ok(tmp_path):
@@ -90,7 +116,7 @@ def test_grid_placement():
     ned = np.array([s.start_ned for s in specs])
     assert np.allclose(ned.mean(axis=0), 0.0)
     d = np.linalg.norm(ned[0] - ned[1])
-    assert d == pytest.approx(simspec.GRID_SPACING)
+    assert d == pytest.approx(simspec.GRID_SPACING_M)
 
 
 class FakePlacement:
@@ -130,7 +156,7 @@ def test_add_arguments_and_options():
                          "--loss", "5", "--signing-key", "01" * 32, "--position-rate", "50"])
     specs, opt = fleetcli.options_from_args(args)
     assert len(specs) == 3 and opt.shared_link and opt.model == "ideal"
-    assert opt.wind == (1.0, 2.0, 0.0) and opt.gust == 0.5 and opt.position_rate == 50
+    assert opt.wind_ned_m_s == (1.0, 2.0, 0.0) and opt.gust_m_s == 0.5 and opt.position_rate_hz == 50
     assert opt.default_fault.loss_pct == 5 and opt.signing_key == bytes([1]) * 32
     args = p.parse_args(["--count", "41"])  # per-vehicle ports collide past 40
     with pytest.raises(InputError):

@@ -21,11 +21,14 @@ import pymap3d
 from gcs.errors import InputError
 from gcs.mavlink.signing import parse_key
 from gcs.mission.loader import load_mission
-from sim.dynamics import MODELS
+from sim.autopilots import persona_class
 from sim.faults import FaultSpec, load_fault_file
-from sim.fleet import PERSONAS, Fleet
-from sim.spec import (AUTOPILOTS, PX4_SITL_API_PORT, PX4_SITL_GCS_LISTEN_PORT, PX4_SITL_GCS_PORT,
-                      PX4_SITL_LISTEN_PORT, FleetOptions, VehicleSpec, grid_specs)
+from sim.fleet import Fleet
+from sim.spec import (PX4_SITL_API_PORT, PX4_SITL_GCS_LISTEN_PORT, PX4_SITL_GCS_PORT, PX4_SITL_LISTEN_PORT,
+                      AutopilotKind, DynamicsModel, FleetOptions, VehicleSpec, grid_specs)
+
+AUTOPILOTS = tuple(k.value for k in AutopilotKind)
+MODELS = tuple(m.value for m in DynamicsModel)
 
 
 def mission_specs(path: str) -> List[VehicleSpec]:
@@ -128,7 +131,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="physics integration rate (default 100)")
     g.add_argument("--model", choices=MODELS, default="px4", help="dynamics model (default px4)")
     g.add_argument("--autopilot", choices=AUTOPILOTS, default="px4",
-                   help="MAVLink persona: px4 (PX4-like, default) or ardupilot (ArduCopter-like; see sim/ardupilot.py)")
+                   help="MAVLink persona: px4 (PX4-like, default) or ardupilot (ArduCopter-like; see "
+                        "sim/autopilots/arducopter.py)")
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter of every vehicle at boot (repeatable; names of the chosen persona)")
     g.add_argument("--wind", type=_wind, default=None, metavar="N,E[,D[,GUST]]",
@@ -190,7 +194,7 @@ def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
         print(f"warning: API port of instance {args.gcs_port - args.api_port_base} is the GCS port "
               f"{args.gcs_port} (as in PX4 SITL with more than 10 instances)", file=sys.stderr)
     key = parse_key(args.signing_key) if args.signing_key else None
-    autopilot = getattr(args, "autopilot", "px4")
+    autopilot = AutopilotKind(getattr(args, "autopilot", AutopilotKind.PX4))
     params = parse_params(getattr(args, "param", []) or [], autopilot)
     wind, gust = None, 0.0
     if args.wind is not None:
@@ -198,17 +202,18 @@ def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
     opt = FleetOptions(
         api_port_base=args.api_port_base, listen_port_base=args.listen_port_base,
         gcs_link=args.gcs_link, gcs_port=args.gcs_port, gcs_listen_base=args.gcs_listen_base,
-        shared_link=args.shared_link, position_rate=args.position_rate, model=args.model,
-        wind=wind, gust=gust, noise=args.noise, gps_offset=args.gps_offset, signing_key=key,
-        boot_delay=args.boot_delay, arm_delay=args.arm_delay, reboot_duration=args.reboot_duration,
-        physics_rate=args.physics_rate, seed=args.seed, faults=faults, default_fault=base,
+        shared_link=args.shared_link, position_rate_hz=args.position_rate, model=DynamicsModel(args.model),
+        wind_ned_m_s=wind, gust_m_s=gust, noise_m=args.noise, gps_offset_m=args.gps_offset, signing_key=key,
+        boot_delay_s=args.boot_delay, arm_delay_s=args.arm_delay, reboot_duration_s=args.reboot_duration,
+        physics_rate_hz=args.physics_rate, seed=args.seed, faults=faults, default_fault=base,
         autopilot=autopilot, params=params)
     return specs, opt
 
 
-def parse_params(items: Sequence[str], autopilot: str) -> Dict[str, float]:
-    """'NAME=VALUE' strings -> {NAME: value}, names checked against the persona's parameters."""
-    store = PERSONAS[autopilot]._new_params(_ParamProbe())
+def parse_params(items: Sequence[str], autopilot: AutopilotKind) -> Dict[str, float]:
+    """'NAME=VALUE' strings -> {NAME: value}, names and values checked against the persona's
+    parameters (their type and documented range)."""
+    store = persona_class(autopilot).new_params()
     out: Dict[str, float] = {}
     for item in items:
         name, sep, text = item.partition("=")
@@ -221,14 +226,11 @@ def parse_params(items: Sequence[str], autopilot: str) -> Dict[str, float]:
             raise InputError(f"--param {item}: expected NAME=VALUE with a finite number")
         if name not in store:
             raise InputError(f"--param {item}: {name!r} is not a parameter of the {autopilot} persona")
+        why = store.check(name, value)
+        if why is not None:
+            raise InputError(f"--param {item}: {why}")
         out[name] = value
     return out
-
-
-class _ParamProbe:
-    """Stand-in 'vehicle' for asking a persona class which parameters it has."""
-
-    param_overrides: Dict[str, float] = {}
 
 
 def run(args) -> int:
@@ -262,9 +264,9 @@ def run(args) -> int:
             pass
     try:
         if not getattr(args, "quiet", False):
-            persona = "" if opt.autopilot == "px4" else f"autopilot {opt.autopilot}, "
+            persona = "" if opt.autopilot == AutopilotKind.PX4 else f"autopilot {opt.autopilot}, "
             print(f"tvgf fleet: {len(specs)} vehicle(s), {persona}model {opt.model}, "
-                  f"position {opt.position_rate:g} Hz, physics {opt.physics_rate:g} Hz"
+                  f"position {opt.position_rate_hz:g} Hz, physics {opt.physics_rate_hz:g} Hz"
                   f"{', signing on' if opt.signing_key else ''}")
             print(fleet.table(), flush=True)
         try:

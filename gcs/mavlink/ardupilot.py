@@ -3,7 +3,8 @@
 ArduCopter puts its ``Mode::Number`` straight into HEARTBEAT.custom_mode
 (``GCS_Copter::custom_mode()`` returns ``copter.control_mode``, ArduCopter/GCS_Mavlink.cpp).
 The numbers are taken BY NAME from pymavlink's ``mavutil.mode_mapping_acm`` (number -> name),
-never written here as literals.
+never written here as literals. (Which modes the simulated ArduCopter flies, arms in and takes off
+in is the persona's business: :mod:`sim.autopilots.arducopter`.)
 
 base_mode is built as ``GCS_MAVLINK_Copter::base_mode()`` does: STABILIZE_ENABLED |
 MANUAL_INPUT_ENABLED | CUSTOM_MODE_ENABLED always, GUIDED_ENABLED in AUTO, RTL, LOITER,
@@ -26,16 +27,6 @@ RTL = NUMBER["RTL"]
 LAND = NUMBER["LAND"]
 BRAKE = NUMBER["BRAKE"]
 
-#: modes the persona flies (others are refused with MAV_RESULT_FAILED)
-EMULATED = (STABILIZE, GUIDED, LOITER, BRAKE, LAND, RTL)
-#: modes that need a position estimate to be entered (Mode::requires_GPS())
-NEED_POSITION = (GUIDED, LOITER, BRAKE, RTL)
-#: modes from which arming is refused ("Arm: Mode not armable"; Mode::allows_arming() false)
-NOT_ARMABLE = (AUTO, RTL, LAND, BRAKE, NUMBER["CIRCLE"], NUMBER["SMART_RTL"], NUMBER["AUTO_RTL"])
-#: modes whose MAV_CMD_NAV_TAKEOFF is accepted.  Real ArduCopter also takes off in pilot modes
-#: (LOITER, ALT_HOLD, POSHOLD: Mode::has_user_takeoff()); without RC those would descend again
-#: at once, so the persona accepts GUIDED only.
-USER_TAKEOFF = (GUIDED,)
 #: base_mode gets MAV_MODE_FLAG_GUIDED_ENABLED in these (GCS_MAVLINK_Copter::base_mode())
 _GUIDED_FLAG_MODES = tuple(NUMBER[n] for n in ("AUTO", "RTL", "LOITER", "AVOID_ADSB", "FOLLOW", "GUIDED",
                                                "CIRCLE", "POSHOLD", "BRAKE", "SMART_RTL"))

@@ -1,21 +1,22 @@
-"""ArduCopter parameters of the ArduCopter persona (only those the persona uses).
+"""The parameters of the ArduCopter persona (:mod:`sim.autopilots.arducopter`; only those it uses).
 
 Names, units (ArduPilot's: cm, cm/s, centidegrees, ms where ArduPilot uses them) and defaults
 follow ArduCopter 4.x (ArduCopter/Parameters.cpp, libraries/AC_WPNav, AC_AttitudeControl,
 AC_PosControl parameter tables; https://ardupilot.org/copter/docs/parameters.html).  ArduPilot
 sends every value as a float cast (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST), with the
-parameter's own type in param_type.
+parameter's own type in param_type; a PARAM_SET of an integer parameter is clamped to its type
+(``AP_Param::set_float``), a non-finite one dropped.
 
 :func:`limits` maps them onto the point-mass model's limits (:class:`sim.dynamics.Limits`).
 """
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional, Tuple
+from typing import Dict, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.params import ParamDef, ParamStore
+from sim.autopilots.params import ParamDef
 
 INT8 = mavlink.MAV_PARAM_TYPE_INT8
 INT16 = mavlink.MAV_PARAM_TYPE_INT16
@@ -68,34 +69,30 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
 )
 
 VEL_Z_I = 2.0   # 1/s^2: the point-mass model's vertical velocity integrator (no single ArduPilot parameter)
+CM = 100.0      # ArduPilot's cm, cm/s, cm/s/s, cdeg -> m, m/s, m/s^2, deg
 
 
-def store(overrides: Optional[Dict[str, float]] = None) -> ParamStore:
-    """A parameter store with ArduPilot's definitions and float-cast wire encoding."""
-    return ParamStore(overrides, defs=PARAM_DEFS, bytewise=False)
-
-
-def pilot_speed_dn(p: ParamStore) -> float:
+def pilot_speed_dn(p) -> float:
     """m/s; PILOT_SPEED_DN 0 means PILOT_SPEED_UP (ArduCopter get_pilot_speed_dn())."""
-    return (p["PILOT_SPEED_DN"] or p["PILOT_SPEED_UP"]) / 100.0
+    return (p["PILOT_SPEED_DN"] or p["PILOT_SPEED_UP"]) / CM
 
 
-def land_speed_high(p: ParamStore) -> float:
+def land_speed_high(p) -> float:
     """m/s above LAND_ALT_LOW; LAND_SPEED_HIGH 0 means WPNAV_SPEED_DN."""
-    return (p["LAND_SPEED_HIGH"] or p["WPNAV_SPEED_DN"]) / 100.0
+    return (p["LAND_SPEED_HIGH"] or p["WPNAV_SPEED_DN"]) / CM
 
 
-def limits(p: ParamStore) -> Dict[str, float]:
-    """Field values for :meth:`sim.dynamics.Limits.set_values` (SI units)."""
+def limits(p) -> Dict[str, float]:
+    """Field values for :meth:`sim.dynamics.Limits.set_values` (SI units: m/s, m/s^2, rad, 1/s)."""
     return dict(
-        xy_vel_max=p["WPNAV_SPEED"] / 100.0,
-        z_vel_up=max(p["WPNAV_SPEED_UP"], p["PILOT_SPEED_UP"]) / 100.0,
-        z_vel_dn=max(p["WPNAV_SPEED_DN"], pilot_speed_dn(p) * 100.0, land_speed_high(p) * 100.0) / 100.0,
-        acc_up=max(p["WPNAV_ACCEL_Z"] / 100.0, 0.1),
-        acc_dn=max(p["WPNAV_ACCEL_Z"] / 100.0, 0.1),
-        tilt_max=math.radians(p["ANGLE_MAX"] / 100.0),
+        xy_vel_max=p["WPNAV_SPEED"] / CM,
+        z_vel_up=max(p["WPNAV_SPEED_UP"], p["PILOT_SPEED_UP"]) / CM,
+        z_vel_dn=max(p["WPNAV_SPEED_DN"] / CM, pilot_speed_dn(p), land_speed_high(p)),
+        acc_up=max(p["WPNAV_ACCEL_Z"] / CM, 0.1),
+        acc_dn=max(p["WPNAV_ACCEL_Z"] / CM, 0.1),
+        tilt_max=math.radians(p["ANGLE_MAX"] / CM),
         xy_p=p["PSC_POSXY_P"], z_p=p["PSC_POSZ_P"],
         xy_vel_p=p["PSC_VELXY_P"], xy_vel_i=p["PSC_VELXY_I"],
         z_vel_p=p["PSC_VELZ_P"], z_vel_i=VEL_Z_I,
-        yaw_p=p["ATC_ANG_YAW_P"], yawrate_max=math.radians(p["ATC_SLEW_YAW"] / 100.0),
+        yaw_p=p["ATC_ANG_YAW_P"], yawrate_max=math.radians(p["ATC_SLEW_YAW"] / CM),
     )

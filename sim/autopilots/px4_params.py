@@ -1,0 +1,91 @@
+"""The parameters of the PX4 persona (:mod:`sim.autopilots.px4`).
+
+Names, units, defaults and ranges follow PX4 (the commander, mc_pos_control, navigator parameter
+definitions: ``commander_params.yaml``, ``multicopter_*_params.yaml``); a range is given only
+where PX4 documents one (min/max, or the values of an enum). INT32 values travel *bytewise* in the
+float ``param_value`` field, as PX4 does (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
+
+What a PARAM_SET outside the range does: real PX4 stores it (``param_set_internal`` checks neither
+range nor finiteness; the min/max are metadata for the ground station, which QGroundControl
+enforces); this persona refuses it and answers PARAM_VALUE with the unchanged value
+(:attr:`RangePolicy.REJECT`), so a client that would send such a value is caught in our tests.
+
+:func:`limits` maps the parameters onto the point-mass model (:class:`sim.dynamics.Limits`).
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict, Tuple
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim.autopilots.params import ParamDef
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+# COM_OBL_RC_ACT values (PX4 commander_params.yaml: 0 Position, 1 Altitude,
+# 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm).
+OBL_POSITION = 0
+OBL_ALTITUDE = 1
+OBL_MANUAL = 2
+OBL_RETURN = 3
+OBL_LAND = 4
+OBL_HOLD = 5
+OBL_TERMINATE = 6
+OBL_DISARM = 7
+
+#: (name, default, type, unit/meaning, min, max).  Order = param_index.
+PARAM_DEFS: Tuple[ParamDef, ...] = (
+    ParamDef("COM_OF_LOSS_T", 1.0, REAL32, "s, offboard setpoint loss timeout", 0.0, 60.0),
+    ParamDef("COM_OBL_RC_ACT", OBL_POSITION, INT32,
+             "offboard loss action: 0 Position, 1 Altitude, 2 Manual (no RC in sim: -> Return), 3 Return, "
+             "4 Land, 5 Hold, 6 Terminate, 7 Disarm", OBL_POSITION, OBL_DISARM),
+    ParamDef("COM_DISARM_LAND", 2.0, REAL32, "s, auto-disarm delay after landing (<= 0: off)"),
+    ParamDef("COM_DISARM_PRFLT", 10.0, REAL32, "s, auto-disarm if armed on ground and no takeoff (<= 0: off)"),
+    ParamDef("COM_RC_IN_MODE", 1, INT32, "RC input mode (no RC in the simulator)", 0, 8),
+    ParamDef("NAV_DLL_ACT", 0, INT32, "GCS data link loss action (not simulated)", 0, 6),
+    ParamDef("NAV_RCL_ACT", 2, INT32, "RC loss action (not simulated)", 1, 7),
+    ParamDef("MPC_XY_VEL_MAX", 12.0, REAL32, "m/s, max horizontal velocity", 0.0, 20.0),
+    ParamDef("MPC_XY_CRUISE", 5.0, REAL32, "m/s, horizontal cruise speed in auto modes", 3.0, 20.0),
+    ParamDef("MPC_Z_VEL_MAX_UP", 3.0, REAL32, "m/s, max climb rate", 0.5, 8.0),
+    ParamDef("MPC_Z_VEL_MAX_DN", 1.5, REAL32, "m/s, max descent rate", 0.5, 4.0),
+    ParamDef("MPC_ACC_HOR", 3.0, REAL32, "m/s^2, horizontal acceleration in auto modes (braking point of Hold)",
+             2.0, 15.0),
+    ParamDef("MPC_ACC_HOR_MAX", 5.0, REAL32,
+             "m/s^2, max horizontal acceleration (informational: offboard acceleration is tilt-limited)", 2.0, 15.0),
+    ParamDef("MPC_ACC_UP_MAX", 4.0, REAL32, "m/s^2, max upward acceleration", 2.0, 15.0),
+    ParamDef("MPC_ACC_DOWN_MAX", 3.0, REAL32, "m/s^2, max downward acceleration", 2.0, 15.0),
+    ParamDef("MPC_TILTMAX_AIR", 45.0, REAL32, "deg, max tilt in air", 20.0, 89.0),
+    ParamDef("MPC_TKO_SPEED", 1.5, REAL32, "m/s, takeoff climb rate", 1.0, 5.0),
+    ParamDef("MPC_LAND_SPEED", 0.7, REAL32, "m/s, landing descent rate", 0.6, None),
+    ParamDef("MPC_LAND_ALT1", 10.0, REAL32, "m, below this altitude RTL/land descends at MPC_LAND_SPEED", 0.0, 122.0),
+    ParamDef("MPC_XY_P", 0.95, REAL32, "1/s, horizontal position gain", 0.0, 2.0),
+    ParamDef("MPC_Z_P", 1.0, REAL32, "1/s, vertical position gain", 0.1, 1.5),
+    ParamDef("MPC_XY_VEL_P_ACC", 1.8, REAL32, "1/s, horizontal velocity P gain (acc = gain * vel error)", 1.2, 5.0),
+    ParamDef("MPC_XY_VEL_I_ACC", 0.4, REAL32, "1/s^2, horizontal velocity I gain", 0.0, 60.0),
+    ParamDef("MPC_Z_VEL_P_ACC", 4.0, REAL32, "1/s, vertical velocity P gain", 2.0, 15.0),
+    ParamDef("MPC_Z_VEL_I_ACC", 2.0, REAL32, "1/s^2, vertical velocity I gain", 0.2, 3.0),
+    ParamDef("MPC_YAWRAUTO_MAX", 45.0, REAL32, "deg/s, max yaw rate", 5.0, 360.0),
+    ParamDef("MC_YAW_P", 2.8, REAL32, "1/s, yaw angle gain"),
+    ParamDef("MIS_TAKEOFF_ALT", 2.5, REAL32, "m, default takeoff altitude above home"),
+    ParamDef("RTL_RETURN_ALT", 60.0, REAL32, "m, RTL return altitude above home"),
+    ParamDef("RTL_DESCEND_ALT", 30.0, REAL32, "m, RTL descend altitude (informational)"),
+    ParamDef("BAT1_N_CELLS", 4, INT32, "battery cells"),
+    ParamDef("BAT1_CAPACITY", 5000.0, REAL32, "mAh"),
+    ParamDef("SYS_AUTOSTART", 4001, INT32, "airframe (4001 = generic quadcopter)"),
+    ParamDef("MAV_TYPE", mavlink.MAV_TYPE_QUADROTOR, INT32, "MAV_TYPE reported in HEARTBEAT"),
+    ParamDef("MAV_SYS_ID", 1, INT32, "this vehicle's MAVLink system id (set by the fleet)"),
+)
+
+
+def limits(p) -> Dict[str, float]:
+    """Field values for :meth:`sim.dynamics.Limits.set_values` (SI units: m/s, m/s^2, rad, 1/s)
+    from a store of the parameters above."""
+    return dict(
+        xy_vel_max=p["MPC_XY_VEL_MAX"], z_vel_up=p["MPC_Z_VEL_MAX_UP"], z_vel_dn=p["MPC_Z_VEL_MAX_DN"],
+        acc_up=p["MPC_ACC_UP_MAX"], acc_dn=p["MPC_ACC_DOWN_MAX"], tilt_max=math.radians(p["MPC_TILTMAX_AIR"]),
+        xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"], xy_vel_p=p["MPC_XY_VEL_P_ACC"], xy_vel_i=p["MPC_XY_VEL_I_ACC"],
+        z_vel_p=p["MPC_Z_VEL_P_ACC"], z_vel_i=p["MPC_Z_VEL_I_ACC"], yaw_p=p["MC_YAW_P"],
+        yawrate_max=math.radians(p["MPC_YAWRAUTO_MAX"]),
+    )
