@@ -16,7 +16,6 @@ from test_fly_e2e import DEMO, connect_args, summary, tvgf
 
 from gcs.cli.demo import fleet_arguments
 from gcs.cli.fleet_process import FleetProcess
-from gcs.mission.loader import load_mission
 
 pytestmark = pytest.mark.e2e
 

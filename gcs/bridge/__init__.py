@@ -1,15 +1,25 @@
-"""The MAVLink bridge behind ``tvgf fly``: links, vehicles, frames, setpoints, safety, records.
+"""The MAVLink bridge behind ``tvgf fly``: one flight of a mission, in phases over small parts.
 
-Modules (each small, one concern):
-
-* :mod:`.modes`     flight-mode requests per autopilot (PX4 custom modes, ArduCopter modes);
-* :mod:`.geodesy`   the mission NED frame and each vehicle's own local NED frame (pymap3d);
-* :mod:`.signing`   MAVLink 2 signing keys (hex or @file; never printed);
-* :mod:`.link`      one MAVLink connection (pymavlink URL), shared by several vehicles, with the .tlog;
-* :mod:`.vehicle`   what the bridge knows about one vehicle (telemetry, acks, status texts);
-* :mod:`.setpoints` SET_POSITION_TARGET_LOCAL_NED construction and limit clipping;
-* :mod:`.safety`    distance monitor (per group and between groups) and geofence;
-* :mod:`.records`   the run folder (ticks.csv, events.jsonl, telemetry.tlog, summary.json);
-* :mod:`.session`   the asyncio flight session: connect, preflight, arm, takeoff, offboard,
-  formation loop, hold/land; the single concurrency model of the ground station.
+* :mod:`.options`          FlyOptions: what the CLI decided (units in the names, choices as enums);
+* :mod:`.flight`           the phases in order (connect, preflight, arm, takeoff, offboard, formation,
+  finish) on one asyncio loop; every task it starts ends with it;
+* :mod:`.connect`          the connect phase and the live vehicle table;
+* :mod:`.preflight`        ``tvgf check`` on the measured ground and hover states;
+* :mod:`.actions`          mode change, arm, disarm, takeoff: retry-and-confirm loops, once for all transports;
+* :mod:`.finish`           hold, land, disarm, confirmed;
+* :mod:`.ticker`           the fixed-rate tick: drain, states, control, setpoints, safety, record, timing;
+* :mod:`.formation_loop`   protocol (6) for every follower and the leaders' references: arrays in and out;
+* :mod:`.setpoints`        setpoint vectors and limits (whole vectors, clipping, the bridge's altitude hold);
+* :mod:`.supervisor`       the safety policies (holds, group holds, stale telemetry, r_min, geofence);
+* :mod:`.safety`           the distance monitor and the geofence test (pure);
+* :mod:`.summary`          summary.json of a flight;
+* :mod:`.records`          the run folder (ticks.csv, events.jsonl, telemetry.tlog, JSON files);
+* :mod:`.transport`        the transport interface (injected into the flight) and local setpoints;
+* :mod:`.pymavlink_transport`  raw MAVLink over our links: signing, the .tlog, commands with resends;
+* :mod:`.mavsdk_transport` the same through MAVSDK-Python's plugins;
+* :mod:`.commands`         COMMAND_LONG with resends until acknowledged (expect_ack, send_command);
+* :mod:`.link`             one pymavlink connection shared by several vehicles, and the .tlog writer;
+* :mod:`.vehicle`          what the bridge knows about one vehicle (telemetry dispatch by type);
+* :mod:`.geodesy`          the mission NED frame and each vehicle's own local NED frame (pymap3d);
+* :mod:`.realtime`         steady loop timing (one BLAS thread, a frozen heap, optional SCHED_RR).
 """

@@ -16,17 +16,21 @@ Files (all written as the flight goes, flushed at least once a second and on eve
 * ``telemetry.tlog`` every MAVLink message received and sent (see :mod:`.link`).
 * ``preflight-ground.json``, ``preflight-hover.json``  the `tvgf check` reports on measured states.
 * ``mission.yaml``  the mission as flown (signing key removed), for ``tvgf report``.
-* ``summary.json``  see :func:`gcs.bridge.session.Session.summary`.
+* ``summary.json``  see :mod:`gcs.bridge.summary`.
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 
+import numpy as np
 import yaml
 
 from gcs.jsonable import json_default
+
+__all__ = ["RunRecorder", "TickTable"]
 
 
 class RunRecorder:
@@ -90,3 +94,56 @@ class RunRecorder:
             if not fh.closed:
                 fh.flush()
                 fh.close()
+
+
+class TickTable:
+    """The columns of ticks.csv for a flight's vehicles, and one row per tick (see the module doc)."""
+
+    def __init__(self, recorder: RunRecorder, vehicles, group_names, position_index, leader_index=None):
+        self.rec = recorder
+        self.vehicles = vehicles
+        self.group_names = list(group_names)
+        self.pidx = list(position_index)
+        cols = ["t", "wall", "phase", "loop_dt"]
+        text = {"phase"}
+        for v in vehicles:
+            cols += [f"{v.name}.{c}" for c in ("n", "e", "d", "vn", "ve", "age")]
+            if v.role == "follower":
+                cols += [f"{v.name}.{c}" for c in ("ux", "uy", "spx", "spy", "err", "clip", "state")]
+                text.add(f"{v.name}.state")
+            else:
+                cols += [f"{v.name}.refn", f"{v.name}.refe"]
+        cols += [f"dmin.{g}" for g in self.group_names] + ["dmin.between"]
+        recorder.set_columns(cols, text)
+
+    def row(self, f, t, dt, P, V, has, now, res) -> None:
+        """One row: the flight f's phase, the tick's positions P, V (K, 3) and the formation loop's
+        result ``res`` (:class:`gcs.bridge.formation_loop.TickResult`, or None before the formation)."""
+        row = [t, time.time(), f.phase, dt]
+        nan = math.nan
+        for j, v in enumerate(self.vehicles):
+            if has[j]:
+                p, vel = P[j], V[j]
+                row += [p[0], p[1], p[2], vel[0], vel[1], min(v.position_age_s(now), 99.0)]
+            else:
+                row += [nan] * 5 + [99.0]
+            if v.role == "follower":
+                i = v.index
+                if res is not None:
+                    u = res.U[i] if res.U.shape[1] >= 2 else np.array([res.U[i, 0], nan])
+                    sp, err, clip = res.horizontal[i], res.err_m[i], float(res.clipped[i])
+                else:
+                    u, sp, err, clip = (nan, nan), (nan, nan), nan, 0.0
+                st = "X" if v.failsafe else ("H" if v.held else ("F" if v.setpoint_kind == "formation" else "-"))
+                row += [u[0], u[1], sp[0], sp[1], err, clip, st]
+            elif res is not None:
+                ref = [res.XL[v.index][self.pidx[c]] for c in range(min(2, len(self.pidx)))]
+                row += (ref + [nan, nan])[:2]
+            else:
+                row += [nan, nan]
+        dm = f.supervisor.dmin_followers
+        if dm is not None and f.phase == "formation":
+            row += [float(x) for x in dm[0]] + [float(dm[1])]
+        else:
+            row += [nan] * (len(self.group_names) + 1)
+        self.rec.row(tuple(row))

@@ -78,14 +78,14 @@ def run(args) -> int:
         rate=args.rate, duration=args.duration, altitude=args.altitude, setpoint=args.setpoint,
         max_velocity=None, max_acceleration=None, velocity_gain=None, stale_after=None, on_rmin=None,
         on_stale="land", on_finish="land", geofence_radius=None, tolerance=None, force=args.force,
-        realtime=getattr(args, "realtime", False),
+        realtime=getattr(args, "realtime", False), backend=args.backend,
         out=args.out, json=args.json, quiet=args.quiet)
     opt = options_from_args(fa, mission)
     fleet = FleetProcess(fleet_arguments(path, args.model, args.loss, args.faults, args.signing_key,
                                          args.fleet_arg, getattr(args, "autopilot", "px4")))
     opt.extra_summary = {"demo": {"fleet_model": args.model, "fleet_loss_pct": args.loss,
                                   "fleet_autopilot": getattr(args, "autopilot", "px4"),
-                                  "criterion": f"final_error_max <= {opt.tolerance:g} m and no follower "
+                                  "criterion": f"final_error_max <= {opt.tolerance_m:g} m and no follower "
                                                f"distance below r_min = {mission.r_min:g} m"}}
     old = signal.getsignal(signal.SIGINT)
     try:
@@ -95,7 +95,7 @@ def run(args) -> int:
             print(f"tvgf demo: built-in fleet ({len(mission.vehicles)} vehicles, model {args.model}, pid "
                   f"{fleet.pid}) on 127.0.0.1; flying {path}", file=sys.stderr if args.json else sys.stdout,
                   flush=True)
-        code, summ = fly(mission, opt, args.backend)
+        code, summ = fly(mission, opt)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)       # landing done: a late Ctrl-C must not leave the fleet
         fleet.stop()

@@ -16,7 +16,11 @@ import os
 import re
 import sys
 
+from gcs.bridge.flight import Flight
+from gcs.bridge.link import LinkError, check_url
+from gcs.bridge.options import FlyOptions
 from gcs.errors import InputError
+from gcs.mavlink.signing import parse_key
 from gcs.mission.loader import load_mission
 
 DEFAULT_PORT_BASE = 14540
@@ -78,7 +82,6 @@ def _positive(name: str, v, hi=None):
 
 def resolve_urls(mission, connect: list[str], port_base: int) -> dict[str, str]:
     """agent name -> URL from --connect, the mission, and the PX4 SITL default."""
-    from gcs.bridge.link import LinkError, check_url
     by_agent = {v.agent: v for v in mission.vehicles}
     by_sysid = {str(v.sysid): v for v in mission.vehicles}
     explicit, shared = {}, None
@@ -110,9 +113,7 @@ def resolve_urls(mission, connect: list[str], port_base: int) -> dict[str, str]:
     return urls
 
 
-def options_from_args(args, mission):
-    from gcs.bridge.session import FlyOptions
-    from gcs.mavlink.signing import SigningKeyError, parse_key
+def options_from_args(args, mission) -> FlyOptions:
     fl = mission.flight
     _positive("--rate", args.rate, 50)
     for nm in ("duration", "altitude", "max_velocity", "max_acceleration", "stale_after", "geofence_radius",
@@ -121,28 +122,26 @@ def options_from_args(args, mission):
     key = None
     src = args.signing_key or fl.signing_key
     if src:
-        try:
-            key = parse_key(src, "--signing-key" if args.signing_key else f"{mission.path}: flight.signing_key",
-                            base_dir=os.path.dirname(os.path.abspath(mission.path)))
-        except SigningKeyError as exc:
-            raise InputError(str(exc)) from None
+        key = parse_key(src, "--signing-key" if args.signing_key else f"{mission.path}: flight.signing_key",
+                        base_dir=os.path.dirname(os.path.abspath(mission.path)))
     if args.require_signed and key is None:
         raise InputError("--require-signed: needs a signing key (--signing-key or flight.signing_key)")
     urls = resolve_urls(mission, args.connect, args.port_base)
     out = args.out or os.path.join("runs", f"{mission.name}-{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}")
     pick = lambda a, b: a if a is not None else b   # noqa: E731
     return FlyOptions(
-        urls=urls, out_dir=out, rate=pick(args.rate, fl.rate), duration=pick(args.duration, fl.duration),
-        altitude=pick(args.altitude, fl.altitude), setpoint=pick(args.setpoint, fl.setpoint),
-        max_velocity=pick(args.max_velocity, fl.max_velocity),
-        max_acceleration=pick(args.max_acceleration, fl.max_acceleration),
-        geofence_radius=pick(args.geofence_radius, fl.geofence_radius), warn_margin=fl.warn_margin,
-        stale_after=pick(args.stale_after, fl.stale_after), on_rmin=pick(args.on_rmin, fl.on_rmin),
+        urls=urls, out_dir=out, rate_hz=pick(args.rate, fl.rate), duration_s=pick(args.duration, fl.duration),
+        altitude_m=pick(args.altitude, fl.altitude), setpoint=pick(args.setpoint, fl.setpoint),
+        max_velocity_m_s=pick(args.max_velocity, fl.max_velocity),
+        max_acceleration_m_s2=pick(args.max_acceleration, fl.max_acceleration),
+        geofence_radius_m=pick(args.geofence_radius, fl.geofence_radius), warn_margin_m=fl.warn_margin,
+        stale_after_s=pick(args.stale_after, fl.stale_after), on_rmin=pick(args.on_rmin, fl.on_rmin),
         on_finish=pick(args.on_finish, fl.on_finish), on_stale=args.on_stale,
-        tolerance=pick(args.tolerance, fl.tolerance), force=args.force, key=key,
-        require_signed=args.require_signed, connect_timeout=args.connect_timeout, arm_timeout=args.arm_timeout,
-        takeoff_timeout=args.takeoff_timeout, land_timeout=args.land_timeout, velocity_gain=args.velocity_gain,
-        realtime=getattr(args, "realtime", False), quiet=args.quiet, json_out=args.json)
+        tolerance_m=pick(args.tolerance, fl.tolerance), force=args.force, key=key,
+        require_signed=args.require_signed, connect_timeout_s=args.connect_timeout,
+        arm_timeout_s=args.arm_timeout, takeoff_timeout_s=args.takeoff_timeout, land_timeout_s=args.land_timeout,
+        velocity_gain_per_s=args.velocity_gain, realtime=getattr(args, "realtime", False),
+        backend=getattr(args, "backend", "pymavlink"), quiet=args.quiet, json_out=args.json)
 
 
 def format_summary(s: dict) -> str:
@@ -178,34 +177,17 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
-def fly(mission, opt, backend: str = "pymavlink") -> tuple[int, dict]:
-    """Fly ``mission`` with FlyOptions ``opt``; returns (exit code, summary dict)."""
-    from gcs.bridge.link import LinkError
-    from gcs.bridge.session import FlightError, Session
-    if backend == "mavsdk":
-        from gcs.bridge.mavsdk_backend import MavsdkSession as Cls
-    else:
-        Cls = Session
-    try:
-        sess = Cls(mission, opt)
-    except FlightError as exc:
-        raise InputError(str(exc)) from None
-
-    async def main():
-        return await sess.fly()
-    try:
-        code = asyncio.run(main())
-    except LinkError as exc:
-        raise InputError(str(exc)) from None
-    if sess.status and sess.status.get("error", "").startswith("vehicle ") and "URL" in sess.status.get("error", ""):
-        pass
-    return code, sess.status
+def fly(mission, opt: FlyOptions) -> tuple[int, dict]:
+    """Fly ``mission`` with ``opt``; returns (exit code, summary dict)."""
+    flight = Flight(mission, opt)
+    code = asyncio.run(flight.fly())
+    return code, flight.status
 
 
 def run(args) -> int:
     mission = load_mission(args.mission)
     opt = options_from_args(args, mission)
-    code, summ = fly(mission, opt, args.backend)
+    code, summ = fly(mission, opt)
     if args.json:
         print(json.dumps(summ, indent=2))
     else:

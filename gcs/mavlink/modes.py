@@ -79,6 +79,24 @@ class Autopilot:
         return 1.8 if self.kind == "px4" else 2.0
 
     @property
+    def unset_param(self) -> float:
+        """What an unused COMMAND_LONG parameter is sent as. MAVLink lets a sender mark "use the
+        default" with NaN and PX4 reads it so (MAV_CMD_NAV_TAKEOFF all NaN: defaults); ArduPilot
+        computes with most parameters it does not use (e.g. ``is_zero(packet.param3)`` in its
+        NAV_TAKEOFF handler) and its SITL traps floating-point exceptions, so a NaN there aborts it:
+        ArduPilot gets 0."""
+        return float("nan") if self.kind == "px4" else 0.0
+
+    def command_params(self, params) -> list[float]:
+        """The 7 COMMAND_LONG parameters from the given leading ones; the rest :attr:`unset_param`.
+        A given NaN is replaced too for ArduPilot."""
+        fill = self.unset_param
+        p = [float(x) for x in params] + [fill] * (7 - len(params))
+        if self.kind != "px4":
+            p = [fill if x != x else x for x in p]
+        return p[:7]
+
+    @property
     def takeoff_alt_is_amsl(self) -> bool:
         """MAV_CMD_NAV_TAKEOFF param 7: PX4 takes AMSL, ArduCopter the altitude above home."""
         return self.kind == "px4"

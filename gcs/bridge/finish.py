@@ -1,0 +1,87 @@
+"""The finish phase (normal end, abort, Ctrl-C): hold, then land (or the autopilot's own hold).
+
+Every vehicle that streams holds first; vehicles already on the ground are disarmed; the others
+are told MAV_CMD_NAV_LAND (``on_finish: land``, or any end that is not a completed flight) or the
+autopilot's hold mode (PX4 AUTO.LOITER, ArduCopter BRAKE) with ``on_finish: hold``. Landing waits
+(``land_timeout_s``) until every live vehicle is disarmed; a vehicle that stays on the ground armed
+for 3 s is disarmed by the bridge. What is not confirmed is an event.
+"""
+from __future__ import annotations
+
+import asyncio
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.bridge.actions import disarm
+from gcs.bridge.options import FinishAction
+
+__all__ = ["finish"]
+
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+async def _finish_one(f, v, what: str) -> None:
+    end = f.now() + 10.0
+    while f.now() < end:
+        if what == "land":
+            res = await f.transport.land(v)
+            ok = lambda: v.autopilot.is_mode(v.custom_mode, "land") or not v.armed   # noqa: E731
+        else:
+            res = await f.transport.request_mode(v, "hold")
+            ok = lambda: v.autopilot.is_mode(v.custom_mode, "hold")                  # noqa: E731
+        t_ack = f.now()
+        while res == ACCEPTED and f.now() - t_ack < 1.5 and not ok():
+            await asyncio.sleep(0.05)
+        if ok():
+            v.setpoint_kind = None                     # out of offboard: the stream may stop
+            return
+        await asyncio.sleep(0.2)
+    f.event("warn", f"{what} not confirmed (mode {v.mode_name})", v)
+
+
+async def finish(f, reason: str) -> None:
+    f.phase = "finish"
+    for v in f.vehicles:
+        if v.setpoint_kind is not None and v.held is None:
+            f.supervisor.hold(v, f"finish ({reason})")
+    airborne = [v for v in f.vehicles if v.armed and v.failsafe is None]
+    on_ground = [v for v in airborne if v.landed_state == ON_GROUND]
+    flying = [v for v in airborne if v not in on_ground]
+    if on_ground:
+        await asyncio.gather(*(disarm(f, v) for v in on_ground))
+    what = "hold" if (f.opt.on_finish == FinishAction.HOLD and reason == "completed") else "land"
+    if flying:
+        f.log(f"{'landing' if what == 'land' else 'holding'} {len(flying)} vehicle(s) ({reason})")
+    await asyncio.gather(*(_finish_one(f, v, what) for v in flying))
+    failsafed = [v for v in f.vehicles if v.failsafe is not None and v.armed]
+    if what == "land" and failsafed:
+        await asyncio.gather(*(_finish_one(f, v, "land") for v in failsafed))
+    if what != "land":
+        return
+    end = f.now() + f.opt.land_timeout_s
+    ground_since: dict[int, float] = {}
+    disarming: set[int] = set()
+    tasks = []
+
+    def alive(v):
+        return v.heartbeat_time_s is not None and f.now() - v.heartbeat_time_s < 3.0
+    try:
+        while f.now() < end and any(v.armed for v in f.vehicles if alive(v)):
+            for v in f.vehicles:
+                if v.armed and v.landed_state == ON_GROUND:
+                    t0 = ground_since.setdefault(id(v), f.now())
+                    if f.now() - t0 > 3.0 and id(v) not in disarming:      # the autopilot did not auto-disarm
+                        disarming.add(id(v))
+                        tasks.append(asyncio.get_running_loop().create_task(disarm(f, v)))
+            await asyncio.sleep(0.2)
+    finally:
+        for t in tasks:
+            t.cancel()
+        if tasks:
+            await asyncio.gather(*tasks, return_exceptions=True)
+    left = [v.name for v in f.vehicles if v.armed]
+    if left:
+        f.event("warn", f"still armed (not confirmed landed) after {f.opt.land_timeout_s:g} s: {', '.join(left)}")
+    else:
+        f.log("all vehicles landed and disarmed")

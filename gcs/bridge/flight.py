@@ -1,0 +1,298 @@
+"""One flight of a mission over MAVLink: the phases in order, on one asyncio event loop.
+
+:meth:`Flight.fly` (returns the exit status: 0 formation reached, 1 not, 130 interrupted):
+
+1. **connect** (:mod:`.connect`): every vehicle heard, with a position, an origin, a GPS fix;
+2. **preflight (ground)** (:mod:`.preflight`): nothing arms unless it passes (or ``--force``);
+3. **arm**, then **take off** to the formation plane (:mod:`.actions`);
+4. **preflight (hover)**: the hover states are the formation's initial states (t = 0);
+5. **offboard**: position holds stream for ``stream_lead_s`` (the ticker, :mod:`.ticker`), then
+   OFFBOARD (PX4) / GUIDED (ArduCopter) is requested; the stream never stops while a vehicle is in it;
+6. **formation**: protocol (6) per follower for ``duration_s`` (:mod:`.formation_loop`);
+7. **finish** (:mod:`.finish`, on every path): hold, then land (or hold).
+
+The GCS HEARTBEAT (1 Hz) and the ticker are tasks of the flight; every task it starts is awaited or
+cancelled before :meth:`fly` returns. The transport is injected (:mod:`.transport`). Frames: the
+mission's NED about ``flight.origin``; each vehicle's setpoints in its own local NED
+(:mod:`.geodesy`). The run folder is written as the flight goes (:mod:`.records`).
+"""
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+
+from gcs.bridge import actions
+from gcs.bridge.connect import connect
+from gcs.bridge.finish import finish
+from gcs.bridge.formation_loop import AXIS, FormationLoop, model_states
+from gcs.bridge.geodesy import MissionFrame
+from gcs.bridge.link import TlogWriter
+from gcs.bridge.options import Backend, FlyOptions
+from gcs.bridge.preflight import measured_initial, run_preflight
+from gcs.bridge.realtime import freeze_heap, realtime_priority, single_thread_blas
+from gcs.bridge.records import RunRecorder, TickTable
+from gcs.bridge.summary import build_summary
+from gcs.bridge.supervisor import Supervisor
+from gcs.bridge.ticker import Ticker
+from gcs.bridge.vehicle import SetpointKind, Vehicle
+from gcs.errors import FlightError, InputError, PreflightFailed
+
+__all__ = ["Flight", "all_or_fail"]
+
+
+class Flight:
+    """One flight of ``mission`` with ``opt``; ``transport`` None: the one ``opt.backend`` names."""
+
+    def __init__(self, mission, opt: FlyOptions, transport=None):
+        self.ms, self.opt = mission, opt
+        single_thread_blas()                 # no BLAS worker-thread stalls in the loop
+        dyn = mission.dyn
+        if dyn.velocity_index is None:
+            raise InputError("dynamics: tvgf fly needs a model with positions and velocities (preset uav)")
+        if any(a not in AXIS for a in dyn.position_axes):
+            raise InputError(f"dynamics.axes: expected NED axes (north, east, down), got {dyn.position_axes}")
+        self.axes = [AXIS[a] for a in dyn.position_axes]
+        o = mission.flight.origin
+        self.mframe = MissionFrame(o.lat, o.lon, o.alt)
+        self.rec = RunRecorder(opt.out_dir)
+        self.tlog = TlogWriter(self.rec.path("telemetry.tlog"))
+        self.transport = transport or self._default_transport()
+        self.vehicles: list[Vehicle] = []
+        self.followers: dict[int, Vehicle] = {}
+        self.leaders: dict[int, Vehicle] = {}
+        for spec in mission.vehicles:
+            v = Vehicle(spec, None, opt.urls[spec.agent], self.mframe)
+            self.vehicles.append(v)
+            (self.followers if spec.role == "follower" else self.leaders)[spec.index] = v
+        missing = [mission.top.follower_names[i] for i in range(mission.top.M) if i not in self.followers]
+        if missing:
+            raise InputError(f"followers without a vehicle: {', '.join(missing)} (every follower must be flown)")
+        self.position_rate_hz = min(50.0, max(30.0, opt.rate_hz))
+        self.t0_mono = time.monotonic()
+        self.t_form = None                   # monotonic s at formation t = 0
+        self.phase = "connect"
+        self.formation_loop: FormationLoop | None = None
+        self.supervisor = Supervisor(self)
+        self.ticker = Ticker(self)              # started by the offboard phase
+        self._ticker_task = None
+        self.table = None
+        self.failsafes: list[dict] = []
+        self.forced: list[str] = []
+        self.preflight: dict = {}
+        self.formation_started = False
+        self.formation_end_t = None
+        self.formation_modes: dict = {}
+        self.scheduling = "normal priority"
+        self.interrupted = 0
+        self.stopping = False
+        self.status = None
+
+    def _default_transport(self):
+        opt = self.opt
+        if opt.backend == Backend.MAVSDK:
+            from gcs.bridge.mavsdk_transport import MavsdkTransport
+            return MavsdkTransport(min(50.0, max(30.0, opt.rate_hz)), opt.key)
+        from gcs.bridge.pymavlink_transport import PymavlinkTransport
+        return PymavlinkTransport(opt.source_system, opt.key, opt.require_signed, self.tlog)
+
+    # ================================================================ helpers
+    def log(self, text: str) -> None:
+        if not self.opt.quiet:
+            print(text, file=sys.stderr if self.opt.json_out else sys.stdout, flush=True)
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def t(self) -> float:
+        """Formation time (s); before the formation starts: negative seconds since connect - big."""
+        return (self.now() - self.t_form) if self.t_form is not None else -(1e3 - (self.now() - self.t0_mono))
+
+    def time_boot_ms(self) -> int:
+        return int((self.now() - self.t0_mono) * 1000)
+
+    def event(self, kind: str, text: str, v: Vehicle | None = None, **extra) -> None:
+        ev = self.rec.event(kind, text, v.name if v else None, self.t() if self.t_form else None, **extra)
+        if kind == "failsafe":
+            self.failsafes.append(ev)
+        prefix = {"failsafe": "FAILSAFE", "warn": "warning", "override": "OVERRIDE", "error": "error"}.get(kind, "")
+        self.log(f"[{'-' if self.t_form is None else f'{self.t():7.2f}'}] {prefix + ': ' if prefix else ''}"
+                 f"{(v.name + ': ') if v else ''}{text}")
+
+    def formation_states(self, P: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """Mission states x (K, n) from mission-frame positions and velocities (K, 3)."""
+        return model_states(self.ms.dyn, self.axes, self.opt.altitude_m, P, V)
+
+    # ================================================================ phases
+    async def _heartbeat(self) -> None:
+        while True:
+            self.transport.heartbeat()
+            self.transport.flush()
+            await asyncio.sleep(1.0)
+
+    async def _offboard(self, tasks: list) -> None:
+        for v in self.vehicles:
+            p, _ = v.mission_pos_vel()
+            v.hold_target_m = np.array([p[0], p[1], -self.opt.altitude_m])
+            v.setpoint_kind = SetpointKind.HOLD
+        self.phase = "hover"
+        await asyncio.sleep(0.05)                      # drain telemetry that queued while computing
+        tasks.append(asyncio.get_running_loop().create_task(self.ticker.run()))
+        await asyncio.sleep(self.opt.stream_lead_s)    # setpoints stream (> 2 Hz) before the switch
+        results = await asyncio.gather(*(actions.set_mode(self, v, "offboard") for v in self.vehicles))
+        bad = [v for v, ok in zip(self.vehicles, results) if not ok]
+        if bad:
+            raise FlightError("; ".join(f"vehicle {v.label()}: {v.autopilot.offboard_name} refused "
+                                        f"(mode {v.mode_name}, {v.last_text()!r})" for v in bad))
+        names = sorted({v.autopilot.offboard_name for v in self.vehicles})
+        self.event("info", f"all {len(self.vehicles)} vehicles in {'/'.join(names)} "
+                           f"({', '.join(sorted({v.autopilot.kind for v in self.vehicles}))})")
+
+    def _setup_formation(self, rep) -> None:
+        if rep.design is None:
+            raise FlightError("no gain K: Algorithm 1 did not run (topology or (A, B) fails the preflight)")
+        _, xL = measured_initial(self, ground=False)
+        opt = self.opt
+        self.formation_loop = FormationLoop(
+            self.ms, rep.design.K, xL, rate_hz=opt.rate_hz, duration_s=opt.duration_s, stale_after_s=opt.stale_after_s,
+            altitude_m=opt.altitude_m, setpoint=opt.setpoint.value, max_velocity_m_s=opt.max_velocity_m_s,
+            max_acceleration_m_s2=opt.max_acceleration_m_s2)
+        freeze_heap()      # long-lived objects out of the collector's way (no full-GC stalls in flight)
+
+    async def _formation(self) -> None:
+        self.t_form = self.now()
+        self.phase = "formation"
+        for v in self.followers.values():
+            if v.held is None:              # a vehicle held before the start (e.g. geofence) stays held
+                v.setpoint_kind = SetpointKind.FORMATION
+        for v in self.leaders.values():
+            if v.held is None:
+                v.setpoint_kind = SetpointKind.LEADER
+        self.formation_started = True
+        self.formation_modes = {v.name: v.mode_name for v in self.vehicles}
+        opt = self.opt
+        self.event("info", f"formation started: {len(self.followers)} followers, {self.ms.top.N} groups, "
+                           f"{opt.rate_hz:g} Hz, {opt.duration_s:g} s, {opt.setpoint.value} setpoints")
+        await asyncio.sleep(max(0.0, self.t_form + opt.duration_s - self.now()))
+        self.formation_end_t = self.t()
+        self.phase = "finish"
+
+    async def _sequence(self, tasks: list) -> None:
+        loop = asyncio.get_running_loop()
+        self.transport.open(self.vehicles)
+        self.transport.attach(loop)
+        self.table = TickTable(self.rec, self.vehicles, self.ms.top.group_names, self.ms.dyn.position_index)
+        tasks.append(loop.create_task(self._heartbeat()))
+        await connect(self)
+        run_preflight(self, "ground")
+        self.phase = "arm"
+        self.log("arming ...")
+        await all_or_fail(actions.arm(self, v) for v in self.vehicles)
+        self.log("taking off ...")
+        self.phase = "takeoff"
+        await all_or_fail(actions.takeoff(self, v) for v in self.vehicles)
+        # hover preflight BEFORE the offboard switch: it takes about a second of computation, which
+        # must not happen while the setpoint stream is what keeps a vehicle in offboard.
+        rep = run_preflight(self, "hover")
+        self._setup_formation(rep)
+        await self._offboard(tasks)
+        await self._formation()
+
+    # ================================================================ main
+    async def fly(self) -> int:
+        loop = asyncio.get_running_loop()
+        main = asyncio.current_task()
+        status, code, err = "completed", 0, None
+
+        def on_signal():
+            self.interrupted += 1
+            if self.interrupted == 1:
+                self.log("\nCtrl-C: stopping the formation, landing everything (Ctrl-C twice more to quit "
+                         "without waiting)")
+                main.cancel()
+            elif self.interrupted >= 3:
+                try:                       # quitting without waiting: the run folder still gets its summary
+                    summ = build_summary(self, "interrupted", 130)
+                    summ["error"] = "quit without waiting for the landing (third Ctrl-C)"
+                    summ["landing_confirmed"] = False
+                    self.rec.write_json("summary.json", summ)
+                finally:
+                    self.rec.flush()
+                    self.tlog.close()
+                    os._exit(130)
+            else:
+                self.log("landing in progress; Ctrl-C once more exits without waiting")
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, on_signal)
+            except (NotImplementedError, RuntimeError):
+                pass
+        self.rec.write_mission(self.ms.path)
+        if self.opt.realtime:
+            self.scheduling = realtime_priority()
+            self.event("info" if self.scheduling.startswith("SCHED_RR") else "warn", f"--realtime: {self.scheduling}")
+        tasks: list[asyncio.Task] = []
+        try:
+            try:
+                await self._sequence(tasks)
+            except asyncio.CancelledError:
+                status, code = "interrupted", 130
+                self.event("info", "interrupted (SIGINT/SIGTERM)")
+            except PreflightFailed as exc:
+                status, code, err = "preflight_failed", 1, str(exc)
+                self.event("error", str(exc))
+            except FlightError as exc:
+                status, code, err = "aborted", 1, str(exc)
+                self.event("error", str(exc))
+            try:                              # ---- finish on every path
+                await finish(self, status)
+            except asyncio.CancelledError:
+                self.event("warn", "finish interrupted")
+        finally:
+            self.stopping = True
+            self.ticker.stop = True
+            pending = tasks + list(self.supervisor.failsafe_tasks)
+            for t in pending:
+                t.cancel()
+            if pending:
+                await asyncio.gather(*pending, return_exceptions=True)
+            summ = build_summary(self, status, code)
+            if status == "completed" and not summ["formation_reached"]:
+                code = summ["exit_code"] = 1
+            if err:
+                summ["error"] = err
+            self.status = summ
+            self.rec.write_json("summary.json", summ)
+            self.rec.close()
+            self.tlog.close()
+            self.transport.detach(loop)
+            self.transport.close()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.remove_signal_handler(sig)
+                except (NotImplementedError, RuntimeError):
+                    pass
+        return code
+
+
+async def all_or_fail(coros) -> None:
+    """Run coroutines together; on the first exception cancel the others and raise it."""
+    tasks = [asyncio.ensure_future(c) for c in coros]
+    try:
+        done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
+    except asyncio.CancelledError:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        raise
+    for t in pending:
+        t.cancel()
+    if pending:
+        await asyncio.gather(*pending, return_exceptions=True)
+    for t in tasks:
+        if t.done() and not t.cancelled() and t.exception() is not None:
+            raise t.exception()

@@ -1,0 +1,218 @@
+"""The formation loop of one tick, as arrays in and arrays out (no sockets, no MAVLink).
+
+Per follower i, protocol (6) from :class:`gcs.core.protocol.AgentController`, the same class
+``tvgf simulate`` runs: agent i is given only its in-neighbours' shared z_j = x_j - h_j(t_j),
+stamped with their measurement times t_j, and its pinned leader's state. Virtual leaders follow
+eq. (2) exactly (x_0k(t) on a table, cubic Hermite with x' = A x between its points); a real
+leader shares its measured state and itself flies x_0k(t).
+
+The setpoint is what model (21) asks of the vehicle: a_i = (A x_i + B u_i) on the velocity rows,
+in the mission NED frame (m/s^2), limited by :mod:`gcs.bridge.setpoints`:
+
+* ``accel``: a_i clipped to ``max_acceleration``, no speed-up beyond ``max_velocity``;
+* ``velocity``: v_sp = v_i + a_i / k_v (k_v the vehicle's velocity-loop gain, 1/s), |v_sp| <=
+  ``max_velocity``.
+
+Without a vertical model axis (the 2-D ``uav`` preset) the bridge holds the formation plane itself
+(a PD on a_z, a P on v_z). Shapes: M followers, N leaders, n states, m inputs; mission states
+x (M, n) with the model's position axes (``down`` measured from the formation plane) and velocities.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.bridge import setpoints as spt
+from gcs.core.certificate import leader_states
+from gcs.core.protocol import AgentController, Shared, controllers_for
+
+__all__ = ["AXIS", "model_states", "TabulatedController", "FormationLoop", "TickResult"]
+
+AXIS = {"north": 0, "east": 1, "down": 2}
+
+
+def model_states(dyn, axes: list[int], altitude_m: float, P: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """Mission states x (K, n) from mission-frame positions and velocities (K, 3): the model's
+    position axes (``axes``: NED index per position component; down measured from the formation
+    plane at ``altitude_m``) and their velocities."""
+    X = np.zeros((len(P), dyn.n))
+    for c, (pi, vi) in enumerate(zip(dyn.position_index, dyn.velocity_index)):
+        k = axes[c]
+        X[:, pi] = P[:, k] + (altitude_m if k == 2 else 0.0)
+        X[:, vi] = V[:, k]
+    return X
+
+
+class TabulatedController(AgentController):
+    """AgentController whose h_i(t), dh_i/dt come from a table (same control law, faster):
+    exact on the grid, cubic Hermite for h and linear for dh/dt in between (error < 1e-6 m for the
+    shipped formations). Outside the table the formulas are evaluated exactly."""
+
+    def set_table(self, t0: float, dt: float, H: np.ndarray, Hd: np.ndarray) -> None:
+        """H, Hd (T, n): h_i and dh_i/dt at t0 + k dt. Stored as the Hermite coefficient rows
+        C[k] = [h_k, dt hd_k, h_k+1, dt hd_k+1] (T-1, 4, n), so that h(t) is one (4,) @ (4, n) product."""
+        self._t0, self._dt, self._H, self._Hd = t0, dt, H, Hd
+        self._C = np.stack([H[:-1], dt * Hd[:-1], H[1:], dt * Hd[1:]], axis=1)
+
+    def h(self, t: float):
+        k = (t - self._t0) / self._dt
+        j = int(math.floor(k))
+        if j < 0 or j + 1 >= len(self._H):
+            return super().h(t)
+        s = k - j
+        s2, s3 = s * s, s * s * s
+        w = np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2])   # h00 h10 h01 h11
+        return w @ self._C[j], self._Hd[j] + s * (self._Hd[j + 1] - self._Hd[j])
+
+
+@dataclass
+class TickResult:
+    """What one tick of the formation loop computed (NaN where a follower was not flown)."""
+
+    U: np.ndarray              # (M, m) u_i of protocol (6)
+    setpoint: np.ndarray       # (M, 3) acceleration (m/s^2) or velocity (m/s), mission NED
+    horizontal: np.ndarray     # (M, 2) the horizontal part of the setpoint (as recorded)
+    err_m: np.ndarray          # (M,) ||p_i - h_i,p - p_0k||, h_i at the measurement's own time
+    err_state: np.ndarray      # (M,) ||x_i - h_i - x_0k|| (the paper's norm, as tvgf simulate)
+    clipped: np.ndarray        # (M,) bool
+    flown: np.ndarray          # (M,) bool: a formation setpoint was computed
+    leader_stale: dict         # group index -> True when its pinned leader was stale
+    XL: np.ndarray             # (N, n) the leaders' references x_0k(t)
+
+
+class FormationLoop:
+    """Protocol (6) for all followers of a mission with gain K, and the leaders' references.
+
+    ``t0_s`` of the tables is -1 s (the hover before the formation) and they run to
+    ``duration_s + 5`` s; outside them everything is evaluated exactly.
+    """
+
+    def __init__(self, mission, K: np.ndarray, x0_leaders: np.ndarray, *, rate_hz: float, duration_s: float,
+                 stale_after_s: float, altitude_m: float, setpoint: str, max_velocity_m_s: float,
+                 max_acceleration_m_s2: float):
+        ms = mission
+        self.ms, self.dyn, self.top = ms, ms.dyn, ms.top
+        self.K = np.asarray(K, dtype=float)
+        self.axes = [AXIS[a] for a in ms.dyn.position_axes]
+        self.hold_altitude = 2 not in self.axes
+        self.altitude_m, self.setpoint = altitude_m, setpoint
+        self.max_velocity_m_s, self.max_acceleration_m_s2 = max_velocity_m_s, max_acceleration_m_s2
+        self.pidx = list(ms.dyn.position_index)
+        self.vidx = list(ms.dyn.velocity_index)
+        base = controllers_for(ms.dyn, ms.top, ms.formation, self.K, stale_after_s)
+        dt_tab = min(0.02, 1.0 / rate_hz)
+        times = np.arange(-1.0, duration_s + 5.0, dt_tab)
+        H, Hd = ms.formation.h(times), ms.formation.hdot(times)       # (T, M, n)
+        self.controllers: list[TabulatedController] = []
+        for c in base:
+            tc = TabulatedController(c.index, c.name, ms.dyn, self.K, c.formation, c.weights, c.pins, c.names,
+                                     stale_after_s)
+            tc.set_table(times[0], dt_tab, H[:, c.index, :].copy(), Hd[:, c.index, :].copy())
+            self.controllers.append(tc)
+        self.x0_leaders = np.asarray(x0_leaders, dtype=float)
+        self._lt0, self._ldt = times[0], dt_tab
+        self._XL = leader_states(ms.dyn.A, self.x0_leaders, times)      # (T, N, n)
+        self._XLd = self._XL @ ms.dyn.A.T
+
+    # ------------------------------------------------------------------ states
+    def states_from(self, P: np.ndarray, V: np.ndarray) -> np.ndarray:
+        return model_states(self.dyn, self.axes, self.altitude_m, P, V)
+
+    def leader_ref(self, t: float) -> np.ndarray:
+        """x_0k(t) (N, n) of eq. (2) for every leader."""
+        k = (t - self._lt0) / self._ldt
+        j = int(math.floor(k))
+        if j < 0 or j + 1 >= len(self._XL):
+            return leader_states(self.dyn.A, self.x0_leaders, np.array([t]))[0]
+        s = k - j
+        s2, s3 = s * s, s * s * s
+        d = self._ldt
+        return ((2 * s3 - 3 * s2 + 1) * self._XL[j] + (s3 - 2 * s2 + s) * d * self._XLd[j]
+                + (-2 * s3 + 3 * s2) * self._XL[j + 1] + (s3 - s2) * d * self._XLd[j + 1])
+
+    # ------------------------------------------------------------------ one tick
+    def step(self, t: float, Xf: np.ndarray, stamp_f: np.ndarray, real_leader: np.ndarray, Xl: np.ndarray,
+             stamp_l: np.ndarray, active: np.ndarray, Pf: np.ndarray, Vf: np.ndarray, kv: np.ndarray) -> TickResult:
+        """One tick at formation time t (s).
+
+        Xf (M, n) follower states and stamp_f (M,) their measurement times (formation s; NaN: no
+        measurement); real_leader (N,) bool; Xl (N, n), stamp_l (N,) the measured states of real
+        leaders (NaN stamp: none); active (M,) bool: followers to fly; Pf, Vf (M, 3) their
+        mission-frame positions and velocities; kv (M,) velocity-loop gains (1/s, velocity mode).
+        """
+        M, m, N = self.top.M, self.dyn.m, self.top.N
+        XL = self.leader_ref(t)
+        leaders: dict[int, Shared] = {}
+        x_leader: dict[int, np.ndarray] = {}        # the leader state each group's errors are taken against
+        for k in range(N):
+            if not real_leader[k]:
+                leaders[k] = Shared(XL[k], t)                           # virtual leader: exact (2)
+                x_leader[k] = XL[k]
+            elif not np.isnan(stamp_l[k]):
+                leaders[k] = Shared(Xl[k], float(stamp_l[k]))
+                x_leader[k] = Xl[k]
+        shared: dict[int, Shared] = {}
+        for i in range(M):
+            if not np.isnan(stamp_f[i]):        # what follower i shares: x_i - h_i at its measurement time
+                shared[i] = self.controllers[i].shared(float(stamp_f[i]), Xf[i])
+        U = np.full((M, m), np.nan)
+        SP = np.full((M, 3), np.nan)
+        SP2 = np.full((M, 2), np.nan)
+        ERR = np.full(M, np.nan)
+        ERRX = np.full(M, np.nan)
+        CLIP = np.zeros(M, dtype=bool)
+        flown = np.zeros(M, dtype=bool)
+        stale_groups: dict[int, bool] = {}
+        for i in range(M):
+            if not active[i] or i not in shared:
+                continue
+            out = self.controllers[i].control(t, Xf[i], shared, leaders)
+            U[i] = out.u
+            k = int(self.top.group_of[i])
+            xl = x_leader.get(k)
+            if xl is not None:
+                e = shared[i].z - xl
+                ERR[i] = float(np.linalg.norm(e[self.pidx]))
+                ERRX[i] = float(np.linalg.norm(e))
+            if out.leader_stale:
+                stale_groups[k] = True
+                continue
+            flown[i] = True
+        if flown.any():
+            fi = np.flatnonzero(flown)
+            # model (21): p' = v, v' = beta1 p + beta2 v + u; the setpoint is the acceleration it asks for
+            acc = (Xf[fi] @ self.dyn.A.T + U[fi] @ self.dyn.B.T)[:, self.vidx]
+            sp, sp2, clipped = self._setpoints(acc, Pf[fi], Vf[fi], kv[fi])
+            SP[fi], SP2[fi], CLIP[fi] = sp, sp2, clipped
+        return TickResult(U, SP, SP2, ERR, ERRX, CLIP, flown, stale_groups, XL)
+
+    def _setpoints(self, acc: np.ndarray, P: np.ndarray, V: np.ndarray, kv: np.ndarray):
+        """(setpoints (F, 3), horizontal part (F, 2), clipped (F,)) in the mission frame."""
+        F = len(acc)
+        a3 = np.zeros((F, 3))
+        a3[:, self.axes] = acc
+        if self.setpoint == "accel":
+            ah, clipped = spt.clip_accel(a3[:, :2], V[:, :2], self.max_acceleration_m_s2, self.max_velocity_m_s)
+            a3[:, :2] = ah
+            if self.hold_altitude:
+                a3[:, 2] = spt.altitude_accel(-self.altitude_m, P[:, 2], V[:, 2])
+            return a3, ah, clipped
+        vsp = V + a3 / kv[:, None]
+        vh, clipped = spt.clip_velocity(vsp[:, :2], self.max_velocity_m_s)
+        vsp[:, :2] = vh
+        if self.hold_altitude:
+            vsp[:, 2] = spt.altitude_velocity(-self.altitude_m, P[:, 2])
+        return vsp, vh, clipped
+
+    def leader_vectors(self, xref: np.ndarray):
+        """Mission-frame (p, v, a) (3,) each along x_0k(t) = xref (n,); a = (A x_0k)_v."""
+        p = np.array([0.0, 0.0, -self.altitude_m])
+        vel, acc = np.zeros(3), np.zeros(3)
+        xd = self.dyn.A @ xref
+        for c, (pi, vi) in enumerate(zip(self.dyn.position_index, self.dyn.velocity_index)):
+            k = self.axes[c]
+            p[k] = xref[pi] - (self.altitude_m if k == 2 else 0.0)
+            vel[k], acc[k] = xref[vi], xd[vi]
+        return p, vel, acc

@@ -1,0 +1,94 @@
+"""Everything ``tvgf fly`` decides before the flight: :class:`FlyOptions` and its choices.
+
+Units are in the names (s, m, m/s, m/s^2, Hz); frames are the mission's NED frame about
+``flight.origin``. The CLI (:mod:`gcs.cli.fly`) builds one from the mission's ``flight:`` section and
+the command line; the bridge never reads argv.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+__all__ = ["SetpointMode", "RminAction", "StaleAction", "FinishAction", "Backend", "FlyOptions"]
+
+
+class SetpointMode(str, enum.Enum):
+    """What a follower's setpoint carries (SET_POSITION_TARGET_LOCAL_NED, whole vectors)."""
+
+    ACCEL = "accel"          # the acceleration model (21) asks for
+    VELOCITY = "velocity"    # v_sp = v + a / k_v, for the vehicle's velocity loop to produce a
+
+
+class RminAction(str, enum.Enum):
+    """What happens when two vehicles come closer than r_min."""
+
+    HOLD = "hold"
+    WARN = "warn"
+    LAND = "land"
+
+
+class StaleAction(str, enum.Enum):
+    """What a vehicle whose telemetry went stale is told to do (its group holds)."""
+
+    LAND = "land"
+    HOLD = "hold"
+
+
+class FinishAction(str, enum.Enum):
+    """How a completed flight ends."""
+
+    LAND = "land"
+    HOLD = "hold"
+
+
+class Backend(str, enum.Enum):
+    PYMAVLINK = "pymavlink"
+    MAVSDK = "mavsdk"
+
+
+@dataclass
+class FlyOptions:
+    """One flight's settings. ``urls``: agent name -> pymavlink URL."""
+
+    urls: dict
+    out_dir: str
+    rate_hz: float = 20.0
+    duration_s: float = 60.0
+    altitude_m: float = 10.0                  # formation plane, m above the mission origin
+    setpoint: SetpointMode = SetpointMode.ACCEL
+    max_velocity_m_s: float = 5.0
+    max_acceleration_m_s2: float = 4.0
+    geofence_radius_m: float = 200.0
+    warn_margin_m: float = 0.5
+    stale_after_s: float = 1.0
+    on_rmin: RminAction = RminAction.HOLD
+    on_finish: FinishAction = FinishAction.LAND
+    on_stale: StaleAction = StaleAction.LAND
+    tolerance_m: float = 1.0
+    force: bool = False
+    key: bytes | None = None
+    require_signed: bool = False
+    connect_timeout_s: float = 20.0
+    arm_timeout_s: float = 30.0
+    takeoff_timeout_s: float = 60.0
+    land_timeout_s: float = 90.0
+    stream_lead_s: float = 1.5               # setpoints before the offboard request (PX4: > 1 s of > 2 Hz)
+    velocity_gain_per_s: float | None = None  # the vehicle's horizontal velocity-loop P gain; None: the
+                                             # autopilot's default (PX4 MPC_XY_VEL_P_ACC, ArduCopter PSC_VELXY_P)
+    source_system: int = 255                 # our MAVLink system id (ArduPilot's default SYSID_MYGCS)
+    realtime: bool = False                   # ask for SCHED_RR (gcs.bridge.realtime.realtime_priority)
+    backend: Backend = Backend.PYMAVLINK
+    quiet: bool = False
+    json_out: bool = False
+    extra_summary: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.setpoint = SetpointMode(self.setpoint)
+        self.on_rmin = RminAction(self.on_rmin)
+        self.on_finish = FinishAction(self.on_finish)
+        self.on_stale = StaleAction(self.on_stale)
+        self.backend = Backend(self.backend)
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz

@@ -1,0 +1,159 @@
+"""The raw-MAVLink transport: our :class:`gcs.bridge.link.Link` per URL (shared by the vehicles on
+it), MAVLink 2 signing, the run's .tlog, COMMAND_LONG with resends (:mod:`gcs.bridge.commands`).
+
+Between ticks the links are read by event-loop readers; while the formation tick runs it drains
+them itself at the start of each tick (:meth:`PymavlinkTransport.poll`): one batch per tick instead
+of an event-loop wake-up per datagram (5,000/s at 100 vehicles and 50 Hz).
+"""
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.bridge import setpoints as spt
+from gcs.bridge.commands import send_command
+from gcs.bridge.link import Link, LinkError
+from gcs.bridge.transport import LocalSetpoint, SetpointType, Transport
+from gcs.bridge.vehicle import HANDLED
+
+__all__ = ["PymavlinkTransport", "STREAMS_HZ"]
+
+#: telemetry the bridge asks for on its link (Hz; the position rate comes from the loop rate)
+STREAMS_HZ = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 2.0, mavlink.MAVLINK_MSG_ID_ATTITUDE: 2.0,
+              mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.0}
+
+_MASK = {SetpointType.POSITION: spt.MASK_POSITION, SetpointType.VELOCITY: spt.MASK_VELOCITY,
+         SetpointType.ACCEL: spt.MASK_ACCEL, SetpointType.PVA: spt.MASK_PVA}
+
+
+class PymavlinkTransport(Transport):
+    name = "pymavlink"
+
+    def __init__(self, source_system: int = 255, key: bytes | None = None, require_signed: bool = False,
+                 tlog=None):
+        self.source_system, self.key, self.require_signed, self.tlog = source_system, key, require_signed, tlog
+        self.links: dict[str, Link] = {}
+        self.by_link_sysid: dict[tuple[int, int], object] = {}
+        self._hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                     mavlink.MAV_STATE_ACTIVE, 3)
+        self._vehicles = []
+        self._attached = False
+        self._closed = False
+
+    # ------------------------------------------------------------------ links
+    def open(self, vehicles) -> None:
+        for v in vehicles:
+            link = self.links.get(v.url)
+            if link is None:
+                try:
+                    link = Link(v.url, self.source_system, self.key, self.require_signed, self.tlog)
+                except LinkError as exc:
+                    raise LinkError(f"vehicle {v.name} (sysid {v.sysid}): {exc}") from None
+                link.decode = HANDLED
+                self.links[v.url] = link
+            key = (id(link), v.sysid)
+            if key in self.by_link_sysid:
+                raise LinkError(f"vehicle {v.name}: sysid {v.sysid} used twice on {v.url}")
+            self.by_link_sysid[key] = v
+            v.link = link
+            self._vehicles.append(v)
+
+    def close(self) -> None:
+        self._closed = True
+        for link in self.links.values():
+            link.close()
+
+    def attach(self, loop) -> None:
+        if self._attached or self._closed:
+            return
+        for link in self.links.values():
+            loop.add_reader(link.fileno(), self._read, link, None)
+        self._attached = True
+
+    def detach(self, loop) -> None:
+        if not self._attached:
+            return
+        for link in self.links.values():
+            try:
+                loop.remove_reader(link.fileno())
+            except (ValueError, OSError):
+                pass
+        self._attached = False
+
+    def _read(self, link: Link, now: float | None) -> None:
+        import time
+        now = time.monotonic() if now is None else now
+        lid = id(link)
+        for m in link.read():
+            v = self.by_link_sysid.get((lid, m.get_srcSystem()))
+            if v is not None:
+                v.handle(m, now)
+
+    def poll(self, now: float) -> None:
+        for link in self.links.values():
+            self._read(link, now)
+
+    def flush(self) -> None:
+        if self.tlog is not None:
+            self.tlog.maybe_flush()
+
+    # ------------------------------------------------------------------ output
+    def _send(self, v, msg) -> None:
+        v.link.send(msg, v.sysid)
+
+    def heartbeat(self) -> None:
+        for v in self._vehicles:
+            v.link.send(self._hb, v.sysid)
+
+    def request_streams(self, v, position_rate_hz: float) -> None:
+        """GPS_GLOBAL_ORIGIN once, LOCAL_POSITION_NED at ``position_rate_hz`` and lower rates of what
+        the bridge does not use per tick (fire and forget)."""
+        def cmd(c, p1, p2=math.nan):
+            p = v.autopilot.command_params([p1, p2]) if v.autopilot else [p1, p2] + [math.nan] * 5
+            p[6] = 0.0                                  # param 7: response target (0 = the requester)
+            v.link.send(mavlink.MAVLink_command_long_message(v.sysid, v.compid, c, 0, *p), v.sysid)
+        cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / position_rate_hz)
+        for msgid, rate in STREAMS_HZ.items():
+            cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / rate)
+
+    def send_setpoint(self, v, sp: LocalSetpoint, time_boot_ms: int) -> None:
+        v.link.send(spt.message(v.sysid, v.compid, time_boot_ms, _MASK[sp.type], p=sp.p_m, v=sp.v_m_s,
+                                a=sp.a_m_s2), v.sysid)
+
+    # ------------------------------------------------------------------ actions
+    async def command(self, v, command: int, params=(), attempts: int = 4, interval_s: float = 0.5):
+        return await send_command(self._send, v, command, params, attempts, interval_s)
+
+    async def request_mode(self, v, what: str) -> int | None:
+        return await self.command(v, mavlink.MAV_CMD_DO_SET_MODE, v.autopilot.mode_params(what))
+
+    async def arm(self, v) -> int | None:
+        return await self.command(v, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0])
+
+    async def disarm(self, v) -> int | None:
+        return await self.command(v, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0])
+
+    async def takeoff(self, v, altitude_m: float) -> int | None:
+        nan = v.autopilot.unset_param
+        return await self.command(v, mavlink.MAV_CMD_NAV_TAKEOFF, [nan, nan, nan, nan, nan, nan, altitude_m])
+
+    async def land(self, v) -> int | None:
+        return await self.command(v, mavlink.MAV_CMD_NAV_LAND, [])
+
+    # ------------------------------------------------------------------ figures
+    def stats(self, vehicles) -> dict:
+        links = self.links.values()
+        lost = sum(sum(ln.lost.values()) for ln in links)
+        rx = sum(sum(ln.received.values()) for ln in links)
+        return {
+            "messages_received": rx,
+            "messages_lost": lost,
+            "loss_fraction": lost / (rx + lost) if rx + lost else 0.0,
+            "unsigned_rejected": sum(ln.unsigned_rejected for ln in links),
+            "bad_frames": sum(ln.bad for ln in links),
+            "per_vehicle": {v.name: {"sysid": v.sysid, "received": v.link.received.get(v.sysid, 0),
+                                     "lost": v.link.lost.get(v.sysid, 0), "max_setpoint_gap": v.max_setpoint_gap_s}
+                            for v in vehicles if v.link is not None},
+        }

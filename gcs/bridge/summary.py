@@ -1,0 +1,101 @@
+"""summary.json of a flight: ``tvgf simulate``'s fields plus the flight's own.
+
+Criterion: the formation is *reached* when the flight completed its formation phase, every
+follower's final position tracking error ||p_i - h_i,p - p_0k|| is at most ``tolerance_m`` and no
+distance between followers went below r_min. Units: m, s, m/s^2; times are formation time.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from gcs.bridge.ticker import STREAM_GAP_LIMIT_S
+
+__all__ = ["build_summary"]
+
+
+def _f(x):
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def _nanmax(a):
+    a = np.asarray(a, dtype=float)
+    if a.size == 0 or np.all(np.isnan(a)):
+        return None
+    return float(np.nanmax(a))
+
+
+def build_summary(f, status: str, exit_code: int) -> dict:
+    ms, opt, tk, sup = f.ms, f.opt, f.ticker, f.supervisor
+    gnames = ms.top.group_names
+    M = ms.top.M
+    fe = tk.last_err if tk is not None and tk.last_err is not None else np.full(M, np.nan)
+    fx = tk.last_err_state if tk is not None and tk.last_err is not None else np.full(M, np.nan)
+    mon_f = sup.monitor_followers if sup is not None else None
+    mon_a = sup.monitor_all if sup is not None else None
+    below = sup.below_rmin() if sup is not None else False
+    fmax = _nanmax(fe)
+    reached = bool(f.formation_started and f.formation_end_t is not None and fmax is not None
+                   and not np.isnan(fe).any() and fmax <= opt.tolerance_m and not below)
+    link = f.transport.stats(f.vehicles) if f.transport is not None else {}
+    link.update({
+        "setpoints_sent": sum(v.setpoints_sent for v in f.vehicles),
+        "setpoint_gap_max": max((v.max_setpoint_gap_s for v in f.vehicles), default=0.0),
+        "setpoint_gaps_over_100ms": sum(v.setpoint_gaps_over_100ms for v in f.vehicles),
+        "setpoint_gap_limit": STREAM_GAP_LIMIT_S,
+        "signed": opt.key is not None,
+    })
+    loop = tk.figures()
+    loop["scheduling"] = f.scheduling
+    out = {
+        "mission": ms.name,
+        "backend": opt.backend.value,
+        "status": status,
+        "exit_code": exit_code,
+        "formation_reached": reached,
+        "tolerance": opt.tolerance_m,
+        "r_min": ms.r_min,
+        "criterion": "formation reached: final_position_error_max <= tolerance (m) and no follower "
+                     "distance below r_min",
+        "final_position_error_max": fmax,
+        "final_position_error": {ms.top.follower_names[i]: _f(fe[i]) for i in range(M)},
+        "final_error_group": {gnames[k]: _nanmax(fe[ms.top.members(k)]) for k in range(ms.top.N)},
+        "final_error_max": _nanmax(fx),
+        "final_error": {ms.top.follower_names[i]: _f(fx[i]) for i in range(M)},
+        "min_distance": {
+            "groups": {gnames[k]: mon_f.min_group[k] for k in range(ms.top.N)} if mon_f else {},
+            "between_groups": mon_f.min_between if mon_f else None,
+        },
+        "min_distance_vehicles": {
+            "groups": {gnames[k]: mon_a.min_group[k] for k in range(ms.top.N)} if mon_a else {},
+            "between_groups": mon_a.min_between if mon_a else None,
+        },
+        "time_below_rmin": {gnames[k]: float(mon_f.time_below[k]) if mon_f else 0.0 for k in range(ms.top.N)},
+        "time_below_rmin_between": float(mon_f.time_below_between) if mon_f else 0.0,
+        "control_effort": tk.effort if tk is not None else 0.0,
+        "duration": f.formation_end_t if f.formation_end_t is not None else (f.t() if f.t_form is not None else 0.0),
+        "rate": opt.rate_hz,
+        "altitude": opt.altitude_m,
+        "setpoint": opt.setpoint.value,
+        "clipped_ticks": {v.name: v.clipped_ticks for v in f.vehicles if v.role == "follower"},
+        "clipping_note": "clipped setpoints void the Theorem 1 guarantee for the ticks concerned",
+        "preflight": f.preflight,
+        "forced": f.forced,
+        "held_groups": {("geofence" if k < 0 else gnames[k]): r for k, r in (sup.held_groups if sup else {}).items()},
+        "failsafes": [{"t": e["t"], "vehicle": e["vehicle"], "reason": e["text"]} for e in f.failsafes],
+        "link": link,
+        "loop": loop,
+        "autopilot": {v.name: (v.autopilot.kind if v.autopilot else None) for v in f.vehicles},
+        "formation_mode": dict(f.formation_modes),
+        "landed_at_end": {v.name: bool(v.landed()) for v in f.vehicles if v.heartbeat_time_s is not None},
+        "armed_at_end": [v.name for v in f.vehicles if v.armed],
+        "run_folder": os.path.abspath(f.rec.folder),
+    }
+    out.update(opt.extra_summary)
+    return out

@@ -1,0 +1,154 @@
+"""The flight's safety policies, applied every tick: who holds, who lands, and why.
+
+* **hold**: a vehicle keeps streaming in offboard, on a position setpoint where it was (latched);
+* **group hold**: every vehicle of a group holds (its pinned leader went stale, one of its vehicles
+  failsafed);
+* **stale telemetry**: a vehicle with no position for ``stale_after_s`` is told to land (or hold, the
+  autopilot's own mode) and its group holds;
+* **r_min**: two vehicles closer than r_min: ``on_rmin`` (hold both, warn, or land both); closer than
+  r_min + ``warn_margin_m``: a warning, once per pair;
+* **geofence**: a vehicle farther than ``geofence_radius_m`` from the origin holds.
+
+Every action is an event (``events.jsonl``) with its reason; failsafes are also in summary.json.
+Distances come from :class:`gcs.bridge.safety.DistanceMonitor` on the tick's batched positions.
+"""
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+
+from gcs.bridge.options import RminAction
+from gcs.bridge.safety import DistanceMonitor, outside_geofence
+from gcs.bridge.vehicle import SetpointKind
+
+__all__ = ["Supervisor"]
+
+
+class Supervisor:
+    def __init__(self, flight):
+        self.f = flight
+        ms = flight.ms
+        vs = flight.vehicles
+        self.held_groups: dict[int, str] = {}
+        self.warned_pairs: set = set()
+        self.failsafe_tasks: set = set()
+        labels = [self.group_of(v) for v in vs]
+        self.monitor_all = DistanceMonitor([v.name for v in vs], labels, ms.top.group_names)
+        self.follower_rows = [j for j, v in enumerate(vs) if v.role == "follower"]
+        self.monitor_followers = DistanceMonitor([vs[j].name for j in self.follower_rows],
+                                                 [labels[j] for j in self.follower_rows], ms.top.group_names)
+        self.dmin_followers = None         # (per-group mins (N,), between) of the last formation tick
+
+    def group_of(self, v) -> int:
+        return int(self.f.ms.top.group_of[v.index]) if v.role == "follower" else v.index
+
+    # ------------------------------------------------------------------ actions
+    def hold(self, v, reason: str) -> None:
+        """Keep v in offboard on a position setpoint where it is now (latched)."""
+        if v.held is not None or v.setpoint_kind is None:
+            return
+        if v.frame is not None:
+            p, _ = v.mission_pos_vel()
+            v.hold_target_m = p.copy()
+        v.setpoint_kind = SetpointKind.HOLD
+        v.held = reason
+
+    def hold_group(self, k: int, reason: str) -> None:
+        if k in self.held_groups:
+            return
+        self.held_groups[k] = reason
+        f = self.f
+        f.event("failsafe", f"group {f.ms.top.group_names[k]} holds: {reason}")
+        for i in f.ms.top.members(k):
+            self.hold(f.followers[int(i)], f"group hold: {reason}")
+        if k in f.leaders:
+            self.hold(f.leaders[k], f"group hold: {reason}")
+
+    def failsafe_mode(self, v, what: str) -> None:
+        """Keep asking v for mode ``what`` (land | hold) until it confirms (a task of the flight)."""
+        task = asyncio.get_running_loop().create_task(self._failsafe_mode(v, what))
+        self.failsafe_tasks.add(task)
+        task.add_done_callback(self.failsafe_tasks.discard)
+
+    async def _failsafe_mode(self, v, what: str) -> None:
+        f = self.f
+        while not f.stopping:
+            if v.autopilot.is_mode(v.custom_mode, what) or not v.armed:
+                if v.in_offboard() is False:
+                    v.setpoint_kind = None
+                return
+            if what == "land":
+                await f.transport.land(v)
+            else:
+                await f.transport.request_mode(v, what)
+            await asyncio.sleep(0.2)
+
+    def stale(self, v, now: float) -> None:
+        opt = self.f.opt
+        reason = f"telemetry stale ({v.position_age_s(now):.2f} s > {opt.stale_after_s:g} s without a position)"
+        v.failsafe = reason
+        self.f.event("failsafe", f"{reason}; commanding {opt.on_stale.value.upper()}", v)
+        self.hold(v, reason)
+        self.failsafe_mode(v, opt.on_stale.value)
+        self.hold_group(self.group_of(v), f"vehicle {v.name} {reason}")
+
+    # ------------------------------------------------------------------ every tick
+    def check_staleness(self, now: float) -> None:
+        opt = self.f.opt
+        for v in self.f.vehicles:
+            if v.setpoint_kind is not None and v.failsafe is None and v.position_age_s(now) > opt.stale_after_s:
+                self.stale(v, now)
+
+    def check_distances(self, t: float, P: np.ndarray, has: np.ndarray, dt: float, formation: bool) -> None:
+        """Distances and geofence on the tick's positions P (K, 3) (mission NED; ``has`` (K,))."""
+        f, opt = self.f, self.f.opt
+        vs = f.vehicles
+        P = np.where(has[:, None], P, 0.0)
+        valid = has & np.array([v.setpoint_kind is not None and v.failsafe is None for v in vs])
+        r = f.ms.r_min
+        if formation:
+            gm, bm, d = self.monitor_all.update(t, P, dt, r, valid)
+            fr = self.follower_rows
+            self.dmin_followers = self.monitor_followers.update(t, P[fr], dt, r, valid[fr])[:2]
+            for a, b, dist in self.monitor_all.pairs_below(d, r + opt.warn_margin_m):
+                self._close_pair(vs[a], vs[b], (a, b), dist)
+        out = valid & outside_geofence(P, opt.geofence_radius_m)
+        for j in np.flatnonzero(out):
+            v = vs[j]
+            if v.held is None:
+                f.event("failsafe", f"outside the geofence ({np.hypot(*P[j, :2]):.1f} m > "
+                                    f"{opt.geofence_radius_m:g} m from the origin): holding", v)
+                self.hold(v, "geofence")
+                self.held_groups.setdefault(-1, "geofence")
+
+    def _close_pair(self, va, vb, key, dist: float) -> None:
+        f, opt = self.f, self.f.opt
+        r = f.ms.r_min
+        if dist < r:
+            if ("rmin",) + key in self.warned_pairs:
+                return
+            self.warned_pairs.add(("rmin",) + key)
+            act = {RminAction.HOLD: "holding both", RminAction.WARN: "warning only",
+                   RminAction.LAND: "landing both"}[opt.on_rmin]
+            kind = "warn" if opt.on_rmin == RminAction.WARN else "failsafe"
+            f.event(kind, f"{va.name}-{vb.name} {dist:.2f} m < r_min {r:g} m: {act}")
+            for vv in (va, vb):
+                other = vb if vv is va else va
+                if opt.on_rmin == RminAction.HOLD:
+                    self.hold(vv, f"below r_min with {other.name}")
+                elif opt.on_rmin == RminAction.LAND:
+                    vv.failsafe = f"below r_min ({dist:.2f} m)"
+                    self.hold(vv, vv.failsafe)
+                    self.failsafe_mode(vv, "land")
+        elif key not in self.warned_pairs:
+            self.warned_pairs.add(key)
+            f.event("warn", f"{va.name}-{vb.name} {dist:.2f} m < r_min + margin = {r + opt.warn_margin_m:g} m")
+
+    # ------------------------------------------------------------------ figures
+    def below_rmin(self) -> bool:
+        mon = self.monitor_followers
+        r = self.f.ms.r_min
+        return any(m["value"] is not None and m["value"] < r for m in mon.min_group) or \
+            (mon.min_between["value"] is not None and mon.min_between["value"] < r)
+

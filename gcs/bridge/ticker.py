@@ -1,0 +1,209 @@
+"""The fixed-rate tick of the flight: read, control, send, supervise, record, time.
+
+From the hover before the offboard switch to the end of the flight the ticker runs at
+``rate_hz``; each tick
+
+1. **drain**: hands every telemetry message that has arrived to its vehicle (the transport's
+   background readers are off while the ticker runs: one batch per tick);
+2. **states**: every vehicle's latest LOCAL_POSITION_NED as mission-frame positions P (K, 3) m and
+   velocities V (K, 3) m/s in one batched product p = R_i p_local + o_i, and the model states;
+3. **control**: protocol (6) for the followers in formation (:class:`gcs.bridge.formation_loop.
+   FormationLoop`), position-velocity-acceleration along x_0k(t) for real leaders, position holds
+   for the rest; setpoints go out in each vehicle's own local NED;
+4. **safety**: stale telemetry, r_min, geofence (:class:`gcs.bridge.supervisor.Supervisor`);
+5. **record**: one ticks.csv row; and the loop's own timing (periods, work per part, overruns).
+
+A tick that raises is logged and counted; the stream never stops for it.
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import numpy as np
+
+from gcs.bridge.transport import LocalSetpoint, SetpointType
+from gcs.bridge.vehicle import SetpointKind
+
+__all__ = ["Ticker", "STREAM_GAP_LIMIT_S"]
+
+STREAM_GAP_LIMIT_S = 0.5     # longest allowed pause of the setpoint stream while in offboard
+PARTS = ("drain", "control", "safety", "record")
+
+
+class Ticker:
+    def __init__(self, flight):
+        self.f = flight
+        self.periods_s: list[float] = []
+        self.work_s: list[float] = []
+        self.part_s = {k: [] for k in PARTS}
+        self.ticks = 0
+        self.failed_ticks = 0
+        self.overruns = 0
+        self.effort = 0.0                 # int sum ||u_i||^2 dt over the formation
+        self.last_err = None              # (M,) position tracking errors of the last formation tick
+        self.last_err_state = None
+        self.stop = False
+        self._frames = None
+        self._row = {id(v): j for j, v in enumerate(flight.vehicles)}
+        self.columns_set = False
+
+    # ------------------------------------------------------------------ loop
+    async def run(self) -> None:
+        """Until :attr:`stop`. The transport's readers are off while it runs."""
+        f = self.f
+        loop = asyncio.get_running_loop()
+        f.transport.detach(loop)
+        try:
+            dt = f.opt.period_s
+            nxt = time.monotonic()
+            last = None
+            while not self.stop:
+                now = time.monotonic()
+                if last is not None:
+                    self.periods_s.append(now - last)
+                try:
+                    self.tick(now, (now - last) if last else dt)
+                except Exception as exc:          # noqa: BLE001 - one bad tick never stops the stream
+                    self.failed_ticks += 1
+                    f.event("error", f"tick failed: {type(exc).__name__}: {exc}")
+                self.work_s.append(time.monotonic() - now)
+                last = now
+                nxt += dt
+                delay = nxt - time.monotonic()
+                if delay < -dt:
+                    self.overruns += 1
+                    nxt = time.monotonic()
+                    delay = 0.0
+                await asyncio.sleep(max(0.0, delay))
+        finally:
+            f.transport.attach(loop)
+
+    # ------------------------------------------------------------------ states
+    def mission_states(self):
+        """(P, V, has): every vehicle's latest position (K, 3) m and velocity (K, 3) m/s in the
+        mission NED frame; ``has`` (K,) False (and NaN rows) without a position or an origin."""
+        vs = self.f.vehicles
+        frames = [v.frame for v in vs]
+        if self._frames != frames:                        # an origin arrived or changed
+            self._frames = frames
+            self._R = np.stack([fr.R if fr is not None else np.full((3, 3), np.nan) for fr in frames])
+            self._off = np.stack([fr.offset if fr is not None else np.full(3, np.nan) for fr in frames])
+        nan3 = np.full(3, np.nan)
+        Pl = np.stack([v.position_local_m if v.position_time_s is not None else nan3 for v in vs])
+        Vl = np.stack([v.velocity_local_m_s if v.position_time_s is not None else nan3 for v in vs])
+        P = np.einsum("kij,kj->ki", self._R, Pl) + self._off
+        V = np.einsum("kij,kj->ki", self._R, Vl)
+        return P, V, ~np.isnan(P[:, 0])
+
+    # ------------------------------------------------------------------ one tick
+    def tick(self, now: float, dt: float) -> None:
+        f = self.f
+        t_in = time.monotonic()
+        f.transport.poll(now)
+        now = time.monotonic()
+        self.part_s["drain"].append(now - t_in)
+        self.ticks += 1
+        t = f.t()
+        form = f.phase == "formation" and f.formation_loop is not None
+        f.supervisor.check_staleness(now)
+        P, V, has = self.mission_states()
+        X = f.formation_states(P, V)
+        tb = f.time_boot_ms()
+        result = None
+        if form:
+            result = self._formation(t, now, dt, P, V, has, X, tb)
+        for v in f.vehicles:
+            if v.setpoint_kind == SetpointKind.HOLD or (v.setpoint_kind is not None and not form):
+                self._send(v, LocalSetpoint(SetpointType.POSITION, p_m=v.frame.to_local(v.hold_target_m)), now, tb)
+                v.last_accel_m_s2 = np.zeros(3)
+        t_c = time.monotonic()
+        self.part_s["control"].append(t_c - now)
+        f.supervisor.check_distances(t, P, has, dt, form)
+        t_s = time.monotonic()
+        self.part_s["safety"].append(t_s - t_c)
+        f.table.row(f, t, dt, P, V, has, now, result)
+        self.part_s["record"].append(time.monotonic() - t_s)
+
+    def _formation(self, t, now, dt, P, V, has, X, tb):
+        f = self.f
+        ms, loop_ = f.ms, f.formation_loop
+        M, N, n = ms.top.M, ms.top.N, ms.dyn.n
+        row = self._row
+        rows_f = np.array([row[id(f.followers[i])] for i in range(M)])
+        Xf = X[rows_f]
+        stamp_f = np.array([(f.followers[i].position_time_s - f.t_form) if has[rows_f[i]] else np.nan
+                            for i in range(M)])
+        real = np.array([k in f.leaders for k in range(N)])
+        Xl = np.full((N, n), np.nan)
+        stamp_l = np.full(N, np.nan)
+        for k, v in f.leaders.items():
+            j = row[id(v)]
+            if has[j]:
+                Xl[k], stamp_l[k] = X[j], v.position_time_s - f.t_form
+        active = np.array([f.followers[i].setpoint_kind == SetpointKind.FORMATION for i in range(M)])
+        kv = np.array([f.opt.velocity_gain_per_s or f.followers[i].autopilot.velocity_gain for i in range(M)])
+        res = loop_.step(t, Xf, stamp_f, real, Xl, stamp_l, active, P[rows_f], V[rows_f], kv)
+        for k in res.leader_stale:
+            f.supervisor.hold_group(k, f"pinned leader {ms.leader_names[k]} stale (no state within "
+                                       f"{f.opt.stale_after_s:g} s)")
+        accel = f.opt.setpoint.value == "accel"
+        for i in np.flatnonzero(res.flown):
+            v = f.followers[int(i)]
+            if v.setpoint_kind != SetpointKind.FORMATION:        # held by the group hold just above
+                continue
+            R = v.frame.R
+            sp = res.setpoint[i]
+            if accel:
+                v.last_accel_m_s2 = sp.copy()
+                lsp = LocalSetpoint(SetpointType.ACCEL, a_m_s2=R.T @ sp)
+            else:
+                kvi = f.opt.velocity_gain_per_s or v.autopilot.velocity_gain
+                v.last_accel_m_s2 = (sp - V[row[id(v)]]) * kvi
+                lsp = LocalSetpoint(SetpointType.VELOCITY, v_m_s=R.T @ sp)
+            v.clipped_ticks += int(res.clipped[i])
+            self._send(v, lsp, now, tb)
+        flown = res.flown
+        if flown.any():
+            Uf = res.U[flown]
+            self.effort += float(np.sum(Uf * Uf)) * dt
+        for k, v in f.leaders.items():
+            if v.setpoint_kind == SetpointKind.LEADER:
+                p, vel, acc = loop_.leader_vectors(res.XL[k])
+                v.last_accel_m_s2 = acc.copy()
+                fr = v.frame
+                self._send(v, LocalSetpoint(SetpointType.PVA, p_m=fr.to_local(p), v_m_s=fr.vec_to_local(vel),
+                                            a_m_s2=fr.vec_to_local(acc)), now, tb)
+        self.last_err, self.last_err_state = res.err_m, res.err_state
+        return res
+
+    def _send(self, v, sp: LocalSetpoint, now: float, tb: int) -> None:
+        if v.last_setpoint_s is not None and v.in_offboard():
+            gap = now - v.last_setpoint_s
+            if gap > v.max_setpoint_gap_s:
+                v.max_setpoint_gap_s = gap
+            if gap > 0.1:
+                v.setpoint_gaps_over_100ms += 1
+        self.f.transport.send_setpoint(v, sp, tb)
+        v.last_setpoint_s = now
+        v.setpoints_sent += 1
+
+    # ------------------------------------------------------------------ figures
+    def figures(self) -> dict:
+        per = np.array(self.periods_s) if self.periods_s else np.array([np.nan])
+        return {"ticks": self.ticks, "failed_ticks": self.failed_ticks,
+                "period_p50": _f(np.nanpercentile(per, 50)), "period_p99": _f(np.nanpercentile(per, 99)),
+                "period_max": _f(np.nanmax(per)), "nominal": self.f.opt.period_s, "overruns": self.overruns,
+                "tick_work_p50": _f(np.percentile(self.work_s, 50)) if self.work_s else None,
+                "tick_work_p99": _f(np.percentile(self.work_s, 99)) if self.work_s else None,
+                "tick_parts_p50": {k: _f(np.percentile(v, 50)) if v else None for k, v in self.part_s.items()},
+                "tick_parts_p99": {k: _f(np.percentile(v, 99)) if v else None for k, v in self.part_s.items()}}
+
+
+def _f(x):
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None

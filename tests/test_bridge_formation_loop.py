@@ -1,0 +1,77 @@
+"""The formation loop (gcs.bridge.formation_loop): tabulated h_i is the same protocol (6)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from gcs.mission.loader import load_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "missions" / "demo-uav.yaml"
+
+
+def test_tabulated_controller_is_the_same_protocol():
+    from gcs.preflight.check import run_check
+    from gcs.core.protocol import Shared, controllers_for
+    from gcs.bridge.formation_loop import TabulatedController
+    ms = load_mission(DEMO)
+    K = run_check(ms).design.K
+    base = controllers_for(ms.dyn, ms.top, ms.formation, K, 1.0)
+    dt = 0.02
+    times = np.arange(-1.0, 20.0, dt)
+    H, Hd = ms.formation.h(times), ms.formation.hdot(times)
+    rng = np.random.default_rng(1)
+    for c in base[:4]:
+        tc = TabulatedController(c.index, c.name, ms.dyn, K, c.formation, c.weights, c.pins, c.names, 1.0)
+        tc.set_table(times[0], dt, H[:, c.index].copy(), Hd[:, c.index].copy())
+        for t in rng.uniform(0, 19, 20):
+            h0, hd0 = c.h(t)
+            h1, hd1 = tc.h(t)
+            assert np.abs(h1 - h0).max() < 1e-6 and np.abs(hd1 - hd0).max() < 1e-4
+            x = ms.x_init[c.index] + rng.normal(0, 0.3, 4)
+            fol = {j: Shared(rng.normal(0, 1, 4), t - 0.05) for j in range(ms.top.M)}
+            lead = {k: Shared(ms.x0_leaders[k], t) for k in range(ms.top.N)}
+            u0, u1 = c.control(t, x, fol, lead).u, tc.control(t, x, fol, lead).u
+            assert np.abs(u1 - u0).max() < 1e-4
+
+
+def test_one_tick_equals_the_whole_fleet_reference_and_respects_the_limits():
+    """FormationLoop.step with fresh data for every agent gives u = (L1 (x) K)(x - h) + (L2 (x) K) x0 + r
+    (gcs.core.protocol.protocol_vectorised), and accel setpoints a = (A x + B u)_v clipped to the limits."""
+    from gcs.bridge.formation_loop import FormationLoop
+    from gcs.core.protocol import protocol_vectorised
+    from gcs.preflight.check import run_check
+    ms = load_mission(DEMO)
+    K = run_check(ms).design.K
+    loop = FormationLoop(ms, K, ms.x0_leaders, rate_hz=20, duration_s=10, stale_after_s=1.0, altitude_m=3.0,
+                         setpoint="accel", max_velocity_m_s=5.0, max_acceleration_m_s2=4.0)
+    M, N, n = ms.top.M, ms.top.N, ms.dyn.n
+    rng = np.random.default_rng(7)
+    for t in (0.0, 1.37, 6.0):
+        H, Hd = ms.formation.h(t), ms.formation.hdot(t)
+        XL = loop.leader_ref(t)
+        X = XL[ms.top.group_of] + H + rng.normal(0, 0.5, (M, n))
+        stamps = np.full(M, t)
+        P = np.zeros((M, 3))
+        P[:, :2] = X[:, list(ms.dyn.position_index)]
+        P[:, 2] = -3.0
+        Vv = np.zeros((M, 3))
+        Vv[:, :2] = X[:, list(ms.dyn.velocity_index)]
+        res = loop.step(t, X, stamps, np.zeros(N, bool), np.full((N, n), np.nan), np.full(N, np.nan),
+                        np.ones(M, bool), P, Vv, np.full(M, 1.8))
+        U_ref = protocol_vectorised(ms.dyn, ms.top, K, X, H, Hd, XL)
+        np.testing.assert_allclose(res.U, U_ref, atol=1e-5)
+        a = (X @ ms.dyn.A.T + U_ref @ ms.dyn.B.T)[:, list(ms.dyn.velocity_index)]
+        ok = ~res.clipped
+        np.testing.assert_allclose(res.setpoint[ok, :2], a[ok], atol=1e-5)
+        assert np.all(np.hypot(res.setpoint[:, 0], res.setpoint[:, 1]) <= 4.0 + 1e-9)
+        assert res.flown.all() and not res.leader_stale
+        e = X - H - XL[ms.top.group_of]
+        np.testing.assert_allclose(res.err_state, np.linalg.norm(e, axis=1), rtol=1e-5)
+    # a stale neighbour stamp drops that neighbour; a follower without data gets no setpoint
+    stamps = np.full(M, 6.0)
+    stamps[3] = np.nan
+    res = loop.step(6.0, X, stamps, np.zeros(N, bool), np.full((N, n), np.nan), np.full(N, np.nan),
+                    np.ones(M, bool), P, Vv, np.full(M, 1.8))
+    assert not res.flown[3] and np.isnan(res.setpoint[3]).all() and res.flown[[0, 1, 2]].all()

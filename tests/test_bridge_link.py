@@ -1,0 +1,142 @@
+"""One MAVLink link (gcs.bridge.link) against a small pymavlink peer on loopback: routing per sysid, loss counts, signing, the .tlog."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as M
+
+from gcs.bridge.link import Link, TlogWriter
+
+KEY_HEX = "ab" * 32
+
+
+class Peer:
+    """A fake autopilot: sends from its own socket to the bridge's udpin port."""
+
+    def __init__(self, port: int, sysid: int, key: bytes | None = None):
+        self.c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=1,
+                                            dialect="common")
+        if key:
+            self.c.setup_signing(key, sign_outgoing=True)
+
+    def hb(self, custom_mode=0):
+        self.c.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                  custom_mode, M.MAV_STATE_STANDBY)
+
+
+def _free_port():
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def _read_until(link, pred, timeout=2.0):
+    end = time.monotonic() + timeout
+    got = []
+    while time.monotonic() < end:
+        got += link.read()
+        if pred(got):
+            return got
+        time.sleep(0.01)
+    return got
+
+
+def _tlog_frames(data: bytes):
+    """Split a .tlog into its records (8-byte timestamp + one MAVLink 2 frame)."""
+    out, k = [], 0
+    while k < len(data):
+        plen = data[k + 8 + 1]
+        n = 8 + 10 + plen + 2
+        out.append(data[k:k + n])
+        k += n
+    return out
+
+
+
+def test_link_routes_replies_per_sysid_counts_loss_and_writes_a_tlog(tmp_path):
+    port = _free_port()
+    tlog = TlogWriter(str(tmp_path / "t.tlog"))
+    link = Link(f"udpin:127.0.0.1:{port}", tlog=tlog)
+    a, b = Peer(port, 3), Peer(port, 4)
+    for _ in range(3):
+        a.hb()
+        b.hb()
+    a.c.mav.seq = (a.c.mav.seq + 5) % 256            # five messages "lost"
+    a.hb()
+    got = _read_until(link, lambda g: len(g) >= 7)
+    assert {m.get_srcSystem() for m in got} == {3, 4}
+    assert link.lost.get(3) == 5 and link.lost.get(4, 0) == 0
+    # replies go to each system's own address (several autopilots on one udpin port)
+    link.send(M.MAVLink_command_long_message(4, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0), 4)
+    m = b.c.recv_match(type="COMMAND_LONG", blocking=True, timeout=2)
+    assert m is not None and m.target_system == 4
+    assert a.c.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.3) is None
+    tlog.close()
+    link.close()
+    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
+    n = 0
+    while log.recv_match() is not None:
+        n += 1
+    assert n == 8
+
+
+def test_signing_signs_everything_and_can_ignore_unsigned():
+    key = bytes.fromhex(KEY_HEX)
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}", key=key, require_signed=True)
+    signed, unsigned = Peer(port, 5, key), Peer(port, 6)
+    for _ in range(3):
+        signed.hb()
+        unsigned.hb()
+    got = _read_until(link, lambda g: len(g) >= 3, 1.0)
+    time.sleep(0.2)
+    got += link.read()
+    assert {m.get_srcSystem() for m in got} == {5}
+    assert link.unsigned_rejected >= 3
+    link.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3), 5)
+    m = signed.c.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
+    assert m is not None and m.get_signed()
+    link.close()
+    # without require_signed unsigned telemetry is accepted (and still everything sent is signed)
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}", key=key)
+    p = Peer(port, 6)
+    p.hb()
+    assert any(m.get_srcSystem() == 6 for m in _read_until(link, lambda g: len(g) >= 1))
+    link.close()
+
+
+def test_link_logs_undecoded_frames_and_counts_them(tmp_path):
+    """A link told to decode only what the bridge handles still logs and counts everything."""
+    import socket
+    from gcs.bridge.link import Link, TlogWriter
+    tlog = TlogWriter(str(tmp_path / "t.tlog"))
+    rx = Link("udpin:127.0.0.1:47611", tlog=tlog)
+    rx.decode = {M.MAVLINK_MSG_ID_HEARTBEAT}
+    enc = M.MAVLink(None, srcSystem=7, srcComponent=1)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    frames = []
+    for m in (M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3), M.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0)):
+        frames.append(m.pack(enc))
+        enc.seq += 1
+        tx.sendto(frames[-1], ("127.0.0.1", 47611))
+    import time
+    got, t0 = [], time.monotonic()
+    while len(got) < 1 and time.monotonic() - t0 < 2.0:
+        got += rx.read()
+        time.sleep(0.01)
+    time.sleep(0.05)
+    got += rx.read()
+    tx.close()
+    rx.close()
+    tlog.close()
+    assert [m.get_type() for m in got] == ["HEARTBEAT"]
+    assert rx.received[7] == 2 and rx.lost.get(7, 0) == 0
+    logged = [m.get_type() for m in M.MAVLink(None).parse_buffer(
+        b"".join(fr[8:] for fr in _tlog_frames((tmp_path / "t.tlog").read_bytes())))]
+    assert logged == ["HEARTBEAT", "ATTITUDE"]

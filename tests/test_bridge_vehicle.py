@@ -1,0 +1,42 @@
+"""What the bridge knows about a vehicle (gcs.bridge.vehicle): origins, modes from telemetry."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pymap3d
+from pymavlink.dialects.v20 import common as M
+
+from gcs.bridge.geodesy import MissionFrame
+from gcs.bridge.vehicle import Vehicle
+from gcs.mission.loader import load_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "missions" / "demo-uav.yaml"
+ORIGIN = (47.397742, 8.545594, 488.0)
+
+
+def test_vehicle_origin_from_gps_global_origin_or_estimated():
+    mf = MissionFrame(*ORIGIN)
+    spec = load_mission(DEMO).vehicles[0]
+    v = Vehicle(spec, None, "udpin:x:1", mf)
+    home = pymap3d.ned2geodetic(4.0, 0.0, 0.0, *ORIGIN)
+    now = time.monotonic()
+    # estimated first from GLOBAL_POSITION_INT - LOCAL_POSITION_NED
+    lat, lon, alt = pymap3d.ned2geodetic(1.0, 2.0, -3.0, *home)
+    v.handle(M.MAVLink_global_position_int_message(0, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                   int(round(alt * 1000)), 3000, 0, 0, 0, 0), now)
+    v.handle(M.MAVLink_local_position_ned_message(0, 1.0, 2.0, -3.0, 0.5, 0, 0), now)
+    assert v.origin_source.startswith("GLOBAL_POSITION_INT")
+    p, vel = v.mission_pos_vel()
+    assert np.allclose(p, [5.0, 2.0, -3.0], atol=0.05) and np.allclose(vel, [0.5, 0, 0], atol=1e-4)
+    # then exactly from GPS_GLOBAL_ORIGIN
+    v.handle(M.MAVLink_gps_global_origin_message(int(round(home[0] * 1e7)), int(round(home[1] * 1e7)),
+                                                 int(round(home[2] * 1000)), 0), now)
+    assert v.origin_source == "GPS_GLOBAL_ORIGIN"
+    assert np.allclose(v.mission_pos_vel()[0], [5.0, 2.0, -3.0], atol=0.02)
+    v.handle(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                         M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED,
+                                         6 << 16, M.MAV_STATE_ACTIVE, 3), now)
+    assert v.armed and v.in_offboard() and v.mode_name == "OFFBOARD"
