@@ -160,7 +160,8 @@ def load_fault_file(path: str, sysids: Sequence[int], names: Sequence[str],
             raise InputError(f"{where}: expected a mapping, got {entry!r}")
         if "sysid" in entry:
             if entry["sysid"] not in sysids:
-                raise InputError(f"{where}.sysid: no vehicle with sysid {entry['sysid']!r} (have {min(sysids)}..{max(sysids)})")
+                raise InputError(f"{where}.sysid: no vehicle with sysid {entry['sysid']!r} "
+                                 f"(have {min(sysids)}..{max(sysids)})")
             idx = list(sysids).index(entry["sysid"])
         elif "name" in entry:
             if entry["name"] not in names:

@@ -49,7 +49,8 @@ def specs_from_mission(mission, where: str = "mission") -> List[VehicleSpec]:
         ned = np.asarray(pl.ned, dtype=float).reshape(3)
         sysid = int(pl.sysid)
         if not 1 <= sysid <= 255 or sysid in seen:
-            raise InputError(f"{where}: vehicle {pl.name!r}: sysid {sysid} invalid or duplicate (expected unique 1..255)")
+            raise InputError(f"{where}: vehicle {pl.name!r}: sysid {sysid} invalid or duplicate "
+                             "(expected unique 1..255)")
         seen.add(sysid)
         lat, lon, alt = pymap3d.ned2geodetic(ned[0], ned[1], 0.0, lat0, lon0, alt0)  # home on the ground
         specs.append(VehicleSpec(str(pl.name), sysid, (float(lat), float(lon), float(alt)),
@@ -171,7 +172,8 @@ def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
         if not 1 <= count <= 255:
             raise InputError(f"--count: expected 1..255 vehicles, got {count}")
         if not 1 <= args.base_sysid or args.base_sysid + count - 1 > 255:
-            raise InputError(f"--base-sysid: expected sysids within 1..255, got {args.base_sysid}..{args.base_sysid + count - 1}")
+            raise InputError(f"--base-sysid: expected sysids within 1..255, "
+                             f"got {args.base_sysid}..{args.base_sysid + count - 1}")
         specs = grid_specs(count, args.base_sysid)
     n = len(specs)
     if args.loss > 100:
@@ -237,13 +239,6 @@ def run(args) -> int:
     """Run the fleet from parsed args; returns the exit code (0 ok, 2 bad input)."""
     specs, opt = options_from_args(args)
     fleet = Fleet(specs, opt)
-    if args.ready_fd is not None:            # readiness for a parent process: every socket is bound
-        try:
-            with os.fdopen(args.ready_fd, "w") as fh:
-                fh.write(json.dumps({"ready": True, "pid": os.getpid(), "vehicles": fleet.ports()}) + "\n")
-        except OSError as exc:
-            fleet.close()
-            raise InputError(f"--ready-fd {args.ready_fd}: cannot write ({exc.strerror or exc})") from None
     stop_reason = []
 
     def on_signal(signum, frame):
@@ -257,12 +252,18 @@ def run(args) -> int:
     handlers = {signal.SIGINT: on_signal, signal.SIGTERM: on_signal}
     if getattr(args, "stats", False) and hasattr(signal, "SIGUSR1"):
         handlers[signal.SIGUSR1] = on_usr1
-    for sig, h in handlers.items():
+    for sig, h in handlers.items():      # before the readiness line: a parent may signal right after it
         try:
             old[sig] = signal.signal(sig, h)
         except ValueError:  # not the main thread
             pass
     try:
+        if args.ready_fd is not None:            # readiness for a parent process: every socket is bound
+            try:
+                with os.fdopen(args.ready_fd, "w") as fh:
+                    fh.write(json.dumps({"ready": True, "pid": os.getpid(), "vehicles": fleet.ports()}) + "\n")
+            except OSError as exc:
+                raise InputError(f"--ready-fd {args.ready_fd}: cannot write ({exc.strerror or exc})") from None
         if not getattr(args, "quiet", False):
             persona = "" if opt.autopilot == AutopilotKind.PX4 else f"autopilot {opt.autopilot}, "
             print(f"tvgf fleet: {len(specs)} vehicle(s), {persona}model {opt.model}, "

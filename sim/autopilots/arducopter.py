@@ -71,7 +71,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink import ardupilot as am
 from sim.autopilots import arducopter_params as ap
-from sim.autopilots.base import NAN3, NON_FINITE, TAKEOFF_DONE_TOL_M, Persona, RtlPhase, Target
+from sim.autopilots.base import TAKEOFF_DONE_TOL_M, Persona, RtlPhase
+from sim.autopilots.targets import NAN3, NON_FINITE, Target, TargetRules
 from sim.autopilots.params import RangePolicy
 from sim.spec import AutopilotKind
 
@@ -134,7 +135,8 @@ class ArduCopterPersona(Persona):
     KIND = AutopilotKind.ARDUPILOT
     MAV_AUTOPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT |
-                    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT |
+                    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT |
+                    mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT |
                     mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED |
                     mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT |
                     mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION |
@@ -159,10 +161,11 @@ class ArduCopterPersona(Persona):
         mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: (1,),         # is_equal(param1, 1)
     }
     DISARM_REFUSED = (mavlink.MAV_RESULT_FAILED, None)
-    WHOLE_VECTORS = True
-    POSITION_OFFSET_FRAMES = (mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_NED,
-                              mavlink.MAV_FRAME_BODY_OFFSET_NED)
-    POSITION_ROTATED_FRAMES = (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)
+    TARGET_RULES = TargetRules(       # "all 3 axis must be provided"; BODY_* positions are offsets
+        whole_vectors=True,
+        position_offset_frames=(mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_NED,
+                                mavlink.MAV_FRAME_BODY_OFFSET_NED),
+        position_rotated_frames=(mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED))
     BOOT_MODE, LAND_MODE, RTL_MODE = am.STABILIZE, am.LAND, am.RTL
     MESSAGE_HANDLERS = {**Persona.MESSAGE_HANDLERS, "HEARTBEAT": "_on_heartbeat"}
 

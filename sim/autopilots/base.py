@@ -22,22 +22,22 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import Callable, ClassVar, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Callable, ClassVar, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink import framing
-from sim.autopilots import messages
+from sim.autopilots import messages, targets
 from sim.autopilots.params import ParamDef, ParamStore, RangePolicy
+from sim.autopilots.targets import Target, TargetRules
 from sim.faults import FaultSpec
 from sim.spec import AutopilotKind
 
-__all__ = ["Persona", "Target", "RtlPhase", "NAN3"]
+__all__ = ["Persona", "RtlPhase"]
 
-NAN3 = (math.nan, math.nan, math.nan)
 INT32_MAX = 2**31 - 1
-DEG_E7 = 1e7                    # COMMAND_INT / *_INT messages carry degrees * 1e7
+DEG_E7 = targets.DEG_E7         # COMMAND_INT carries degrees * 1e7
 FORCE_DISARM_MAGIC = 21196      # MAV_CMD_COMPONENT_ARM_DISARM param2 to force a disarm (MAVLink spec)
 TAKEOFF_DONE_TOL_M = 0.15       # takeoff complete this close to the target altitude
 RTL_CLIMB_TOL_M = 0.5           # RTL climb complete this close to the return altitude
@@ -47,25 +47,7 @@ MESSAGE_RATE_MAX_HZ = 200.0     # SET_MESSAGE_INTERVAL faster than this is cappe
 LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 HEARTBEAT_ID = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 
-_POS_BITS = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE,
-             mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-_VEL_BITS = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE,
-             mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
-_ACC_BITS = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE,
-             mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
-POS_MASK = _POS_BITS[0] | _POS_BITS[1] | _POS_BITS[2]
-VEL_MASK = _VEL_BITS[0] | _VEL_BITS[1] | _VEL_BITS[2]
-ACC_MASK = _ACC_BITS[0] | _ACC_BITS[1] | _ACC_BITS[2]
-VECTOR_BITS = POS_MASK | VEL_MASK | ACC_MASK              # every position/velocity/acceleration bit
-_VECTOR_BIT_LIST = _POS_BITS + _VEL_BITS + _ACC_BITS
-YAW_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-YAW_RATE_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-FORCE_SET = mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET
-LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_NED,
-                mavlink.MAV_FRAME_BODY_OFFSET_NED)
-BODY_FRAMES = (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)
-AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL)
-RELATIVE_ALT_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+AMSL_FRAMES, RELATIVE_ALT_FRAMES = targets.AMSL_FRAMES, targets.RELATIVE_ALT_FRAMES
 
 
 class RtlPhase(enum.Enum):
@@ -76,22 +58,6 @@ class RtlPhase(enum.Enum):
     RETURN = "return"
     LOITER = "loiter"
     LAND = "land"
-
-
-class Target(NamedTuple):
-    """A position target converted to the vehicle's local NED: pos (3,) m, vel (3,) m/s, acc (3,)
-    m/s^2, yaw rad, yaw_rate rad/s; NaN = not given (ignored by the type mask)."""
-
-    pos: Tuple[float, float, float]
-    vel: Tuple[float, float, float]
-    acc: Tuple[float, float, float]
-    yaw: float
-    yaw_rate: float
-    mask: int
-
-
-# problems of a target (second item of Persona._local_target / _global_target)
-FORCE, FRAME, NON_FINITE, OUT_OF_RANGE = "force", "frame", "non-finite", "out of range"
 
 
 class Persona:
@@ -129,11 +95,8 @@ class Persona:
     COMMAND_PARAMS_READ: ClassVar[Dict[int, Tuple[int, ...]]] = {}
     #: a refused disarm (in the air, not forced): (MAV_RESULT, STATUSTEXT or None)
     DISARM_REFUSED: ClassVar[Tuple[int, Optional[str]]]
-    #: SET_POSITION_TARGET_*: one ignore bit ignores the whole vector (ArduCopter) or one axis (PX4)
-    WHOLE_VECTORS: ClassVar[bool]
-    #: frames whose position is an offset from the current position / is rotated by the heading
-    POSITION_OFFSET_FRAMES: ClassVar[Tuple[int, ...]]
-    POSITION_ROTATED_FRAMES: ClassVar[Tuple[int, ...]]
+    #: how SET_POSITION_TARGET_* are read (type mask, frames)
+    TARGET_RULES: ClassVar[TargetRules]
 
     MESSAGE_HANDLERS: ClassVar[Dict[str, str]] = {
         "COMMAND_LONG": "_on_command_long",
@@ -532,7 +495,8 @@ class Persona:
     def _on_set_position_target_local_ned(self, msg, link) -> None:
         if not self._targets_me(msg) or not self._takes_targets():
             return
-        target, problem = self._local_target(msg)
+        target, problem = targets.local_target(msg, self.TARGET_RULES, self.dyn.pos[self.i],
+                                               float(self.dyn.yaw[self.i]))
         if problem is None:
             self._accept_target(target, self.fleet.now(), False)
         else:
@@ -541,89 +505,12 @@ class Persona:
     def _on_set_position_target_global_int(self, msg, link) -> None:
         if not self._targets_me(msg) or not self._takes_targets():
             return
-        target, problem = self._global_target(msg)
+        target, problem = targets.global_target(msg, self.TARGET_RULES, self.home[2],
+                                                lambda lat, lon, alt: self.fleet.ned_of(self.i, lat, lon, alt))
         if problem is None:
             self._accept_target(target, self.fleet.now(), True)
         else:
             self._refuse_target(problem, self.fleet.now())
-
-    def _vectors(self, msg, mask: int):
-        """(pos, vel, acc, yaw, yaw_rate) as given by the type mask, NaN where ignored, and whether
-        a used field is not finite."""
-        nan = math.nan
-        if self.WHOLE_VECTORS:     # any bit of a vector ignores all three axes
-            use = (not mask & POS_MASK,) * 3 + (not mask & VEL_MASK,) * 3 + (not mask & ACC_MASK,) * 3
-        else:
-            use = tuple(not mask & bit for bit in _VECTOR_BIT_LIST)
-        pos = (msg.x if use[0] else nan, msg.y if use[1] else nan, msg.z if use[2] else nan)
-        vel = (msg.vx if use[3] else nan, msg.vy if use[4] else nan, msg.vz if use[5] else nan)
-        acc = (msg.afx if use[6] else nan, msg.afy if use[7] else nan, msg.afz if use[8] else nan)
-        yaw = nan if mask & YAW_IGNORE else msg.yaw
-        yaw_rate = nan if mask & YAW_RATE_IGNORE else msg.yaw_rate
-        bad = False
-        for x, used in zip(pos + vel + acc, use):
-            if used and not math.isfinite(x):
-                bad = True
-                break
-        if (not mask & YAW_IGNORE and not math.isfinite(yaw)) or \
-                (not mask & YAW_RATE_IGNORE and not math.isfinite(yaw_rate)):
-            bad = True
-        return pos, vel, acc, yaw, yaw_rate, bad
-
-    def _local_target(self, msg) -> Tuple[Optional[Target], Optional[object]]:
-        """SET_POSITION_TARGET_LOCAL_NED -> (Target in local NED, None) or (None, problem):
-        FORCE (force setpoint with an acceleration), (FRAME, frame) or NON_FINITE."""
-        mask = msg.type_mask
-        frame = msg.coordinate_frame
-        pos, vel, acc, yaw, yaw_rate, non_finite = self._vectors(msg, mask)
-        if mask & FORCE_SET and (mask & ACC_MASK) != ACC_MASK:
-            return None, FORCE
-        if frame not in LOCAL_FRAMES:
-            return None, (FRAME, frame)
-        if non_finite:
-            return None, NON_FINITE
-        if frame != mavlink.MAV_FRAME_LOCAL_NED:
-            psi = float(self.dyn.yaw[self.i])
-            c, s = math.cos(psi), math.sin(psi)
-
-            def rot(v):  # body (forward, right, down) -> NED, yaw only
-                return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
-            if frame in self.POSITION_ROTATED_FRAMES:
-                pos = rot(pos)
-            if frame in self.POSITION_OFFSET_FRAMES:
-                cur = self.dyn.pos[self.i]
-                pos = (cur[0] + pos[0], cur[1] + pos[1], cur[2] + pos[2])
-            if frame in BODY_FRAMES:
-                vel, acc = rot(vel), rot(acc)
-        return Target(pos, vel, acc, yaw, yaw_rate, mask), None
-
-    def _global_target(self, msg) -> Tuple[Optional[Target], Optional[object]]:
-        """SET_POSITION_TARGET_GLOBAL_INT -> (Target in local NED, None) or (None, problem); frames
-        GLOBAL(_INT) (alt m AMSL) and GLOBAL_RELATIVE_ALT(_INT) (alt m above home)."""
-        mask = msg.type_mask
-        frame = msg.coordinate_frame
-        _, vel, acc, yaw, yaw_rate, non_finite = self._vectors(msg, mask | POS_MASK)
-        if mask & FORCE_SET and (mask & ACC_MASK) != ACC_MASK:
-            return None, FORCE
-        pos = NAN3
-        pos_used = [not mask & b for b in _POS_BITS]
-        if (all(pos_used) if self.WHOLE_VECTORS else any(pos_used)):
-            if frame in AMSL_FRAMES:
-                alt = msg.alt
-            elif frame in RELATIVE_ALT_FRAMES:
-                alt = msg.alt + self.home[2]
-            else:   # terrain frames need terrain data (none here), anything else is invalid
-                return None, (FRAME, frame)
-            if non_finite or not math.isfinite(alt):
-                return None, NON_FINITE
-            lat, lon = msg.lat_int / DEG_E7, msg.lon_int / DEG_E7
-            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-                return None, OUT_OF_RANGE
-            ned = self.fleet.ned_of(self.i, lat, lon, alt)
-            pos = tuple(x if used else math.nan for x, used in zip(ned, pos_used))
-        elif non_finite:
-            return None, NON_FINITE
-        return Target(pos, vel, acc, yaw, yaw_rate, mask), None
 
     # ================================================================ commander helpers
     def _hold_here(self) -> None:

@@ -35,8 +35,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink import px4 as pm
 from sim.autopilots import px4_params as pp
-from sim.autopilots.base import (FORCE, FRAME, NAN3, NON_FINITE, TAKEOFF_DONE_TOL_M, VECTOR_BITS, Persona, RtlPhase,
-                                 Target)
+from sim.autopilots.base import TAKEOFF_DONE_TOL_M, Persona, RtlPhase
+from sim.autopilots.targets import FORCE, FRAME, NAN3, NON_FINITE, VECTOR_BITS, Target, TargetRules
 from sim.autopilots.params import RangePolicy
 from sim.spec import AutopilotKind
 
@@ -70,9 +70,10 @@ class Px4Persona(Persona):
     PARAM_ANSWER_NON_FINITE = True
     SET_MODE_ACK_COMMAND = mavlink.MAV_CMD_DO_SET_MODE
     DISARM_REFUSED = (mavlink.MAV_RESULT_DENIED, "Disarming denied: not landed")
-    WHOLE_VECTORS = False
-    POSITION_OFFSET_FRAMES = (mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)
-    POSITION_ROTATED_FRAMES = (mavlink.MAV_FRAME_BODY_OFFSET_NED,)
+    TARGET_RULES = TargetRules(
+        whole_vectors=False,
+        position_offset_frames=(mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED),
+        position_rotated_frames=(mavlink.MAV_FRAME_BODY_OFFSET_NED,))
     BOOT_MODE, LAND_MODE, RTL_MODE = pm.HOLD, pm.LAND, pm.RTL
     COMMAND_HANDLERS = {**Persona.COMMAND_HANDLERS, mavlink.MAV_CMD_DO_REPOSITION: "_cmd_reposition"}
 

@@ -1,0 +1,161 @@
+"""Position targets as a vehicle reads them: SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT converted
+into one :class:`Target` in the vehicle's local NED frame, or the reason it cannot be used.
+
+Pure functions of the message, the persona's :class:`TargetRules` (data: how the two autopilots
+read the type mask and the frames) and the vehicle's state; no I/O. Units: local NED m, m/s,
+m/s^2 relative to the vehicle's home; yaw rad, yaw rate rad/s; lat/lon degE7 and alt m on the
+wire of SET_POSITION_TARGET_GLOBAL_INT.
+
+Validation, one place for both personas: a NaN or infinite value in a field the type mask does not
+ignore makes the whole target unusable (:data:`NON_FINITE`); so do a force setpoint with an
+acceleration (:data:`FORCE`), an unsupported frame (``(FRAME, frame)``) and a latitude or
+longitude outside the globe (:data:`OUT_OF_RANGE`). What a persona then does (ignore, stop) is
+its own business.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, NamedTuple, Optional, Sequence, Tuple
+
+from pymavlink.dialects.v20 import common as mavlink
+
+__all__ = ["Target", "TargetRules", "local_target", "global_target", "NAN3", "FORCE", "FRAME", "NON_FINITE",
+           "OUT_OF_RANGE", "VECTOR_BITS", "DEG_E7", "AMSL_FRAMES", "RELATIVE_ALT_FRAMES"]
+
+NAN3 = (math.nan, math.nan, math.nan)
+DEG_E7 = 1e7                    # *_INT messages carry degrees * 1e7
+
+_POS_BITS = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE,
+             mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+_VEL_BITS = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE,
+             mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+_ACC_BITS = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE, mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE,
+             mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+_VECTOR_BIT_LIST = _POS_BITS + _VEL_BITS + _ACC_BITS
+POS_MASK = _POS_BITS[0] | _POS_BITS[1] | _POS_BITS[2]
+VEL_MASK = _VEL_BITS[0] | _VEL_BITS[1] | _VEL_BITS[2]
+ACC_MASK = _ACC_BITS[0] | _ACC_BITS[1] | _ACC_BITS[2]
+VECTOR_BITS = POS_MASK | VEL_MASK | ACC_MASK              # every position/velocity/acceleration bit
+YAW_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+YAW_RATE_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+FORCE_SET = mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET
+
+LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_NED,
+                mavlink.MAV_FRAME_BODY_OFFSET_NED)
+BODY_FRAMES = (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)
+AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL)
+RELATIVE_ALT_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+
+# why a target cannot be used
+FORCE, FRAME, NON_FINITE, OUT_OF_RANGE = "force", "frame", "non-finite", "out of range"
+
+
+class Target(NamedTuple):
+    """A position target in the vehicle's local NED: pos (3,) m, vel (3,) m/s, acc (3,) m/s^2, yaw
+    rad, yaw_rate rad/s; NaN = not given (ignored by the type mask); mask = the type mask sent."""
+
+    pos: Tuple[float, float, float]
+    vel: Tuple[float, float, float]
+    acc: Tuple[float, float, float]
+    yaw: float
+    yaw_rate: float
+    mask: int
+
+
+@dataclass(frozen=True)
+class TargetRules:
+    """How an autopilot reads a target. ``whole_vectors``: one ignore bit ignores the whole vector
+    (ArduCopter) instead of one axis (PX4); ``position_offset_frames``: frames whose position is an
+    offset from the current position; ``position_rotated_frames``: frames whose position is
+    rotated by the heading (velocity and acceleration are rotated in the BODY frames always)."""
+
+    whole_vectors: bool
+    position_offset_frames: Tuple[int, ...]
+    position_rotated_frames: Tuple[int, ...]
+
+
+def _vectors(msg, mask: int, whole_vectors: bool):
+    """(pos, vel, acc, yaw, yaw_rate) as the type mask gives them, NaN where ignored, and whether a
+    used field is not finite."""
+    nan = math.nan
+    if whole_vectors:
+        use = (not mask & POS_MASK,) * 3 + (not mask & VEL_MASK,) * 3 + (not mask & ACC_MASK,) * 3
+    else:
+        use = tuple(not mask & bit for bit in _VECTOR_BIT_LIST)
+    pos = (msg.x if use[0] else nan, msg.y if use[1] else nan, msg.z if use[2] else nan)
+    vel = (msg.vx if use[3] else nan, msg.vy if use[4] else nan, msg.vz if use[5] else nan)
+    acc = (msg.afx if use[6] else nan, msg.afy if use[7] else nan, msg.afz if use[8] else nan)
+    yaw = nan if mask & YAW_IGNORE else msg.yaw
+    yaw_rate = nan if mask & YAW_RATE_IGNORE else msg.yaw_rate
+    bad = (not mask & YAW_IGNORE and not math.isfinite(yaw)) or \
+        (not mask & YAW_RATE_IGNORE and not math.isfinite(yaw_rate))
+    if not bad:
+        for x, used in zip(pos + vel + acc, use):
+            if used and not math.isfinite(x):
+                bad = True
+                break
+    return pos, vel, acc, yaw, yaw_rate, bad
+
+
+def _forced(mask: int) -> bool:
+    """A force setpoint with an acceleration (neither autopilot flies forces)."""
+    return bool(mask & FORCE_SET) and (mask & ACC_MASK) != ACC_MASK
+
+
+def local_target(msg, rules: TargetRules, cur_pos: Sequence[float], yaw_rad: float
+                 ) -> Tuple[Optional[Target], Optional[object]]:
+    """SET_POSITION_TARGET_LOCAL_NED -> (Target, None) or (None, problem). ``cur_pos`` (3,) m NED and
+    ``yaw_rad`` are the vehicle's, for the offset and body frames."""
+    mask = msg.type_mask
+    frame = msg.coordinate_frame
+    if _forced(mask):
+        return None, FORCE
+    if frame not in LOCAL_FRAMES:
+        return None, (FRAME, frame)
+    pos, vel, acc, yaw, yaw_rate, non_finite = _vectors(msg, mask, rules.whole_vectors)
+    if non_finite:
+        return None, NON_FINITE
+    if frame != mavlink.MAV_FRAME_LOCAL_NED:
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+
+        def rot(v):  # body (forward, right, down) -> NED, yaw only
+            return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+        if frame in rules.position_rotated_frames:
+            pos = rot(pos)
+        if frame in rules.position_offset_frames:
+            pos = (cur_pos[0] + pos[0], cur_pos[1] + pos[1], cur_pos[2] + pos[2])
+        if frame in BODY_FRAMES:
+            vel, acc = rot(vel), rot(acc)
+    return Target(pos, vel, acc, yaw, yaw_rate, mask), None
+
+
+def global_target(msg, rules: TargetRules, home_alt_m: float,
+                  ned_of: Callable[[float, float, float], Tuple[float, float, float]]
+                  ) -> Tuple[Optional[Target], Optional[object]]:
+    """SET_POSITION_TARGET_GLOBAL_INT -> (Target, None) or (None, problem). Frames GLOBAL(_INT)
+    (alt m AMSL) and GLOBAL_RELATIVE_ALT(_INT) (alt m above the home at ``home_alt_m`` AMSL);
+    ``ned_of(lat_deg, lon_deg, alt_m)`` -> the vehicle's local NED (m)."""
+    mask = msg.type_mask
+    frame = msg.coordinate_frame
+    if _forced(mask):
+        return None, FORCE
+    _, vel, acc, yaw, yaw_rate, non_finite = _vectors(msg, mask | POS_MASK, rules.whole_vectors)
+    pos_used = [not mask & b for b in _POS_BITS]
+    pos = NAN3
+    if all(pos_used) if rules.whole_vectors else any(pos_used):
+        if frame in AMSL_FRAMES:
+            alt = msg.alt
+        elif frame in RELATIVE_ALT_FRAMES:
+            alt = msg.alt + home_alt_m
+        else:   # terrain frames need terrain data (none here), anything else is invalid
+            return None, (FRAME, frame)
+        if non_finite or not math.isfinite(alt):
+            return None, NON_FINITE
+        lat, lon = msg.lat_int / DEG_E7, msg.lon_int / DEG_E7
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            return None, OUT_OF_RANGE
+        pos = tuple(x if used else math.nan for x, used in zip(ned_of(lat, lon, alt), pos_used))
+    elif non_finite:
+        return None, NON_FINITE
+    return Target(pos, vel, acc, yaw, yaw_rate, mask), None
