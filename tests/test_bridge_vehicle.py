@@ -17,6 +17,12 @@ DEMO = ROOT / "missions" / "demo-uav.yaml"
 ORIGIN = (47.397742, 8.545594, 488.0)
 
 
+def wire(msg, sysid=1, compid=1):
+    """msg as the bridge receives it: packed by a sender (sysid, compid) and parsed back."""
+    enc = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    return M.MAVLink(None).parse_char(msg.pack(enc))
+
+
 def test_vehicle_origin_from_gps_global_origin_or_estimated():
     mf = MissionFrame(*ORIGIN)
     spec = load_mission(DEMO).vehicles[0]
@@ -25,18 +31,44 @@ def test_vehicle_origin_from_gps_global_origin_or_estimated():
     now = time.monotonic()
     # estimated first from GLOBAL_POSITION_INT - LOCAL_POSITION_NED
     lat, lon, alt = pymap3d.ned2geodetic(1.0, 2.0, -3.0, *home)
-    v.handle(M.MAVLink_global_position_int_message(0, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                                   int(round(alt * 1000)), 3000, 0, 0, 0, 0), now)
-    v.handle(M.MAVLink_local_position_ned_message(0, 1.0, 2.0, -3.0, 0.5, 0, 0), now)
+    v.handle(wire(M.MAVLink_global_position_int_message(0, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                   int(round(alt * 1000)), 3000, 0, 0, 0, 0)), now)
+    v.handle(wire(M.MAVLink_local_position_ned_message(0, 1.0, 2.0, -3.0, 0.5, 0, 0)), now)
     assert v.origin_source.startswith("GLOBAL_POSITION_INT")
     p, vel = v.mission_pos_vel()
     assert np.allclose(p, [5.0, 2.0, -3.0], atol=0.05) and np.allclose(vel, [0.5, 0, 0], atol=1e-4)
     # then exactly from GPS_GLOBAL_ORIGIN
-    v.handle(M.MAVLink_gps_global_origin_message(int(round(home[0] * 1e7)), int(round(home[1] * 1e7)),
-                                                 int(round(home[2] * 1000)), 0), now)
+    v.handle(wire(M.MAVLink_gps_global_origin_message(int(round(home[0] * 1e7)), int(round(home[1] * 1e7)),
+                                                 int(round(home[2] * 1000)), 0)), now)
     assert v.origin_source == "GPS_GLOBAL_ORIGIN"
     assert np.allclose(v.mission_pos_vel()[0], [5.0, 2.0, -3.0], atol=0.02)
-    v.handle(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+    v.handle(wire(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
                                          M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED,
-                                         6 << 16, M.MAV_STATE_ACTIVE, 3), now)
+                                         6 << 16, M.MAV_STATE_ACTIVE, 3)), now)
     assert v.armed and v.in_offboard() and v.mode_name == "OFFBOARD"
+
+
+def test_only_the_autopilot_component_and_acks_to_us_count():
+    """PX4 forwards between its links: a camera's heartbeat, a GCS's traffic and COMMAND_ACKs addressed
+    to another ground station arrive on the bridge's link too and must not change the vehicle."""
+    import asyncio
+    v = Vehicle(load_mission(DEMO).vehicles[0], None, "udpin:x:1", MissionFrame(*ORIGIN))
+    now = time.monotonic()
+    armed_hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                           M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED,
+                                           6 << 16, M.MAV_STATE_ACTIVE, 3)
+    v.handle(wire(armed_hb, compid=100), now)                       # a camera component of the same system
+    assert v.heartbeat_time_s is None and not v.armed
+    v.handle(wire(M.MAVLink_local_position_ned_message(0, 9.0, 9.0, -9.0, 0, 0, 0), compid=191), now)
+    assert v.position_time_s is None
+
+    async def acks():
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        v.acks[M.MAV_CMD_NAV_LAND] = [fut]
+        ack = M.MAVLink_command_ack_message(M.MAV_CMD_NAV_LAND, M.MAV_RESULT_DENIED, 0, 0, 200, 190)
+        v.handle(wire(ack), now)                                    # to GCS 200: not ours
+        assert not fut.done()
+        v.handle(wire(M.MAVLink_command_ack_message(M.MAV_CMD_NAV_LAND, M.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)), now)
+        return await fut
+    assert asyncio.run(acks()) == M.MAV_RESULT_ACCEPTED

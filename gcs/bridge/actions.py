@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.bridge.vehicle import result_name
 from gcs.errors import FlightError
 
-__all__ = ["set_mode", "arm", "disarm", "takeoff", "takeoff_altitude_param"]
+__all__ = ["set_mode", "arm", "disarm", "takeoff", "takeoff_done", "takeoff_altitude_param"]
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 
@@ -50,6 +50,15 @@ async def arm(f, v) -> None:
     opt = f.opt
     end = f.now() + opt.arm_timeout_s
     tries, last = 0, None
+    if v.autopilot.kind == "px4" and v.in_offboard() and not v.armed:
+        # after "Disarmed by landing" PX4 shows OFFBOARD again (measured on SITL), and arming there
+        # without a setpoint stream is refused for 30 s ("Arming denied: Resolve system health
+        # failures first"): leave it for the autopilot's hold first
+        f.event("info", "PX4 shows OFFBOARD while disarmed (after a landing); switching to AUTO.LOITER "
+                        "before arming", v)
+        if not await set_mode(f, v, "hold"):
+            raise FlightError(f"vehicle {v.label()}: cannot leave OFFBOARD before arming (mode {v.mode_name}, "
+                              f"{v.last_text()!r})")
     if v.autopilot.offboard_before_arming and not await set_mode(f, v, "offboard"):
         raise FlightError(f"vehicle {v.label()}: {v.autopilot.offboard_name} refused before arming "
                           f"(mode {v.mode_name}, {v.last_text()!r})")
@@ -89,8 +98,26 @@ def takeoff_altitude_param(v, local_target: np.ndarray) -> float:
     return float(-local_target[2])
 
 
+TAKEOFF_ALT_TOL_M = 0.3        # |altitude - target| counted as "there"
+TAKEOFF_VZ_TOL_M_S = 0.3
+TAKEOFF_VH_TOL_M_S = 0.5       # PX4's hover velocity estimate wanders 0.2-0.6 m/s (SITL): not 0.1
+TAKEOFF_SETTLE_S = 1.0         # within all of these for this long
+
+
+def takeoff_done(v, local_target) -> bool:
+    """The autopilot says the takeoff is over (PX4 leaves AUTO.TAKEOFF for AUTO.LOITER; both report
+    landed state IN_AIR) and the vehicle is at the altitude, not climbing, not drifting."""
+    if v.autopilot.kind == "px4" and v.autopilot.is_mode(v.custom_mode, "takeoff"):
+        return False
+    if v.landed_state not in (mavlink.MAV_LANDED_STATE_IN_AIR, mavlink.MAV_LANDED_STATE_UNDEFINED):
+        return False
+    vel = v.velocity_local_m_s
+    return (abs(v.position_local_m[2] - local_target[2]) < TAKEOFF_ALT_TOL_M and abs(vel[2]) < TAKEOFF_VZ_TOL_M_S
+            and float(np.hypot(vel[0], vel[1])) < TAKEOFF_VH_TOL_M_S)
+
+
 async def takeoff(f, v) -> None:
-    """Take off to the formation plane above where v stands; returns when it is there."""
+    """Take off to the formation plane above where v stands; returns when it is there, settled."""
     opt = f.opt
     p, _ = v.mission_pos_vel()
     local = v.frame.to_local(np.array([p[0], p[1], -opt.altitude_m]))       # mission NED -> local
@@ -106,11 +133,17 @@ async def takeoff(f, v) -> None:
         await asyncio.sleep(0.5)
     if res != ACCEPTED:
         raise FlightError(f"vehicle {v.label()}: takeoff refused ({result_name(res)} {v.last_text()!r})")
+    since = None
     while f.now() < end:
-        if abs(v.position_local_m[2] - local[2]) < 0.3 and abs(v.velocity_local_m_s[2]) < 0.3:
-            return
         if not v.armed:
             raise FlightError(f"vehicle {v.label()}: disarmed during takeoff ({v.last_text()!r})")
+        if takeoff_done(v, local):
+            since = since if since is not None else f.now()
+            if f.now() - since >= TAKEOFF_SETTLE_S:
+                return
+        else:
+            since = None
         await asyncio.sleep(0.05)
-    raise FlightError(f"vehicle {v.label()}: did not reach {opt.altitude_m:g} m within "
-                      f"{opt.takeoff_timeout_s:g} s (at {-v.position_local_m[2]:.1f} m local)")
+    raise FlightError(f"vehicle {v.label()}: did not reach {opt.altitude_m:g} m and settle within "
+                      f"{opt.takeoff_timeout_s:g} s (at {-v.position_local_m[2]:.1f} m local, mode {v.mode_name}, "
+                      f"velocity {np.round(v.velocity_local_m_s, 2).tolist()} m/s)")

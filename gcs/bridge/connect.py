@@ -1,9 +1,11 @@
-"""The connect phase: every vehicle heard, with a position, a local-frame origin and a GPS fix.
+"""The connect phase: every vehicle heard, with a position, a local-frame origin, a GPS fix and
+a landed state.
 
 Waits (``connect_timeout_s``) for each vehicle's HEARTBEAT, LOCAL_POSITION_NED, origin
-(GPS_GLOBAL_ORIGIN, requested with MAV_CMD_REQUEST_MESSAGE) and GPS fix; asks for the telemetry
-streams the bridge relies on; shows a live table on a terminal; names a missing vehicle with what
-is missing.
+(GPS_GLOBAL_ORIGIN), GPS_RAW_INT and EXTENDED_SYS_STATE, asking for each as
+:mod:`gcs.bridge.streams` decides (what is not sent unrequested, as on ArduCopter, is asked for;
+what never comes is named); shows a live table on a terminal; names a missing vehicle with what is
+missing. ArduCopter's EKF uses GPS only about 40 s after boot: its LOCAL_POSITION_NED starts then.
 """
 from __future__ import annotations
 
@@ -12,9 +14,10 @@ import sys
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.bridge.streams import MSG_ID
 from gcs.errors import FlightError
 
-__all__ = ["connect", "table", "missing"]
+__all__ = ["connect", "table", "missing", "ask"]
 
 
 def table(f) -> str:
@@ -42,34 +45,44 @@ def missing(v) -> str | None:
         return "no HEARTBEAT (is it running, is the URL/port right, is signing configured alike?)"
     if v.autopilot is None:
         return f"autopilot {v.autopilot_raw} is not PX4 or ArduPilot"
+    gone = sorted(v.requests.unavailable) if v.requests is not None else []
     if v.position_time_s is None:
-        return "HEARTBEAT but no LOCAL_POSITION_NED (no position estimate yet?)"
+        return ("HEARTBEAT but no LOCAL_POSITION_NED (no position estimate yet? ArduCopter's EKF uses GPS about "
+                "40 s after boot)" + (f"; never sent although requested: {', '.join(gone)}" if gone else ""))
     if v.frame is None:
         return "no local-frame origin (no GPS_GLOBAL_ORIGIN and no GLOBAL_POSITION_INT)"
-    if v.gps_fix is not None and v.gps_fix < mavlink.GPS_FIX_TYPE_3D_FIX:
+    if v.gps_fix is None:
+        return "no GPS_RAW_INT although requested: the GPS fix cannot be checked"
+    if v.gps_fix < mavlink.GPS_FIX_TYPE_3D_FIX:
         return f"GPS fix type {v.gps_fix} < 3D fix"
+    if "EXTENDED_SYS_STATE" not in v.last_seen:
+        return "no EXTENDED_SYS_STATE although requested: the landed state cannot be known"
     return None
+
+
+def ask(f, v, now: float) -> None:
+    """Send what the vehicle's request state says is due (intervals, the origin)."""
+    if v.autopilot is None or v.requests is None:
+        return
+    for item in v.requests.due(v, now):
+        if item[0] == "interval":
+            f.transport.request_interval(v, MSG_ID[item[1]], item[2])
+        else:
+            f.transport.request_origin(v)
 
 
 async def connect(f) -> None:
     opt = f.opt
     f.log(f"connecting to {len(f.vehicles)} vehicle(s) ...")
     end = f.now() + opt.connect_timeout_s
-    requested: dict[int, float] = {}
     last_table = 0.0
     tty = sys.stdout.isatty() and not opt.quiet and not opt.json_out
-    hz = f.position_rate_hz
     while True:
         now = f.now()
         f.transport.poll(now)
         for v in f.vehicles:
-            # streams are asked for once per vehicle in any case (the rates matter: without it a
-            # PX4 onboard link keeps its defaults), then every second until the origin is known
-            if v.heartbeat_time_s is not None and v.autopilot is not None and (id(v) not in requested or (
-                    (v.origin_source != "GPS_GLOBAL_ORIGIN" or v.positions_received < 2)
-                    and now - requested[id(v)] > 1.0)):
-                requested[id(v)] = now
-                f.transport.request_streams(v, hz)
+            if v.heartbeat_time_s is not None:
+                ask(f, v, now)
         lacking = [(v, missing(v)) for v in f.vehicles]
         lacking = [(v, why) for v, why in lacking if why]
         if not lacking:

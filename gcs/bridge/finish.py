@@ -12,7 +12,7 @@ import asyncio
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.bridge.actions import disarm
+from gcs.bridge.actions import disarm, set_mode
 from gcs.bridge.options import FinishAction
 
 __all__ = ["finish"]
@@ -85,3 +85,12 @@ async def finish(f, reason: str) -> None:
         f.event("warn", f"still armed (not confirmed landed) after {f.opt.land_timeout_s:g} s: {', '.join(left)}")
     else:
         f.log("all vehicles landed and disarmed")
+    # after "Disarmed by landing" PX4 goes back to OFFBOARD (disarmed); the next flight could not arm
+    # there without a stream: leave it for AUTO.LOITER now
+    back = [v for v in f.vehicles if v.autopilot is not None and v.autopilot.kind == "px4" and not v.armed
+            and v.in_offboard() and alive(v)]
+    if back:
+        ok = await asyncio.gather(*(set_mode(f, v, "hold", timeout_s=3.0) for v in back))
+        for v, good in zip(back, ok):
+            if not good:
+                f.event("warn", f"still shows OFFBOARD after landing (mode {v.mode_name})", v)

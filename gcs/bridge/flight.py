@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from gcs.bridge import actions
-from gcs.bridge.connect import connect
+from gcs.bridge.connect import ask, connect
 from gcs.bridge.finish import finish
 from gcs.bridge.formation_loop import AXIS, FormationLoop, model_states
 from gcs.bridge.geodesy import MissionFrame
@@ -36,6 +36,7 @@ from gcs.bridge.options import Backend, FlyOptions
 from gcs.bridge.preflight import measured_initial, run_preflight
 from gcs.bridge.realtime import freeze_heap, realtime_priority, single_thread_blas
 from gcs.bridge.records import RunRecorder, TickTable
+from gcs.bridge.streams import StreamRequests
 from gcs.bridge.summary import build_summary
 from gcs.bridge.supervisor import Supervisor
 from gcs.bridge.ticker import Ticker
@@ -43,6 +44,8 @@ from gcs.bridge.vehicle import SetpointKind, Vehicle
 from gcs.errors import FlightError, InputError, PreflightFailed
 
 __all__ = ["Flight", "all_or_fail"]
+
+HEARTBEAT_PERIOD_S = 1.0        # autopilots send HEARTBEAT at 1 Hz
 
 
 class Flight:
@@ -67,6 +70,8 @@ class Flight:
         self.leaders: dict[int, Vehicle] = {}
         for spec in mission.vehicles:
             v = Vehicle(spec, None, opt.urls[spec.agent], self.mframe)
+            v.gcs_sysid = opt.source_system
+            v.requests = StreamRequests(min(50.0, max(30.0, opt.rate_hz)))
             self.vehicles.append(v)
             (self.followers if spec.role == "follower" else self.leaders)[spec.index] = v
         missing = [mission.top.follower_names[i] for i in range(mission.top.M) if i not in self.followers]
@@ -89,6 +94,7 @@ class Flight:
         self.formation_modes: dict = {}
         self.scheduling = "normal priority"
         self.interrupted = 0
+        self.lost = None                     # why the watchdog aborted the flight
         self.stopping = False
         self.status = None
 
@@ -129,10 +135,37 @@ class Flight:
 
     # ================================================================ phases
     async def _heartbeat(self) -> None:
+        """The GCS HEARTBEAT at 1 Hz (ArduCopter's GCS failsafe counts only these) and the stream
+        requests that are due (:mod:`.streams`)."""
         while True:
             self.transport.heartbeat()
             self.transport.flush()
+            now = self.now()
+            for v in self.vehicles:
+                if v.heartbeat_time_s is not None:
+                    ask(self, v, now)
             await asyncio.sleep(1.0)
+
+    async def _watchdog(self, main: asyncio.Task) -> None:
+        """A vehicle that stops talking is noticed within ``stale_after_s`` in every phase: before the
+        ticker runs the flight is aborted (the finish lands the others); from the hover on, the
+        supervisor's stale-telemetry failsafe acts (its group holds)."""
+        opt = self.opt
+        while True:
+            await asyncio.sleep(min(0.1, opt.stale_after_s / 4))
+            if self.phase not in ("preflight", "arm", "takeoff"):
+                continue
+            now = self.now()
+            for v in self.vehicles:
+                # positions come at 30-50 Hz, HEARTBEATs at 1 Hz (PX4 cannot send them faster)
+                age = max(v.position_age_s(now), v.heartbeat_age_s(now) - HEARTBEAT_PERIOD_S)
+                if age > opt.stale_after_s and v.failsafe is None:
+                    v.failsafe = f"no telemetry for {age:.1f} s during the {self.phase} phase"
+                    self.lost = f"vehicle {v.label()}: lost during the {self.phase} phase (no telemetry for " \
+                                f"{age:.1f} s > stale_after {opt.stale_after_s:g} s)"
+                    self.event("failsafe", self.lost)
+                    main.cancel()
+                    return
 
     async def _offboard(self, tasks: list) -> None:
         for v in self.vehicles:
@@ -160,7 +193,8 @@ class Flight:
         self.formation_loop = FormationLoop(
             self.ms, rep.design.K, xL, rate_hz=opt.rate_hz, duration_s=opt.duration_s, stale_after_s=opt.stale_after_s,
             altitude_m=opt.altitude_m, setpoint=opt.setpoint.value, max_velocity_m_s=opt.max_velocity_m_s,
-            max_acceleration_m_s2=opt.max_acceleration_m_s2)
+            max_acceleration_m_s2=opt.max_acceleration_m_s2, drag_per_s=opt.vehicle_drag_per_s,
+            lead_s=opt.setpoint_lead_s)
         freeze_heap()      # long-lived objects out of the collector's way (no full-GC stalls in flight)
 
     async def _formation(self) -> None:
@@ -188,16 +222,16 @@ class Flight:
         self.table = TickTable(self.rec, self.vehicles, self.ms.top.group_names, self.ms.dyn.position_index)
         tasks.append(loop.create_task(self._heartbeat()))
         await connect(self)
-        run_preflight(self, "ground")
+        self.phase = "preflight"
+        tasks.append(loop.create_task(self._watchdog(asyncio.current_task())))
+        await run_preflight(self, "ground")
         self.phase = "arm"
         self.log("arming ...")
         await all_or_fail(actions.arm(self, v) for v in self.vehicles)
         self.log("taking off ...")
         self.phase = "takeoff"
         await all_or_fail(actions.takeoff(self, v) for v in self.vehicles)
-        # hover preflight BEFORE the offboard switch: it takes about a second of computation, which
-        # must not happen while the setpoint stream is what keeps a vehicle in offboard.
-        rep = run_preflight(self, "hover")
+        rep = await run_preflight(self, "hover")        # in a worker thread: the loop goes on
         self._setup_formation(rep)
         await self._offboard(tasks)
         await self._formation()
@@ -240,8 +274,11 @@ class Flight:
             try:
                 await self._sequence(tasks)
             except asyncio.CancelledError:
-                status, code = "interrupted", 130
-                self.event("info", "interrupted (SIGINT/SIGTERM)")
+                if self.lost is not None and not self.interrupted:
+                    status, code, err = "aborted", 1, self.lost
+                else:
+                    status, code = "interrupted", 130
+                    self.event("info", "interrupted (SIGINT/SIGTERM)")
             except PreflightFailed as exc:
                 status, code, err = "preflight_failed", 1, str(exc)
                 self.event("error", str(exc))

@@ -27,6 +27,7 @@ import numpy as np
 from gcs.bridge import setpoints as spt
 from gcs.core.certificate import leader_states
 from gcs.core.protocol import AgentController, Shared, controllers_for
+from gcs.core.sampled import zoh
 
 __all__ = ["AXIS", "model_states", "TabulatedController", "FormationLoop", "TickResult"]
 
@@ -80,6 +81,7 @@ class TickResult:
     flown: np.ndarray          # (M,) bool: a formation setpoint was computed
     leader_stale: dict         # group index -> True when its pinned leader was stale
     XL: np.ndarray             # (N, n) the leaders' references x_0k(t)
+    ref: tuple | None = None   # pva: (p, v, a) (M, 3) each, the agents' reference setpoints (mission NED)
 
 
 class FormationLoop:
@@ -91,7 +93,8 @@ class FormationLoop:
 
     def __init__(self, mission, K: np.ndarray, x0_leaders: np.ndarray, *, rate_hz: float, duration_s: float,
                  stale_after_s: float, altitude_m: float, setpoint: str, max_velocity_m_s: float,
-                 max_acceleration_m_s2: float):
+                 max_acceleration_m_s2: float, drag_per_s: float = 0.0, lead_s: float = 0.0,
+                 anchor_m: float = 2.0):
         ms = mission
         self.ms, self.dyn, self.top = ms, ms.dyn, ms.top
         self.K = np.asarray(K, dtype=float)
@@ -99,6 +102,14 @@ class FormationLoop:
         self.hold_altitude = 2 not in self.axes
         self.altitude_m, self.setpoint = altitude_m, setpoint
         self.max_velocity_m_s, self.max_acceleration_m_s2 = max_velocity_m_s, max_acceleration_m_s2
+        self.drag_per_s = float(drag_per_s)       # the vehicle's own linear drag, compensated (accel mode)
+        # pva mode: the agents' reference states (see :meth:`step`)
+        self.period_s = 1.0 / rate_hz
+        self.lead_s, self.anchor_m = float(lead_s), float(anchor_m)
+        self.Xref: np.ndarray | None = None
+        self.anchored = np.zeros(ms.top.M, dtype=int)
+        self._Ad, self._Bd = zoh(ms.dyn.A, ms.dyn.B, self.period_s)
+        self._Al, self._Bl = zoh(ms.dyn.A, ms.dyn.B, self.lead_s) if self.lead_s > 0 else (np.eye(ms.dyn.n), np.zeros_like(ms.dyn.B))
         self.pidx = list(ms.dyn.position_index)
         self.vidx = list(ms.dyn.velocity_index)
         base = controllers_for(ms.dyn, ms.top, ms.formation, self.K, stale_after_s)
@@ -153,10 +164,16 @@ class FormationLoop:
             elif not np.isnan(stamp_l[k]):
                 leaders[k] = Shared(Xl[k], float(stamp_l[k]))
                 x_leader[k] = Xl[k]
+        pva = self.setpoint == "pva"
+        if pva:
+            Xown = self._reference(Xf, stamp_f)
+        else:
+            Xown = Xf
         shared: dict[int, Shared] = {}
         for i in range(M):
             if not np.isnan(stamp_f[i]):        # what follower i shares: x_i - h_i at its measurement time
-                shared[i] = self.controllers[i].shared(float(stamp_f[i]), Xf[i])
+                tz = t if pva else float(stamp_f[i])
+                shared[i] = Shared(Xown[i] - self.controllers[i].h(tz)[0], float(stamp_f[i]))
         U = np.full((M, m), np.nan)
         SP = np.full((M, 3), np.nan)
         SP2 = np.full((M, 2), np.nan)
@@ -168,25 +185,65 @@ class FormationLoop:
         for i in range(M):
             if not active[i] or i not in shared:
                 continue
-            out = self.controllers[i].control(t, Xf[i], shared, leaders)
+            out = self.controllers[i].control(t, Xown[i], shared, leaders)
             U[i] = out.u
             k = int(self.top.group_of[i])
             xl = x_leader.get(k)
-            if xl is not None:
-                e = shared[i].z - xl
+            if xl is not None:                  # the measured tracking error, h_i at the measurement's time
+                e = Xf[i] - self.controllers[i].h(float(stamp_f[i]))[0] - xl
                 ERR[i] = float(np.linalg.norm(e[self.pidx]))
                 ERRX[i] = float(np.linalg.norm(e))
             if out.leader_stale:
                 stale_groups[k] = True
                 continue
             flown[i] = True
-        if flown.any():
+        ref = None
+        if pva:
+            ref = self._advance(U, flown)
+            if flown.any():
+                fi = np.flatnonzero(flown)
+                SP[fi] = ref[1][fi]
+                SP2[fi] = ref[1][fi][:, :2]
+        elif flown.any():
             fi = np.flatnonzero(flown)
             # model (21): p' = v, v' = beta1 p + beta2 v + u; the setpoint is the acceleration it asks for
             acc = (Xf[fi] @ self.dyn.A.T + U[fi] @ self.dyn.B.T)[:, self.vidx]
             sp, sp2, clipped = self._setpoints(acc, Pf[fi], Vf[fi], kv[fi])
             SP[fi], SP2[fi], CLIP[fi] = sp, sp2, clipped
-        return TickResult(U, SP, SP2, ERR, ERRX, CLIP, flown, stale_groups, XL)
+        return TickResult(U, SP, SP2, ERR, ERRX, CLIP, flown, stale_groups, XL, ref)
+
+    # ------------------------------------------------------------------ pva: reference states
+    def _reference(self, Xf: np.ndarray, stamp_f: np.ndarray) -> np.ndarray:
+        """The agents' reference states x^_i (M, n): started at the measured states, re-anchored to
+        the measurement when the vehicle is more than ``anchor_m`` from its reference."""
+        if self.Xref is None:
+            self.Xref = np.where(np.isnan(Xf), 0.0, Xf).copy()
+        has = ~np.isnan(stamp_f)
+        dp = np.linalg.norm((Xf - self.Xref)[:, self.pidx], axis=1)
+        far = has & (dp > self.anchor_m)
+        if far.any():
+            self.Xref[far] = Xf[far]
+            self.anchored[far] += 1
+        return self.Xref
+
+    def _advance(self, U: np.ndarray, flown: np.ndarray):
+        """x^_i(t + dt) = Ad x^_i + Bd u_i (exact ZOH, model (1)); returns the setpoint (p, v, a) in the
+        mission frame (M, 3) each, ``lead_s`` ahead: the autopilot's own lag, measured on PX4 SIH."""
+        Uf = np.where(np.isnan(U), 0.0, U)
+        X = self.Xref
+        Xl = X @ self._Al.T + Uf @ self._Bl.T                     # x^(t + lead) with u held
+        acc = (Xl @ self.dyn.A.T + Uf @ self.dyn.B.T)[:, self.vidx]
+        M = len(X)
+        p3, v3, a3 = np.zeros((M, 3)), np.zeros((M, 3)), np.zeros((M, 3))
+        for c, (pi, vi) in enumerate(zip(self.dyn.position_index, self.dyn.velocity_index)):
+            k = self.axes[c]
+            p3[:, k] = Xl[:, pi] - (self.altitude_m if k == 2 else 0.0)
+            v3[:, k] = Xl[:, vi]
+            a3[:, k] = acc[:, c]
+        if self.hold_altitude:
+            p3[:, 2] = -self.altitude_m
+        self.Xref = np.where(flown[:, None], X @ self._Ad.T + Uf @ self._Bd.T, X)
+        return p3, v3, a3
 
     def _setpoints(self, acc: np.ndarray, P: np.ndarray, V: np.ndarray, kv: np.ndarray):
         """(setpoints (F, 3), horizontal part (F, 2), clipped (F,)) in the mission frame."""
@@ -194,6 +251,8 @@ class FormationLoop:
         a3 = np.zeros((F, 3))
         a3[:, self.axes] = acc
         if self.setpoint == "accel":
+            # the vehicle realises a_sp - d v (its drag, measured on PX4 SIH: 1/s): ask for d v more
+            a3[:, :2] += self.drag_per_s * V[:, :2]
             ah, clipped = spt.clip_accel(a3[:, :2], V[:, :2], self.max_acceleration_m_s2, self.max_velocity_m_s)
             a3[:, :2] = ah
             if self.hold_altitude:

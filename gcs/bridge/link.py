@@ -4,6 +4,13 @@ URL forms (pymavlink's): ``udpin:HOST:PORT`` (listen; replies go to the address 
 was last heard from, so several PX4 instances may share one port), ``udpout:HOST:PORT``,
 ``tcp:HOST:PORT``, ``/dev/ttyUSB0:57600`` (serial device and baud).
 
+TCP (ArduPilot SITL's SERIAL0) is our own :class:`TcpStream`, never pymavlink's ``mavtcp``: with
+``autoreconnect`` mavtcp sleeps 2 s in every ``recv`` and ``send`` while the peer is gone (measured
+on ArduCopter SITL), which stalls the ground station's event loop; without it, it prints "EOF on
+TCP socket" on every call and never comes back. TcpStream never blocks and never prints: a closed
+connection is counted (``Link.disconnects``) and reconnected in the background, one non-blocking
+attempt at most every ``RECONNECT_S``; the vehicle's silence is what the flight's watchdog sees.
+
 The link owns its MAVLink encoder (one sequence counter per link), signs everything it sends
 when given a key, and can ignore unsigned telemetry. Every message received or sent is appended
 to the run's telemetry log (``.tlog``: 8-byte big-endian microseconds since the epoch, then the
@@ -75,6 +82,90 @@ class TlogWriter:
             self.fh.close()
 
 
+RECONNECT_S = 1.0          # s between reconnection attempts of a TCP link
+
+
+class TcpStream(mavutil.mavfile):
+    """A MAVLink stream over TCP that never blocks: non-blocking connect, recv and send, and a
+    background reconnect after the peer closes. ``fd`` changes on reconnect (see ``on_fd_change``)."""
+
+    def __init__(self, host: str, port: int, source_system: int, source_component: int):
+        self.destination_addr = (host, int(port))
+        self.port: socket.socket | None = None
+        self.connected = False
+        self.disconnects = 0
+        self.on_fd_change = None                       # callback(old_fd, new_fd)
+        self._next_try = 0.0
+        self._connect()
+        mavutil.mavfile.__init__(self, self.port.fileno(), f"tcp:{host}:{port}", source_system=source_system,
+                                 source_component=source_component)
+
+    def _connect(self) -> None:
+        old = self.port.fileno() if self.port is not None else None
+        if self.port is not None:
+            self.port.close()
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setblocking(False)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        err = s.connect_ex(self.destination_addr)
+        self.port = s
+        self.connected = err == 0
+        self._next_try = time.monotonic() + RECONNECT_S
+        if old is not None:
+            self.fd = s.fileno()
+            if self.on_fd_change is not None:
+                self.on_fd_change(old, self.fd)
+
+    def _check_connected(self) -> bool:
+        if self.connected:
+            return True
+        err = self.port.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+        if err == 0:
+            try:
+                self.port.getpeername()
+                self.connected = True
+                return True
+            except OSError:
+                pass
+        if time.monotonic() >= self._next_try:
+            self._connect()
+        return self.connected
+
+    def _lost(self) -> None:
+        if self.connected:
+            self.disconnects += 1
+        self.connected = False
+        self._connect()
+
+    def recv(self, n=None) -> bytes:
+        if not self._check_connected():
+            return b""
+        try:
+            data = self.port.recv(65536 if n is None else n)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:
+            self._lost()
+            return b""
+        if not data:                                    # EOF: the peer closed
+            self._lost()
+        return data
+
+    def write(self, buf) -> None:
+        if not self._check_connected():
+            return
+        try:
+            self.port.send(buf)
+        except (BlockingIOError, InterruptedError):
+            pass                                        # a full send buffer drops this frame
+        except OSError:
+            self._lost()
+
+    def close(self) -> None:
+        if self.port is not None:
+            self.port.close()
+
+
 class Link:
     """A MAVLink connection. ``read()`` drains what has arrived; ``send(msg, sysid)`` encodes, signs,
     logs and sends one message to system ``sysid``."""
@@ -84,9 +175,12 @@ class Link:
         self.url = check_url(url)
         self.tlog = tlog
         try:
-            self.conn = mavutil.mavlink_connection(url, source_system=source_system,
-                                                   source_component=GCS_COMPONENT, dialect="common",
-                                                   autoreconnect=True)
+            if url.startswith("tcp:"):
+                _, host, port = url.split(":")
+                self.conn = TcpStream(host, int(port), source_system, GCS_COMPONENT)
+            else:
+                self.conn = mavutil.mavlink_connection(url, source_system=source_system,
+                                                       source_component=GCS_COMPONENT, dialect="common")
         except OSError as exc:
             raise LinkError(f"URL '{url}': cannot open ({exc.strerror or exc})") from None
         except Exception as exc:   # pymavlink raises ValueError / SerialException / etc.
@@ -122,6 +216,11 @@ class Link:
     def fileno(self) -> int:
         return self.conn.fd
 
+    @property
+    def disconnects(self) -> int:
+        """Times a TCP peer closed the connection (0 for UDP and serial)."""
+        return getattr(self.conn, "disconnects", 0)
+
     # ------------------------------------------------------------------ receive
     def read(self) -> list:
         """All messages that have arrived (non-blocking); each with ``_addr`` (UDP) set."""
@@ -140,7 +239,7 @@ class Link:
         else:
             try:
                 data = self.conn.recv(65535)
-            except Exception:
+            except OSError:                       # a serial port gone away
                 data = b""
             if data:
                 self._parse(bytes(data) if not isinstance(data, bytes) else data, None, out)

@@ -130,7 +130,6 @@ class MavsdkTransport(Transport):
         v.plug = (system, tel, act, off)
         v.autopilot = Autopilot("px4")
         v.autopilot_raw = mavlink.MAV_AUTOPILOT_PX4
-        v.gps_fix = mavlink.GPS_FIX_TYPE_3D_FIX
         v.heartbeat_time_s = time.monotonic()
         now = time.monotonic
 
@@ -150,6 +149,11 @@ class MavsdkTransport(Transport):
 
         def on_landed(s, _):
             v.landed_state = int(s)
+            v.last_seen["EXTENDED_SYS_STATE"] = now()
+
+        def on_gps(g, _):
+            v.gps_fix = int(g.fix_type)
+            v.satellites = int(g.num_satellites)
 
         def on_text(t, _):
             v.statustexts.append((now(), 0, str(getattr(t, "text", t))))
@@ -166,6 +170,7 @@ class MavsdkTransport(Transport):
         tel.subscribe_armed(on_armed)
         tel.subscribe_flight_mode(on_mode)
         tel.subscribe_landed_state(on_landed)
+        tel.subscribe_gps_info(on_gps)
         tel.subscribe_status_text(on_text)
         tel.subscribe_battery(on_battery)
         tel.subscribe_home(on_home)
@@ -174,7 +179,7 @@ class MavsdkTransport(Transport):
         except (AttributeError, RuntimeError):
             pass
 
-    def request_streams(self, v, position_rate_hz: float) -> None:
+    def request_origin(self, v) -> None:
         if v.plug is None:
             return
         loop = asyncio.get_running_loop()

@@ -17,6 +17,7 @@ class SetpointMode(str, enum.Enum):
 
     ACCEL = "accel"          # the acceleration model (21) asks for
     VELOCITY = "velocity"    # v_sp = v + a / k_v, for the vehicle's velocity loop to produce a
+    PVA = "pva"              # the agent's reference state (6) as position + velocity + acceleration
 
 
 class RminAction(str, enum.Enum):
@@ -75,6 +76,8 @@ class FlyOptions:
     stream_lead_s: float = 1.5               # setpoints before the offboard request (PX4: > 1 s of > 2 Hz)
     velocity_gain_per_s: float | None = None  # the vehicle's horizontal velocity-loop P gain; None: the
                                              # autopilot's default (PX4 MPC_XY_VEL_P_ACC, ArduCopter PSC_VELXY_P)
+    vehicle_drag_per_s: float = 0.0          # accel mode: the vehicle's own linear drag, compensated by the bridge
+    setpoint_lead_s: float = 0.0             # pva mode: the reference is sent this far ahead (the autopilot's lag)
     source_system: int = 255                 # our MAVLink system id (ArduPilot's default SYSID_MYGCS)
     realtime: bool = False                   # ask for SCHED_RR (gcs.bridge.realtime.realtime_priority)
     backend: Backend = Backend.PYMAVLINK

@@ -6,9 +6,14 @@
 * **hover**: the states measured while hovering at the formation altitude: the formation's initial
   states at t = 0 (x_0k(0) of real leaders too). Failing (without ``--force``) lands everything.
 
-The report is written to ``preflight-<which>.json`` and printed.
+The check runs in a worker thread (``asyncio.to_thread``): the event loop goes on reading
+telemetry, sending the GCS HEARTBEAT (ArduCopter's GCS failsafe counts only those: 5 s without one
+is a failsafe) and streaming setpoints while it computes. The report is written to
+``preflight-<which>.json`` and printed.
 """
 from __future__ import annotations
+
+import asyncio
 
 import numpy as np
 
@@ -38,11 +43,11 @@ def measured_initial(f, ground: bool) -> tuple[np.ndarray, np.ndarray]:
     return xi, xL
 
 
-def run_preflight(f, which: str):
+async def run_preflight(f, which: str):
     """Run the check on the measured ``which`` (ground | hover) states; returns the Report or raises
     PreflightFailed (unless --force, which is recorded)."""
     xi, xL = measured_initial(f, ground=(which == "ground"))
-    rep = run_check(f.ms, x_init=xi, x0_leaders=xL)
+    rep = await asyncio.to_thread(run_check, f.ms, x_init=xi, x0_leaders=xL)
     f.preflight[which] = {"ok": rep.ok, "failed": [c.id for c in rep.checks if not c.ok]}
     js = rep.to_json()
     js["measured"] = {"x_init": xi.tolist(), "x0_leaders": xL.tolist(), "which": which}

@@ -8,6 +8,7 @@ of an event-loop wake-up per datagram (5,000/s at 100 vehicles and 50 Hz).
 from __future__ import annotations
 
 import math
+import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -17,11 +18,7 @@ from gcs.bridge.link import Link, LinkError
 from gcs.bridge.transport import LocalSetpoint, SetpointType, Transport
 from gcs.bridge.vehicle import HANDLED
 
-__all__ = ["PymavlinkTransport", "STREAMS_HZ"]
-
-#: telemetry the bridge asks for on its link (Hz; the position rate comes from the loop rate)
-STREAMS_HZ = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 2.0, mavlink.MAVLINK_MSG_ID_ATTITUDE: 2.0,
-              mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.0}
+__all__ = ["PymavlinkTransport"]
 
 _MASK = {SetpointType.POSITION: spt.MASK_POSITION, SetpointType.VELOCITY: spt.MASK_VELOCITY,
          SetpointType.ACCEL: spt.MASK_ACCEL, SetpointType.PVA: spt.MASK_PVA}
@@ -40,6 +37,7 @@ class PymavlinkTransport(Transport):
         self._vehicles = []
         self._attached = False
         self._closed = False
+        self._loop = None
 
     # ------------------------------------------------------------------ links
     def open(self, vehicles) -> None:
@@ -51,6 +49,8 @@ class PymavlinkTransport(Transport):
                 except LinkError as exc:
                     raise LinkError(f"vehicle {v.name} (sysid {v.sysid}): {exc}") from None
                 link.decode = HANDLED
+                if hasattr(link.conn, "on_fd_change"):          # TCP: a reconnect opens a new socket
+                    link.conn.on_fd_change = lambda old, new, link=link: self._refd(link, old, new)
                 self.links[v.url] = link
             key = (id(link), v.sysid)
             if key in self.by_link_sysid:
@@ -67,6 +67,7 @@ class PymavlinkTransport(Transport):
     def attach(self, loop) -> None:
         if self._attached or self._closed:
             return
+        self._loop = loop
         for link in self.links.values():
             loop.add_reader(link.fileno(), self._read, link, None)
         self._attached = True
@@ -81,8 +82,15 @@ class PymavlinkTransport(Transport):
                 pass
         self._attached = False
 
+    def _refd(self, link: Link, old: int, new: int) -> None:
+        if self._attached and self._loop is not None:
+            try:
+                self._loop.remove_reader(old)
+            except (ValueError, OSError):
+                pass
+            self._loop.add_reader(new, self._read, link, None)
+
     def _read(self, link: Link, now: float | None) -> None:
-        import time
         now = time.monotonic() if now is None else now
         lid = id(link)
         for m in link.read():
@@ -106,17 +114,16 @@ class PymavlinkTransport(Transport):
         for v in self._vehicles:
             v.link.send(self._hb, v.sysid)
 
-    def request_streams(self, v, position_rate_hz: float) -> None:
-        """GPS_GLOBAL_ORIGIN once, LOCAL_POSITION_NED at ``position_rate_hz`` and lower rates of what
-        the bridge does not use per tick (fire and forget)."""
-        def cmd(c, p1, p2=math.nan):
-            p = v.autopilot.command_params([p1, p2]) if v.autopilot else [p1, p2] + [math.nan] * 5
-            p[6] = 0.0                                  # param 7: response target (0 = the requester)
-            v.link.send(mavlink.MAVLink_command_long_message(v.sysid, v.compid, c, 0, *p), v.sysid)
-        cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-        cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / position_rate_hz)
-        for msgid, rate in STREAMS_HZ.items():
-            cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / rate)
+    def _fire(self, v, command: int, p1: float, p2: float = math.nan) -> None:
+        p = v.autopilot.command_params([p1, p2])
+        p[6] = 0.0                                   # param 7: response target (0 = the requester)
+        v.link.send(mavlink.MAVLink_command_long_message(v.sysid, v.compid, command, 0, *p), v.sysid)
+
+    def request_interval(self, v, msg_id: int, rate_hz: float) -> None:
+        self._fire(v, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / rate_hz)
+
+    def request_origin(self, v) -> None:
+        self._fire(v, mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))
 
     def send_setpoint(self, v, sp: LocalSetpoint, time_boot_ms: int) -> None:
         v.link.send(spt.message(v.sysid, v.compid, time_boot_ms, _MASK[sp.type], p=sp.p_m, v=sp.v_m_s,

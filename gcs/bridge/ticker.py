@@ -148,14 +148,19 @@ class Ticker:
         for k in res.leader_stale:
             f.supervisor.hold_group(k, f"pinned leader {ms.leader_names[k]} stale (no state within "
                                        f"{f.opt.stale_after_s:g} s)")
-        accel = f.opt.setpoint.value == "accel"
+        mode = f.opt.setpoint.value
+        accel = mode == "accel"
         for i in np.flatnonzero(res.flown):
             v = f.followers[int(i)]
             if v.setpoint_kind != SetpointKind.FORMATION:        # held by the group hold just above
                 continue
             R = v.frame.R
             sp = res.setpoint[i]
-            if accel:
+            if mode == "pva":
+                p, vel, acc = (x[i] for x in res.ref)
+                v.last_accel_m_s2 = acc.copy()
+                lsp = LocalSetpoint(SetpointType.PVA, p_m=v.frame.to_local(p), v_m_s=R.T @ vel, a_m_s2=R.T @ acc)
+            elif accel:
                 v.last_accel_m_s2 = sp.copy()
                 lsp = LocalSetpoint(SetpointType.ACCEL, a_m_s2=R.T @ sp)
             else:
@@ -191,10 +196,11 @@ class Ticker:
 
     # ------------------------------------------------------------------ figures
     def figures(self) -> dict:
-        per = np.array(self.periods_s) if self.periods_s else np.array([np.nan])
+        per = np.array(self.periods_s)
+        q = (lambda p: _f(np.percentile(per, p))) if len(per) else (lambda p: None)   # noqa: E731
         return {"ticks": self.ticks, "failed_ticks": self.failed_ticks,
-                "period_p50": _f(np.nanpercentile(per, 50)), "period_p99": _f(np.nanpercentile(per, 99)),
-                "period_max": _f(np.nanmax(per)), "nominal": self.f.opt.period_s, "overruns": self.overruns,
+                "period_p50": q(50), "period_p99": q(99), "period_max": q(100),
+                "nominal": self.f.opt.period_s, "overruns": self.overruns,
                 "tick_work_p50": _f(np.percentile(self.work_s, 50)) if self.work_s else None,
                 "tick_work_p99": _f(np.percentile(self.work_s, 99)) if self.work_s else None,
                 "tick_parts_p50": {k: _f(np.percentile(v, 50)) if v else None for k, v in self.part_s.items()},

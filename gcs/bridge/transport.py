@@ -66,8 +66,11 @@ class Transport(abc.ABC):
     def heartbeat(self) -> None:
         """One GCS HEARTBEAT to every vehicle (called at 1 Hz for the whole flight)."""
 
-    def request_streams(self, v, position_rate_hz: float) -> None:
-        """Ask v for the telemetry the bridge relies on, at the rates it needs."""
+    def request_interval(self, v, msg_id: int, rate_hz: float) -> None:
+        """Ask v to send message ``msg_id`` at ``rate_hz`` (MAV_CMD_SET_MESSAGE_INTERVAL; fire and forget)."""
+
+    def request_origin(self, v) -> None:
+        """Ask v once for its local-frame origin (GPS_GLOBAL_ORIGIN; fire and forget)."""
 
     @abc.abstractmethod
     def send_setpoint(self, v, sp: LocalSetpoint, time_boot_ms: int) -> None:

@@ -63,9 +63,12 @@ class Vehicle:
         self.origin_source = None
         self.frame: LocalFrame | None = None
         self.landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
+        self.last_seen: dict[str, float] = {}      # message type -> monotonic s it last arrived
+        self.requests = None                       # gcs.bridge.streams.StreamRequests (set by the flight)
         self.statustexts: deque = deque(maxlen=16)  # (monotonic s, severity, text), chunks joined
         self._texts = StatusTextAssembler()
         self.acks: dict[int, list] = {}             # command -> asyncio futures waiting for its COMMAND_ACK
+        self.gcs_sysid = 255                        # our own MAVLink system id (ACKs addressed elsewhere are ignored)
         # ---- what the bridge tells it
         self.last_accel_m_s2 = np.zeros(3)          # mission-frame acceleration last commanded
         self.setpoint_kind: SetpointKind | None = None
@@ -80,14 +83,18 @@ class Vehicle:
 
     # ------------------------------------------------------------------ input
     def handle(self, m, now: float) -> None:
-        """Update from one received message (types of :data:`HANDLED`; others are ignored)."""
-        h = HANDLERS.get(m.get_type())
+        """Update from one received message (types of :data:`HANDLED`; others are ignored). Only the
+        autopilot component counts: PX4 forwards between its links, so our own GCS traffic and other
+        components' messages arrive too (lab: COMMAND_ACKs to another GCS come back on the API link)."""
+        if m.get_srcComponent() != self.compid:
+            return
+        t = m.get_type()
+        h = HANDLERS.get(t)
         if h is not None:
+            self.last_seen[t] = now
             h(self, m, now)
 
     def _on_heartbeat(self, m, now: float) -> None:
-        if m.get_srcComponent() != self.compid and self.heartbeat_time_s is not None:
-            return
         if m.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
             return
         self.heartbeat_time_s = now
@@ -119,6 +126,10 @@ class Vehicle:
         if self.prearm_present:
             self.prearm_ok = bool(m.onboard_control_sensors_health & bit)
 
+    def _on_battery(self, m, now: float) -> None:
+        if m.battery_remaining >= 0:
+            self.battery_pct = m.battery_remaining
+
     def _on_gps_raw(self, m, now: float) -> None:
         self.gps_fix, self.satellites = m.fix_type, m.satellites_visible
 
@@ -131,6 +142,9 @@ class Vehicle:
             self.statustexts.append((now, m.severity, text))
 
     def _on_command_ack(self, m, now: float) -> None:
+        target = getattr(m, "target_system", 0)
+        if target not in (0, self.gcs_sysid):          # an answer to another ground station
+            return
         for fut in self.acks.pop(m.command, []):
             if not fut.done():
                 fut.set_result(m.result)
@@ -190,6 +204,7 @@ HANDLERS = {
     "GLOBAL_POSITION_INT": Vehicle._on_global_position,
     "GPS_GLOBAL_ORIGIN": Vehicle._on_origin,
     "SYS_STATUS": Vehicle._on_sys_status,
+    "BATTERY_STATUS": Vehicle._on_battery,
     "GPS_RAW_INT": Vehicle._on_gps_raw,
     "EXTENDED_SYS_STATE": Vehicle._on_extended_sys_state,
     "STATUSTEXT": Vehicle._on_statustext,

@@ -48,12 +48,16 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     f.add_argument("--rate", type=float, metavar="HZ", help="formation loop rate, <= 50 (mission default 20)")
     f.add_argument("--duration", type=float, metavar="S", help="seconds of formation flight")
     f.add_argument("--altitude", type=float, metavar="M", help="formation plane, m above the origin")
-    f.add_argument("--setpoint", choices=("accel", "velocity"))
+    f.add_argument("--setpoint", choices=("accel", "velocity", "pva"))
     f.add_argument("--max-velocity", type=float, metavar="M/S")
     f.add_argument("--max-acceleration", type=float, metavar="M/S2")
     f.add_argument("--velocity-gain", type=float, default=None, metavar="1/S",
                    help="velocity mode: the vehicle's horizontal velocity-loop gain k_v (default: the autopilot's "
                         "default, PX4 MPC_XY_VEL_P_ACC 1.8, ArduCopter PSC_VELXY_P 2.0)")
+    f.add_argument("--vehicle-drag", type=float, default=0.0, metavar="1/S",
+                   help="accel mode: the vehicle's own linear drag d (v' = a_sp - d v; PX4 SIH: 1), compensated")
+    f.add_argument("--setpoint-lead", type=float, default=0.0, metavar="S",
+                   help="pva mode: send the agent's reference this far ahead (the autopilot's tracking lag)")
     f.add_argument("--stale-after", type=float, metavar="S", help="telemetry/neighbour age limit")
     f.add_argument("--on-rmin", choices=("hold", "warn", "land"))
     f.add_argument("--on-stale", choices=("land", "hold"), default="land",
@@ -141,6 +145,7 @@ def options_from_args(args, mission) -> FlyOptions:
         require_signed=args.require_signed, connect_timeout_s=args.connect_timeout,
         arm_timeout_s=args.arm_timeout, takeoff_timeout_s=args.takeoff_timeout, land_timeout_s=args.land_timeout,
         velocity_gain_per_s=args.velocity_gain, realtime=getattr(args, "realtime", False),
+        vehicle_drag_per_s=getattr(args, "vehicle_drag", 0.0), setpoint_lead_s=getattr(args, "setpoint_lead", 0.0),
         backend=getattr(args, "backend", "pymavlink"), quiet=args.quiet, json_out=args.json)
 
 
