@@ -38,8 +38,15 @@ sys.path.insert(0, ROOT)
 
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from gcs.mavlink import framing, px4  # noqa: E402
+
 POSITION_RATE = 50.0  # Hz telemetry per vehicle
 SETPOINT_RATE = 50.0  # Hz setpoints per vehicle
+SYSID_OFFSET = 5      # byte of the sender's system id in a MAVLink 2 header
+POSITION_ONLY = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
+                 M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
+                 M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
+                 M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
 def raw_pymavlink_us(n: int = 20000) -> float:
@@ -48,7 +55,7 @@ def raw_pymavlink_us(n: int = 20000) -> float:
     rx = M.MAVLink(None)
     rx.robust_parsing = True
     sp = M.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0xFF8, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, POSITION_ONLY, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)
     t = time.perf_counter()
     for i in range(n):
         M.MAVLink_local_position_ned_message(i, 1.0, 2.0, 3.0, 0.1, 0.2, 0.3).pack(tx)
@@ -73,17 +80,14 @@ def loadgen(count: int, ports: list[int], seconds: float, warmup: float, shared:
         socks.append(s)
     dest = [("127.0.0.1", ports[0] if shared else ports[i]) for i in range(count)]
     sock_of = [socks[0] if shared else socks[i] for i in range(count)]
-    tm = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
-          M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
-          M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE |
-          M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
     sp = [M.MAVLink_set_position_target_local_ned_message(
-        0, i + 1, 1, M.MAV_FRAME_LOCAL_NED, tm, 0.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(enc)
+        0, i + 1, 1, M.MAV_FRAME_LOCAL_NED, POSITION_ONLY, 0.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(enc)
         for i in range(count)]
     arm = [M.MAVLink_command_long_message(i + 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(enc)
            for i in range(count)]
     offb = [M.MAVLink_command_long_message(i + 1, 1, M.MAV_CMD_DO_SET_MODE, 0,
-                                           M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0, 0, 0, 0, 0).pack(enc)
+                                           M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4.OFFBOARD.main,
+                                           px4.OFFBOARD.sub, 0, 0, 0, 0).pack(enc)
             for i in range(count)]
     lp_id = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     counts = {"frames": 0, "lpn": 0, "sent_sp": 0}
@@ -131,16 +135,11 @@ def loadgen(count: int, ports: list[int], seconds: float, warmup: float, shared:
                     break
                 except OSError:
                     break
-                k, n = 0, len(data)
-                while k + 12 <= n and data[k] == 0xFD:  # walk MAVLink 2 frames in the bundle
-                    plen = data[k + 1]
-                    signed = data[k + 2] & 0x01
-                    msgid = data[k + 7] | (data[k + 8] << 8) | (data[k + 9] << 16)
+                for k, _, msgid, _, _ in framing.frames(data) or ():   # the MAVLink 2 frames of the bundle
                     counts["frames"] += 1
                     if msgid == lp_id:
                         counts["lpn"] += 1
-                        lpn_by[data[k + 5]] += 1
-                    k += 12 + plen + (13 if signed else 0)
+                        lpn_by[data[k + SYSID_OFFSET]] += 1
     dur = time.monotonic() - t_meas
     got = [c for c in lpn_by if c]
     print(json.dumps({"seconds": dur, **counts, "vehicles_seen": len(got),

@@ -22,6 +22,7 @@ import errno
 import hashlib
 import random
 import socket
+import time
 from typing import Callable, List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -37,6 +38,7 @@ Addr = Tuple[str, int]
 
 
 SIGN_NEW_STREAM_MAX_BEHIND = 6000 * 1000  # 10 us units (60 s), as pymavlink and the signing spec
+SIGNING_EPOCH_UNIX_S = 1420070400         # 2015-01-01 00:00 UTC: signing timestamps count 10 us from it
 
 
 class SigningParser(mavlink.MAVLink):
@@ -83,13 +85,11 @@ def make_encoder(sysid: int, compid: int, signing_key: Optional[bytes], link_id:
     """A MAVLink 2 encoder with this vehicle's ids; signs when given a key."""
     e = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     if signing_key is not None:
-        import time
-
         e.signing.secret_key = signing_key
         e.signing.sign_outgoing = True
         e.signing.link_id = link_id
         # 10 us units since 2015-01-01, as the MAVLink signing spec says
-        e.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+        e.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
     return e
 
 

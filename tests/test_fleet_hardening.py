@@ -121,7 +121,8 @@ def test_arducopter_refuses_nan_where_arducopter_computes_with_it():
         assert result(c.command(1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, INF)) == M.MAV_RESULT_DENIED
         assert result(c.command(1, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, NAN)) == \
             M.MAV_RESULT_DENIED
-        assert c.wait_armed(1, True, 1.0) and c.wait_acm_mode(1, "GUIDED", 1.0)   # nothing changed
+        hb = c.heartbeat(1, 2.5)                                                 # nothing changed
+        assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == ACM["GUIDED"]
         assert result(c.command(1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 3.0)) == M.MAV_RESULT_ACCEPTED
         assert c.wait(lambda m: abs(m.z + 3.0) < 0.15, 8.0, ("LOCAL_POSITION_NED",))
         # a GUIDED target with NaN/inf in a used field: the vehicle stops, its state stays finite

@@ -18,14 +18,19 @@ def local(mask, frame=M.MAV_FRAME_LOCAL_NED, pos=(1.0, 2.0, -3.0), vel=(0.0, 0.0
                                                            yaw, yaw_rate)
 
 
+def at(pos=(0.0, 0.0, 0.0), yaw=0.0):
+    """A vehicle pose (position m NED, yaw rad) for local_target."""
+    return lambda: (pos, yaw)
+
+
 def nan_equal(a, b):
     return all((math.isnan(x) and math.isnan(y)) or x == pytest.approx(y) for x, y in zip(a, b))
 
 
 def test_one_ignore_bit_ignores_an_axis_for_px4_and_the_vector_for_arducopter():
-    t, problem = T.local_target(local(VEL_ACC_YAW | X), PX4, (0, 0, 0), 0.0)
+    t, problem = T.local_target(local(VEL_ACC_YAW | X), PX4, at())
     assert problem is None and nan_equal(t.pos, (math.nan, 2.0, -3.0))
-    t, problem = T.local_target(local(VEL_ACC_YAW | X), ACM, (0, 0, 0), 0.0)
+    t, problem = T.local_target(local(VEL_ACC_YAW | X), ACM, at())
     assert problem is None and all(math.isnan(v) for v in t.pos)
 
 
@@ -38,7 +43,7 @@ def test_one_ignore_bit_ignores_an_axis_for_px4_and_the_vector_for_arducopter():
     ((0, 0, 0), (1, 2, 0), math.nan, T.POS_MASK | T.ACC_MASK, False),     # used yaw (and yaw rate)
 ])
 def test_non_finite_in_a_used_field_makes_the_target_unusable(rules, pos, vel, yaw, mask, ok):
-    t, problem = T.local_target(local(mask, pos=pos, vel=vel, yaw=yaw), rules, (0, 0, 0), 0.0)
+    t, problem = T.local_target(local(mask, pos=pos, vel=vel, yaw=yaw), rules, at())
     assert (problem is None) == ok and (problem == T.NON_FINITE or ok)
     if ok:
         assert all(math.isfinite(v) for v in t.vel)
@@ -46,18 +51,18 @@ def test_non_finite_in_a_used_field_makes_the_target_unusable(rules, pos, vel, y
 
 def test_frames_body_rotation_offsets_force_and_unsupported():
     east = math.pi / 2                                                     # heading east: forward = east
-    t, _ = T.local_target(local(POS_ACC_YAW, M.MAV_FRAME_BODY_NED, vel=(1.0, 0.0, 0.5)), PX4, (0, 0, 0), east)
+    t, _ = T.local_target(local(POS_ACC_YAW, M.MAV_FRAME_BODY_NED, vel=(1.0, 0.0, 0.5)), PX4, at(yaw=east))
     assert nan_equal(t.vel, (0.0, 1.0, 0.5))
-    t, _ = T.local_target(local(VEL_ACC_YAW, M.MAV_FRAME_BODY_OFFSET_NED, pos=(2.0, 0.0, -1.0)), PX4,
-                          (10.0, 20.0, -5.0), east)
+    here = at((10.0, 20.0, -5.0), east)
+    t, _ = T.local_target(local(VEL_ACC_YAW, M.MAV_FRAME_BODY_OFFSET_NED, pos=(2.0, 0.0, -1.0)), PX4, here)
     assert nan_equal(t.pos, (10.0, 22.0, -6.0))
-    t, _ = T.local_target(local(VEL_ACC_YAW, M.MAV_FRAME_BODY_NED, pos=(2.0, 0.0, -1.0)), PX4, (10.0, 20.0, -5.0), east)
+    t, _ = T.local_target(local(VEL_ACC_YAW, M.MAV_FRAME_BODY_NED, pos=(2.0, 0.0, -1.0)), PX4, here)
     assert nan_equal(t.pos, (2.0, 0.0, -1.0))                             # PX4: BODY_NED position as is
-    t, _ = T.local_target(local(VEL_ACC_YAW, M.MAV_FRAME_BODY_NED, pos=(2.0, 0.0, -1.0)), ACM, (10.0, 20.0, -5.0), east)
+    t, _ = T.local_target(local(VEL_ACC_YAW, M.MAV_FRAME_BODY_NED, pos=(2.0, 0.0, -1.0)), ACM, here)
     assert nan_equal(t.pos, (10.0, 22.0, -6.0))                           # ArduCopter: an offset, rotated
     force = T.VEL_MASK | T.POS_MASK | M.POSITION_TARGET_TYPEMASK_FORCE_SET
-    assert T.local_target(local(force), PX4, (0, 0, 0), 0.0) == (None, T.FORCE)
-    assert T.local_target(local(VEL_ACC_YAW, M.MAV_FRAME_GLOBAL_INT), ACM, (0, 0, 0), 0.0) == \
+    assert T.local_target(local(force), PX4, at()) == (None, T.FORCE)
+    assert T.local_target(local(VEL_ACC_YAW, M.MAV_FRAME_GLOBAL_INT), ACM, at()) == \
         (None, (T.FRAME, M.MAV_FRAME_GLOBAL_INT))
 
 

@@ -495,8 +495,7 @@ class Persona:
     def _on_set_position_target_local_ned(self, msg, link) -> None:
         if not self._targets_me(msg) or not self._takes_targets():
             return
-        target, problem = targets.local_target(msg, self.TARGET_RULES, self.dyn.pos[self.i],
-                                               float(self.dyn.yaw[self.i]))
+        target, problem = targets.local_target(msg, self.TARGET_RULES, self._pose)
         if problem is None:
             self._accept_target(target, self.fleet.now(), False)
         else:
@@ -511,6 +510,10 @@ class Persona:
             self._accept_target(target, self.fleet.now(), True)
         else:
             self._refuse_target(problem, self.fleet.now())
+
+    def _pose(self) -> Tuple[np.ndarray, float]:
+        """(position (3,) m NED, yaw rad) now."""
+        return self.dyn.pos[self.i], float(self.dyn.yaw[self.i])
 
     # ================================================================ commander helpers
     def _hold_here(self) -> None:

@@ -14,6 +14,8 @@ its own business.
 """
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Callable, NamedTuple, Optional, Sequence, Tuple
@@ -75,41 +77,38 @@ class TargetRules:
     position_rotated_frames: Tuple[int, ...]
 
 
-def _vectors(msg, mask: int, whole_vectors: bool):
-    """(pos, vel, acc, yaw, yaw_rate) as the type mask gives them, NaN where ignored, and whether a
-    used field is not finite."""
-    nan = math.nan
+@functools.lru_cache(maxsize=None)
+def _uses(mask: int, whole_vectors: bool) -> Tuple[bool, ...]:
+    """Which of (x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate) a type mask uses."""
     if whole_vectors:
-        use = (not mask & POS_MASK,) * 3 + (not mask & VEL_MASK,) * 3 + (not mask & ACC_MASK,) * 3
+        vectors = (not mask & POS_MASK,) * 3 + (not mask & VEL_MASK,) * 3 + (not mask & ACC_MASK,) * 3
     else:
-        use = tuple(not mask & bit for bit in _VECTOR_BIT_LIST)
-    pos = (msg.x if use[0] else nan, msg.y if use[1] else nan, msg.z if use[2] else nan)
-    vel = (msg.vx if use[3] else nan, msg.vy if use[4] else nan, msg.vz if use[5] else nan)
-    acc = (msg.afx if use[6] else nan, msg.afy if use[7] else nan, msg.afz if use[8] else nan)
-    yaw = nan if mask & YAW_IGNORE else msg.yaw
-    yaw_rate = nan if mask & YAW_RATE_IGNORE else msg.yaw_rate
-    bad = (not mask & YAW_IGNORE and not math.isfinite(yaw)) or \
-        (not mask & YAW_RATE_IGNORE and not math.isfinite(yaw_rate))
-    if not bad:
-        for x, used in zip(pos + vel + acc, use):
-            if used and not math.isfinite(x):
-                bad = True
-                break
-    return pos, vel, acc, yaw, yaw_rate, bad
+        vectors = tuple(not mask & bit for bit in _VECTOR_BIT_LIST)
+    return vectors + (not mask & YAW_IGNORE, not mask & YAW_RATE_IGNORE)
 
 
-def _forced(mask: int) -> bool:
-    """A force setpoint with an acceleration (neither autopilot flies forces)."""
-    return bool(mask & FORCE_SET) and (mask & ACC_MASK) != ACC_MASK
+def _vectors(msg, mask: int, whole_vectors: bool, position: bool = True):
+    """(pos, vel, acc, yaw, yaw_rate) as the type mask gives them, NaN where ignored, and whether a
+    used field is not finite. (The wire carries float32: a sum of used fields is finite exactly
+    when each one is.) ``position``: the message has x, y, z (not so SET_POSITION_TARGET_GLOBAL_INT)."""
+    nan = math.nan
+    u = _uses(mask if position else mask | POS_MASK, whole_vectors)
+    x, y, z = (msg.x, msg.y, msg.z) if position else (0.0, 0.0, 0.0)
+    vals = (x, y, z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw, msg.yaw_rate)
+    bad = not math.isfinite(sum(itertools.compress(vals, u)))
+    pos = (x if u[0] else nan, y if u[1] else nan, z if u[2] else nan)
+    vel = (vals[3] if u[3] else nan, vals[4] if u[4] else nan, vals[5] if u[5] else nan)
+    acc = (vals[6] if u[6] else nan, vals[7] if u[7] else nan, vals[8] if u[8] else nan)
+    return pos, vel, acc, vals[9] if u[9] else nan, vals[10] if u[10] else nan, bad
 
 
-def local_target(msg, rules: TargetRules, cur_pos: Sequence[float], yaw_rad: float
+def local_target(msg, rules: TargetRules, pose: Callable[[], Tuple[Sequence[float], float]]
                  ) -> Tuple[Optional[Target], Optional[object]]:
-    """SET_POSITION_TARGET_LOCAL_NED -> (Target, None) or (None, problem). ``cur_pos`` (3,) m NED and
-    ``yaw_rad`` are the vehicle's, for the offset and body frames."""
+    """SET_POSITION_TARGET_LOCAL_NED -> (Target, None) or (None, problem). ``pose()`` -> the
+    vehicle's (position (3,) m NED, yaw rad), asked only for the offset and body frames."""
     mask = msg.type_mask
     frame = msg.coordinate_frame
-    if _forced(mask):
+    if mask & FORCE_SET and (mask & ACC_MASK) != ACC_MASK:      # neither autopilot flies forces
         return None, FORCE
     if frame not in LOCAL_FRAMES:
         return None, (FRAME, frame)
@@ -117,6 +116,7 @@ def local_target(msg, rules: TargetRules, cur_pos: Sequence[float], yaw_rad: flo
     if non_finite:
         return None, NON_FINITE
     if frame != mavlink.MAV_FRAME_LOCAL_NED:
+        cur_pos, yaw_rad = pose()
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
 
         def rot(v):  # body (forward, right, down) -> NED, yaw only
@@ -138,9 +138,9 @@ def global_target(msg, rules: TargetRules, home_alt_m: float,
     ``ned_of(lat_deg, lon_deg, alt_m)`` -> the vehicle's local NED (m)."""
     mask = msg.type_mask
     frame = msg.coordinate_frame
-    if _forced(mask):
+    if mask & FORCE_SET and (mask & ACC_MASK) != ACC_MASK:
         return None, FORCE
-    _, vel, acc, yaw, yaw_rate, non_finite = _vectors(msg, mask | POS_MASK, rules.whole_vectors)
+    _, vel, acc, yaw, yaw_rate, non_finite = _vectors(msg, mask, rules.whole_vectors, position=False)
     pos_used = [not mask & b for b in _POS_BITS]
     pos = NAN3
     if all(pos_used) if rules.whole_vectors else any(pos_used):
