@@ -166,16 +166,92 @@ def test_silent_or_dying_instance_is_named_with_its_log(tmp_path):
         silent.wait()
 
 
-def test_demo_refuses_a_bad_dir_and_fleet_options_in_one_line(tmp_path):
+def test_launcher_stops_every_process_of_a_silent_build(tmp_path, monkeypatch):
+    """A fake ArduPilot build that never answers and ignores SIGTERM: start() fails with one line
+    naming instance 1 and its log, and stop() (SIGKILL after the grace time) leaves nothing behind."""
+    import socket
+    with socket.socket() as probe:                       # an OS-chosen base instead of 5760 (SITL may run)
+        probe.bind(("127.0.0.1", 0))
+        base = probe.getsockname()[1]
+    monkeypatch.setattr(L, "ARDUPILOT_PORT", base)
+    build = tmp_path / "build"
+    (build / "bin").mkdir(parents=True)
+    exe = build / "bin" / "arducopter"
+    exe.write_text("#!/bin/sh\ntrap '' TERM\necho \"$@\" > args.txt\nsleep 60\n")
+    exe.chmod(0o755)
+    (build / "copter.parm").write_text("FRAME_CLASS 1\n")
+    s = L.ArduPilotSitl(build, [HOME0, HOME1], tmp_path / "run", ["FS_GCS_TIMEOUT=7"], ready_timeout_s=1.5,
+                        stop_grace_s=0.5)
+    t0 = time.monotonic()
+    with pytest.raises(L.SitlError) as exc:
+        s.start()
+    assert time.monotonic() - t0 < 10
+    msg = str(exc.value)
+    assert "ArduPilot instance 0 (sysid 1) sent no HEARTBEAT" in msg and str(tmp_path / "run" / "i0" / "sitl.log") in msg
+    pids = [int((tmp_path / "run" / f"i{i}" / "pid").read_text()) for i in (0, 1)]
+    assert_all_gone(pids)
+    assert s.instances == [] and L._LIVE == set()
+    args = (tmp_path / "run" / "i1" / "args.txt").read_text().split()
+    assert args[args.index("-I1") + 2].startswith("47.39792")                # --home lat,lon,alt,0 of instance 1
+    assert args[args.index("--defaults") + 1] == f"{build / 'copter.parm'},{tmp_path / 'run' / 'i1' / 'extra.parm'}"
+    assert (tmp_path / "run" / "i1" / "extra.parm").read_text() == "SYSID_THISMAV 2\nFS_GCS_TIMEOUT 7\n"
+
+
+def test_instances_sharing_one_port_are_told_apart_by_sysid(tmp_path):
+    """PX4 instances 9.. all send their API link to 14549: one socket waits for each sysid's own
+    HEARTBEAT (fake senders on an OS-chosen port, no real SITL)."""
+    import socket
+    import threading
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    stop = threading.Event()
+
+    def send(sysid, delay):
+        mav = M.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)
+        gcs = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            time.sleep(delay)
+            while not stop.is_set():
+                s.sendto(gcs.pack(mav), ("127.0.0.1", port))      # forwarded GCS traffic: not a vehicle
+                s.sendto(hb.pack(mav), ("127.0.0.1", port))
+                time.sleep(0.1)
+
+    procs = [subprocess.Popen(["sleep", "30"]) for _ in range(3)]
+    threads = [threading.Thread(target=send, args=(s, d), daemon=True) for s, d in ((10, 0.0), (12, 0.5))]
+    try:
+        for t in threads:
+            t.start()
+        ins = [L.Instance(i, i + 1, HOME0, L.px4_url(i), tmp_path, tmp_path / f"{i}.log", p, p.pid, port=port)
+               for i, p in zip((9, 10, 11), procs)]
+        ready = L.wait_ready("px4", ins[::2], timeout_s=5.0)        # sysid 10 and 12
+        assert sorted(ready) == [9, 11] and ready[11] >= 0.4
+        with pytest.raises(L.SitlError, match=r"instance 10 \(sysid 11\) sent no HEARTBEAT to udpin:127.0.0.1:14549"):
+            L.wait_ready("px4", ins, timeout_s=1.5)
+    finally:
+        stop.set()
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def test_demo_refuses_a_bad_dir_and_fleet_options_in_one_line(tmp_path, capsys):
+    from gcs.cli.main import main
     cases = [(["--px4", str(tmp_path / "nothing")], "--px4"),
              (["--ardupilot", str(tmp_path)], "--ardupilot"),
              (["--px4", str(_fake_px4_tree(tmp_path / "b", "exit 0")), "--loss", "5"], "--loss"),
+             (["--ardupilot", str(tmp_path), "--ardupilot-defaults", str(tmp_path / "no.parm")], "--ardupilot"),
              (["--sitl-param", "A=1"], "--sitl-param")]
     for args, word in cases:
-        r = tvgf("demo", *args, "--out", str(tmp_path / "run"), timeout=60)
-        assert r.returncode == 2, (args, r.stderr)
-        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-        assert len(lines) == 1 and word in lines[0] and "Traceback" not in r.stderr, r.stderr
+        assert main(["demo", *args, "--out", str(tmp_path / "run")]) == 2, args
+        err = capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and word in lines[0], err
+    assert not (tmp_path / "run").exists()
+    r = tvgf("demo", "--px4", str(tmp_path / "nothing"), timeout=60)          # the console script's path
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--px4" in r.stderr, r.stderr
 
 
 # ---------------------------------------------------------------- real SITL
