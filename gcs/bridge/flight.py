@@ -19,6 +19,7 @@ mission's NED about ``flight.origin``; each vehicle's setpoints in its own local
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import os
 import signal
 import sys
@@ -193,9 +194,21 @@ class Flight:
         self.formation_loop = FormationLoop(
             self.ms, rep.design.K, xL, rate_hz=opt.rate_hz, duration_s=opt.duration_s, stale_after_s=opt.stale_after_s,
             altitude_m=opt.altitude_m, setpoint=opt.setpoint.value, max_velocity_m_s=opt.max_velocity_m_s,
-            max_acceleration_m_s2=opt.max_acceleration_m_s2, drag_per_s=opt.vehicle_drag_per_s,
-            lead_s=opt.setpoint_lead_s)
+            max_acceleration_m_s2=opt.max_acceleration_m_s2, loop=opt.loop.value,
+            response=self.response())
         freeze_heap()      # long-lived objects out of the collector's way (no full-GC stalls in flight)
+
+    def response(self):
+        """The vehicles' response to setpoints: the autopilot family's measured defaults
+        (gcs.mavlink.modes.VehicleResponse), with the options' overrides."""
+        kinds = {v.autopilot.kind for v in self.vehicles if v.autopilot is not None}
+        base = next(v.autopilot for v in self.vehicles if v.autopilot is not None).response if kinds else None
+        if len(kinds) > 1:
+            self.event("warn", f"mixed autopilots {sorted(kinds)}: the first one's response model is used")
+        opt = self.opt
+        over = {k: getattr(opt, f) for k, f in (("drag_per_s", "vehicle_drag_per_s"), ("lead_s", "setpoint_lead_s"))
+                if getattr(opt, f) is not None}
+        return dataclasses.replace(base, **over) if base is not None else None
 
     async def _formation(self) -> None:
         self.t_form = self.now()

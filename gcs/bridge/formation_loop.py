@@ -1,21 +1,32 @@
 """The formation loop of one tick, as arrays in and arrays out (no sockets, no MAVLink).
 
 Per follower i, protocol (6) from :class:`gcs.core.protocol.AgentController`, the same class
-``tvgf simulate`` runs: agent i is given only its in-neighbours' shared z_j = x_j - h_j(t_j),
-stamped with their measurement times t_j, and its pinned leader's state. Virtual leaders follow
-eq. (2) exactly (x_0k(t) on a table, cubic Hermite with x' = A x between its points); a real
-leader shares its measured state and itself flies x_0k(t).
+``tvgf simulate`` runs: agent i is given only its in-neighbours' shared z_j = x_j - h_j, stamped
+with their measurement times, and its pinned leader's state. Virtual leaders follow eq. (2)
+exactly (x_0k(t) on a table, cubic Hermite with x' = A x between its points); a real leader shares
+its measured state and itself flies x_0k(t).
 
-The setpoint is what model (21) asks of the vehicle: a_i = (A x_i + B u_i) on the velocity rows,
-in the mission NED frame (m/s^2), limited by :mod:`gcs.bridge.setpoints`:
+Two loops (``loop``):
 
-* ``accel``: a_i clipped to ``max_acceleration``, no speed-up beyond ``max_velocity``;
-* ``velocity``: v_sp = v_i + a_i / k_v (k_v the vehicle's velocity-loop gain, 1/s), |v_sp| <=
-  ``max_velocity``.
+* ``measured`` (the paper's loop): x_i is the vehicle's measured state; the setpoint carries what
+  model (21) asks, a_i = (A x_i + B u_i) on the velocity rows (mission NED, m/s^2): ``accel`` sends
+  a_i + d v_i (d the vehicle's own drag, cancelled), ``velocity`` sends v_i + a_i / k_v (k_v the
+  vehicle's velocity-loop gain). It holds on a vehicle that realises (21) closely (the built-in
+  fleet; ArduCopter, whose GUIDED mode integrates acceleration targets into its own position loop).
+* ``reference``: protocol (6) runs on the agents' *reference states* x^_i, integrated exactly as
+  the sampled loop of model (1) (ZOH at the loop rate) from the measured hover states, shared as
+  z_j = x^_j - h_j; each vehicle tracks its own reference through its autopilot: ``pva`` sends
+  (p^, v^, a^) ``lead_s`` ahead (the autopilot's own position loop tracks it), ``velocity`` sends
+  v^ + k_p (p^ - p), ``accel`` sends a^ + k_p (p^ - p) + k_v (v^ - v) + d v. A vehicle more than
+  ``anchor_m`` from its reference is re-anchored to its measurement (counted). On PX4 (SIH) the
+  measured loop cannot reach its formation: with the paper's gentle consensus gains (slowest mode
+  0.17 rad/s) its estimator's wandering velocity (0.25 m/s RMS) and the airframe's drag leave
+  1-3 m of error; PX4's own loops reject them at about 1 rad/s (see the README's notes).
 
 Without a vertical model axis (the 2-D ``uav`` preset) the bridge holds the formation plane itself
-(a PD on a_z, a P on v_z). Shapes: M followers, N leaders, n states, m inputs; mission states
-x (M, n) with the model's position axes (``down`` measured from the formation plane) and velocities.
+(a PD on a_z, a P on v_z; pva: z = the plane). Shapes: M followers, N leaders, n states, m inputs;
+mission states x (M, n) with the model's position axes (``down`` measured from the formation plane)
+and velocities.
 """
 from __future__ import annotations
 
@@ -28,6 +39,7 @@ from gcs.bridge import setpoints as spt
 from gcs.core.certificate import leader_states
 from gcs.core.protocol import AgentController, Shared, controllers_for
 from gcs.core.sampled import zoh
+from gcs.mavlink.modes import VehicleResponse
 
 __all__ = ["AXIS", "model_states", "TabulatedController", "FormationLoop", "TickResult"]
 
@@ -81,7 +93,7 @@ class TickResult:
     flown: np.ndarray          # (M,) bool: a formation setpoint was computed
     leader_stale: dict         # group index -> True when its pinned leader was stale
     XL: np.ndarray             # (N, n) the leaders' references x_0k(t)
-    ref: tuple | None = None   # pva: (p, v, a) (M, 3) each, the agents' reference setpoints (mission NED)
+    ref: tuple | None = None   # reference loop: (p^, v^, a^) (M, 3) each, lead_s ahead (mission NED)
 
 
 class FormationLoop:
@@ -93,8 +105,7 @@ class FormationLoop:
 
     def __init__(self, mission, K: np.ndarray, x0_leaders: np.ndarray, *, rate_hz: float, duration_s: float,
                  stale_after_s: float, altitude_m: float, setpoint: str, max_velocity_m_s: float,
-                 max_acceleration_m_s2: float, drag_per_s: float = 0.0, lead_s: float = 0.0,
-                 anchor_m: float = 2.0):
+                 max_acceleration_m_s2: float, loop: str = "measured", response=None, anchor_m: float = 2.0):
         ms = mission
         self.ms, self.dyn, self.top = ms, ms.dyn, ms.top
         self.K = np.asarray(K, dtype=float)
@@ -102,10 +113,13 @@ class FormationLoop:
         self.hold_altitude = 2 not in self.axes
         self.altitude_m, self.setpoint = altitude_m, setpoint
         self.max_velocity_m_s, self.max_acceleration_m_s2 = max_velocity_m_s, max_acceleration_m_s2
-        self.drag_per_s = float(drag_per_s)       # the vehicle's own linear drag, compensated (accel mode)
-        # pva mode: the agents' reference states (see :meth:`step`)
+        if setpoint == "pva" and loop != "reference":
+            raise ValueError("setpoint pva tracks the agents' reference states: it needs loop reference")
+        self.loop = loop
+        self.response = response if response is not None else VehicleResponse(drag_per_s=0.0, lead_s=0.0)
+        self.drag_per_s = self.response.drag_per_s
         self.period_s = 1.0 / rate_hz
-        self.lead_s, self.anchor_m = float(lead_s), float(anchor_m)
+        self.lead_s, self.anchor_m = float(self.response.lead_s), float(anchor_m)
         self.Xref: np.ndarray | None = None
         self.anchored = np.zeros(ms.top.M, dtype=int)
         self._Ad, self._Bd = zoh(ms.dyn.A, ms.dyn.B, self.period_s)
@@ -164,15 +178,12 @@ class FormationLoop:
             elif not np.isnan(stamp_l[k]):
                 leaders[k] = Shared(Xl[k], float(stamp_l[k]))
                 x_leader[k] = Xl[k]
-        pva = self.setpoint == "pva"
-        if pva:
-            Xown = self._reference(Xf, stamp_f)
-        else:
-            Xown = Xf
+        reference = self.loop == "reference"
+        Xown = self._reference(Xf, stamp_f) if reference else Xf
         shared: dict[int, Shared] = {}
         for i in range(M):
             if not np.isnan(stamp_f[i]):        # what follower i shares: x_i - h_i at its measurement time
-                tz = t if pva else float(stamp_f[i])
+                tz = t if reference else float(stamp_f[i])
                 shared[i] = Shared(Xown[i] - self.controllers[i].h(tz)[0], float(stamp_f[i]))
         U = np.full((M, m), np.nan)
         SP = np.full((M, 3), np.nan)
@@ -198,12 +209,12 @@ class FormationLoop:
                 continue
             flown[i] = True
         ref = None
-        if pva:
+        if reference:
             ref = self._advance(U, flown)
             if flown.any():
                 fi = np.flatnonzero(flown)
-                SP[fi] = ref[1][fi]
-                SP2[fi] = ref[1][fi][:, :2]
+                sp, sp2, clipped = self._tracking(ref, fi, Pf[fi], Vf[fi])
+                SP[fi], SP2[fi], CLIP[fi] = sp, sp2, clipped
         elif flown.any():
             fi = np.flatnonzero(flown)
             # model (21): p' = v, v' = beta1 p + beta2 v + u; the setpoint is the acceleration it asks for
@@ -244,6 +255,28 @@ class FormationLoop:
             p3[:, 2] = -self.altitude_m
         self.Xref = np.where(flown[:, None], X @ self._Ad.T + Uf @ self._Bd.T, X)
         return p3, v3, a3
+
+    def _tracking(self, ref, fi: np.ndarray, P: np.ndarray, V: np.ndarray):
+        """Reference loop: (setpoints (F, 3), horizontal part (F, 2), clipped (F,)) for followers fi
+        tracking their references ref = (p^, v^, a^) (M, 3) each; P, V (F, 3) measured."""
+        p_r, v_r, a_r = (x[fi] for x in ref)
+        r = self.response
+        if self.setpoint == "pva":
+            vh, clipped = spt.clip_velocity(v_r[:, :2], self.max_velocity_m_s)
+            return v_r, vh, clipped
+        if self.setpoint == "velocity":
+            vsp = v_r + r.track_kp_per_s * (p_r - P)
+            vh, clipped = spt.clip_velocity(vsp[:, :2], self.max_velocity_m_s)
+            vsp[:, :2] = vh
+            if self.hold_altitude:
+                vsp[:, 2] = spt.altitude_velocity(-self.altitude_m, P[:, 2])
+            return vsp, vh, clipped
+        a = a_r + r.track_kp_per_s2 * (p_r - P) + r.track_kv_per_s * (v_r - V) + self.drag_per_s * V
+        ah, clipped = spt.clip_accel(a[:, :2], V[:, :2], self.max_acceleration_m_s2, self.max_velocity_m_s)
+        a[:, :2] = ah
+        if self.hold_altitude:
+            a[:, 2] = spt.altitude_accel(-self.altitude_m, P[:, 2], V[:, 2])
+        return a, ah, clipped
 
     def _setpoints(self, acc: np.ndarray, P: np.ndarray, V: np.ndarray, kv: np.ndarray):
         """(setpoints (F, 3), horizontal part (F, 2), clipped (F,)) in the mission frame."""

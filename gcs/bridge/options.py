@@ -9,7 +9,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
-__all__ = ["SetpointMode", "RminAction", "StaleAction", "FinishAction", "Backend", "FlyOptions"]
+__all__ = ["SetpointMode", "LoopKind", "RminAction", "StaleAction", "FinishAction", "Backend", "FlyOptions"]
 
 
 class SetpointMode(str, enum.Enum):
@@ -18,6 +18,13 @@ class SetpointMode(str, enum.Enum):
     ACCEL = "accel"          # the acceleration model (21) asks for
     VELOCITY = "velocity"    # v_sp = v + a / k_v, for the vehicle's velocity loop to produce a
     PVA = "pva"              # the agent's reference state (6) as position + velocity + acceleration
+
+
+class LoopKind(str, enum.Enum):
+    """Which states protocol (6) runs on (gcs.bridge.formation_loop)."""
+
+    MEASURED = "measured"      # the vehicles' measured states (the paper's loop)
+    REFERENCE = "reference"    # the agents' reference states; each autopilot tracks its own
 
 
 class RminAction(str, enum.Enum):
@@ -76,8 +83,9 @@ class FlyOptions:
     stream_lead_s: float = 1.5               # setpoints before the offboard request (PX4: > 1 s of > 2 Hz)
     velocity_gain_per_s: float | None = None  # the vehicle's horizontal velocity-loop P gain; None: the
                                              # autopilot's default (PX4 MPC_XY_VEL_P_ACC, ArduCopter PSC_VELXY_P)
-    vehicle_drag_per_s: float = 0.0          # accel mode: the vehicle's own linear drag, compensated by the bridge
-    setpoint_lead_s: float = 0.0             # pva mode: the reference is sent this far ahead (the autopilot's lag)
+    loop: LoopKind = LoopKind.MEASURED
+    vehicle_drag_per_s: float | None = None  # override the autopilot's measured drag (accel mode, cancelled)
+    setpoint_lead_s: float | None = None     # override how far ahead the reference is sent (reference loop)
     source_system: int = 255                 # our MAVLink system id (ArduPilot's default SYSID_MYGCS)
     realtime: bool = False                   # ask for SCHED_RR (gcs.bridge.realtime.realtime_priority)
     backend: Backend = Backend.PYMAVLINK
@@ -87,6 +95,7 @@ class FlyOptions:
 
     def __post_init__(self):
         self.setpoint = SetpointMode(self.setpoint)
+        self.loop = LoopKind(self.loop)
         self.on_rmin = RminAction(self.on_rmin)
         self.on_finish = FinishAction(self.on_finish)
         self.on_stale = StaleAction(self.on_stale)

@@ -159,7 +159,7 @@ class Ticker:
             if mode == "pva":
                 p, vel, acc = (x[i] for x in res.ref)
                 v.last_accel_m_s2 = acc.copy()
-                lsp = LocalSetpoint(SetpointType.PVA, p_m=v.frame.to_local(p), v_m_s=R.T @ vel, a_m_s2=R.T @ acc)
+                lsp = LocalSetpoint(SetpointType.PVA, p_m=v.frame.to_local(p), v_m_s=R.T @ sp, a_m_s2=R.T @ acc)
             elif accel:
                 v.last_accel_m_s2 = sp.copy()
                 lsp = LocalSetpoint(SetpointType.ACCEL, a_m_s2=R.T @ sp)

@@ -54,10 +54,15 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     f.add_argument("--velocity-gain", type=float, default=None, metavar="1/S",
                    help="velocity mode: the vehicle's horizontal velocity-loop gain k_v (default: the autopilot's "
                         "default, PX4 MPC_XY_VEL_P_ACC 1.8, ArduCopter PSC_VELXY_P 2.0)")
-    f.add_argument("--vehicle-drag", type=float, default=0.0, metavar="1/S",
-                   help="accel mode: the vehicle's own linear drag d (v' = a_sp - d v; PX4 SIH: 1), compensated")
-    f.add_argument("--setpoint-lead", type=float, default=0.0, metavar="S",
-                   help="pva mode: send the agent's reference this far ahead (the autopilot's tracking lag)")
+    f.add_argument("--loop", choices=("measured", "reference"),
+                   help="protocol (6) on the measured states (the paper's loop) or on the agents' reference states "
+                        "tracked by each autopilot (default: the mission's flight.loop)")
+    f.add_argument("--vehicle-drag", type=float, default=None, metavar="1/S",
+                   help="accel mode: the vehicle's own linear drag d (v' = a_sp - d v), cancelled by the bridge "
+                        "(default: measured per autopilot, PX4 SIH 1, ArduCopter 0)")
+    f.add_argument("--setpoint-lead", type=float, default=None, metavar="S",
+                   help="reference loop: send the reference this far ahead (default: measured per autopilot, "
+                        "PX4 0.3, ArduCopter 0.05)")
     f.add_argument("--stale-after", type=float, metavar="S", help="telemetry/neighbour age limit")
     f.add_argument("--on-rmin", choices=("hold", "warn", "land"))
     f.add_argument("--on-stale", choices=("land", "hold"), default="land",
@@ -130,6 +135,11 @@ def options_from_args(args, mission) -> FlyOptions:
                         base_dir=os.path.dirname(os.path.abspath(mission.path)))
     if args.require_signed and key is None:
         raise InputError("--require-signed: needs a signing key (--signing-key or flight.signing_key)")
+    loop = getattr(args, "loop", None) or getattr(fl, "loop", "measured")
+    setpoint = args.setpoint or fl.setpoint
+    if setpoint == "pva" and loop != "reference":
+        raise InputError("--setpoint pva: tracks the agents' reference states; needs --loop reference "
+                         "(or flight.loop: reference)")
     urls = resolve_urls(mission, args.connect, args.port_base)
     out = args.out or os.path.join("runs", f"{mission.name}-{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}")
     pick = lambda a, b: a if a is not None else b   # noqa: E731
@@ -145,7 +155,8 @@ def options_from_args(args, mission) -> FlyOptions:
         require_signed=args.require_signed, connect_timeout_s=args.connect_timeout,
         arm_timeout_s=args.arm_timeout, takeoff_timeout_s=args.takeoff_timeout, land_timeout_s=args.land_timeout,
         velocity_gain_per_s=args.velocity_gain, realtime=getattr(args, "realtime", False),
-        vehicle_drag_per_s=getattr(args, "vehicle_drag", 0.0), setpoint_lead_s=getattr(args, "setpoint_lead", 0.0),
+        loop=pick(getattr(args, "loop", None), getattr(fl, "loop", "measured")),
+        vehicle_drag_per_s=getattr(args, "vehicle_drag", None), setpoint_lead_s=getattr(args, "setpoint_lead", None),
         backend=getattr(args, "backend", "pymavlink"), quiet=args.quiet, json_out=args.json)
 
 

@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink import px4
 
-__all__ = ["px4", "Autopilot", "autopilot_of", "ACM"]
+__all__ = ["px4", "Autopilot", "autopilot_of", "ACM", "VehicleResponse", "PX4_SIH", "ARDUCOPTER_SITL"]
 
 ACM = {name: num for num, name in mavutil.mode_mapping_acm.items()}   # 'GUIDED' -> 4
 
@@ -74,6 +74,11 @@ class Autopilot:
         return self.kind == "ardupilot"
 
     @property
+    def response(self) -> "VehicleResponse":
+        """How this autopilot answers setpoints, as measured on its SITL (see VehicleResponse)."""
+        return PX4_SIH if self.kind == "px4" else ARDUCOPTER_SITL
+
+    @property
     def velocity_gain(self) -> float:
         """Default horizontal velocity-loop P gain (1/s): PX4 MPC_XY_VEL_P_ACC, ArduCopter PSC_VELXY_P."""
         return 1.8 if self.kind == "px4" else 2.0
@@ -100,6 +105,37 @@ class Autopilot:
     def takeoff_alt_is_amsl(self) -> bool:
         """MAV_CMD_NAV_TAKEOFF param 7: PX4 takes AMSL, ArduCopter the altitude above home."""
         return self.kind == "px4"
+
+
+@dataclass(frozen=True)
+class VehicleResponse:
+    """How a vehicle under an autopilot answers the bridge's setpoints (mission NED, per axis).
+
+    * ``drag_per_s``: in acceleration-only offboard the vehicle realises v' = a_sp - d v (PX4 adds no
+      velocity damping, the airframe's drag remains); the bridge adds d v to cancel it.
+    * ``lead_s``: a position+velocity+acceleration setpoint is followed about this late; the bridge
+      sends the reference this far ahead.
+    * ``track_kp_per_s2``, ``track_kv_per_s`` (accel mode) and ``track_kp_per_s`` (velocity mode): the
+      bridge's own tracking gains around an agent's reference state, where the autopilot gets no
+      position (PX4's own MPC_XY_P 0.95 and MPC_XY_VEL_P_ACC 1.8 as a guide).
+    * ``tracking_error_m``: how far the vehicle stays from a reference it tracks (largest seen on
+      SITL over 60 s); a margin for the certificates of the reference loop.
+    """
+
+    drag_per_s: float
+    lead_s: float
+    track_kp_per_s2: float = 1.0
+    track_kv_per_s: float = 1.8
+    track_kp_per_s: float = 1.0
+    tracking_error_m: float = 1.5
+
+
+#: PX4 main (v1.17+) SIH quadrotor, measured (lab, FINDINGS.md 6): linear drag SIH_KDV/SIH_MASS = 1/s;
+#: P+V+A tracking of a 5 m circle best at a 0.28 s shift; hold wander up to 1.3 m (estimate)
+PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, tracking_error_m=1.5)
+#: ArduCopter 4.5.7 SITL, measured: GUIDED integrates acceleration targets into its own position
+#: controller (accel 0 does not stop it), so no drag to cancel; circle tracking lag 55 ms, error 0.14 m
+ARDUCOPTER_SITL = VehicleResponse(drag_per_s=0.0, lead_s=0.05, tracking_error_m=0.3)
 
 
 def autopilot_of(heartbeat_autopilot: int) -> Autopilot | None:
