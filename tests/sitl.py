@@ -53,12 +53,17 @@ def in_ci() -> bool:
 @dataclass(frozen=True)
 class Source:
     """Where a SITL is: ``path`` as given; ``script`` the launcher script (or None for a build
-    folder); ``build`` the folder our own launcher runs (the script's folder holds bin/ and etc/)."""
+    folder); ``build`` the folder our own launcher runs (a shared-style script's folder holds bin/
+    and etc/; None if the script's folder is no build)."""
 
     autopilot: str
     path: Path
     script: Path | None
-    build: Path
+    build: Path | None
+
+
+def _find(autopilot: str):
+    return launcher_mod.find_px4_build if autopilot == "px4" else launcher_mod.find_ardupilot_build
 
 
 def locate(autopilot: str) -> Source:
@@ -74,14 +79,27 @@ def locate(autopilot: str) -> Source:
     if p.is_file():
         if not os.access(p, os.X_OK):
             pytest.fail(f"{var}={value}: the launcher script is not executable", pytrace=False)
-        return Source(autopilot, p, p.resolve(), p.resolve().parent)
+        here = p.resolve().parent
+        try:                                   # the folder of a shared-style script is a build too
+            build = _find(autopilot)(here)
+        except launcher_mod.InputError:
+            build = None
+        return Source(autopilot, p, p.resolve(), build)
     if p.is_dir():
         try:
-            find = launcher_mod.find_px4_build if autopilot == "px4" else launcher_mod.find_ardupilot_build
-            return Source(autopilot, p, None, find(p))
+            return Source(autopilot, p, None, _find(autopilot)(p))
         except launcher_mod.InputError as exc:
             pytest.fail(f"{var}={value}: {exc}", pytrace=False)
     pytest.fail(f"{var}={value}: no such file or folder ({HOW[autopilot]})", pytrace=False)
+
+
+def build_dir(autopilot: str) -> Path:
+    """The build folder our launcher (and ``tvgf demo --px4/--ardupilot``) runs, from the environment."""
+    src = locate(autopilot)
+    if src.build is None:
+        pytest.fail(f"{ENV[autopilot]}={src.path}: the script's folder holds no {NAME[autopilot]} build, which our "
+                    f"launcher needs ({HOW[autopilot]})", pytrace=False)
+    return src.build
 
 
 @dataclass
@@ -218,12 +236,13 @@ def sitl(autopilot: str, n: int, homes=None, params: Sequence[str] | dict = (), 
     default home for all); ``params``: NAME=VALUE for every instance; ``run_dir``: a folder under
     pytest's tmp_path; ``timeout_s``: for every instance's first HEARTBEAT."""
     src = locate(autopilot)
+    build = build_dir(autopilot) if use == "launcher" or src.script is None else None
     homes = _homes(n, homes)
     with exclusive(autopilot, n):
         if use == "env" and src.script is not None:
             cm = _via_script(autopilot, src.script, homes, params, Path(run_dir), timeout_s)
         else:
-            cm = _via_launcher(autopilot, src.build, homes, params, Path(run_dir), timeout_s, defaults)
+            cm = _via_launcher(autopilot, build, homes, params, Path(run_dir), timeout_s, defaults)
         with cm as running:
             yield running
 

@@ -237,6 +237,28 @@ def test_instances_sharing_one_port_are_told_apart_by_sysid(tmp_path):
             p.wait()
 
 
+def test_sitl_is_found_from_the_environment_and_never_skipped_in_ci(tmp_path, monkeypatch):
+    monkeypatch.delenv("TVGF_PX4_SITL", raising=False)
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="TVGF_PX4_SITL is not set: in CI"):
+        S.locate("px4")
+    monkeypatch.delenv("CI")
+    with pytest.raises(pytest.skip.Exception, match="set TVGF_PX4_SITL=/path/to/PX4-Autopilot/build/px4_sitl_default"):
+        S.locate("px4")
+    monkeypatch.setenv("TVGF_PX4_SITL", str(tmp_path / "absent"))
+    with pytest.raises(pytest.fail.Exception, match="no such file"):
+        S.locate("px4")                                     # set but wrong: a failure even outside CI
+    tree = _fake_px4_tree(tmp_path / "build", "exit 0")
+    monkeypatch.setenv("TVGF_PX4_SITL", str(tree))
+    assert S.locate("px4").script is None and S.build_dir("px4") == tree.resolve()
+    script = tree / "px4-sitl"
+    script.write_text("#!/bin/sh\n")
+    script.chmod(0o755)
+    monkeypatch.setenv("TVGF_PX4_SITL", str(script))
+    src = S.locate("px4")
+    assert src.script == script.resolve() and src.build == tree.resolve()
+
+
 def test_demo_refuses_a_bad_dir_and_fleet_options_in_one_line(tmp_path, capsys):
     from gcs.cli.main import main
     cases = [(["--px4", str(tmp_path / "nothing")], "--px4"),
@@ -360,13 +382,13 @@ def test_demo_px4_flies_real_sitl_and_stops_it(tmp_path):
     """`tvgf demo MISSION --px4 BUILD`: 3 PX4 instances at their ground slots; the flight connects,
     arms, takes off, runs the formation and lands with every vehicle disarmed; the SITL is stopped.
     The formation accuracy on real PX4 is not asserted here (issue 13 item 2)."""
-    src = S.locate("px4")
+    build = S.build_dir("px4")
     mission = tmp_path / "m.yaml"
     mission.write_text(small_mission(3))
     out = tmp_path / "run"
     t0 = time.monotonic()
     with S.exclusive("px4", 3):
-        r = tvgf("demo", str(mission), "--px4", str(src.build), "--duration", "5", "--force", "--out", str(out),
+        r = tvgf("demo", str(mission), "--px4", str(build), "--duration", "5", "--force", "--out", str(out),
                  "--quiet", timeout=240)
     s = _demo_checks(out, r, 3)
     print(f"demo --px4 x3: {time.monotonic() - t0:.1f} s, exit {r.returncode}, final error max "
@@ -377,13 +399,13 @@ def test_demo_px4_flies_real_sitl_and_stops_it(tmp_path):
 def test_demo_ardupilot_flies_real_sitl_and_stops_it(tmp_path):
     """`tvgf demo MISSION --ardupilot BUILD`: 2 ArduCopter instances (their EKF uses GPS ~41 s after
     boot); connects, arms, takes off, runs the formation, lands disarmed; the SITL is stopped."""
-    src = S.locate("ardupilot")
+    build = S.build_dir("ardupilot")
     mission = tmp_path / "m.yaml"
     mission.write_text(small_mission(2))
     out = tmp_path / "run"
     t0 = time.monotonic()
     with S.exclusive("ardupilot", 2):
-        r = tvgf("demo", str(mission), "--ardupilot", str(src.build), "--duration", "5", "--force",
+        r = tvgf("demo", str(mission), "--ardupilot", str(build), "--duration", "5", "--force",
                  "--out", str(out), "--quiet", timeout=300)
     s = _demo_checks(out, r, 2)
     print(f"demo --ardupilot x2: {time.monotonic() - t0:.1f} s, exit {r.returncode}, final error max "

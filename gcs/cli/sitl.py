@@ -26,6 +26,8 @@ listening, without sending, on its API port; ArduPilot: a TCP connection), or ra
 :class:`SitlError` naming the instance and its log. Stop: SIGTERM to each instance's process group,
 SIGKILL after ``stop_grace_s``, always (context manager, ``atexit``, and the children get SIGTERM
 when this process dies), so no simulator is left running. Parameters start fresh on every start.
+Start from a thread that outlives the instances (the main thread): Linux sends that SIGTERM when
+the thread that started a child ends.
 """
 from __future__ import annotations
 
@@ -137,8 +139,8 @@ def _check_homes(homes: Sequence[Home]) -> List[Home]:
             raise InputError(f"SITL home of instance {i}: ({lat}, {lon}, {alt}) is not a lat/lon in degrees "
                              "and an altitude in m")
         out.append((lat, lon, alt))
-    if not out:
-        raise InputError("SITL: no instances (no homes)")
+    if not 1 <= len(out) <= 255:
+        raise InputError(f"SITL: {len(out)} instances: expected 1..255 (one home each; sysid = index + 1)")
     return out
 
 
@@ -338,8 +340,9 @@ def wait_ready(autopilot: str, instances: Sequence[Instance], timeout_s: float =
                     continue
                 code = ins.exit_code()
                 if code is not None:
-                    raise SitlError(f"{name} instance {ins.index} (sysid {ins.sysid}) exited (status {code}) "
-                                    f"before its first HEARTBEAT; see {ins.log}")
+                    how = f"exited (status {code})" if ins.proc is not None else "exited"
+                    raise SitlError(f"{name} instance {ins.index} (sysid {ins.sysid}) {how} before its first "
+                                    f"HEARTBEAT; see {ins.log}")
                 if now > end:
                     raise SitlError(f"{name} instance {ins.index} (sysid {ins.sysid}) sent no HEARTBEAT to "
                                     f"{ins.url} within {timeout_s:g} s; see {ins.log}")
