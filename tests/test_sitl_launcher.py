@@ -197,6 +197,27 @@ def test_launcher_stops_every_process_of_a_silent_build(tmp_path, monkeypatch):
     assert (tmp_path / "run" / "i1" / "extra.parm").read_text() == "SYSID_THISMAV 2\nFS_GCS_TIMEOUT 7\n"
 
 
+def test_busy_ports_are_named_and_the_shadow_bin_is_removed(tmp_path):
+    import glob
+    import socket
+    import tempfile
+    tree = _fake_px4_tree(tmp_path / "build", "sleep 60")
+    before = set(glob.glob(os.path.join(tempfile.gettempdir(), "tvgf-px4-bin-*")))
+    hold = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        try:
+            hold.bind(("127.0.0.1", 18570))        # instance 0's GCS-link port (if nobody has it already)
+        except OSError:
+            pass
+        s = L.Px4Sitl(tree, [HOME0], tmp_path / "run")
+        with pytest.raises(L.SitlError, match=r"port\(s\) in use: .*udp 127.0.0.1:18570 \(instance 0\)"):
+            s.start()
+    finally:
+        hold.close()
+    assert s._tmp is None and set(glob.glob(os.path.join(tempfile.gettempdir(), "tvgf-px4-bin-*"))) <= before
+    assert not (tmp_path / "run").exists() and L._LIVE == set()
+
+
 def test_instances_sharing_one_port_are_told_apart_by_sysid(tmp_path):
     """PX4 instances 9.. all send their API link to 14549: one socket waits for each sysid's own
     HEARTBEAT (fake senders on an OS-chosen port, no real SITL)."""

@@ -458,15 +458,15 @@ class Sitl:
         On any failure everything started is stopped before the error propagates."""
         if self.instances:
             raise InputError(f"{self.name} SITL in {self.run_dir} is already started")
-        self.check()
-        busy = busy_ports(self.autopilot, self.n)
-        if busy:
-            raise SitlError(f"{self.name} SITL: port(s) in use: {', '.join(busy[:4])}"
-                            f"{' ...' if len(busy) > 4 else ''}; is another SITL or ground station running? "
-                            "Stop it first")
-        self.run_dir.mkdir(parents=True, exist_ok=True)
         _LIVE.add(self)
         try:
+            self.check()
+            busy = busy_ports(self.autopilot, self.n)
+            if busy:
+                raise SitlError(f"{self.name} SITL: port(s) in use: {', '.join(busy[:4])}"
+                                f"{' ...' if len(busy) > 4 else ''}; is another SITL or ground station running? "
+                                "Stop it first")
+            self.run_dir.mkdir(parents=True, exist_ok=True)
             for i, home in enumerate(self.homes):
                 wd = self.run_dir / self._workdir_name(i)
                 if wd.exists():
@@ -475,7 +475,7 @@ class Sitl:
                 self.instances.append(self._spawn(i, home, wd))
             self.ready_s = wait_ready(self.autopilot, self.instances, self.ready_timeout_s)
         except BaseException:
-            self.stop()
+            self.stop()                  # also removes the shadow bin/ of check()
             raise
         return self
 
