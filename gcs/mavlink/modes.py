@@ -117,7 +117,8 @@ class VehicleResponse:
       sends the reference this far ahead.
     * ``track_kp_per_s2``, ``track_kv_per_s`` (accel mode) and ``track_kp_per_s`` (velocity mode): the
       bridge's own tracking gains around an agent's reference state, where the autopilot gets no
-      position (PX4's own MPC_XY_P 0.95 and MPC_XY_VEL_P_ACC 1.8 as a guide).
+      position (PX4's own MPC_XY_P 0.95 and MPC_XY_VEL_P_ACC 1.8 as a guide); ``velocity_gain_per_s``
+      the autopilot's own horizontal velocity-loop P gain (PX4 MPC_XY_VEL_P_ACC, ArduCopter PSC_VELXY_P).
     * ``tracking_error_m``: how far the vehicle stays from a reference it tracks (largest seen on
       SITL over 60 s); a margin for the certificates of the reference loop.
     """
@@ -126,16 +127,17 @@ class VehicleResponse:
     lead_s: float
     track_kp_per_s2: float = 1.0
     track_kv_per_s: float = 1.8
-    track_kp_per_s: float = 1.0
+    track_kp_per_s: float = 1.5
+    velocity_gain_per_s: float = 1.8
     tracking_error_m: float = 1.5
 
 
 #: PX4 main (v1.17+) SIH quadrotor, measured (lab, FINDINGS.md 6): linear drag SIH_KDV/SIH_MASS = 1/s;
 #: P+V+A tracking of a 5 m circle best at a 0.28 s shift; hold wander up to 1.3 m (estimate)
-PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, tracking_error_m=1.5)
+PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, velocity_gain_per_s=1.8, tracking_error_m=1.5)
 #: ArduCopter 4.5.7 SITL, measured: GUIDED integrates acceleration targets into its own position
 #: controller (accel 0 does not stop it), so no drag to cancel; circle tracking lag 55 ms, error 0.14 m
-ARDUCOPTER_SITL = VehicleResponse(drag_per_s=0.0, lead_s=0.05, tracking_error_m=0.3)
+ARDUCOPTER_SITL = VehicleResponse(drag_per_s=0.0, lead_s=0.05, velocity_gain_per_s=2.0, tracking_error_m=0.3)
 
 
 def autopilot_of(heartbeat_autopilot: int) -> Autopilot | None:
