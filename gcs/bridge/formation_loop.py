@@ -265,9 +265,7 @@ class FormationLoop:
             vh, clipped = spt.clip_velocity(v_r[:, :2], self.max_velocity_m_s)
             return v_r, vh, clipped
         if self.setpoint == "velocity":
-            # the vehicle's velocity loop leaves d v / k_v of lag against its drag until its integrator
-            # catches up (PX4: 38 % of a step with a 5 s time constant): lead it by that much
-            vsp = v_r + r.track_kp_per_s * (p_r - P) + self.drag_per_s * v_r / r.velocity_gain_per_s
+            vsp = v_r + r.track_kp_per_s * (p_r - P)
             vh, clipped = spt.clip_velocity(vsp[:, :2], self.max_velocity_m_s)
             vsp[:, :2] = vh
             if self.hold_altitude:

@@ -127,7 +127,7 @@ class VehicleResponse:
     lead_s: float
     track_kp_per_s2: float = 1.0
     track_kv_per_s: float = 1.8
-    track_kp_per_s: float = 1.5
+    track_kp_per_s: float = 1.0
     velocity_gain_per_s: float = 1.8
     tracking_error_m: float = 1.5
 
