@@ -28,7 +28,10 @@ flight:
   origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}   # PX4 SITL's default home
   altitude: 10.0               # m above the origin for the formation plane
   rate: 20                     # Hz
-  setpoint: accel
+  # protocol (6) on the agents' reference states, each vehicle tracking its own with position +
+  # velocity + acceleration setpoints (what real PX4 needs: README, note on the two loops)
+  loop: reference
+  setpoint: pva
   max_velocity: 5.0
   max_acceleration: 4.0
   duration: 40                 # s of formation flight

@@ -1,8 +1,9 @@
 """summary.json of a flight: ``tvgf simulate``'s fields plus the flight's own.
 
 Criterion: the formation is *reached* when the flight completed its formation phase, every
-follower's final position tracking error ||p_i - h_i,p - p_0k|| is at most ``tolerance_m`` and no
-distance between followers went below r_min. Units: m, s, m/s^2; times are formation time.
+follower's final position tracking error ||p_i - h_i,p - p_0k|| (its mean over the last
+``FINAL_WINDOW_S`` of the formation: one tick's error on a real vehicle is mostly its autopilot's
+hold noise) is at most ``tolerance_m`` and no distance between followers went below r_min. Units: m, s, m/s^2; times are formation time.
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import os
 
 import numpy as np
 
-from gcs.bridge.ticker import STREAM_GAP_LIMIT_S
+from gcs.bridge.ticker import FINAL_WINDOW_S, STREAM_GAP_LIMIT_S
 
 __all__ = ["build_summary"]
 
@@ -35,8 +36,9 @@ def build_summary(f, status: str, exit_code: int) -> dict:
     ms, opt, tk, sup = f.ms, f.opt, f.ticker, f.supervisor
     gnames = ms.top.group_names
     M = ms.top.M
-    fe = tk.last_err if tk is not None and tk.last_err is not None else np.full(M, np.nan)
-    fx = tk.last_err_state if tk is not None and tk.last_err is not None else np.full(M, np.nan)
+    final = tk.final_errors()
+    fe, fx = final if final is not None else (np.full(M, np.nan), np.full(M, np.nan))
+    last = tk.last_err if tk.last_err is not None else np.full(M, np.nan)
     mon_f = sup.monitor_followers if sup is not None else None
     mon_a = sup.monitor_all if sup is not None else None
     below = sup.below_rmin() if sup is not None else False
@@ -62,10 +64,12 @@ def build_summary(f, status: str, exit_code: int) -> dict:
         "tolerance": opt.tolerance_m,
         "r_min": ms.r_min,
         "criterion": "formation reached: final_position_error_max <= tolerance (m) and no follower "
-                     "distance below r_min",
+                     f"distance below r_min; final = mean over the last {FINAL_WINDOW_S:g} s of the formation",
+        "final_window_s": FINAL_WINDOW_S,
         "final_position_error_max": fmax,
         "final_position_error": {ms.top.follower_names[i]: _f(fe[i]) for i in range(M)},
         "final_error_group": {gnames[k]: _nanmax(fe[ms.top.members(k)]) for k in range(ms.top.N)},
+        "final_position_error_last_tick": {ms.top.follower_names[i]: _f(last[i]) for i in range(M)},
         "final_error_max": _nanmax(fx),
         "final_error": {ms.top.follower_names[i]: _f(fx[i]) for i in range(M)},
         "min_distance": {

@@ -20,15 +20,17 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import deque
 
 import numpy as np
 
 from gcs.bridge.transport import LocalSetpoint, SetpointType
 from gcs.bridge.vehicle import SetpointKind
 
-__all__ = ["Ticker", "STREAM_GAP_LIMIT_S"]
+__all__ = ["Ticker", "STREAM_GAP_LIMIT_S", "FINAL_WINDOW_S"]
 
 STREAM_GAP_LIMIT_S = 0.5     # longest allowed pause of the setpoint stream while in offboard
+FINAL_WINDOW_S = 2.0         # the final tracking error is the mean over this last part of the formation
 PARTS = ("drain", "control", "safety", "record")
 
 
@@ -44,6 +46,11 @@ class Ticker:
         self.effort = 0.0                 # int sum ||u_i||^2 dt over the formation
         self.last_err = None              # (M,) position tracking errors of the last formation tick
         self.last_err_state = None
+        # the final error is the mean over the last FINAL_WINDOW_S of the formation: one tick's error on
+        # a real vehicle is noise (PX4 SIH's own position hold wanders 0.5 m mean, 1.3 m max)
+        n = max(1, int(round(FINAL_WINDOW_S * flight.opt.rate_hz)))
+        self.err_window = deque(maxlen=n)
+        self.err_state_window = deque(maxlen=n)
         self.stop = False
         self._frames = None
         self._row = {id(v): j for j, v in enumerate(flight.vehicles)}
@@ -181,7 +188,19 @@ class Ticker:
                 self._send(v, LocalSetpoint(SetpointType.PVA, p_m=fr.to_local(p), v_m_s=fr.vec_to_local(vel),
                                             a_m_s2=fr.vec_to_local(acc)), now, tb)
         self.last_err, self.last_err_state = res.err_m, res.err_state
+        self.err_window.append(res.err_m)
+        self.err_state_window.append(res.err_state)
         return res
+
+    def final_errors(self):
+        """(position error (M,) m, state error (M,)) averaged over the last FINAL_WINDOW_S of the
+        formation (NaN where a follower had no value), or None before the formation."""
+        if not self.err_window:
+            return None
+        with np.errstate(all="ignore"):
+            return (np.nanmean(np.array(self.err_window), axis=0) if np.isfinite(self.err_window).any() else
+                    np.full(len(self.err_window[0]), np.nan),
+                    np.nanmean(np.array(self.err_state_window), axis=0))
 
     def _send(self, v, sp: LocalSetpoint, now: float, tb: int) -> None:
         if v.last_setpoint_s is not None and v.in_offboard():

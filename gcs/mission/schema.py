@@ -118,7 +118,10 @@ class FlightModel(_Strict):
     origin: OriginModel = Field(default_factory=lambda: OriginModel(lat=47.397742, lon=8.545594, alt=488.0))
     altitude: float = Field(default=10.0, gt=0)       # m above origin for the XY plane
     rate: float = Field(default=20.0, gt=0, le=50)    # Hz of the formation loop
-    setpoint: Literal["accel", "velocity"] = "accel"
+    setpoint: Literal["accel", "velocity", "pva"] = "accel"
+    # which states protocol (6) runs on: the vehicles' measured states (the paper's loop) or the agents'
+    # reference states, each tracked by its autopilot (gcs.bridge.formation_loop)
+    loop: Literal["measured", "reference"] = "measured"
     max_velocity: float = Field(default=5.0, gt=0)    # m/s, horizontal
     max_acceleration: float = Field(default=4.0, gt=0)  # m/s^2, horizontal
     duration: float = Field(default=60.0, gt=0)       # s of formation flight
