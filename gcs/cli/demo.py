@@ -94,12 +94,17 @@ def fleet_arguments(path: str, model: str, loss: float, faults: str | None, key:
 SITL_CONNECT_TIMEOUT_S = {"px4": 30.0, "ardupilot": 90.0}
 
 
+def sitl_kind(args) -> str | None:
+    """"px4" for --px4 DIR, "ardupilot" for --ardupilot DIR, None for the built-in fleet."""
+    return "px4" if getattr(args, "px4", None) else "ardupilot" if getattr(args, "ardupilot", None) else None
+
+
 def sitl_from_args(args, mission, path: str, run_dir: str):
     """The SITL launcher that ``--px4`` / ``--ardupilot`` ask for (not started), with the vehicle
     names in instance order; (None, None) for the built-in fleet. InputError (exit 2) on a bad DIR
     or an option that only the built-in fleet has."""
     from gcs.cli.sitl import homes_from_mission, launcher
-    autopilot = "px4" if args.px4 else "ardupilot" if args.ardupilot else None
+    autopilot = sitl_kind(args)
     if autopilot is None:                        # the built-in fleet
         if args.sitl_param or args.ardupilot_defaults:
             raise InputError("--sitl-param / --ardupilot-defaults: only with --px4 DIR or --ardupilot DIR")
@@ -124,7 +129,7 @@ def run(args) -> int:
     from gcs.cli.fly import fly, format_summary, options_from_args
     path = resolve_mission(args.mission)
     mission = load_mission(path)
-    autopilot = "px4" if getattr(args, "px4", None) else "ardupilot" if getattr(args, "ardupilot", None) else None
+    autopilot = sitl_kind(args)
     fa = argparse.Namespace(
         connect=[], port_base=14540, signing_key=args.signing_key, require_signed=bool(args.signing_key),
         connect_timeout=SITL_CONNECT_TIMEOUT_S[autopilot] if autopilot else 15.0, arm_timeout=20.0,
