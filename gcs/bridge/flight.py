@@ -33,7 +33,7 @@ from gcs.bridge.finish import finish
 from gcs.bridge.formation_loop import AXIS, FormationLoop, model_states
 from gcs.bridge.geodesy import MissionFrame
 from gcs.bridge.link import TlogWriter
-from gcs.bridge.options import Backend, FlyOptions
+from gcs.bridge.options import Backend, FlyOptions, LoopKind
 from gcs.bridge.preflight import measured_initial, run_preflight
 from gcs.bridge.realtime import freeze_heap, realtime_priority, single_thread_blas
 from gcs.bridge.records import RunRecorder, TickTable
@@ -200,15 +200,20 @@ class Flight:
 
     def response(self):
         """The vehicles' response to setpoints: the autopilot family's measured defaults
-        (gcs.mavlink.modes.VehicleResponse), with the options' overrides."""
+        (gcs.mavlink.modes.VehicleResponse), with the options' overrides. The measured loop (the
+        paper's) cancels a drag only when it is given explicitly (``--vehicle-drag``)."""
         kinds = {v.autopilot.kind for v in self.vehicles if v.autopilot is not None}
         base = next(v.autopilot for v in self.vehicles if v.autopilot is not None).response if kinds else None
+        if base is None:
+            return None
         if len(kinds) > 1:
             self.event("warn", f"mixed autopilots {sorted(kinds)}: the first one's response model is used")
         opt = self.opt
         over = {k: getattr(opt, f) for k, f in (("drag_per_s", "vehicle_drag_per_s"), ("lead_s", "setpoint_lead_s"))
                 if getattr(opt, f) is not None}
-        return dataclasses.replace(base, **over) if base is not None else None
+        if opt.loop == LoopKind.MEASURED and opt.vehicle_drag_per_s is None:
+            over["drag_per_s"] = 0.0
+        return dataclasses.replace(base, **over)
 
     async def _formation(self) -> None:
         self.t_form = self.now()
@@ -298,6 +303,14 @@ class Flight:
             except FlightError as exc:
                 status, code, err = "aborted", 1, str(exc)
                 self.event("error", str(exc))
+            except InputError:
+                raise                         # bad input found on the way (a URL): nothing flew
+            except Exception as exc:          # noqa: BLE001 - a bug must still land every vehicle
+                status, code = "error", 1
+                err = f"internal error: {type(exc).__name__}: {exc}"
+                self.event("error", err)
+                import traceback
+                self.rec.write_text("traceback.txt", traceback.format_exc())
             try:                              # ---- finish on every path
                 await finish(self, status)
             except asyncio.CancelledError:

@@ -71,6 +71,10 @@ class RunRecorder:
             json.dump(obj, fh, indent=2, default=json_default)
             fh.write("\n")
 
+    def write_text(self, name: str, text: str) -> None:
+        with open(self.path(name), "w") as fh:
+            fh.write(text)
+
     def write_mission(self, path: str) -> None:
         """Copy the mission file without its signing key."""
         try:
