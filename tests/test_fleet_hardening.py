@@ -99,7 +99,7 @@ def test_px4_param_set_out_of_range_or_non_finite_is_refused():
             c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", value, M.MAV_PARAM_TYPE_REAL32)
             pv = c.wait(lambda m: m.param_id == "COM_OF_LOSS_T", 2.0, ("PARAM_VALUE",))
             assert pv is not None and pv.param_value == pytest.approx(1.0), f"{value}: value changed"
-            assert c.wait_text(lambda t: t.startswith("Param COM_OF_LOSS_T") and "refused" in t, 1.0, since=t0)
+            assert c.wait_text(lambda t: t.startswith("COM_OF_LOSS_T refused"), 1.0, since=t0)
         c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.5, M.MAV_PARAM_TYPE_REAL32)     # in range: set
         pv = c.wait(lambda m: m.param_id == "COM_OF_LOSS_T", 2.0, ("PARAM_VALUE",))
         assert pv.param_value == pytest.approx(0.5)
@@ -114,7 +114,7 @@ def test_arducopter_refuses_nan_where_arducopter_computes_with_it():
         assert result(c.set_acm_mode(1, "GUIDED")) == M.MAV_RESULT_ACCEPTED
         t0 = time.monotonic()
         assert result(c.command(1, ARM, 1, NAN)) == M.MAV_RESULT_DENIED        # is_equal(param2, magic)
-        assert c.wait_text(lambda t: "MAV_CMD_COMPONENT_ARM_DISARM" in t and "param2=nan" in t, 1.0, since=t0)
+        assert c.wait_text(lambda t: t == "COMPONENT_ARM_DISARM: param2=nan refused", 1.0, since=t0)
         assert result(c.command(1, ARM, 1)) == M.MAV_RESULT_ACCEPTED
         takeoff_nan_param3 = c.command(1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, NAN, 0, 0, 0, 3.0)   # is_zero(param3)
         assert result(takeoff_nan_param3) == M.MAV_RESULT_DENIED

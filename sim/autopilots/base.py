@@ -248,11 +248,11 @@ class Persona:
             self.statustext(severity, text)
 
     def _refused(self, what: str, text: str, severity: int = mavlink.MAV_SEVERITY_WARNING,
-                 once: bool = False) -> None:
+                 once: bool = False, detail: str = "") -> None:
         """An input refused because of its values: counted by the fleet, logged on stderr once per
-        kind and vehicle, and told to the GCS by STATUSTEXT (every time, or once per kind with
-        ``once``: for streams)."""
-        self.fleet.refused(self, what, text)
+        kind and vehicle (``text`` and ``detail``), and told to the GCS by STATUSTEXT (``text``, at
+        most 50 characters: every time, or once per kind with ``once``, for streams)."""
+        self.fleet.refused(self, what, f"{text} ({detail})" if detail else text)
         if once:
             self._warn_once(("refused", what), text, severity)
         else:
@@ -335,7 +335,8 @@ class Persona:
         if bad:
             name = mavlink.enums["MAV_CMD"][cmd].name if cmd in mavlink.enums["MAV_CMD"] else str(cmd)
             params = ", ".join(f"param{n}={p[n - 1]}" for n in bad)
-            self._refused("command param", f"{name}: {params} refused", mavlink.MAV_SEVERITY_CRITICAL)
+            self._refused("command param", f"{name.removeprefix('MAV_CMD_')}: {params} refused",
+                          mavlink.MAV_SEVERITY_CRITICAL, detail=f"{name}: {self.KIND} computes with it")
             self.ack(cmd, mavlink.MAV_RESULT_DENIED, msg)
             return
         try:
@@ -473,9 +474,9 @@ class Persona:
         if why is not None:
             name = self.params.defs[idx].name
             if not math.isfinite(msg.param_value) and not self.PARAM_ANSWER_NON_FINITE:
-                self._refused("param", f"Param {name}: {msg.param_value} ignored")
+                self._refused("param", f"{name} set to {msg.param_value}: ignored")
                 return
-            self._refused("param", f"Param {name}={msg.param_value:g} refused: {why}")
+            self._refused("param", f"{name} refused: {why}", detail=f"PARAM_SET {name} = {msg.param_value!r}")
         else:
             self._apply_limits()
         self._send_param(idx)

@@ -199,7 +199,7 @@ class Px4Persona(Persona):
         if problem == FORCE:
             self._warn_once(FORCE, "Offboard: force setpoints not supported, ignored")
         elif problem == NON_FINITE:
-            self._refused("setpoint", "Offboard: setpoint with NaN/inf ignored")
+            self._refused("setpoint", "Offboard: setpoint with NaN/inf ignored", once=True)
         elif isinstance(problem, tuple) and problem[0] == FRAME:
             self._warn_once(problem, f"Offboard: frame {problem[1]} not supported, ignored")
         else:
