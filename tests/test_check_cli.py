@@ -16,9 +16,12 @@ from gcs.cli.main import main
 from gcs.mission.loader import load_mission, mission_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
-CHECK_IDS = ["A1", "A2", "A3", "A4", "A5", "A6", "pinning", "feasibility_7", "hurwitz", "collision_paper",
-             "collision_rigorous", "collision_predicted"]
-GROUP_KEYS = {"name", "gamma_k", "e0_norm", "bound_paper", "margin_paper", "min_distance_predicted"}
+CHECK_IDS = ["A1", "A2", "A3", "A4", "A5", "A6", "pinning", "feasibility_7", "hurwitz", "sampled_loop",
+             "collision_paper", "collision_rigorous", "collision_certified", "collision_predicted"]
+REPORTED_ONLY = {"collision_paper", "collision_rigorous"}         # never gate (sampled_loop gates with a flight section)
+GROUP_KEYS = {"name", "gamma_k", "e0_norm", "bound_paper", "margin_paper", "min_distance_predicted",
+              "guaranteed_min_distance", "tolerable_radius", "tolerable_radius_paper", "tolerable_radius_rigorous",
+              "level_set", "exact_norm", "min_distance_sampled"}
 
 
 def _tvgf():
@@ -94,6 +97,9 @@ def runs(bad):
         "paper_json": _start(["--json", "missions/paper-3d.yaml"]),
         "uav_json": _start(["--json", "missions/paper-uav.yaml", "--horizon", "15"]),
         "horizon_neg": _start(["missions/demo-uav.yaml", "--horizon", "-1"]),
+        "counterexample_json": _start(["--json", "missions/theorem1-counterexample.yaml"]),
+        "crossing_json": _start(["--json", "missions/crossing-slots.yaml"]),
+        "demo5_json": _start(["--json", "missions/demo-uav-5hz.yaml"]),
     }
     for name in SUBPROCESS_KINDS:
         jobs["bad:" + name] = _start([bad[name][0]])
@@ -106,7 +112,10 @@ def test_corrected_passes(runs):
     assert rc == 0, err
     assert "PREFLIGHT PASSED" in out and "horizon 20 s" in out
     for cid in CHECK_IDS:
-        assert any(line.startswith(cid + " ") and " ok " in line for line in out.splitlines()), cid
+        if cid in REPORTED_ONLY or cid == "sampled_loop":         # no flight section: the loop is reported
+            assert any(line.startswith(cid + " ") and ("(ok)" in line or "(fail)" in line) for line in out.splitlines()), cid
+        else:
+            assert any(line.startswith(cid + " ") and " ok " in line for line in out.splitlines()), cid
     assert "2.2575" in out and "Traceback" not in err
 
 
@@ -115,8 +124,14 @@ def test_demo_uav_passes_json(runs):
     assert rc == 0, err
     d = json.loads(out)
     assert d["ok"] is True and d["mission"] == "demo-uav"
-    assert [c["id"] for c in d["checks"]] == CHECK_IDS and all(c["ok"] for c in d["checks"])
+    assert [c["id"] for c in d["checks"]] == CHECK_IDS
+    assert all(c["ok"] for c in d["checks"] if c["gating"])
+    assert {c["id"] for c in d["checks"] if not c["gating"]} == REPORTED_ONLY
     assert all(GROUP_KEYS <= set(g) for g in d["groups"])
+    # the flown loop: 20 Hz with the one-tick delay is stable; the largest stable period is named
+    sl = d["sampled_loop"]
+    assert sl["gating"] and sl["stable"] and sl["safe"] and sl["rate_hz"] == 20 and sl["delay_s"] == pytest.approx(0.05)
+    assert sl["largest_stable_period_s"] == pytest.approx(0.1929, rel=2e-3)
 
 
 def test_paper_3d_fails_with_ids(runs):
@@ -126,10 +141,10 @@ def test_paper_3d_fails_with_ids(runs):
     assert d["ok"] is False
     ids = [c["id"] for c in d["checks"]]
     assert ids == CHECK_IDS
-    failing = {c["id"] for c in d["checks"] if not c["ok"]}
-    # the printed h violates (7) and the overlapping circles violate A1; the three collision checks
+    failing = {c["id"] for c in d["checks"] if not c["ok"] and c["gating"]}
+    # the printed h violates (7) and the overlapping circles violate A1; the collision checks
     # then fail too (the tracking error does not converge under the residual forcing of (7))
-    assert failing == {"A1", "feasibility_7", "collision_paper", "collision_rigorous", "collision_predicted"}
+    assert failing == {"A1", "feasibility_7", "collision_certified", "collision_predicted"}
     f7 = next(c for c in d["checks"] if c["id"] == "feasibility_7")
     assert "7.83" in f7["detail"]                                    # sqrt(2.25^2 + 7.5^2), group G1
     des = d["design"]
@@ -143,6 +158,53 @@ def test_paper_3d_fails_with_ids(runs):
     for g in d["groups"]:
         assert GROUP_KEYS <= set(g)
         assert g["gamma_k"] > 1.5 and g["e0_norm"] > 0 and g["bound_paper"] > 0
+
+
+def test_theorem1_counterexample_is_refused(runs):
+    """(10) holds in every group, the followers of G2 start on their slots, yet G1's errors reach G2
+    through the inter-group pair and two of its followers come within r_min: check refuses it."""
+    rc, out, err = runs["counterexample_json"]
+    assert rc == 1, err
+    d = json.loads(out)
+    checks = {c["id"]: c for c in d["checks"]}
+    assert checks["collision_paper"]["ok"] and not checks["collision_paper"]["gating"]     # (10) holds ...
+    for g in d["groups"]:
+        assert g["e0_norm"] < g["bound_paper"]
+    assert d["groups"][1]["e0_norm"] == 0.0
+    g2 = d["groups"][1]
+    assert g2["min_distance_predicted_upper"] < 1.5 and g2["min_distance_predicted"] <= g2["min_distance_predicted_upper"]
+    assert g2["min_distance_predicted_pair"] == ["F3", "F4"] and 0.2 < g2["min_distance_predicted_t"] < 1.0
+    assert not checks["collision_predicted"]["ok"] and not checks["collision_certified"]["ok"]   # ... and yet
+    assert d["ok"] is False
+
+
+def test_crossing_slots_are_refused(runs):
+    """Slots crossing at 4 m/s half-way between two knots: 1.0 m apart at every knot, 0 in between."""
+    rc, out, err = runs["crossing_json"]
+    assert rc == 1, err
+    d = json.loads(out)
+    checks = {c["id"]: c for c in d["checks"]}
+    assert not checks["A2"]["ok"] and "500.25" in checks["A2"]["detail"]
+    assert d["groups"][0]["gamma_k"] < 1e-3 and not checks["collision_predicted"]["ok"]
+    # what a minimum over the check's knots saw
+    ms = load_mission("missions/crossing-slots.yaml")
+    ts = check_times(ms.horizon)
+    P = ms.formation.h(ts)[..., ms.dist_index]
+    assert np.linalg.norm(P[:, 0] - P[:, 1], axis=1).min() == pytest.approx(1.0, abs=1e-9)
+
+
+def test_demo_uav_at_5_hz_is_refused(runs):
+    """The one-tick delay makes the 5 Hz sampled loop unstable; check names the largest stable period."""
+    rc, out, err = runs["demo5_json"]
+    assert rc == 1, err
+    d = json.loads(out)
+    checks = {c["id"]: c for c in d["checks"]}
+    failing = {c["id"] for c in d["checks"] if not c["ok"] and c["gating"]}
+    assert failing == {"sampled_loop"}
+    sl = d["sampled_loop"]
+    assert sl["rate_hz"] == 5 and not sl["stable"] and sl["spectral_radius"] == pytest.approx(1.011, abs=2e-3)
+    assert sl["largest_stable_period_s"] == pytest.approx(0.1929, rel=2e-3) and sl["largest_stable_period_s"] < 0.2
+    assert "largest stable period 0.1929 s" in checks["sampled_loop"]["detail"]
 
 
 def test_paper_uav_fails_A1(runs):
@@ -160,10 +222,15 @@ def test_corrected_json_groups(runs):
     for g in d["groups"]:
         assert GROUP_KEYS <= set(g)
         assert g["margin_paper"] == pytest.approx(g["bound_paper"] - g["e0_norm"], rel=1e-9)
-        assert g["margin_paper"] > 0 and g["min_distance_predicted"] > 1.5
-        # |pred.min - gamma_k| <= sqrt(2) E_k: the exact trajectories respect the rigorous bound
-        assert abs(g["min_distance_predicted"] - g["gamma_k"]) <= np.sqrt(2) * g["bound_rigorous_E"] + 1e-9
-        assert g["guaranteed_min_distance"] <= g["min_distance_predicted"] + 1e-9
+        assert g["min_distance_predicted"] > 1.65
+        # both are sound lower bounds of the same true minimum: neither is above the attained one
+        assert g["guaranteed_min_distance"] <= g["min_distance_predicted_upper"] + 1e-9
+        assert g["min_distance_predicted"] <= g["min_distance_predicted_upper"]
+        # issue 10's "done when": the guarantee is within 10 % of the prediction
+        assert g["guaranteed_min_distance"] >= 0.9 * g["min_distance_predicted_upper"]
+        assert g["tolerable_radius"] >= max(g["tolerable_radius_paper"], g["tolerable_radius_rigorous"])
+        assert g["guarantee_method"] in ("exact_norm", "level_set") and g["exact_norm"]["c"] > 0
+        assert g["exact_norm"]["guaranteed_min_distance"] >= 0.9 * g["min_distance_predicted_upper"]
 
 
 def _assert_one_line(rc, out, err, path, must, kind):
@@ -228,13 +295,17 @@ def test_run_check_measured_states_override():
     rep0 = run_check(ms, x_init=ms.x0_leaders[ms.top.group_of] + h0, horizon=10)
     assert all(g["e0_norm"] < 1e-12 for g in rep0.groups)
     for g in rep0.groups:
-        assert g["min_distance_predicted"] == pytest.approx(g["gamma_k"], rel=1e-6)
-    # two followers of G1 swapped: a large initial error, the paper's (10) fails
+        assert g["min_distance_predicted"] == pytest.approx(g["gamma_k"], rel=3e-4)
+        assert g["guaranteed_min_distance"] == pytest.approx(g["gamma_k"], rel=1e-12)     # nothing to lose
+    # two followers of G1 swapped: a large initial error; the sound checks refuse it
     x = ms.x_init.copy()
     x[[0, 1]] = x[[1, 0]]
     bad = run_check(ms, x_init=x, horizon=10)
-    assert not bad.ok and not bad.check("collision_paper").ok
+    assert not bad.ok and not bad.check("collision_paper").ok and not bad.check("collision_certified").ok
     assert bad.to_json()["ok"] is False
+    # a rate passed explicitly gates the sampled loop (the bridge passes its --rate)
+    slow = run_check(ms, horizon=10, rate_hz=4.0)
+    assert not slow.ok and not slow.check("sampled_loop").ok and slow.check("sampled_loop").gating
 
 
 def _explicit_mission(A, B, pins=True):
@@ -253,7 +324,8 @@ def test_run_check_A3_failure_skips_design():
     a3 = rep.check("A3")
     assert not a3.ok and "PBH" in a3.detail
     assert rep.design is None and rep.to_json()["design"] is None
-    for cid in ("hurwitz", "collision_paper", "collision_rigorous", "collision_predicted"):
+    for cid in ("hurwitz", "sampled_loop", "collision_paper", "collision_rigorous", "collision_certified",
+                "collision_predicted"):
         assert not rep.check(cid).ok and "not computed" in rep.check(cid).detail
     # the same shape with a stabilizable pair passes A3 and is designed
     ok = run_check(_explicit_mission([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]]))
@@ -308,14 +380,16 @@ def test_random_missions_preflight(seed):
     for cid in ("A3", "A4", "A5", "A6", "pinning", "feasibility_7", "hurwitz"):
         assert rep.check(cid).ok, rep.check(cid).detail
     assert [c.id for c in rep.checks] == CHECK_IDS
-    assert rep.ok == all(c.ok for c in rep.checks)
+    assert rep.ok == all(c.ok for c in rep.checks if c.gating)
     json.dumps(rep.to_json(), default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o))
     for k, g in enumerate(rep.groups):
         size = len(top.members(k))
         if size < 2:
             assert g["gamma_k"] == np.inf
             continue
-        assert g["gamma_k"] == pytest.approx(2 * 3.0 * np.sin(np.pi / size), rel=1e-9)
-        # the rigorous bound is a guarantee for the nominal loop: never above the exact prediction
-        assert g["guaranteed_min_distance"] <= g["min_distance_predicted"] + 1e-9
-        assert abs(g["min_distance_predicted"] - g["gamma_k"]) <= np.sqrt(2) * g["bound_rigorous_E"] + 1e-9
+        side = 2 * 3.0 * np.sin(np.pi / size)
+        assert g["gamma_k"] <= side * (1 + 1e-12) and side <= g["gamma_k_upper"] * (1 + 1e-12)
+        assert g["gamma_k"] == pytest.approx(side, rel=2e-4)
+        # every guarantee is a sound bound for the nominal loop: never above the attained minimum
+        for key in ("guaranteed_min_distance", "guaranteed_min_distance_rigorous", "min_distance_predicted"):
+            assert g[key] <= g["min_distance_predicted_upper"] + 1e-9, key

@@ -5,8 +5,8 @@ import scipy.linalg as sla
 from hypothesis import given, settings, strategies as st
 
 from conftest import random_topology, seeds
-from gcs.core.design import (best_D, closed_loop_eigenvalues, closed_loop_matrix, design, gamma_of, lemma2_D,
-                        optimise_D, riccati)
+from gcs.core.design import (SDP_CONDITIONING_SLACK, best_D, closed_loop_eigenvalues, closed_loop_matrix, design,
+                             gamma_gevp, gamma_of, lemma2_D, optimise_D, riccati, sdp_D)
 from gcs.core.dynamics import paper_3d, uav
 from gcs.mission.loader import load_mission
 
@@ -30,11 +30,16 @@ def test_design_of_shipped_missions(path):
     assert np.abs(res).max() < 1e-9 and des.riccati_residual < 1e-9
     np.testing.assert_allclose(P, P.T, atol=0)
     assert np.linalg.eigvalsh(P).min() > 0
-    # gamma = lmax(D) / lmin(D L1 + L1^T D), recomputed
+    # gamma = lambda_max(D, S): the smallest gamma with gamma S >= D, recomputed by scipy's generalized eigh
     S = np.diag(des.D) @ ms.top.L1 + ms.top.L1.T @ np.diag(des.D)
     np.testing.assert_allclose(des.S, S, atol=1e-14)
-    assert des.gamma == pytest.approx(des.D.max() / np.linalg.eigvalsh(S).min(), rel=1e-10)
-    assert des.gamma == pytest.approx(gamma_of(ms.top.L1, des.D), rel=1e-12)
+    assert des.gamma == pytest.approx(sla.eigh(np.diag(des.D), S, eigvals_only=True).max(), rel=1e-8)
+    assert des.gamma == pytest.approx(gamma_gevp(ms.top.L1, des.D), rel=1e-12)
+    assert np.linalg.eigvalsh(des.gamma * S - np.diag(des.D)).min() >= -1e-9          # gamma S >= D holds
+    assert np.linalg.eigvalsh(0.999 * des.gamma * S - np.diag(des.D)).min() < 0       # and is tight
+    # the printed Algorithm 1 gamma is reported for the same D, and is never smaller
+    assert des.gamma_printed == pytest.approx(gamma_of(ms.top.L1, des.D), rel=1e-10)
+    assert des.gamma <= des.gamma_printed * (1 + 1e-12)
     # K = -gamma R^-1 B^T P
     np.testing.assert_allclose(des.K, -des.gamma * np.linalg.inv(R) @ B.T @ P, rtol=1e-12, atol=1e-12)
     # spectrum vs the dense Kronecker matrix
@@ -92,12 +97,52 @@ def test_D_candidates_and_refinement(seed):
     assert np.isfinite(g_best)
     assert g_best <= gamma_of(L1, d_blk) * (1 + 1e-12)
     assert g_best <= gamma_of(L1, np.ones(top.M)) * (1 + 1e-12)
+    # the matrix inequality's gamma is never above the printed one, for any valid D
+    for d in (d_blk, d_best, np.ones(top.M)):
+        if np.isfinite(gamma_of(L1, d)):
+            assert gamma_gevp(L1, d) <= gamma_of(L1, d) * (1 + 1e-12)
     d_opt = optimise_D(L1, d_best, maxiter=60)
     assert np.all(d_opt > 0) and d_opt.max() == pytest.approx(1.0)
-    assert gamma_of(L1, d_opt) <= g_best * (1 + 1e-12)
+    assert gamma_gevp(L1, d_opt) <= gamma_gevp(L1, d_best) * (1 + 1e-12)
     assert np.linalg.eigvalsh(d_opt[:, None] * L1 + L1.T * d_opt[None, :]).min() > 0
-    # gamma_of refuses an invalid D
-    assert gamma_of(L1, -d_opt) == np.inf
+    # gamma_of / gamma_gevp refuse an invalid D
+    assert gamma_of(L1, -d_opt) == np.inf and gamma_gevp(L1, -d_opt) == np.inf
+
+
+@settings(max_examples=25, deadline=None)
+@given(seeds)
+def test_sdp_D_is_at_least_as_gentle_as_lbfgsb(seed):
+    """The SDP (bisection on the quasi-convex GEVP) never ends above its start, and on random signed
+    topologies it is at most the L-BFGS-B refinement (up to its slack); gamma is exact for its D."""
+    top = random_topology(np.random.default_rng(seed))
+    L1 = top.L1
+    d_opt = optimise_D(L1, best_D(top), maxiter=60)
+    d_sdp, solves = sdp_D(L1, d_opt)
+    g_sdp, g_opt = gamma_gevp(L1, d_sdp), gamma_gevp(L1, d_opt)
+    assert solves >= 1 and np.all(d_sdp > 0)
+    assert g_sdp <= g_opt * (1 + SDP_CONDITIONING_SLACK) * (1 + 1e-6)
+    S = d_sdp[:, None] * L1 + L1.T * d_sdp[None, :]
+    assert np.linalg.eigvalsh(g_sdp * S - np.diag(d_sdp)).min() >= -1e-9 * g_sdp * np.abs(S).max()
+
+
+def test_gevp_gamma_on_the_shipped_topology():
+    """Issue 10's figure: on the shipped topology the printed gamma of the old design, 7.49, becomes
+    2.77 with the matrix inequality and the SDP's D (infimum about 2.7655; ours within 0.1 % of it)."""
+    import cvxpy as cp
+    ms = load_mission("missions/paper-3d-corrected.yaml")
+    L1 = ms.top.L1
+    # the old design: D maximising lambda_min(S) with D <= I, gamma = lmax(D) / lmin(S) as printed
+    d = cp.Variable(ms.top.M)
+    E = cp.diag(d) @ L1
+    cp.Problem(cp.Maximize(cp.lambda_min(0.5 * (E + E.T + (E + E.T).T))), [d >= 0, d <= 1]).solve(solver=cp.CLARABEL)
+    d_old = np.asarray(d.value)
+    assert gamma_of(L1, d_old) == pytest.approx(7.4859, rel=2e-3)
+    des = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
+    assert 2.765 <= des.gamma <= 2.7655 * (1 + SDP_CONDITIONING_SLACK) * 1.0001
+    assert des.D_method == "sdp"
+    assert gamma_gevp(L1, d_old) > 1.5 * des.gamma          # the SDP's D, not only the inequality, matters
+    no_sdp = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R, sdp=False)
+    assert no_sdp.D_method in ("lbfgsb", "construction") and no_sdp.gamma < 2.8
 
 
 @settings(max_examples=30, deadline=None)

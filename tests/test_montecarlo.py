@@ -47,7 +47,8 @@ def test_batched_prediction_matches_certificate(corrected):
 
 def test_counts_are_consistent(corrected):
     ms, des = corrected
-    res = mc.run_montecarlo(ms, des, 60, 0, mc.distribution_for(ms, "slots", [0.5, 0.1, 0.5]))
+    # (10)'s bound is about 0.03-0.04 per group with the design's D: draws of that size make both outcomes
+    res = mc.run_montecarlo(ms, des, 60, 0, mc.distribution_for(ms, "slots", [0.03, 0.006, 0.03]))
     s = res.summary(ms.r_min, ms.top.group_names)
     assert s["theorem1_applies"]
     assert 0 < s["paper_condition_holds"] < 60                         # both outcomes occur

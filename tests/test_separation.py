@@ -3,6 +3,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from conftest import seeds
+
 import gcs.core.separation as sep
 from gcs.core.separation import Samples, closest_between_labels, closest_pair, closest_within
 
@@ -101,3 +103,74 @@ def test_rigid_rotating_polygons_prune_and_stay_exact():
     assert c.value == pytest.approx(20.0, abs=0.05)
     w = closest_within(P, [np.arange(40)])[0]
     assert w.value == pytest.approx(2 * 20 * np.sin(np.pi / 40), rel=1e-9)
+
+
+# ============================================================================ certified minima
+from gcs.core.certificate import formation_track, reference_track  # noqa: E402
+from gcs.core.dynamics import uav  # noqa: E402
+from gcs.core.formation import Formation, from_positions  # noqa: E402
+from gcs.core.separation import certified_min_between, certified_min_within  # noqa: E402
+
+
+def _formation(texts):
+    d = uav(0.0, 0.0)
+    return Formation([from_positions(f"F{i}", d, t) for i, t in enumerate(texts)])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(0.05, 0.95), st.floats(0.5, 8.0), st.floats(0.0, 0.3), st.integers(0, 40), st.floats(0.01, 0.5))
+def test_crossing_between_knots_is_never_missed(frac, speed, offset, q, step):
+    """Two slots pass each other at relative speed `speed` (m/s) with lateral offset `offset` at a time
+    strictly between two knots: the certified minimum is never above the true minimum (`offset`,
+    exact here) and resolves it to the tolerance; the knots alone see much more."""
+    t_star = (q + frac) * step
+    v = speed / 2
+    f = _formation([[f"{v!r}*(t - {t_star!r})", "0"], [f"-{v!r}*(t - {t_star!r})", repr(offset)]])
+    knots = np.arange(q + 3) * step
+    tr = formation_track(f, [0, 1], knots)
+    c = certified_min_within(tr, [np.array([0, 1])])[0]
+    true = offset
+    assert c.lower <= true + 1e-12
+    assert c.upper >= true - 1e-12
+    assert c.upper - c.lower <= max(sep.CERT_ATOL, sep.CERT_RTOL * c.upper) * 1.01
+    at_knots = np.linalg.norm(tr.P[:, 0] - tr.P[:, 1], axis=1).min()
+    assert at_knots >= min(frac, 1 - frac) * step * speed * 0.999 or at_knots > true
+
+
+@settings(max_examples=25, deadline=None)
+@given(seeds, st.integers(2, 5), st.integers(2, 3))
+def test_certified_minimum_bounds_a_dense_brute_force(seed, K, groups):
+    """Random sinusoidal slots in groups, with leaders: the certified minima inside groups (A2) and
+    between groups (A1) never exceed a dense brute force (which is itself >= the true minimum)."""
+    rng = np.random.default_rng(seed)
+    texts, labels = [], []
+    for g in range(groups):
+        for _ in range(K):
+            a, w, ph = rng.uniform(0.5, 3), rng.uniform(0.2, 3), rng.uniform(0, 6.3)
+            texts.append([f"{a!r}*cos({w!r}*t + {ph!r}) + {rng.uniform(-2, 2)!r}",
+                          f"{a!r}*sin({w!r}*t + {ph!r})*cos(0.3*t) + {rng.uniform(-2, 2)!r}"])
+            labels.append(g)
+    f = _formation(texts)
+    labels = np.array(labels)
+    d = uav(0.0, 0.0)
+    x0L = np.zeros((groups, 4))
+    x0L[:, 0] = rng.uniform(-3, 3, groups)
+    x0L[:, 2] = rng.uniform(-0.5, 0.5, groups)          # leaders moving: x_0k(t) = x_0k(0) + v t
+    knots = np.linspace(0, 6, 25)
+    tr = formation_track(f, [0, 1], knots)
+    dense = np.linspace(0, 6, 60001)
+    H = f.h(dense)[..., :2]
+    for g, c in enumerate(certified_min_within(tr, [np.flatnonzero(labels == g) for g in range(groups)])):
+        ix = np.flatnonzero(labels == g)
+        D = np.linalg.norm(H[:, ix, None] - H[:, None, ix], axis=3)
+        D[:, np.arange(len(ix)), np.arange(len(ix))] = np.inf
+        tol = max(sep.CERT_ATOL, sep.CERT_RTOL * c.upper) * 1.01
+        # sound: never above the brute force; tight: the attained distance is within tol of the true minimum
+        assert c.lower <= D.min() + 1e-12 and c.upper <= D.min() + tol and c.upper - c.lower <= tol
+    rt = reference_track(d.A, x0L, f, labels, [0, 1], knots)
+    R = H + (x0L[labels][:, :2][None] + dense[:, None, None] * x0L[labels][:, 2:][None])
+    c = certified_min_between(rt, labels)
+    D = np.linalg.norm(R[:, :, None] - R[:, None, :], axis=3)
+    D[:, labels[:, None] == labels[None, :]] = np.inf
+    tol = max(sep.CERT_ATOL, sep.CERT_RTOL * c.upper) * 1.01
+    assert c.lower <= D.min() + 1e-12 and c.upper <= D.min() + tol and c.upper - c.lower <= tol

@@ -50,15 +50,16 @@ def test_zoh_is_exact_for_a_held_input():
 
 
 def test_feasible_mission_error_converges(corrected, corrected_run):
-    """(7) holds: the continuous loop's error decays to ~1e-9 in 30 s; the sampled-data loop
-    keeps an O(dt) steady error from holding the time-varying r_i over a period. Tolerance
-    0.05 state units (5x the measured 0.0103 at dt = 0.01); the error must also halve with dt."""
+    """(7) holds: the continuous loop's error decays to ~1e-6 in 30 s; the sampled-data loop
+    keeps an O(dt) steady error from holding the time-varying r_i over a period (0.030 measured at
+    dt = 0.01 with the gentle gains of gamma = lambda_max(D, S), 0.0103 with the old gamma 7.49).
+    Tolerance 0.05 state units; the error must also halve with dt."""
     ms, des = corrected
     s = summarize(ms, corrected_run)
     assert s["feasibility_7"]["holds"]
     assert s["final_error_max"] < 0.05
     e0 = np.linalg.norm(corrected_run.errors(ms.top.group_of)[0], axis=1).max()
-    assert s["final_error_max"] < e0 / 5
+    assert s["final_error_max"] < e0 / 2
     fine = summarize(ms, simulate(ms, 30.0, 0.005, des=des, path="vectorised"))
     assert fine["final_error_max"] < 0.6 * s["final_error_max"]
     assert fine["continuous_loop_deviation"] < 0.6 * s["continuous_loop_deviation"]

@@ -2,9 +2,24 @@
 
     P A + A^T P - P B R^-1 B^T P + Q = 0          (9); the paper has Q = I, R = I
     D = diag(d_i) > 0 with S = D L1 + L1^T D > 0   (Lemma 2)
-    gamma = lambda_max(D) / lambda_min(S)          (Algorithm 1; "lambda_min" of D in the
-                                                     OCR is lambda_max, as the proof (16) needs)
+    gamma = lambda_max(D, S)                       the smallest gamma with gamma S >= D (Loewner)
     K = -gamma R^-1 B^T P                          (m, n)
+
+Which gamma. The proof's step (16) needs delta^T ((gamma S - D) (x) P B R^-1 B^T P) delta >= 0,
+i.e. the matrix inequality gamma S >= D, whose smallest solution is the largest generalized
+eigenvalue lambda_max(D, S) = lambda_max(S^-1/2 D S^-1/2) = 1 / lambda_min(D^-1/2 S D^-1/2)
+(:func:`gamma_gevp`). Algorithm 1 prints gamma = lambda_max(D) / lambda_min(S) (:func:`gamma_of`,
+"lambda_min" of D in the OCR is lambda_max), which also satisfies the inequality but is larger:
+it is kept as a reported figure (``Design.gamma_printed``).
+
+Which D. gamma_gevp is invariant under scaling D, and the design picks the D with the smallest
+gamma_gevp among: the block construction and classical candidates (:func:`best_D`), their
+refinement by L-BFGS-B on log d (:func:`optimise_D`, up to OPTIMISE_D_MAX_FOLLOWERS), and, up to
+SDP_MAX_FOLLOWERS followers, the optimum of the generalized eigenvalue problem
+"minimise gamma over diagonal D > 0 with gamma S(D) >= D" solved as a quasi-convex problem:
+bisection on gamma, each step one semidefinite feasibility problem (CVXPY with the Clarabel
+solver, :func:`sdp_D`). Whatever the solver returns, gamma is recomputed exactly from D, so an
+inaccurate solve can only cost gentleness, never soundness.
 
 The closed loop of the tracking errors is e' = (I_M (x) A + L1 (x) B K) e (eq. (13)
 written for e); :func:`design` checks it is Hurwitz.
@@ -17,16 +32,20 @@ import numpy as np
 
 from gcs.core.topology import Topology
 
-__all__ = ["Design", "riccati", "lemma2_D", "best_D", "gamma_of", "optimise_D", "design", "closed_loop_matrix", "closed_loop_eigenvalues"]
+__all__ = ["Design", "riccati", "lemma2_D", "best_D", "gamma_of", "gamma_gevp", "optimise_D", "sdp_D", "design",
+           "closed_loop_matrix", "closed_loop_eigenvalues", "SDP_MAX_FOLLOWERS"]
 
 
 @dataclass(frozen=True)
 class Design:
     """Result of Algorithm 1 (Step 3).
 
-    P : (n, n) Riccati solution, K : (m, n) gain, gamma : float, D : (M,) diagonal of D,
+    P : (n, n) Riccati solution, K : (m, n) gain, gamma : float = lambda_max(D, S) (the smallest
+    gamma with gamma S >= D, what the proof's (16) needs), D : (M,) diagonal of D (max 1),
     S : (M, M) = D L1 + L1^T D (a numpy array up to DENSE_MAX followers, scipy CSR above), riccati_residual : max |residual of (9)|,
-    max_real_eig : the largest real part of the eigenvalues of I (x) A + L1 (x) B K.
+    max_real_eig : the largest real part of the eigenvalues of I (x) A + L1 (x) B K,
+    gamma_printed : lambda_max(D) / lambda_min(S) for the same D (Algorithm 1 as printed),
+    D_method : which construction gave D ("sdp", "lbfgsb" or "construction").
     """
 
     P: np.ndarray
@@ -37,6 +56,8 @@ class Design:
     riccati_residual: float
     max_real_eig: float
     S_eigs: tuple[float, float] = (float("nan"), float("nan"))   # (lambda_min, lambda_max) of S
+    gamma_printed: float = float("nan")
+    D_method: str = "construction"
 
     @property
     def hurwitz(self) -> bool:
@@ -228,29 +249,140 @@ def best_D(top: Topology) -> np.ndarray:
     return cands[q] / cands[q].max()
 
 
-def optimise_D(L1: np.ndarray, d0: np.ndarray, maxiter: int = 150) -> np.ndarray:
-    """Refine D to make gamma = lmax(D) / lmin(D L1 + L1^T D) small (gentler gains K).
+def gamma_gevp(L1, d: np.ndarray, top: Topology | None = None) -> float:
+    """gamma = lambda_max(D, S) = 1 / lambda_min(D^-1/2 S D^-1/2), S = D L1 + L1^T D: the smallest gamma
+    with gamma S >= D (Loewner order), which is what the proof's step (16) needs; inf if S is not > 0.
 
-    With lmax(D) <= 1 fixed by box bounds, lmin(S(d)) is concave in d (the smallest
-    eigenvalue of an affine matrix function), with gradient d lmin / d d_i = 2 v_i (L1 v)_i
-    for the unit eigenvector v; L-BFGS-B maximises it from the construction ``d0``.
-    Returns the better of d0 and the optimum (normalised to max 1).
+    D^-1/2 S D^-1/2 = X + X^T with X = D^1/2 L1 D^-1/2 (a diagonal similarity of L1), so gamma does not
+    depend on the scale of D. Dense up to DENSE_MAX followers, sparse (factorisation + ARPACK) above."""
+    if np.any(d <= 0) or not np.all(np.isfinite(d)):
+        return np.inf
+    r = np.sqrt(d)
+    if top is not None and top.M > DENSE_MAX:
+        import scipy.sparse as sps
+        Ls = top.L1_sparse
+        X = sps.diags(r) @ Ls @ sps.diags(1.0 / r)
+        Ssc = sps.csr_matrix(X + X.T)
+        factor = pd_factor(Ssc)
+        if factor is None:
+            return np.inf
+        lo, _ = sym_extreme_eigs(Ssc, need_max=False, factor=factor)
+    else:
+        L1 = top.L1 if top is not None else np.asarray(L1)
+        X = r[:, None] * L1 / r[None, :]
+        lo = np.linalg.eigvalsh(X + X.T)[0]
+    return float(1.0 / lo) if lo > 0 else np.inf
+
+
+def optimise_D(L1: np.ndarray, d0: np.ndarray, maxiter: int = 150) -> np.ndarray:
+    """Refine D to make gamma_gevp small (gentler gains K): L-BFGS-B on u = log d.
+
+    With X = D^1/2 L1 D^-1/2 and M(u) = X + X^T, 1/gamma = lambda_min(M(u)); for its unit eigenvector v,
+    d lambda_min / d u_k = v_k ((X v)_k - (X^T v)_k) (where lambda_min is simple). gamma_gevp does not
+    depend on the scale of d; u is bounded to [log D_RATIO_MIN, 0] (the infimum is often approached only as
+    downstream groups' weights go to 0, which would make the Lyapunov certificates of those groups
+    useless). Returns the better of d0 and the optimum, normalised to max 1.
     """
     from scipy.optimize import minimize
+    L1 = np.asarray(L1)
 
-    def neg_lmin(d):
-        S = d[:, None] * L1 + L1.T * d[None, :]
-        w, V = np.linalg.eigh(S)
+    def neg_lmin(u):
+        r = np.exp(0.5 * u)
+        X = r[:, None] * L1 / r[None, :]
+        w, V = np.linalg.eigh(X + X.T)
         v = V[:, 0]
-        return -w[0], -2.0 * v * (L1 @ v)
+        return -w[0], -v * (X @ v - X.T @ v)
 
     x0 = d0 / d0.max()
-    res = minimize(neg_lmin, x0, jac=True, method="L-BFGS-B", bounds=[(1e-6, 1.0)] * len(x0),
+    u0 = np.log(np.clip(x0, 1e-13, None))
+    u0 = np.clip(u0 - u0.max(), np.log(D_RATIO_MIN), 0.0)
+    res = minimize(neg_lmin, u0, jac=True, method="L-BFGS-B", bounds=[(np.log(D_RATIO_MIN), 0.0)] * len(u0),
                    options={"maxiter": maxiter})
-    d = np.clip(res.x, 1e-6, 1.0)
-
-    best = d if gamma_of(L1, d) < gamma_of(L1, x0) else x0
+    d = np.exp(res.x - res.x.max())
+    best = d if gamma_gevp(L1, d) < gamma_gevp(L1, x0) else x0
     return best / best.max()
+
+
+D_RATIO_MIN = 1e-6             # smallest d_i / max d allowed by the refinement
+SDP_MAX_FOLLOWERS = 60          # the SDP takes ~0.5 s at 60 followers (15 Clarabel solves), ~7 s at 150
+SDP_REL_TOL = 1e-4
+
+
+def sdp_D(L1: np.ndarray, d0: np.ndarray, rel_tol: float = SDP_REL_TOL, max_solves: int = 40) -> tuple[np.ndarray, int]:
+    """D minimising gamma_gevp: the generalized eigenvalue problem min gamma s.t. gamma S(D) >= D, D > 0
+    diagonal, solved by bisection on gamma (it is quasi-convex).
+
+    For a fixed gamma, "exists d >= 0, sum d = M, with gamma S(d) - D >= s I for some s > 0" is a
+    semidefinite program (maximise s; CVXPY + Clarabel). A feasible d proves gamma_gevp(d) <= gamma, and
+    the exact gamma_gevp(d) (usually much lower) becomes the new upper end; an infeasible gamma is a
+    lower end. Starts from d0 (upper end gamma_gevp(d0)) and stops at relative width rel_tol.
+    Returns (d normalised to max 1, number of SDP solves). Falls back to d0 if the solver fails.
+    """
+    import cvxpy as cp
+    L1 = np.asarray(L1)
+    M = L1.shape[0]
+    best = d0 / d0.max()
+    hi = gamma_gevp(L1, best)
+    if not np.isfinite(hi):
+        return best, 0
+    lo = hi / 8.0
+    d = cp.Variable(M)
+    s = cp.Variable()
+    g = cp.Parameter(nonneg=True)
+    E = cp.diag(d) @ L1
+    Z = g * (E + E.T) - cp.diag(d) - s * np.eye(M)
+    prob = cp.Problem(cp.Maximize(s), [0.5 * (Z + Z.T) >> 0, d >= 0, cp.sum(d) == M, s <= 1.0])
+    solves = 0
+    while hi - lo > rel_tol * hi and solves < max_solves:
+        mid = np.sqrt(lo * hi) if hi > 1.5 * lo else 0.5 * (lo + hi)
+        g.value = mid
+        try:
+            prob.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError:
+            break
+        solves += 1
+        if prob.status in ("optimal", "optimal_inaccurate") and s.value is not None and s.value > 0:
+            dv = np.clip(np.asarray(d.value, dtype=float), 0.0, None)
+            gv = gamma_gevp(L1, dv) if np.all(dv > 0) else np.inf
+            if gv < hi:
+                hi, best = gv, dv / dv.max()
+            else:
+                hi = mid if mid < hi else hi                 # the certificate at mid holds for dv (up to the solver)
+        elif prob.status in ("infeasible", "optimal", "optimal_inaccurate"):
+            if mid <= lo * (1 + 1e-12):
+                break
+            lo = mid
+        else:
+            break
+    return best, solves
+
+
+SDP_CONDITIONING_SLACK = 1e-3   # gamma may exceed the bisection's best by 0.1 % to get a D with entries of one order
+
+
+def _well_conditioned(L1: np.ndarray, d_best: np.ndarray, gamma_max: float) -> np.ndarray:
+    """Among the D with gamma_gevp(D) <= gamma_max, one whose smallest entry is largest (max d = 1):
+    maximise t s.t. gamma_max S(d) >= D, t <= d_i <= 1 (one SDP). The optimum D of the generalized
+    eigenvalue problem is not unique and the bisection may end on a badly scaled one; a D with
+    entries of one order keeps lambda_min(S) and lambda_min(L1^T D L1), hence the paper's (10) and the
+    Lyapunov certificates, meaningful. Returns d_best if the solve fails or does not meet gamma_max."""
+    import cvxpy as cp
+    M = L1.shape[0]
+    d = cp.Variable(M)
+    t = cp.Variable()
+    E = cp.diag(d) @ L1
+    Z = gamma_max * (E + E.T) - cp.diag(d)
+    prob = cp.Problem(cp.Maximize(t), [0.5 * (Z + Z.T) >> 0, d >= t, d <= 1.0])
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError:
+        return d_best
+    if d.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
+        return d_best
+    dv = np.asarray(d.value, dtype=float)
+    if not np.all(dv > 0) or gamma_gevp(L1, dv) > gamma_max * (1.0 + 1e-6):    # solver tolerance
+        return d_best
+    return dv / dv.max()
 
 
 def closed_loop_matrix(A: np.ndarray, B: np.ndarray, K: np.ndarray, L1: np.ndarray) -> np.ndarray:
@@ -277,24 +409,41 @@ OPTIMISE_D_MAX_FOLLOWERS = 120
 
 
 def design(A: np.ndarray, B: np.ndarray, top: Topology,
-           Q: np.ndarray | None = None, R: np.ndarray | None = None, optimise: bool | None = None) -> Design:
+           Q: np.ndarray | None = None, R: np.ndarray | None = None, optimise: bool | None = None,
+           sdp: bool | None = None) -> Design:
     """Algorithm 1, Step 3, for a topology that meets Assumptions 4-6.
 
-    D comes from :func:`lemma2_D`, refined by :func:`optimise_D` (the paper leaves D
-    open; a smaller gamma means gentler gains) unless ``optimise`` is False; by default
-    the refinement runs for up to OPTIMISE_D_MAX_FOLLOWERS followers (it costs an
-    (M, M) eigendecomposition per iteration).
+    D: the best of :func:`best_D`, the SDP optimum (:func:`sdp_D`, by default up to SDP_MAX_FOLLOWERS
+    followers, or as ``sdp`` says) or else its L-BFGS-B refinement (:func:`optimise_D`, by default up
+    to OPTIMISE_D_MAX_FOLLOWERS followers, or as ``optimise`` says), by gamma_gevp. Then
+    gamma = lambda_max(D, S) (the smallest gamma with gamma S >= D) and K = -gamma R^-1 B^T P.
     """
     m = B.shape[1]
     R_ = np.eye(m) if R is None else R
     P, res = riccati(A, B, Q, R_)
     d = best_D(top)
-    if optimise or (optimise is None and top.M <= OPTIMISE_D_MAX_FOLLOWERS):
+    cands = [("construction", d)]
+    use_sdp = bool(sdp or (sdp is None and top.M <= SDP_MAX_FOLLOWERS))
+    if optimise or (optimise is None and not use_sdp and top.M <= OPTIMISE_D_MAX_FOLLOWERS):
         d = optimise_D(top.L1, d)
+        cands.append(("lbfgsb", d))
+    if use_sdp:
+        d_sdp, _ = sdp_D(top.L1, min(cands, key=lambda c: gamma_gevp(top.L1, c[1], top))[1])
+        cands.append(("sdp", d_sdp))
+        g_all = min(gamma_gevp(top.L1, c, top) for _, c in cands)
+        cands.append(("sdp", _well_conditioned(top.L1, d_sdp, g_all * (1.0 + 0.9 * SDP_CONDITIONING_SLACK))))
+    gammas = [gamma_gevp(top.L1, c, top) for _, c in cands]
+    g_best = min(gammas)
+    # within SDP_CONDITIONING_SLACK of the smallest gamma, the D whose smallest entry is largest
+    ok = [q for q, g in enumerate(gammas) if g <= g_best * (1.0 + SDP_CONDITIONING_SLACK)]
+    q = max(ok, key=lambda q: cands[q][1].min() / cands[q][1].max())
+    gamma = gammas[q]
+    method, d = cands[q]
+    d = d / d.max()
     S = _S(top, d)
     lam_min_S, lam_max_S = sym_extreme_eigs(S)
-    gamma = float(d.max() / lam_min_S)
     K = -gamma * np.linalg.solve(R_, B.T @ P)
     eigs = closed_loop_eigenvalues(A, B, K, top)
-    return Design(P=P, K=K, gamma=gamma, D=d, S=S, riccati_residual=res,
-                  max_real_eig=float(eigs.real.max()), S_eigs=(lam_min_S, lam_max_S))
+    return Design(P=P, K=K, gamma=float(gamma), D=d, S=S, riccati_residual=res,
+                  max_real_eig=float(eigs.real.max()), S_eigs=(lam_min_S, lam_max_S),
+                  gamma_printed=float(d.max() / lam_min_S), D_method=method)

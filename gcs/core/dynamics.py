@@ -94,9 +94,18 @@ def input_transform(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     are an orthonormal basis of the left null space of B. The compensation r_i of
     (8) does not depend on this choice when condition (7) holds.
     """
-    Bbar = np.linalg.pinv(B)
-    Bhat = sla.null_space(B.T).T
-    return Bbar, Bhat.reshape(-1, B.shape[0])
+    key = (B.shape, B.tobytes())
+    got = _TRANSFORMS.get(key)
+    if got is None:
+        Bbar = np.linalg.pinv(B)
+        Bhat = sla.null_space(B.T).T.reshape(-1, B.shape[0])
+        Bbar.setflags(write=False)
+        Bhat.setflags(write=False)
+        got = _TRANSFORMS[key] = (Bbar, Bhat)
+    return got
+
+
+_TRANSFORMS: dict = {}      # input_transform per B (read-only arrays; B is small)
 
 
 def uncontrollable_unstable_modes(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> list[complex]:

@@ -389,3 +389,189 @@ def _shape_key(node: ast.AST) -> str:
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
         return f"({node.func.id} " + " ".join(_shape_key(a) for a in node.args) + ")"
     return "?" + ast.dump(node)       # not in the grammar: _to_sympy refuses it with the reason
+
+
+# --- interval arithmetic (sound enclosures over time windows) ----------------------------
+#
+# The certified minima (gcs.core.separation) need sup |f''(t)| of formation formulas over a time
+# window [t0, t1]. A second compiler turns the SymPy tree into closures g(lo, hi, c) -> (lo, hi)
+# that evaluate the natural interval extension, vectorised over windows: every elementary
+# operation maps an enclosure of its arguments to an enclosure of its result, widened outward
+# by a few ulps (_pad) to cover rounding of numpy's functions (which are accurate to ~1 ulp).
+# An enclosure may be loose (the dependency problem); it is never too small.
+
+_EPS = 8.0 * np.finfo(float).eps
+_TINY = 1e-300
+
+
+def _pad(lo, hi):
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    return lo - _EPS * np.abs(lo) - _TINY, hi + _EPS * np.abs(hi) + _TINY
+
+
+def _imul(a, b):
+    (al, ah), (bl, bh) = a, b
+    with np.errstate(invalid="ignore"):
+        c = np.stack(np.broadcast_arrays(al * bl, al * bh, ah * bl, ah * bh))
+        nan = np.isnan(c).any(axis=0)                # 0 * inf: unbounded
+    return _pad(np.where(nan, -np.inf, c.min(axis=0)), np.where(nan, np.inf, c.max(axis=0)))
+
+
+def _irecip(a):
+    lo, hi = a
+    zero = (lo <= 0) & (hi >= 0)
+    with np.errstate(divide="ignore"):
+        rl, rh = 1.0 / hi, 1.0 / lo
+    return _pad(np.where(zero, -np.inf, rl), np.where(zero, np.inf, rh))
+
+
+def _ipow_int(a, k: int):
+    lo, hi = a
+    if k == 0:
+        return np.ones_like(lo), np.ones_like(hi)
+    if k < 0:
+        return _irecip(_ipow_int(a, -k))
+    pl, ph = lo ** k, hi ** k
+    if k % 2:
+        return _pad(pl, ph)
+    mx = np.maximum(pl, ph)
+    mn = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(pl, ph))
+    return _pad(mn, mx)
+
+
+def _imono(fn, a, domain=(-np.inf, np.inf)):
+    """Enclosure of a non-decreasing function on its domain (arguments clipped into it; an argument
+    interval reaching outside the domain is a caller's error that we make unbounded)."""
+    lo, hi = a
+    bad = (lo < domain[0]) | (hi > domain[1])
+    with np.errstate(all="ignore"):
+        rl, rh = fn(np.clip(lo, *domain)), fn(np.clip(hi, *domain))
+    return _pad(np.where(bad, -np.inf, rl), np.where(bad, np.inf, rh))
+
+
+def _isin(a, shift=0.0):
+    """sin over [lo, hi] + shift: endpoint values, and +-1 if a maximum (pi/2 + 2k pi) or a minimum
+    (-pi/2 + 2k pi) lies inside."""
+    lo, hi = a[0] + shift, a[1] + shift
+    wide = ~(hi - lo < 2 * np.pi)
+    with np.errstate(invalid="ignore"):
+        sl, sh = np.sin(lo), np.sin(hi)
+        kmax = np.floor((hi - np.pi / 2) / (2 * np.pi))
+        kmin = np.floor((hi + np.pi / 2) / (2 * np.pi))
+    has_max = np.pi / 2 + 2 * np.pi * kmax >= lo
+    has_min = -np.pi / 2 + 2 * np.pi * kmin >= lo
+    rl = np.where(has_min | wide, -1.0, np.minimum(sl, sh))
+    rh = np.where(has_max | wide, 1.0, np.maximum(sl, sh))
+    rl, rh = _pad(rl, rh)
+    return np.maximum(rl, -1.0), np.minimum(rh, 1.0)
+
+
+def _itan(a):
+    lo, hi = a
+    k = np.floor((lo + np.pi / 2) / np.pi)
+    pole = (np.pi / 2 + k * np.pi <= hi) | ~(hi - lo < np.pi)
+    rl, rh = _imono(np.tan, (lo, hi))
+    return np.where(pole, -np.inf, rl), np.where(pole, np.inf, rh)
+
+
+def _icosh(a):
+    lo, hi = a
+    cl, ch = np.cosh(lo), np.cosh(hi)
+    mn = np.where((lo <= 0) & (hi >= 0), 1.0, np.minimum(cl, ch))
+    return _pad(mn, np.maximum(cl, ch))
+
+
+def _iabs(a):
+    lo, hi = a
+    mn = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(np.abs(lo), np.abs(hi)))
+    return mn, np.maximum(np.abs(lo), np.abs(hi))
+
+
+_I_FUNCS: dict[type, Callable] = {
+    sp.sin: _isin, sp.cos: lambda a: _isin(a, np.pi / 2), sp.tan: _itan,
+    sp.asin: lambda a: _imono(np.arcsin, a, (-1.0, 1.0)),
+    sp.acos: lambda a: (lambda r: (-r[1] + np.pi / 2, -r[0] + np.pi / 2))(_imono(np.arcsin, a, (-1.0, 1.0))),
+    sp.atan: lambda a: _imono(np.arctan, a),
+    sp.exp: lambda a: _imono(np.exp, a), sp.log: lambda a: _imono(np.log, a, (0.0, np.inf)),
+    sp.sinh: lambda a: _imono(np.sinh, a), sp.cosh: _icosh, sp.tanh: lambda a: _imono(np.tanh, a),
+    sp.Abs: _iabs, sp.sign: lambda a: _imono(np.sign, a),
+}
+
+
+def _compile_interval(expr: sp.Expr) -> Callable:
+    """SymPy tree -> g(lo, hi, c) -> (lo, hi), an enclosure of the expression for t in [lo, hi]."""
+    if expr == T:
+        return lambda lo, hi, c: (lo, hi)
+    if isinstance(expr, sp.Symbol) and expr.name.startswith("c"):
+        i = int(expr.name[1:])
+        return lambda lo, hi, c: (c[i], c[i])
+    if expr.is_number:
+        v = float(expr)
+        return lambda lo, hi, c: _pad(v, v)
+    if isinstance(expr, sp.Add):
+        parts = [_compile_interval(a) for a in expr.args]
+
+        def g_add(lo, hi, c, parts=parts):
+            rl, rh = parts[0](lo, hi, c)
+            for p in parts[1:]:
+                al, ah = p(lo, hi, c)
+                rl, rh = _pad(rl + al, rh + ah)
+            return rl, rh
+        return g_add
+    if isinstance(expr, sp.Mul):
+        parts = [_compile_interval(a) for a in expr.args]
+
+        def g_mul(lo, hi, c, parts=parts):
+            r = parts[0](lo, hi, c)
+            for p in parts[1:]:
+                r = _imul(r, p(lo, hi, c))
+            return r
+        return g_mul
+    if isinstance(expr, sp.Pow):
+        base, ex = _compile_interval(expr.args[0]), expr.args[1]
+        if ex.is_number and float(ex) == int(float(ex)):
+            k = int(float(ex))
+            return lambda lo, hi, c: _ipow_int(base(lo, hi, c), k)
+        if ex.is_number:
+            k = float(ex)
+            # x**k for non-integer k needs x >= 0 (x > 0 for k < 0): exp(k log x)
+            def g_pow(lo, hi, c):
+                bl, bh = base(lo, hi, c)
+                r = _imono(lambda x: np.power(x, abs(k)), (bl, bh), (0.0, np.inf))
+                return _irecip(r) if k < 0 else r
+            return g_pow
+        exf = _compile_interval(ex)
+        return lambda lo, hi, c: _I_FUNCS[sp.exp](_imul(exf(lo, hi, c), _I_FUNCS[sp.log](base(lo, hi, c))))
+    for cls, fn in _I_FUNCS.items():
+        if isinstance(expr, cls):
+            arg = _compile_interval(expr.args[0])
+            return lambda lo, hi, c, fn=fn, arg=arg: fn(arg(lo, hi, c))
+    if isinstance(expr, (sp.DiracDelta, sp.Heaviside)) or expr.has(sp.DiracDelta):
+        # derivatives of sign/abs: a jump, no finite bound over a window that may contain it
+        return lambda lo, hi, c: (np.full(np.shape(lo), -np.inf), np.full(np.shape(lo), np.inf))
+    raise FormulaError(f"cannot bound '{expr}'")
+
+
+def _template_interval(self: Template, k: int) -> Callable:
+    """The interval enclosure of the template's k-th derivative, compiled once."""
+    cache = self.__dict__.setdefault("_ifn", {})
+    f = cache.get(k)
+    if f is None:
+        f = cache[k] = _compile_interval(self.derivative_expr(k))
+    return f
+
+
+Template.interval_fn = _template_interval
+
+
+def formula_enclosure(f: Formula, lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    """An enclosure [a, b] of f(t) for every t in [lo, hi] (arrays of window ends); sound, maybe loose."""
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    rl, rh = np.zeros(lo.shape), np.zeros(lo.shape)
+    for term in f.terms:
+        al, ah = term.template.interval_fn(term.order)(lo, hi, term.params)
+        al, ah = _imul((np.broadcast_to(al, lo.shape), np.broadcast_to(ah, lo.shape)), (term.coef, term.coef))
+        rl, rh = _pad(rl + al, rh + ah)
+    return rl, rh

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.core.dynamics import Dynamics, flat_outputs, input_transform
-from gcs.core.expr import Formula, parse_formula
+from gcs.core.expr import Formula, _pad, parse_formula
 
 __all__ = [
     "FormationError", "AgentFormation", "Formation", "from_state", "from_positions",
@@ -145,10 +145,16 @@ class Formation:
         self.n = len(agents[0].h) if agents else 0
         self._plan = {attr: self._build_plan(attr) for attr in ("h", "hdot")}
 
+    @staticmethod
+    def _formulas(a: AgentFormation, attr: str):
+        if attr == "hddot":
+            return tuple(f.derivative(1) for f in a.hdot)
+        return getattr(a, attr)
+
     def _build_plan(self, attr: str):
         groups: dict[tuple, list] = {}
         for i, a in enumerate(self.agents):
-            for c, f in enumerate(getattr(a, attr)):
+            for c, f in enumerate(self._formulas(a, attr)):
                 for term in f.terms:
                     key = (id(term.template), term.order, len(term.params))
                     groups.setdefault(key, [term.template, term.order, [], [], [], []])
@@ -195,6 +201,42 @@ class Formation:
     def hdot(self, t) -> np.ndarray:
         """dh/dt, exact, same shapes as :meth:`h`."""
         return self._eval("hdot", t)
+
+    def hddot(self, t) -> np.ndarray:
+        """d^2h/dt^2, exact, same shapes as :meth:`h` (its plan is built on first use)."""
+        if "hddot" not in self._plan:
+            self._plan["hddot"] = self._build_plan("hddot")
+        return self._eval("hddot", t)
+
+    def derivative_bound(self, t0, t1, order: int = 2) -> np.ndarray:
+        """Sound bounds on |d^order h_i,c / dt^order| over each window [t0_w, t1_w]: (W, M, n).
+
+        Interval arithmetic on the exact symbolic derivatives (:func:`gcs.core.expr.formula_enclosure`
+        per template, vectorised over agents and windows): never below the true supremum, possibly
+        above it (inf where a formula has no bound there, e.g. a kink of abs)."""
+        t0 = np.asarray(t0, dtype=float)[:, None]
+        t1 = np.asarray(t1, dtype=float)[:, None]
+        lo = np.zeros((t0.shape[0], self.M, self.n))
+        hi = np.zeros_like(lo)
+        groups: dict[tuple, list] = {}
+        for i, a in enumerate(self.agents):
+            for c, f in enumerate(a.h):
+                for term in f.terms:
+                    key = (id(term.template), term.order, len(term.params))
+                    groups.setdefault(key, [term.template, term.order, []])[2].append((i, c, term.coef, term.params))
+        for tpl, order0, items in groups.values():
+            ii = np.array([it[0] for it in items])
+            cc = np.array([it[1] for it in items])
+            coef = np.array([it[2] for it in items], dtype=float)
+            P = np.array([it[3] for it in items], dtype=float).T if items[0][3] else np.zeros((0, len(items)))
+            al, ah = tpl.interval_fn(order0 + order)(t0, t1, P)
+            al, ah = np.broadcast_to(al, (t0.shape[0], len(items))), np.broadcast_to(ah, (t0.shape[0], len(items)))
+            cl, ch = np.minimum(coef * al, coef * ah), np.maximum(coef * al, coef * ah)
+            cl, ch = _pad(cl, ch)
+            np.add.at(lo, (slice(None), ii, cc), cl)
+            np.add.at(hi, (slice(None), ii, cc), ch)
+        lo, hi = _pad(lo, hi)
+        return np.maximum(np.abs(lo), np.abs(hi))
 
     def subset(self, index) -> "Formation":
         return Formation([self.agents[i] for i in index])

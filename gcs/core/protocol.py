@@ -129,5 +129,6 @@ def protocol_vectorised(dyn: Dynamics, top: Topology, K: np.ndarray, x: np.ndarr
 
     x, h, hdot (M, n), x0 (N, n). Used to test the per-agent path.
     """
-    delta = top.L1 @ (x - h) + top.L2 @ x0
+    L1 = top.L1_sparse if top.M > 400 else top.L1                      # large fleets: the sparse Laplacian
+    delta = L1 @ (x - h) + top.L2 @ x0
     return delta @ np.asarray(K).T + compensation(dyn, h, hdot)

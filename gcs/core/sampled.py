@@ -10,6 +10,8 @@ Shapes: A (n, n), B (n, m), K (m, n), L1 (M, M); dt in s.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.linalg as sla
 
@@ -17,7 +19,8 @@ from gcs.core.dynamics import Dynamics
 from gcs.core.protocol import protocol_vectorised
 from gcs.core.topology import Topology
 
-__all__ = ["zoh", "fleet_operator", "sampled_closed_loop_radius"]
+__all__ = ["zoh", "fleet_operator", "sampled_closed_loop_radius", "SampledLoop", "delayed_zoh", "laplacian_eigenvalues",
+           "delayed_radius", "largest_stable_period", "SampledTrajectory", "sampled_trajectory", "sampled_track"]
 
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -52,3 +55,198 @@ def sampled_closed_loop_radius(A: np.ndarray, B: np.ndarray, L1: np.ndarray, K: 
     BdK = Bd @ K
     lams = np.linalg.eigvals(np.asarray(L1))
     return float(max(np.abs(np.linalg.eigvals(Ad + lam * BdK)).max() for lam in lams))
+
+
+# ============================================================================ the loop that flies
+#
+# A ground station measures the fleet, computes (6) and sends the setpoints; the vehicle holds each
+# setpoint until the next (ZOH). Between measurement and application there is a delay: the bridge
+# applies on [t_k, t_k+1) the input computed from the states measured at t_k - tau, tau = delay_ticks
+# periods plus a transport latency. With tau = d dt + f (0 <= f < dt) the input switches inside the
+# period, at t_k + f, from u_{k-d-1} to u_{k-d}, and the plant (1) gives exactly
+#     x_{k+1} = Ad x_k + B_new u_{k-d} + B_old u_{k-d-1},
+#     B_new = int_0^(dt-f) expm(A s) ds B,   B_old = expm(A (dt - f)) int_0^f expm(A s) ds B.
+# u_j = K delta_j + r_j is protocol (6) on the snapshot measured at t_j (delta, h, dh/dt, x_0k all at t_j).
+# The tracking errors then obey, per eigenvalue lambda of L1 (Schur form, as in
+# :func:`sampled_closed_loop_radius`), the augmented system z = [e_k, u_{k-1}, ..., u_{k-d-1}] with
+# u_j = lambda K e_j: its spectral radius decides stability.
+
+@dataclass(frozen=True)
+class SampledLoop:
+    """The sampled-data loop: period_s (s, 1/rate), the delay between measurement and application in
+    periods (delay_ticks; the bridge measures one) plus a transport latency latency_s (s)."""
+
+    period_s: float
+    delay_ticks: float = 1.0
+    latency_s: float = 0.0
+
+    @property
+    def delay_s(self) -> float:
+        return self.delay_ticks * self.period_s + self.latency_s
+
+    def split(self) -> tuple[int, float]:
+        """(d, f): tau = d period + f with 0 <= f < period."""
+        d = int(np.floor(self.delay_s / self.period_s + 1e-9))
+        f = self.delay_s - d * self.period_s
+        return d, (0.0 if f < 1e-12 * self.period_s else f)
+
+    def with_period(self, period_s: float) -> "SampledLoop":
+        return SampledLoop(period_s, self.delay_ticks, self.latency_s)
+
+
+def delayed_zoh(A: np.ndarray, B: np.ndarray, loop: SampledLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Ad, B_new, B_old) of the delayed ZOH recursion above (n x n, n x m, n x m)."""
+    dt = loop.period_s
+    _, f = loop.split()
+    Ad, _ = zoh(A, B, dt)
+    A1, G1 = zoh(A, B, dt - f)
+    if f == 0.0:
+        return Ad, G1, np.zeros_like(G1)
+    _, Gf = zoh(A, B, f)
+    return Ad, G1, A1 @ Gf
+
+
+def laplacian_eigenvalues(top: Topology) -> np.ndarray:
+    """Eigenvalues of L1, group block by group block (L1 is block triangular under A4)."""
+    return np.concatenate([np.linalg.eigvals(top.L1[np.ix_(top.members(k), top.members(k))]) for k in range(top.N)])
+
+
+def delayed_radius(A: np.ndarray, B: np.ndarray, lams: np.ndarray, K: np.ndarray, loop: SampledLoop) -> float:
+    """Spectral radius of the delayed sampled-data error dynamics (< 1: stable), over the eigenvalues
+    ``lams`` of L1: one small (n + (d+1) m) eigenproblem per eigenvalue, batched."""
+    n, m = B.shape
+    d, _ = loop.split()
+    Ad, Bn, Bo = delayed_zoh(A, B, loop)
+    lams = np.unique(np.round(np.asarray(lams, dtype=complex), 12))
+    S = n + (d + 1) * m
+    F = np.zeros((len(lams), S, S), dtype=complex)
+    lK = lams[:, None, None] * K[None]                                  # (L, m, n): u_j = lambda K e_j
+    F[:, :n, :n] = Ad
+    if d == 0:
+        F[:, :n, :n] += Bn @ lK
+    else:
+        F[:, :n, n + (d - 1) * m:n + d * m] = Bn                      # u_{k-d} sits in register d
+    F[:, :n, n + d * m:n + (d + 1) * m] = Bo                          # u_{k-d-1} in register d+1
+    F[:, n:n + m, :n] = lK                                            # new register 1: u_k = lambda K e_k
+    for r in range(1, d + 1):                                         # shift registers down
+        F[:, n + r * m:n + (r + 1) * m, n + (r - 1) * m:n + r * m] = np.eye(m)
+    return float(np.abs(np.linalg.eigvals(F)).max())
+
+
+def largest_stable_period(A: np.ndarray, B: np.ndarray, lams: np.ndarray, K: np.ndarray, loop: SampledLoop,
+                          growth: float = 1.25, rel_tol: float = 1e-4) -> float:
+    """The period at which the delayed sampled loop loses stability, found from the loop's own period:
+    periods grow (or shrink) by ``growth`` until the spectral radius crosses 1, then bisection to
+    rel_tol. The scan's resolution is ``growth``: the radius is continuous in the period, so an unstable
+    band narrower than that could hide between two scanned periods. inf if stable up to 1e3 s, 0 if
+    unstable down to 1e-6 s."""
+    rad = lambda p: delayed_radius(A, B, lams, K, loop.with_period(p))   # noqa: E731
+    p = loop.period_s
+    if rad(p) < 1.0:
+        lo, hi = p, p * growth
+        while rad(hi) < 1.0:
+            lo, hi = hi, hi * growth
+            if hi > 1e3:
+                return np.inf
+    else:
+        lo, hi = p / growth, p
+        while rad(lo) >= 1.0:
+            lo, hi = lo / growth, lo
+            if lo < 1e-6:
+                return 0.0
+    while hi - lo > rel_tol * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if rad(mid) < 1.0 else (lo, mid)
+    return lo
+
+
+@dataclass
+class SampledTrajectory:
+    """The sampled-data loop simulated exactly: ticks (S+1,) s, X (S+1, M, n) states at the ticks,
+    U (S+1, M, m) the input computed at each tick (from its measurement), and the piecewise-constant
+    input actually applied: on window w = [knots[w], knots[w+1]) the input ``applied[w]`` (W, M, m)."""
+
+    ticks: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    knots: np.ndarray
+    Xk: np.ndarray
+    applied: np.ndarray
+
+
+def sampled_trajectory(dyn: Dynamics, top: Topology, K: np.ndarray, formation, x_init: np.ndarray,
+                       x0_leaders: np.ndarray, loop: SampledLoop, horizon_s: float) -> SampledTrajectory:
+    """Simulate the loop that flies (delayed ZOH recursion above) over [0, horizon_s], exactly.
+
+    Before the first measurement the vehicles hold the input computed from the t = 0 snapshot (the
+    history u_j, j < 0, equals u_0). x_init (M, n), x0_leaders (N, n) at t = 0."""
+    from gcs.core.dynamics import leader_states
+    A, B = dyn.A, dyn.B
+    dt = loop.period_s
+    d, f = loop.split()
+    S = int(np.ceil(horizon_s / dt - 1e-9))
+    ticks = np.arange(S + 1) * dt
+    H, Hd = formation.h(ticks), formation.hdot(ticks)
+    XL = leader_states(A, x0_leaders, ticks)
+    Ad, Bn, Bo = delayed_zoh(A, B, loop)
+    M, n, m = top.M, dyn.n, dyn.m
+    X = np.empty((S + 1, M, n))
+    U = np.empty((S + 1, M, m))
+    X[0] = x_init
+    for k in range(S + 1):
+        U[k] = protocol_vectorised(dyn, top, K, X[k], H[k], Hd[k], XL[k])
+        if k < S:
+            un, uo = U[max(k - d, 0)], U[max(k - d - 1, 0)]
+            X[k + 1] = X[k] @ Ad.T + un @ Bn.T + uo @ Bo.T
+    # windows with a constant input: [t_k, t_k + f) under u_{k-d-1}, [t_k + f, t_k+1) under u_{k-d}
+    idx_new = np.maximum(np.arange(S) - d, 0)
+    idx_old = np.maximum(np.arange(S) - d - 1, 0)
+    if f == 0.0:
+        knots, Xk, applied = ticks, X, U[idx_new]
+    else:
+        Af, Gf = zoh(A, B, f)
+        Xmid = X[:-1] @ Af.T + U[idx_old] @ Gf.T                        # x(t_k + f)
+        knots = np.empty(2 * S + 1)
+        knots[0::2], knots[1::2] = ticks, ticks[:-1] + f
+        Xk = np.empty((2 * S + 1, M, n))
+        Xk[0::2], Xk[1::2] = X, Xmid
+        applied = np.empty((2 * S, M, m))
+        applied[0::2], applied[1::2] = U[idx_old], U[idx_new]
+    return SampledTrajectory(ticks, X, U, knots, Xk, applied)
+
+
+def sampled_track(traj: SampledTrajectory, dyn: Dynamics, dist_index) -> "Track":
+    """The sampled trajectory's positions as a :class:`gcs.core.separation.Track` for certified minima:
+    on each window the input is constant, so x(t_w + s) = expm(A s) x_w + Gamma(s) u_w exactly, v = C (A x + B u)
+    (one-sided at the knots, where the input switches), p'' = C A x' exact at the ends, and the jerk C A^2 x'
+    with x'(t_w + s) = expm(A s) x'(t_w)
+    bounded by :func:`gcs.core.certificate.linear_sup_bound`."""
+    import scipy.sparse as sps
+    from gcs.core.certificate import linear_sup_bound
+    from gcs.core.separation import Track
+    A, B = dyn.A, dyn.B
+    di = list(dist_index)
+    kn, Xk, Ua = traj.knots, traj.Xk, traj.applied
+    M, n = Xk.shape[1], Xk.shape[2]
+    V0f = Xk[:-1] @ A.T + Ua @ B.T                                       # x' at window starts (W, M, n)
+    V1f = Xk[1:] @ A.T + Ua @ B.T                                        # x' at window ends
+    F = sps.kron(sps.identity(M), sps.csr_matrix(A), format="csr")
+    A0f, A1f = V0f @ A.T, V1f @ A.T                                      # x'' = A x' (constant input)
+    Y = (A0f @ A.T).reshape(len(kn) - 1, M * n)                          # x^(3) = A^2 x' at window starts
+    blocks = np.arange(M)[:, None] * n + np.asarray(di)[None, :]
+    jerk = linear_sup_bound(F, Y, np.diff(kn), blocks)
+    cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def evaluate(ts, win):
+        ts, win = np.asarray(ts, dtype=float), np.asarray(win, dtype=int)
+        s_off = ts - kn[win]
+        Xq = np.empty((len(ts), M, n))
+        for s_val in np.unique(s_off):
+            if s_val not in cache:
+                cache[s_val] = zoh(A, B, float(s_val))
+            As, Gs = cache[s_val]
+            sel = np.flatnonzero(s_off == s_val)
+            Xq[sel] = Xk[win[sel]] @ As.T + Ua[win[sel]] @ Gs.T
+        Vq = Xq @ A.T + Ua[win] @ B.T
+        return Xq[..., di], Vq[..., di]
+    return Track(kn, Xk[..., di], V0f[..., di], V1f[..., di], A0f[..., di], A1f[..., di], jerk, evaluate)

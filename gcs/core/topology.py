@@ -30,6 +30,7 @@ class Check:
     ok: bool
     detail: str
     data: dict = field(default_factory=dict)
+    gating: bool = True          # False: reported only, never decides a preflight (e.g. the paper's (10))
 
 
 @dataclass(frozen=True)

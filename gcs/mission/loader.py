@@ -188,7 +188,7 @@ def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
     return Mission(path=p, name=mm.name, description=mm.description, dyn=dyn, top=top,
                    formation=formation, leader_names=tuple(agents.leader_names), x0_leaders=x0L, x_init=xi,
                    r_min=mm.r_min, horizon=mm.horizon, full_state_distance=(DistanceNorm(mm.distance) is DistanceNorm.FULL_STATE),
-                   Q=Q, R=R, vehicles=vehicles, flight=mm.flight, notes=notes)
+                   Q=Q, R=R, vehicles=vehicles, flight=mm.flight, notes=notes, flight_given="flight" in data)
 
 
 def _validate(p: str, data: Any) -> MissionModel:

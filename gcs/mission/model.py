@@ -65,6 +65,7 @@ class Mission:
     vehicles: list[VehicleSpec]
     flight: FlightModel
     notes: list[str] = field(default_factory=list)
+    flight_given: bool = False       # the file has a flight section: it says at which rate it flies
 
     @property
     def origin(self) -> tuple[float, float, float]:

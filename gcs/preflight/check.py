@@ -1,18 +1,27 @@
-"""The preflight: Assumptions 1-6, Algorithm 1 and Theorem 1 for a mission (``tvgf check``).
+"""The preflight: Assumptions 1-6, Algorithm 1, Theorem 1 and the loop that flies (``tvgf check``).
 
 :func:`run_check` is pure (arrays in, a :class:`Report` out); ``tvgf fly`` calls it with
-the measured initial states. Check ids: A1..A6, pinning, feasibility_7, hurwitz,
-collision_paper, collision_rigorous, collision_predicted.
+the measured initial states (and its rate). Check ids: A1..A6, pinning, feasibility_7, hurwitz,
+sampled_loop, collision_paper, collision_rigorous, collision_certified, collision_predicted.
 
 It runs in steps, each a small function over one :class:`_Context`:
 structure (A3, A4-A6, pinning) -> time-dependent checks ((7), A2, A1) -> design (Algorithm 1)
--> collision certificates (Theorem 1 and beyond) -> the groups table.
+-> the sampled-data loop at the flight rate -> collision certificates -> the groups table.
 
-Which figure is what (all three are checks; ``ok`` needs every check):
-* ``collision_paper``: Theorem 1's sufficient condition (10) exactly as printed. It is kept
-  because users follow the paper, but it is not a valid guarantee (see gcs.core.certificate).
-* ``collision_rigorous``: the guarantee that follows from the Lyapunov function (14).
-* ``collision_predicted``: the exact nominal trajectories over the horizon (a prediction).
+What decides ``ok`` (the checks with ``gating`` True; every minimum over time is a certified lower
+bound, :mod:`gcs.core.separation`):
+* A1, A2, A3-A6, pinning, (7), hurwitz;
+* ``collision_certified``: a sound guarantee for the nominal continuous loop and every initial error
+  in a ball (exact norm c_ij = sup_t ||C_ij Phi_UU(t)||, or the level-set projection of the Lyapunov
+  function (14), whichever is larger): gamma_k - c ||e_U(0)|| > r_min;
+* ``collision_predicted``: the certified minimum of the exact nominal trajectories over the horizon,
+  above r_min plus a stated margin for model error (MODEL_MARGIN_FRACTION of r_min);
+* ``sampled_loop``: the loop that flies, at ``flight.rate`` with the zero-order hold and the measured
+  one-tick delay: spectral radius < 1 and its certified minimum distances above r_min plus the margin;
+  it names the largest stable and the largest safe period. It gates missions that give a ``flight``
+  section (or a rate); for the others it is reported.
+Reported only (``gating`` False): ``collision_paper`` (Theorem 1's (10) as printed; Theorem 1 is false,
+see missions/theorem1-counterexample.yaml) and ``collision_rigorous`` (the earlier Lyapunov bound).
 """
 from __future__ import annotations
 
@@ -20,8 +29,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.core.certificate import (GroupBound, Prediction, formation_separation, paper_bound, predict,
-                                  reference_separation, rigorous_bound)
+from gcs.core.certificate import (CertifiedPrediction, GroupBound, MinDistance, PairCertificate, Prediction,
+                                  certified_prediction, exact_norm_certificates, formation_track, level_set_certificates,
+                                  paper_bound, predict, reference_track, rigorous_bound)
+from gcs.core.sampled import (SampledLoop, delayed_radius, laplacian_eigenvalues, largest_stable_period,
+                              sampled_track, sampled_trajectory)
+from gcs.core.separation import CertifiedMin, certified_min_between, certified_min_within
 from gcs.core.design import Design, design
 from gcs.core.dynamics import input_transform, leader_states, uncontrollable_unstable_modes
 from gcs.core.formation import residual_7
@@ -32,29 +45,35 @@ __all__ = ["Report", "run_check", "check_times"]
 
 FEASIBILITY_TOL = 1e-8
 CHECK_ORDER = ["A1", "A2", "A3", "A4", "A5", "A6", "pinning", "feasibility_7"]
+MODEL_MARGIN_FRACTION = 0.1     # predicted distances must exceed r_min by 10 % of r_min (model error)
+BRIDGE_DELAY_TICKS = 1.0        # the bridge applies the input computed from the previous tick's measurement
 
 
 def check_times(horizon_s: float, max_step_s: float = 0.05, min_samples: int = 201, max_samples: int = 2001) -> np.ndarray:
-    """Uniform sample times (s) over [0, horizon_s] on which the time-dependent checks evaluate h, x_0k and e."""
+    """Uniform knots (s) over [0, horizon_s] on which the time-dependent checks evaluate h and x_0k
+    exactly. Minima over time are certified between the knots (:mod:`gcs.core.separation`), so the
+    number of knots decides speed, not soundness; condition (7) is checked on them."""
     k = int(np.clip(np.ceil(horizon_s / max_step_s) + 1, min_samples, max_samples))
     return np.linspace(0.0, horizon_s, k)
 
 
 @dataclass
 class Report:
-    """Everything ``tvgf check`` prints. ``ok`` is True when every check passed."""
+    """Everything ``tvgf check`` prints. ``ok`` is True when every gating check passed."""
 
     mission: Mission
     checks: list[Check]
     design: Design | None
     groups: list[dict]
-    prediction: Prediction | None
+    prediction: CertifiedPrediction | Prediction | None
     notes: list[str] = field(default_factory=list)
     horizon: float | None = None      # s actually used by the time-dependent checks (None: the mission's)
+    sampled: dict | None = None       # the sampled-data loop at the flight rate (see _sampled_loop)
+    margin_m: float = 0.0             # the model-error margin above r_min of the predicted distances
 
     @property
     def ok(self) -> bool:
-        return all(c.ok for c in self.checks)
+        return all(c.ok for c in self.checks if c.gating)
 
     def check(self, cid: str) -> Check:
         return next(c for c in self.checks if c.id == cid)
@@ -65,11 +84,14 @@ class Report:
             "ok": self.ok,
             "mission": self.mission.name,
             "file": self.mission.path,
-            "checks": [{"id": c.id, "ok": c.ok, "detail": c.detail} for c in self.checks],
+            "checks": [{"id": c.id, "ok": c.ok, "gating": c.gating, "detail": c.detail} for c in self.checks],
             "design": None if d is None else {
-                "P": d.P.tolist(), "K": d.K.tolist(), "gamma": d.gamma, "D": np.diag(d.D).tolist(),
+                "P": d.P.tolist(), "K": d.K.tolist(), "gamma": d.gamma, "gamma_printed": d.gamma_printed,
+                "D_method": d.D_method, "D": np.diag(d.D).tolist(),
                 "riccati_residual": d.riccati_residual, "max_real_closed_loop_eig": d.max_real_eig,
             },
+            "sampled_loop": self.sampled,
+            "model_margin": self.margin_m,
             "groups": self.groups,
             "notes": self.notes,
         }
@@ -81,8 +103,8 @@ def _fmt(x: float) -> str:
 
 @dataclass
 class _Context:
-    """What the steps of :func:`run_check` share: the mission, the states at t = 0, the sample
-    times (s) with h, dh/dt (T, M, n) on them, and what the steps found so far."""
+    """What the steps of :func:`run_check` share: the mission, the states at t = 0, the knots (s)
+    with h, dh/dt (T, M, n) on them, the flown loop, and what the steps found so far."""
 
     ms: Mission
     x_init: np.ndarray               # (M, n)
@@ -91,11 +113,17 @@ class _Context:
     times: np.ndarray                # (T,)
     H: np.ndarray                    # (T, M, n) h(times)
     Hd: np.ndarray                   # (T, M, n) dh/dt(times)
+    loop: SampledLoop
+    loop_gates: bool
+    margin_m: float
     checks: list[Check] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
-    gamma_k: list[float] = field(default_factory=list)
+    gamma_k: list[float] = field(default_factory=list)          # certified lower bounds (A2)
+    gamma_k_upper: list[float] = field(default_factory=list)
     design: Design | None = None
-    prediction: Prediction | None = None
+    prediction: CertifiedPrediction | Prediction | None = None
+    sampled: dict | None = None
+    formation_track: object = None     # the A2 Track (knots = times), reused by A1
 
     def ok(self, cid: str) -> bool:
         return next(c for c in self.checks if c.id == cid).ok
@@ -107,30 +135,38 @@ class _Context:
 
 
 def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np.ndarray | None = None,
-              horizon: float | None = None) -> Report:
+              horizon: float | None = None, rate_hz: float | None = None, delay_ticks: float = BRIDGE_DELAY_TICKS,
+              latency_s: float = 0.0) -> Report:
     """Run the whole preflight on ``mission`` (optionally with measured initial states).
 
-    x_init (M, n) follower states and x0_leaders (N, n) leader states at t = 0
-    override the mission's; ``horizon`` (s) overrides the mission's horizon.
+    x_init (M, n) follower states and x0_leaders (N, n) leader states at t = 0 override the mission's;
+    ``horizon`` (s) overrides the mission's horizon. The sampled-data loop is certified at ``rate_hz``
+    (default: the mission's flight.rate) with the input applied ``delay_ticks`` periods plus
+    ``latency_s`` seconds after its measurement; it gates when the mission has a flight section or
+    ``rate_hz`` is given.
     """
     ms = mission
     H_s = ms.horizon if horizon is None else float(horizon)
     times = check_times(H_s)
+    rate = float(ms.flight.rate if rate_hz is None else rate_hz)
     ctx = _Context(ms=ms, x_init=ms.x_init if x_init is None else np.asarray(x_init, dtype=float),
                    x0_leaders=ms.x0_leaders if x0_leaders is None else np.asarray(x0_leaders, dtype=float),
                    horizon_s=H_s, times=times, H=ms.formation.h(times), Hd=ms.formation.hdot(times),
-                   notes=list(ms.notes))
+                   loop=SampledLoop(1.0 / rate, delay_ticks, latency_s),
+                   loop_gates=bool(ms.flight_given or rate_hz is not None),
+                   margin_m=MODEL_MARGIN_FRACTION * ms.r_min, notes=list(ms.notes))
     _structure_checks(ctx)
     _time_checks(ctx)
     ctx.checks.sort(key=lambda c: CHECK_ORDER.index(c.id))
     groups = _groups_table(ctx)
     if _designable(ctx):
         _design_step(ctx)
+        _sampled_loop(ctx)
         _collision_certificates(ctx, groups)
     else:
         _skip_design(ctx, groups)
     return Report(mission=ms, checks=ctx.checks, design=ctx.design, groups=groups, prediction=ctx.prediction,
-                  notes=ctx.notes, horizon=H_s)
+                  notes=ctx.notes, horizon=H_s, sampled=ctx.sampled, margin_m=ctx.margin_m)
 
 
 # ----------------------------------------------------------------------------- structure
@@ -170,7 +206,7 @@ def _time_checks(ctx: _Context) -> None:
 
 
 def _feasibility_7(ctx: _Context) -> None:
-    """Condition (7), Bhat (A h_i - dh_i/dt) = 0, on the sample times."""
+    """Condition (7), Bhat (A h_i - dh_i/dt) = 0, on the knots."""
     dyn, top = ctx.ms.dyn, ctx.ms.top
     res, tres = residual_7(dyn, ctx.ms.formation, ctx.times, ctx.H, ctx.Hd)
     worst = int(np.argmax(res)) if len(res) else 0
@@ -186,40 +222,51 @@ def _feasibility_7(ctx: _Context) -> None:
                             {"residual": res.tolist(), "time": tres.tolist(), "worst": top.follower_names[worst]}))
 
 
+def _md(c: CertifiedMin, names) -> MinDistance:
+    """The attained end of a certified minimum as a MinDistance (value = the certified lower bound)."""
+    if c.i < 0:
+        return MinDistance(c.lower, "-", "-", float("nan"))
+    return MinDistance(c.lower, names[c.i], names[c.j], c.t)
+
+
 def _formation_separation(ctx: _Context) -> None:
-    """A2: gamma_k, the smallest distance between formation positions of two followers of group k."""
+    """A2: gamma_k, the smallest distance between formation positions of two followers of group k,
+    as a certified lower bound over the horizon (and the attained upper end)."""
     ms, top = ctx.ms, ctx.ms.top
-    seps = formation_separation(ctx.H[..., ms.dist_index], top, ctx.times)
-    ctx.gamma_k = [s.value for s in seps]
-    bad = [f"group {top.group_names[k]}: {s.a}-{s.b} only {s.value:.4g} m apart at t={s.t:.2f}s"
+    tr = ctx.formation_track = formation_track(ms.formation, ms.dist_index, ctx.times, ctx.H, ctx.Hd)
+    found = certified_min_within(tr, [top.members(k) for k in range(top.N)])
+    ctx.gamma_k = [c.lower for c in found]
+    ctx.gamma_k_upper = [c.upper for c in found]
+    seps = [_md(c, top.follower_names) for c in found]
+    bad = [f"group {top.group_names[k]}: {s.a}-{s.b} only {s.value:.4g} m apart near t={s.t:.2f}s"
            for k, s in enumerate(seps) if not s.value > ms.r_min]
     if bad:
-        ctx.checks.append(Check("A2", False, "; ".join(bad) + f" (need gamma_k > r_min = {ms.r_min:g})"))
+        ctx.checks.append(Check("A2", False, "; ".join(bad) + f" (certified; need gamma_k > r_min = {ms.r_min:g})"))
     else:
-        ctx.checks.append(Check("A2", True, "gamma_k > r_min in every group: " + ", ".join(
+        ctx.checks.append(Check("A2", True, "gamma_k > r_min in every group (certified lower bounds): " + ", ".join(
             f"{top.group_names[k]} {_fmt(g)}" for k, g in enumerate(ctx.gamma_k))))
 
 
 def _reference_separation(ctx: _Context) -> None:
-    """A1: the references x_0k + h_i of different groups (and real leader vehicles) keep r_min apart."""
+    """A1: the references x_0k + h_i of different groups (and real leader vehicles) keep r_min apart
+    (certified lower bound over the horizon)."""
     ms, top, di = ctx.ms, ctx.ms.top, ctx.ms.dist_index
-    XL = leader_states(ms.dyn.A, ctx.x0_leaders, ctx.times)                      # (T, N, n), eq. (2)
-    ref = (XL[:, top.group_of, :] + ctx.H)[..., di]
-    labels, names = top.group_of.copy(), list(top.follower_names)
-    real_leaders = [v for v in ms.vehicles if v.role == "leader"]
-    if real_leaders:
-        ref = np.concatenate([ref, XL[:, [v.index for v in real_leaders], :][..., di]], axis=1)
-        labels = np.concatenate([labels, [v.index for v in real_leaders]])
-        names += [v.agent for v in real_leaders]
-    sep = reference_separation(ref, labels, names, ctx.times)
     if top.N < 2:
         ctx.checks.append(Check("A1", True, "single group: nothing to separate"))
-    elif sep.value >= ms.r_min:
-        ctx.checks.append(Check("A1", True, f"groups' references stay {sep.value:.4g} m >= r_min apart (closest {sep.a}-{sep.b} at t={sep.t:.2f}s)",
-                                {"min": sep.as_dict()}))
+        return
+    real_leaders = [v for v in ms.vehicles if v.role == "leader"]
+    tr = reference_track(ms.dyn.A, ctx.x0_leaders, ms.formation, top.group_of, di, ctx.times,
+                         [v.index for v in real_leaders], ctx.H, ctx.Hd, ft=ctx.formation_track)
+    labels = np.concatenate([top.group_of, [v.index for v in real_leaders]]).astype(int)
+    names = list(top.follower_names) + [v.agent for v in real_leaders]
+    c = certified_min_between(tr, labels)
+    sep = _md(c, names)
+    if sep.value >= ms.r_min:
+        ctx.checks.append(Check("A1", True, f"groups' references stay {sep.value:.4g} m >= r_min apart (certified; closest {sep.a}-{sep.b} near t={sep.t:.2f}s)",
+                                {"min": sep.as_dict(), "upper": c.upper}))
     else:
-        ctx.checks.append(Check("A1", False, f"references of different groups come {sep.value:.4g} m close ({sep.a}-{sep.b} at t={sep.t:.2f}s) "
-                                f"< r_min = {ms.r_min:g}: move the leaders or shrink the formations", {"min": sep.as_dict()}))
+        ctx.checks.append(Check("A1", False, f"references of different groups come {sep.value:.4g} m close ({sep.a}-{sep.b} near t={sep.t:.2f}s) "
+                                f"< r_min = {ms.r_min:g}: move the leaders or shrink the formations", {"min": sep.as_dict(), "upper": c.upper}))
 
 
 # ----------------------------------------------------------------------------- Algorithm 1
@@ -234,83 +281,216 @@ def _design_step(ctx: _Context) -> None:
 
 def _skip_design(ctx: _Context, groups: list[dict]) -> None:
     why = "topology fails A4-A6/pinning" if not _topology_ok(ctx) else "(A, B) fails A3"
-    for cid in ("hurwitz", "collision_paper", "collision_rigorous", "collision_predicted"):
-        ctx.checks.append(Check(cid, False, f"not computed: {why}"))
+    for cid in ("hurwitz", "sampled_loop", "collision_paper", "collision_rigorous", "collision_certified",
+                "collision_predicted"):
+        ctx.checks.append(Check(cid, False, f"not computed: {why}",
+                                gating=cid not in ("collision_paper", "collision_rigorous")))
     e0, top = ctx.e0, ctx.ms.top
     for k, g in enumerate(groups):
         g.update({"e0_norm": float(np.linalg.norm(e0[top.members(k)])), "bound_paper": None,
                   "margin_paper": None, "min_distance_predicted": None})
 
 
+# ----------------------------------------------------------------------------- the loop that flies
+def _sampled_certificate(ctx: _Context, loop: SampledLoop) -> dict:
+    """Spectral radius of the delayed sampled loop and, when stable, the certified minimum distances of
+    its exact trajectory over the horizon (inside each group and between groups)."""
+    ms, top, des = ctx.ms, ctx.ms.top, ctx.design
+    lams = laplacian_eigenvalues(top)
+    rho = delayed_radius(ms.dyn.A, ms.dyn.B, lams, des.K, loop)
+    out = {"period_s": loop.period_s, "rate_hz": 1.0 / loop.period_s, "delay_s": loop.delay_s,
+           "spectral_radius": rho, "stable": bool(rho < 1.0), "intra": None, "inter": None, "safe": False}
+    if not rho < 1.0 or not ctx.ok("feasibility_7"):
+        return out
+    traj = sampled_trajectory(ms.dyn, top, des.K, ms.formation, ctx.x_init, ctx.x0_leaders, loop, ctx.horizon_s)
+    tr = sampled_track(traj, ms.dyn, ms.dist_index)
+    intra = certified_min_within(tr, [top.members(k) for k in range(top.N)])
+    inter = certified_min_between(tr, top.group_of) if top.N > 1 else None
+    need = ms.r_min + ctx.margin_m
+    out["intra"] = [_md(c, top.follower_names).as_dict() | {"upper": c.upper} for c in intra]
+    out["inter"] = None if inter is None else _md(inter, top.follower_names).as_dict() | {"upper": inter.upper}
+    out["safe"] = bool(all(c.lower > need for c in intra if c.i >= 0) and (inter is None or inter.lower > need))
+    out["final_error"] = float(np.linalg.norm(traj.X[-1] - _ref_at(ctx, traj.ticks[-1]), axis=1).max())
+    return out
+
+
+def _ref_at(ctx: _Context, t: float) -> np.ndarray:
+    """x_0k(t) + h_i(t) of every follower, (M, n)."""
+    ms = ctx.ms
+    return leader_states(ms.dyn.A, ctx.x0_leaders, np.array([t]))[0][ms.top.group_of] + ms.formation.h(float(t))
+
+
+def _largest_safe_period(ctx: _Context, p_stable: float) -> float:
+    """The largest period (s) at which the sampled loop is stable and certified collision-free, by
+    bisection between p_stable / 16 and min(p_stable, the flown period); 0 if none in that range."""
+    hi = min(p_stable * (1 - 1e-6), ctx.loop.period_s)
+    safe = lambda p: _sampled_certificate(ctx, ctx.loop.with_period(p))["safe"]     # noqa: E731
+    if safe(hi):
+        return hi
+    lo = p_stable / 16.0
+    if not safe(lo):
+        return 0.0
+    for _ in range(10):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if safe(mid) else (lo, mid)
+    return lo
+
+
+def _sampled_loop(ctx: _Context) -> None:
+    """sampled_loop: the loop at the flight rate with ZOH and the measurement delay."""
+    ms, des = ctx.ms, ctx.design
+    loop = ctx.loop
+    cert = _sampled_certificate(ctx, loop)
+    cert["largest_stable_period_s"] = largest_stable_period(ms.dyn.A, ms.dyn.B, laplacian_eigenvalues(ms.top), des.K, loop)
+    cert["gating"] = ctx.loop_gates
+    head = (f"{cert['rate_hz']:g} Hz (period {loop.period_s:.4g} s) with the input applied {loop.delay_s:.4g} s after "
+            f"its measurement: spectral radius {cert['spectral_radius']:.4g}")
+    if not ctx.ok("feasibility_7"):
+        ok, txt = cert["stable"], head + "; distances not certified: (7) fails"
+    elif not cert["stable"]:
+        ok, txt = False, head + " >= 1: UNSTABLE"
+    else:
+        intra = ", ".join(f"{ms.top.group_names[k]} {_fmt(d['value'])}" for k, d in enumerate(cert["intra"]))
+        inter = "" if cert["inter"] is None else f"; between groups {_fmt(cert['inter']['value'])}"
+        ok = cert["safe"]
+        txt = (head + f" < 1; certified min distance in group {intra}{inter}"
+               + ("" if ok else f": below r_min + margin = {ms.r_min + ctx.margin_m:g}"))
+    # the search for the largest safe period simulates the loop a dozen times: only when it gates
+    cert["largest_safe_period_s"] = (loop.period_s if ok else None if not (ctx.ok("feasibility_7") and ctx.loop_gates)
+                                     else _largest_safe_period(ctx, cert["largest_stable_period_s"]))
+    txt += f"; largest stable period {cert['largest_stable_period_s']:.4g} s"
+    if not ok and cert["largest_safe_period_s"] is not None:
+        ls = cert["largest_safe_period_s"]
+        txt += (f"; largest safe period {ls:.4g} s ({1 / ls:.3g} Hz)" if ls > 0 else "; no safe period found")
+    if not ctx.loop_gates:
+        txt += " (reported only: the mission has no flight section)"
+    ctx.sampled = cert
+    ctx.checks.append(Check("sampled_loop", ok, txt, {k: v for k, v in cert.items() if k not in ("intra", "inter")},
+                            gating=ctx.loop_gates))
+
+
 # ----------------------------------------------------------------------------- Theorem 1 and beyond
 def _collision_certificates(ctx: _Context, groups: list[dict]) -> None:
-    """collision_paper ((10) as printed), collision_rigorous (Lyapunov (14)), collision_predicted."""
+    """collision_paper ((10) as printed, reported), collision_rigorous (the earlier Lyapunov (14) bound,
+    reported), collision_certified (exact norm / level set, gating), collision_predicted (gating)."""
     ms, top, des = ctx.ms, ctx.ms.top, ctx.design
     e0 = ctx.e0
     pb = paper_bound(des, top, e0, ctx.gamma_k, ms.r_min)
     rb = rigorous_bound(des, top, e0, ctx.gamma_k, ms.r_min)
+    ls = level_set_certificates(des, top, e0, ctx.gamma_k, ms.r_min, ms.dist_index)
+    en = exact_norm_certificates(des, ms.dyn.A, ms.dyn.B, top, e0, ctx.gamma_k, ms.r_min, ms.dist_index)
+    best = [max((c for c in (a, b) if c is not None), key=lambda c: c.guaranteed_min_distance) for a, b in zip(ls, en)]
     pred = ctx.prediction = _predict(ctx)
     for k, g in enumerate(groups):
+        mem = top.members(k)
+        pr = pred.intra[k]
         g.update({
-            "e0_norm": pb[k].e0_norm, "bound_paper": pb[k].bound, "margin_paper": pb[k].margin,
-            "k_e_paper": pb[k].extra["k_e"],
+            "e0_norm": pb[k].e0_norm, "e0_norm_upstream": best[k].e0_norm_upstream,
+            "bound_paper": pb[k].bound, "margin_paper": pb[k].margin, "k_e_paper": pb[k].extra["k_e"],
+            "tolerable_radius_paper": pb[k].bound,
             "bound_rigorous_E": rb[k].bound, "k_e_rigorous": rb[k].extra["k_e_rigorous"],
-            "guaranteed_min_distance": rb[k].extra["guaranteed_min_distance"],
+            "guaranteed_min_distance_rigorous": rb[k].extra["guaranteed_min_distance"],
+            "tolerable_radius_rigorous": ((ctx.gamma_k[k] - ms.r_min) / (np.sqrt(2.0) * rb[k].extra["k_e_rigorous"])
+                                          if len(mem) > 1 else np.inf),
             "margin_rigorous": rb[k].margin, "upstream_groups": rb[k].extra["upstream_groups"],
-            "min_distance_predicted": pred.intra[k].value if np.isfinite(pred.intra[k].value) else None,
-            "min_distance_predicted_pair": [pred.intra[k].a, pred.intra[k].b],
-            "min_distance_predicted_t": pred.intra[k].t,
+            "level_set": ls[k].as_dict(), "exact_norm": None if en[k] is None else en[k].as_dict(),
+            "guaranteed_min_distance": best[k].guaranteed_min_distance, "guarantee_method": best[k].method,
+            "tolerable_radius": max(c.tolerable_radius for c in (ls[k], en[k]) if c is not None),
+            "min_distance_predicted": _value(pr),
+            "min_distance_predicted_upper": _upper(pr),
+            "min_distance_predicted_pair": _pair_names(pr, top.follower_names),
+            "min_distance_predicted_t": _time(pr),
+            "min_distance_sampled": (None if not ctx.sampled or not ctx.sampled.get("intra") else
+                                     ctx.sampled["intra"][k]["value"]),
         })
     ctx.checks.append(_bound_check("collision_paper", pb, "paper's (10): ||e_k(0)|| < (gamma_k - r_min)/(k_e sqrt(g_k))",
-                                   lambda b: f"{b.group} {b.e0_norm:.4g} vs {b.bound:.4g}"))
-    ctx.checks.append(_bound_check("collision_rigorous", rb, "Lyapunov (14) guarantee gamma_k - sqrt(2) E_k > r_min",
-                                   lambda b: f"{b.group} {b.extra['guaranteed_min_distance']:.4g} m"))
+                                   lambda b: f"{b.group} {b.e0_norm:.4g} vs {b.bound:.4g}", gating=False))
+    ctx.checks.append(_bound_check("collision_rigorous", rb, "Lyapunov (14) bound gamma_k - sqrt(2) E_k > r_min",
+                                   lambda b: f"{b.group} {b.extra['guaranteed_min_distance']:.4g} m", gating=False))
+    ctx.checks.append(_certified_check(best))
     ctx.checks.append(_prediction_check(ctx, pred))
     upstream = [g["name"] for g in groups if g["upstream_groups"]]
     if upstream:
         ctx.notes.append("the paper's per-group condition (10) ignores coupling from upstream groups; it matters for "
-                         + ", ".join(upstream) + " (the rigorous bound includes it)")
+                         + ", ".join(upstream) + " (the certificates include it)")
 
 
-def _predict(ctx: _Context) -> Prediction:
-    """The exact nominal closed loop from e(0); with the residual of (7) as a forcing term when (7) fails."""
+def _pair_names(c, names) -> list[str]:
+    if isinstance(c, CertifiedMin):
+        return [names[c.i], names[c.j]] if c.i >= 0 else ["-", "-"]
+    return [c.a, c.b]
+
+
+def _value(c):
+    v = c.lower if isinstance(c, CertifiedMin) else c.value
+    return float(v) if np.isfinite(v) else None
+
+
+def _upper(c):
+    v = c.upper if isinstance(c, CertifiedMin) else c.value
+    return float(v) if np.isfinite(v) else None
+
+
+def _time(c):
+    return float(c.t)
+
+
+def _predict(ctx: _Context) -> CertifiedPrediction | Prediction:
+    """The exact nominal closed loop from e(0), certified between knots (:func:`certified_prediction`);
+    when (7) fails the residual is a forcing term and the sampled prediction is not certified."""
     ms, dyn = ctx.ms, ctx.ms.dyn
-    forcing = None
-    if not ctx.ok("feasibility_7"):
-        Bbar, _ = input_transform(dyn.B)
-        Pi = np.eye(dyn.n) - dyn.B @ Bbar
+    if ctx.ok("feasibility_7"):
+        return certified_prediction(ctx.design, dyn.A, dyn.B, ms.top, ctx.e0, ms.formation, ctx.x0_leaders,
+                                    ms.dist_index, ctx.horizon_s, ft=ctx.formation_track)
+    Bbar, _ = input_transform(dyn.B)
+    Pi = np.eye(dyn.n) - dyn.B @ Bbar
 
-        def forcing(t):
-            return (ms.formation.h(t) @ dyn.A.T - ms.formation.hdot(t)) @ Pi.T
-        ctx.notes.append("condition (7) fails: the prediction integrates e' = A_cl e + (I - B Bbar)(A h - dh/dt) "
-                         "(DOP853, rtol 1e-10); the tracking error does not converge to 0")
+    def forcing(t):
+        return (ms.formation.h(t) @ dyn.A.T - ms.formation.hdot(t)) @ Pi.T
+    ctx.notes.append("condition (7) fails: the prediction integrates e' = A_cl e + (I - B Bbar)(A h - dh/dt) "
+                     "(DOP853, rtol 1e-10, minima over samples, not certified); the tracking error does not converge to 0")
     return predict(ctx.design, dyn.A, dyn.B, ms.top, ctx.e0, ms.formation.h, ctx.x0_leaders, ms.dist_index,
                    ctx.horizon_s, forcing=forcing, hdot_fn=ms.formation.hdot, grid=(ctx.times, ctx.H, ctx.Hd))
 
 
-def _prediction_check(ctx: _Context, pred: Prediction) -> Check:
+def _prediction_check(ctx: _Context, pred) -> Check:
     ms, top = ctx.ms, ctx.ms.top
-    bad = [f"group {top.group_names[k]}: {d.a}-{d.b} {d.value:.4g} m at t={d.t:.2f}s"
-           for k, d in enumerate(pred.intra) if not d.value > ms.r_min]
-    if np.isfinite(pred.inter.value) and pred.inter.value <= ms.r_min:
-        bad.append(f"between groups: {pred.inter.a}-{pred.inter.b} {pred.inter.value:.4g} m at t={pred.inter.t:.2f}s")
-    intra_txt = ", ".join(f"{top.group_names[k]} {_fmt(d.value)}" for k, d in enumerate(pred.intra))
-    txt = (f"exact nominal trajectories over {ctx.horizon_s:g}s: min distance in group {intra_txt}; between groups "
-           f"{_fmt(pred.inter.value)}; final max ||e_i|| {pred.final_error:.3g}")
-    return Check("collision_predicted", not bad, txt if not bad else "predicted below r_min: " + "; ".join(bad) + ". " + txt,
-                 {"inter": pred.inter.as_dict()})
+    need = ms.r_min + ctx.margin_m
+    names = top.follower_names
+    certified = isinstance(pred, CertifiedPrediction)
+    intra = [(_md(c, names) if certified else c) for c in pred.intra]
+    inter = _md(pred.inter, names) if certified else pred.inter
+    bad = [f"group {top.group_names[k]}: {d.a}-{d.b} {d.value:.4g} m near t={d.t:.2f}s"
+           for k, d in enumerate(intra) if not d.value > need]
+    if np.isfinite(inter.value) and not inter.value > need:
+        bad.append(f"between groups: {inter.a}-{inter.b} {inter.value:.4g} m near t={inter.t:.2f}s")
+    intra_txt = ", ".join(f"{top.group_names[k]} {_fmt(d.value)}" for k, d in enumerate(intra))
+    what = "certified min distance" if certified else "min distance over samples (NOT certified)"
+    txt = (f"exact nominal trajectories over {ctx.horizon_s:g}s: {what} in group {intra_txt}; between groups "
+           f"{_fmt(inter.value)}; final max ||e_i|| {pred.final_error:.3g}; need > r_min + margin = {need:g}")
+    return Check("collision_predicted", not bad, txt if not bad else "predicted below r_min + margin: " + "; ".join(bad) + ". " + txt,
+                 {"inter": inter.as_dict()})
 
 
-def _bound_check(cid: str, bounds: list[GroupBound], what: str, fmt) -> Check:
+def _certified_check(best: list[PairCertificate]) -> Check:
+    bad = [c for c in best if not c.ok]
+    body = ", ".join(f"{c.group} {c.guaranteed_min_distance:.4g} m ({c.method}, radius {c.tolerable_radius:.3g})" for c in best)
+    what = "guaranteed for every t >= 0 and every initial error within the radius: gamma_k - c ||e_U(0)|| > r_min"
+    return Check("collision_certified", not bad, (what + ": " + body) if not bad else
+                 "fails for " + ", ".join(c.group for c in bad) + "; " + what + ": " + body)
+
+
+def _bound_check(cid: str, bounds: list[GroupBound], what: str, fmt, gating: bool = True) -> Check:
     bad = [b for b in bounds if not b.ok]
     body = ", ".join(fmt(b) for b in bounds)
-    return Check(cid, not bad, (what + ": " + body) if not bad else
+    return Check(cid, not bad, ((what + ": " + body) if not bad else
                  ("fails for " + ", ".join(b.group for b in bad) + "; " + what + ": " + body))
+                 + ("" if gating else " (reported, does not gate)"), gating=gating)
 
 
 # ----------------------------------------------------------------------------- the groups table
 def _groups_table(ctx: _Context) -> list[dict]:
-    """One row per group (name, followers, gamma_k); the certificate steps add their columns."""
+    """One row per group (name, followers, gamma_k certified and attained); the later steps add columns."""
     top = ctx.ms.top
     return [{"name": top.group_names[k], "followers": [top.follower_names[i] for i in top.members(k)],
-             "gamma_k": ctx.gamma_k[k]} for k in range(top.N)]
+             "gamma_k": ctx.gamma_k[k], "gamma_k_upper": ctx.gamma_k_upper[k]} for k in range(top.N)]

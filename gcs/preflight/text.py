@@ -17,23 +17,32 @@ def format_report(rep) -> str:
              f"horizon {(ms.horizon if getattr(rep, 'horizon', None) is None else rep.horizon):g} s",
              "", f"{'check':<20} {'result':<6} detail", f"{'-' * 20} {'-' * 6} {'-' * 50}"]
     for c in rep.checks:
-        lines.append(f"{c.id:<20} {'ok' if c.ok else 'FAIL':<6} {c.detail}")
+        res = ("ok" if c.ok else "FAIL") if getattr(c, "gating", True) else ("(ok)" if c.ok else "(fail)")
+        lines.append(f"{c.id:<20} {res:<6} {c.detail}")
     d = rep.design
     if d is not None:
         lines += ["", "design (Algorithm 1):", "  P (Riccati (9)) =", _fmt_matrix(d.P),
                   "  K = -gamma B^T P =", _fmt_matrix(d.K),
-                  f"  gamma = {d.gamma:.6g}   D = diag({', '.join(f'{v:.4g}' for v in d.D[:12])}{', ...' if len(d.D) > 12 else ''})"]
+                  f"  gamma = {d.gamma:.6g} (lambda_max(D, S), D by {d.D_method}; printed Algorithm 1 would give {d.gamma_printed:.4g})",
+                  f"  D = diag({', '.join(f'{v:.4g}' for v in d.D[:12])}{', ...' if len(d.D) > 12 else ''})"]
     lines += ["", f"{'group':<10} {'gamma_k':>9} {'||e_k(0)||':>11} {'bound(10)':>10} {'margin':>9} "
-              f"{'guar.min':>9} {'pred.min':>9}"]
+              f"{'radius':>8} {'guar.min':>9} {'pred.min':>9} {'samp.min':>9}"]
     for g in rep.groups:
         def f(v):
             return "-" if v is None else ("inf" if not np.isfinite(v) else f"{v:.4g}")
         lines.append(f"{g['name']:<10} {f(g['gamma_k']):>9} {f(g['e0_norm']):>11} {f(g.get('bound_paper')):>10} "
-                     f"{f(g.get('margin_paper')):>9} {f(g.get('guaranteed_min_distance')):>9} {f(g.get('min_distance_predicted')):>9}")
-    lines += ["", "  bound(10), margin: the paper's Theorem 1 (a published claim, not a proof);",
-              "  guar.min: smallest distance guaranteed by the Lyapunov function (14);",
-              "  pred.min: smallest distance of the exact nominal trajectories (a prediction)."]
+                     f"{f(g.get('margin_paper')):>9} {f(g.get('tolerable_radius')):>8} {f(g.get('guaranteed_min_distance')):>9} "
+                     f"{f(g.get('min_distance_predicted')):>9} {f(g.get('min_distance_sampled')):>9}")
+    sl = getattr(rep, "sampled", None)
+    lines += ["", "  gamma_k: certified lower bound of the formation's own separation (A2);",
+              "  bound(10), margin: the paper's Theorem 1 (a published claim, false in general; reported, not gating);",
+              "  radius: largest ||e_U(0)|| (the group's and its upstream groups' initial errors) still guaranteed;",
+              "  guar.min: distance guaranteed for all t >= 0 (exact-norm or level-set certificate, nominal loop);",
+              f"  pred.min: certified minimum of the exact nominal trajectories (must exceed r_min + {getattr(rep, 'margin_m', 0.0):.3g});",
+              "  samp.min: the same for the sampled loop at the flight rate with the measurement delay"
+              + ("" if not sl else f" ({sl['rate_hz']:g} Hz, delay {sl['delay_s']:.3g} s, spectral radius {sl['spectral_radius']:.4g})") + "."]
     if rep.notes:
         lines += ["", "notes:"] + [f"  - {n}" for n in rep.notes]
-    lines += ["", "PREFLIGHT PASSED" if rep.ok else "PREFLIGHT FAILED: " + ", ".join(c.id for c in rep.checks if not c.ok)]
+    lines += ["", "PREFLIGHT PASSED" if rep.ok else "PREFLIGHT FAILED: " + ", ".join(c.id for c in rep.checks
+                                                                         if not c.ok and getattr(c, "gating", True))]
     return "\n".join(lines)
