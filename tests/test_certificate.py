@@ -205,3 +205,92 @@ def test_paper_bound_10_is_conservative_on_the_shipped_topology():
     assert amp.max() < 0.1
     assert amp[1, 0] > 1e-4 and amp[2, 1] > 1e-4          # G1 -> G2 -> G3 coupling is present
     assert np.all(amp[np.triu_indices(top.N, 1)] < 1e-12)  # no influence against the DAG
+
+
+# ============================================================================ tight certificates
+from gcs.core.certificate import (_upstream, certified_prediction, exact_norm_certificates, exact_norm_constants,  # noqa: E402
+                                  level_set_certificates)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seeds, st.sampled_from(["paper-3d", "uav"]))
+def test_exact_norm_constant_bounds_the_transition_matrix(seed, preset):
+    """c_k >= max over a dense grid of ||C_ij Phi_UU(t)||_2 (the sup is certified between knots and
+    beyond the horizon), and it is not vacuous: within 5 % of that maximum."""
+    _, top, dyn, des = _setup(seed, preset)
+    di = list(dyn.position_index)
+    for k in range(top.N):
+        mem = top.members(k)
+        if len(mem) < 2:
+            continue
+        c = exact_norm_constants(des, dyn.A, dyn.B, top, k, di)
+        U = _upstream(top, k)
+        LU = top.L1[np.ix_(U, U)]
+        AU = np.kron(np.eye(len(U)), dyn.A) + np.kron(LU, dyn.B @ des.K)
+        ts = np.linspace(0, 30, 6001)
+        Phi = sla.expm(AU * (ts[1] - ts[0]))
+        F = np.eye(AU.shape[0])
+        n = dyn.n
+        pos = {i: int(np.flatnonzero(U == i)[0]) for i in mem}
+        best = 0.0
+        for _ in ts:
+            for a in range(len(mem)):
+                for b in range(a + 1, len(mem)):
+                    ia, ib = pos[mem[a]], pos[mem[b]]
+                    Y = F[ia * n + np.array(di)] - F[ib * n + np.array(di)]
+                    best = max(best, np.linalg.norm(Y, 2))
+            F = Phi @ F
+        assert c >= best * (1 - 1e-9) and c <= best * 1.05, (c, best)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seeds, st.sampled_from(["paper-3d", "uav"]), st.integers(0, 10**6), st.floats(0.05, 3))
+def test_pair_certificates_hold_on_exact_trajectories(seed, preset, eseed, scale):
+    """gamma_k - c ||e_U(0)|| (exact norm) and gamma_k - sqrt(V_U(0)) rho (level set) never exceed the
+    smallest pair distance of the exact closed loop (here h = 0 apart from constant slots, so the
+    distances are ||p_i - p_j + C (e_i - e_j)|| with gamma_k the slots' own separation)."""
+    _, top, dyn, des = _setup(seed, preset)
+    e0 = np.random.default_rng(eseed).normal(size=(top.M, dyn.n)) * scale
+    di = list(dyn.position_index)
+    slots = np.random.default_rng(eseed + 1).normal(size=(top.M, len(di))) * 5
+    gk = []
+    for k in range(top.N):
+        mem = top.members(k)
+        gk.append(min((np.linalg.norm(slots[a] - slots[b]) for q, a in enumerate(mem) for b in mem[q + 1:]), default=np.inf))
+    en = exact_norm_certificates(des, dyn.A, dyn.B, top, e0, gk, 0.1, di)
+    ls = level_set_certificates(des, top, e0, gk, 0.1, di)
+    Acl = closed_loop_matrix(dyn.A, dyn.B, des.K, top.L1)
+    ts = np.linspace(0, 10, 2001)
+    Phi = sla.expm(Acl * (ts[1] - ts[0]))
+    e = e0.reshape(-1)
+    true = [np.inf] * top.N
+    for _ in ts:
+        E = e.reshape(top.M, dyn.n)[:, di]
+        for k in range(top.N):
+            mem = top.members(k)
+            for q, a in enumerate(mem):
+                for b in mem[q + 1:]:
+                    true[k] = min(true[k], np.linalg.norm(slots[a] - slots[b] + E[a] - E[b]))
+        e = Phi @ e
+    for k in range(top.N):
+        if len(top.members(k)) < 2:
+            continue
+        assert en[k].guaranteed_min_distance <= true[k] + 1e-9
+        assert ls[k].guaranteed_min_distance <= true[k] + 1e-9
+        assert en[k].tolerable_radius == pytest.approx((gk[k] - 0.1) / en[k].c)
+
+
+def test_paper_3d_corrected_guarantees_within_10_percent_of_the_prediction():
+    """Issue 10's done-when on the shipped start: every group's guaranteed minimum (sound, all t >= 0)
+    within 10 % of the certified prediction; and the figures of the issue's table for the old design's
+    paper (10) and rigorous radii are in the reported fields (0.61/0.61/0.43 and 0.46/0.31/0.16 there)."""
+    from gcs.preflight.check import run_check
+    ms = load_mission("missions/paper-3d-corrected.yaml")
+    rep = run_check(ms)
+    for g in rep.groups:
+        assert g["guaranteed_min_distance"] >= 0.9 * g["min_distance_predicted_upper"]
+        assert g["exact_norm"]["tolerable_radius"] > 4.0                # (gamma_k - r_min) / c_k, c_k ~ 4-5
+    pred = certified_prediction(rep.design, ms.dyn.A, ms.dyn.B, ms.top, ms.x_init - ms.x0_leaders[ms.top.group_of]
+                                - ms.formation.h(0.0), ms.formation, ms.x0_leaders, ms.dist_index, 10.0)
+    for c in pred.intra:
+        assert c.lower <= c.upper

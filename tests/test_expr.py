@@ -185,3 +185,24 @@ def test_integer_powers_have_finite_derivatives_at_zero():
     # numbers in exponents are part of the template: t^2 and t^3 do not share one
     assert parse_formula("4*t^2").terms[0].template is not parse_formula("4*t^3").terms[0].template
     np.testing.assert_allclose(parse_formula("4*t^3").value(2.0), 32.0)
+
+
+# ----------------------------------------------------------------------------- interval enclosures
+from gcs.core.expr import formula_enclosure  # noqa: E402
+
+_ENCLOSE = ["15*sin(t + 2*pi/3) - 1.5*cos(t)", "4*cos(0.4*(t - 4*(1 - exp(-t/4))) + 2*pi*1/3)",
+            "t**2*exp(-t) + sqrt(t + 1)", "tanh(t)*(t - 3)**3 + log(t + 2)", "1/(t + 1) - atan(t)",
+            "t**1.5 + cosh(0.3*t) - sinh(0.2*t)", "acos(1/(t + 2)) + asin(0.5*sin(t))", "tan(0.1*t) * abs(t - 3)"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(_ENCLOSE), st.integers(0, 3), st.floats(0.0, 10.0), st.floats(1e-6, 2.0))
+def test_interval_enclosure_contains_every_value(text, k, lo, width):
+    """formula_enclosure(f^(k), [lo, hi]) contains f^(k)(t) for every t of a dense sample of [lo, hi]."""
+    f = parse_formula(text).derivative(k)
+    hi = lo + width
+    a, b = formula_enclosure(f, np.array([lo]), np.array([hi]))
+    v = f.value(np.linspace(lo, hi, 2001))
+    v = v[np.isfinite(v)]
+    assert np.all(v >= a[0]) and np.all(v <= b[0])
+    assert a[0] <= b[0]

@@ -155,3 +155,22 @@ def test_formation_vectorised_equals_per_formula():
             np.testing.assert_allclose(H[:, i, c], a.h[c].value(ts), atol=1e-13)
             np.testing.assert_allclose(Hd[:, i, c], a.hdot[c].value(ts), atol=1e-13)
     assert f.subset([4, 0]).agents == (agents[4], agents[0])
+
+
+def test_second_derivative_and_interval_bounds_of_a_formation():
+    """hddot is the exact second derivative (against a central difference of hdot), and
+    derivative_bound(order) is never below the sampled |h^(order)| over its windows."""
+    from gcs.core.dynamics import uav
+    from gcs.core.formation import Formation, from_positions, polygon_positions
+    d = uav(0.0, 0.0)
+    f = Formation([from_positions(f"F{q}", d, polygon_positions(d, q, 4, 5.0, 0.4, 0.2, spin_up=4.0)) for q in range(4)])
+    ts = np.linspace(0.0, 20.0, 401)
+    eps = 1e-5
+    np.testing.assert_allclose(f.hddot(ts), (f.hdot(ts + eps) - f.hdot(ts - eps)) / (2 * eps), atol=1e-6)
+    t0, t1 = ts[:-1], ts[1:]
+    for order in (2, 3):
+        B = f.derivative_bound(t0, t1, order)                                   # (W, M, n)
+        fine = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0, 1, 21)[None]   # (W, 21)
+        vals = np.stack([np.stack([g.derivative(order - 1).value(fine) for g in a.hdot]) for a in f.agents])  # (M, n, W, 21)
+        sampled = np.abs(vals).max(axis=-1).transpose(2, 0, 1)
+        assert np.all(B >= sampled - 1e-12) and np.median(B / np.maximum(sampled, 1e-9)) < 1.5

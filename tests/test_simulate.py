@@ -217,3 +217,17 @@ def test_leader_states_doubling_equals_expm():
             a = leader_states(ms.dyn.A, x0, ts)
             for q in range(0, count, max(1, count // 17)):
                 np.testing.assert_allclose(a[q], x0 @ sla.expm(ms.dyn.A * ts[q]).T, rtol=1e-11, atol=1e-11)
+
+
+def test_summary_certifies_a_crossing_between_ticks():
+    """The crossing-slots mission flown at 10 Hz: at every tick the two followers are >= 0.2 m apart, in
+    between they pass through each other; the summary's minimum is the certified one (and flags it)."""
+    ms = load_mission(MISSIONS / "crossing-slots.yaml")
+    des = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R)
+    res = simulate(ms, 502.0, 0.1, des=des, path="vectorised")
+    P = res.X[..., ms.dist_index]
+    assert np.linalg.norm(P[:, 0] - P[:, 1], axis=1).min() >= 0.1999
+    s = summarize(ms, res, continuous_check=False)
+    g = s["min_distance"]["groups"]["G1"]
+    assert g["value"] <= 1e-3 and g["value"] <= g["upper"] and abs(g["t"] - 500.25) < 0.01
+    assert s["collision"]

@@ -538,13 +538,14 @@ def certified_prediction(design: Design, A, B, top: Topology, e0: np.ndarray, fo
 #            rho_ij^2 = ||D_U^-1/2 L_U^-T u_ij||^2 lambda_max(C P^-1 C^T).
 # exact norm ||C_ij Phi_UU(t) e_U(0)|| <= c_ij ||e_U(0)|| with c_ij = sup_t>=0 ||C_ij Phi_UU(t)||_2, computed
 #            soundly: Y(t) = C_ij Phi(t) on knots (Y^T' = A_U^T Y^T, exact), between knots
-#            ||Y(t_q + s)|| <= ||Y(t_q)|| + sum_k s^k/k! ||Y(t_q) A_U^k||_F + remainder, and beyond the last
+#            ||Y(t_q + s)|| <= max(||Y||, ||Y + h Y'||) + h^2/2 e^(f h) ||Y A_U^2||_F on each half window h, and beyond the last
 #            knot T the level set of the state Phi(T) x: ||C_ij Phi(t) x|| <= rho_ij ||(W_U (x) P)^1/2 Phi(T)|| ||x||.
 #
 # The tolerable radius of a group is the largest ||e_U(0)|| for which the bound still guarantees r_min.
 
 EXACT_NORM_MAX_WORK = 2e7          # |U| n * (g_k d) * knots above which the exact norm is skipped (level set only)
 EXACT_NORM_MAX_STATE = 600         # |U| n above which the dense tail Phi(T) is not formed
+EXACT_NORM_STEP = 0.5              # knots of the exact norm every 0.5 / ||A_U||: the second-order rest is ~4 %
 
 
 @dataclass(frozen=True)
@@ -640,7 +641,6 @@ def exact_norm_constants(design: Design, A: np.ndarray, B: np.ndarray, top: Topo
     AU = sps.csr_matrix(sps.kron(sps.identity(len(U)), sps.csr_matrix(A)) + sps.kron(sps.csr_matrix(LU), sps.csr_matrix(B @ design.K)))
     N = AU.shape[0]
     f = norm2_bound(AU)
-    step = PREDICTION_NORM_STEP / f if f > 0 else 1.0
     pos = np.array([int(np.flatnonzero(U == i)[0]) for i in mem])
     Z0 = np.zeros((N, g * d))                                          # columns: unit_i (x) C^T
     for a, p_ in enumerate(pos):
@@ -656,37 +656,39 @@ def exact_norm_constants(design: Design, A: np.ndarray, B: np.ndarray, top: Topo
     wv, wV = np.linalg.eigh(np.kron(Wm, P))
     Wh = (wV * np.sqrt(np.maximum(wv, 0.0))) @ wV.T
     AUd = AU.toarray()
+    AT, A2T = AUd.T, (AUd @ AUd).T
+    step = EXACT_NORM_STEP / f if f > 0 else 1.0
     T_end = 10.0
-    terms = taylor_terms(f * step)
     ia, ib = np.triu_indices(g, 1)
+
+    def pair_norms(Zc):
+        """||Y_i - Y_j||_2 for all pairs, Zc (T, N, g d) the columns (C_i Phi)^T: (T, pairs)."""
+        Zr = Zc.reshape(Zc.shape[0], N, g, d)
+        Dif = Zr[:, :, ia, :] - Zr[:, :, ib, :]
+        Gm = np.einsum("tnpa,tnpb->tpab", Dif, Dif)
+        return np.sqrt(np.maximum(np.linalg.eigvalsh(Gm)[..., -1], 0.0))
+
     while True:
         steps = int(np.ceil(T_end / step))
-        if N * N * g * d * (steps + 1) * (terms + 1) > max_work * 50:
+        if N * N * g * d * (steps + 1) > max_work * 20:
             return None
         dt = T_end / steps
-        PhiT = sla.expm(AUd.T * dt)                                     # dense: N <= EXACT_NORM_MAX_STATE
+        h = 0.5 * dt
+        PhiT = sla.expm(AT * dt)                                        # dense: N <= EXACT_NORM_MAX_STATE
         Zt = np.empty((steps + 1, N, g * d))                            # (T, N, g d): (C_i Phi(t))^T per agent
         Zt[0] = Z0
         for q in range(steps):
             Zt[q + 1] = PhiT @ Zt[q]
-        Zr = Zt.reshape(steps + 1, N, g, d)
-        # spectral norms of the pair differences at the knots: sqrt(lambda_max) of the d x d Gram
-        Dif = Zr[:, :, ia, :] - Zr[:, :, ib, :]                         # (T, N, pairs, d)
-        Gm = np.einsum("tnpa,tnpb->tpab", Dif, Dif)
-        at_knots = np.sqrt(np.maximum(np.linalg.eigvalsh(Gm)[..., -1], 0.0))   # (T, pairs)
-        # between knots: Taylor terms ||Y A_U^k||_F per agent (triangle inequality for the pair)
-        corr = np.zeros((steps, g))
-        Zk = Zt[:-1]
-        coef = 1.0
-        for kk in range(1, terms + 1):
-            Zk = np.einsum("mn,tnc->tmc", AUd.T, Zk)
-            coef = coef * dt / kk
-            corr += coef * np.sqrt(np.einsum("tngd,tngd->tg", Zk.reshape(steps, N, g, d), Zk.reshape(steps, N, g, d)))
-        fs = f * dt
-        rem = math.exp((terms + 1) * math.log(fs) - math.lgamma(terms + 2) + fs) * np.sqrt(
-            np.einsum("tngd,tngd->tg", Zr[:-1], Zr[:-1]))
-        win = np.maximum(at_knots[:-1], at_knots[1:]) + corr[:, ia] + corr[:, ib] + rem[:, ia] + rem[:, ib]
-        grid_sup = float(win.max())
+        Zd = np.einsum("mn,tnc->tmc", AT, Zt)                           # (Y A_U)^T: the derivative
+        Zdd = np.einsum("mn,tnc->tmc", A2T, Zt)                         # (Y A_U^2)^T
+        # on each half window next to a knot, Y(t_q +- s) = Y + s Y' + R with ||R|| <= s^2/2 e^(f s) ||Y A^2||,
+        # and s -> ||Y + s Y'|| is convex: its sup over [0, h] is at an end
+        r2 = np.sqrt(np.einsum("tngd,tngd->tg", *(2 * [Zdd.reshape(steps + 1, N, g, d)])))
+        rem = 0.5 * h * h * math.exp(f * h) * (r2[:, ia] + r2[:, ib])  # (T, pairs)
+        at = pair_norms(Zt)
+        fwd = np.maximum(at[:-1], pair_norms(Zt[:-1] + h * Zd[:-1])) + rem[:-1]
+        bwd = np.maximum(at[1:], pair_norms(Zt[1:] - h * Zd[1:])) + rem[1:]
+        grid_sup = float(np.maximum(fwd, bwd).max())
         tail = float(rho * np.linalg.norm(Wh @ sla.expm(AUd * T_end), 2))
         if tail <= grid_sup or T_end > 2000:
             return max(grid_sup, tail)

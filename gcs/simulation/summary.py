@@ -1,4 +1,4 @@
-"""What a simulated run says: ``summary.json`` (errors, distances inside and between groups,
+"""What a simulated run says: ``summary.json`` (errors, certified minimum distances inside and between groups,
 time below r_min, control effort, deviation from the continuous loop) and the arrays written
 to ``timeseries.npz``/``.csv`` (:mod:`gcs.simulation.timeseries`). Pure: a SimResult in, dicts out.
 
@@ -9,7 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from gcs.simulation.loop import (CONTINUOUS_CHECK_MAX, INTERSAMPLE, SimResult, continuous_reference, inter_min_series, intersample, intra_pairs, pair_distances)
-from gcs.core.certificate import formation_separation, paper_bound, reference_separation, rigorous_bound
+from gcs.core.certificate import formation_separation, paper_bound, rigorous_bound
+from gcs.core.sampled import SampledTrajectory, sampled_track
+from gcs.core.separation import certified_min_between, certified_min_within
 from gcs.core.formation import residual_7
 from gcs.mission.loader import Mission
 
@@ -36,24 +38,26 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
     P = Xf[..., di]
     pairs = intra_pairs(top.group_of)
     names = list(top.follower_names)
+    # certified minima over the whole run: the exact ZOH solution between ticks (gcs.core.sampled.sampled_track)
+    track = sampled_track(SampledTrajectory(res.times, res.X, res.U, res.times, res.X, res.U[:-1]), ms.dyn, di)
+    cert = certified_min_within(track, [top.members(k) for k in range(top.N)])
     groups = {}
     below = {}
     for k, gname in enumerate(top.group_names):
         sel = np.flatnonzero(top.group_of[pairs[:, 0]] == k) if len(pairs) else np.array([], int)
-        if len(sel) == 0:
+        c = cert[k]
+        if len(sel) == 0 or c.i < 0:
             groups[gname] = {"value": None, "a": None, "b": None, "t": None}
             below[gname] = 0.0
             continue
+        groups[gname] = {"value": float(c.lower), "upper": float(c.upper), "a": names[c.i], "b": names[c.j], "t": float(c.t)}
+        # time below r_min from the samples between ticks: each sample stands for the interval that follows it
         Dk = pair_distances(P, pairs[sel])                         # one group at a time (memory)
-        flat = int(np.argmin(Dk))
-        ti, pi = divmod(flat, Dk.shape[1])
-        a, b = pairs[sel[pi]]
-        groups[gname] = {"value": float(Dk[ti, pi]), "a": names[a], "b": names[b], "t": float(t[ti])}
-        # each sample stands for the hold interval that follows it (the last one for none)
         below[gname] = float(dtf * np.count_nonzero(Dk[:-1].min(axis=1) < ms.r_min))
-    inter = reference_separation(P, top.group_of, names, t) if top.N > 1 else None
-    inter_d = (None if inter is None or not np.isfinite(inter.value)
-               else {"value": inter.value, "a": inter.a, "b": inter.b, "t": inter.t})
+    inter = certified_min_between(track, top.group_of) if top.N > 1 else None
+    inter_d = (None if inter is None or inter.i < 0
+               else {"value": float(inter.lower), "upper": float(inter.upper), "a": names[inter.i], "b": names[inter.j],
+                     "t": float(inter.t)})
     Ueff = res.U[:-1]
     effort_i = (np.linalg.norm(Ueff, axis=2) ** 2).sum(axis=0) * dt   # (M,) exact under ZOH
 
