@@ -27,14 +27,14 @@ import time
 
 import numpy as np
 
-from gcs.bridge import actions
+from gcs.bridge import actions, entry
 from gcs.bridge.connect import ask, connect
 from gcs.bridge.finish import finish
 from gcs.bridge.formation_loop import AXIS, FormationLoop, model_states
 from gcs.bridge.geodesy import MissionFrame
 from gcs.bridge.link import TlogWriter
 from gcs.bridge.options import Backend, FlyOptions, LoopKind
-from gcs.bridge.preflight import measured_initial, run_preflight
+from gcs.bridge.preflight import PreflightWorker, measured_initial, run_preflight
 from gcs.bridge.realtime import freeze_heap, realtime_priority, single_thread_blas
 from gcs.bridge.records import RunRecorder, TickTable
 from gcs.bridge.streams import StreamRequests
@@ -79,6 +79,7 @@ class Flight:
         if missing:
             raise InputError(f"followers without a vehicle: {', '.join(missing)} (every follower must be flown)")
         self.position_rate_hz = min(50.0, max(30.0, opt.rate_hz))
+        self.x0_leaders = np.asarray(mission.x0_leaders, dtype=float)   # x_0k(0): the leaders' slots
         self.t0_mono = time.monotonic()
         self.t_form = None                   # monotonic s at formation t = 0
         self.phase = "connect"
@@ -96,6 +97,7 @@ class Flight:
         self.scheduling = "normal priority"
         self.interrupted = 0
         self.lost = None                     # why the watchdog aborted the flight
+        self.preflight_worker = None
         self.stopping = False
         self.status = None
 
@@ -187,16 +189,15 @@ class Flight:
                            f"({', '.join(sorted({v.autopilot.kind for v in self.vehicles}))})")
 
     def _setup_formation(self, rep) -> None:
-        if rep.design is None:
+        if rep.K is None:
             raise FlightError("no gain K: Algorithm 1 did not run (topology or (A, B) fails the preflight)")
         _, xL = measured_initial(self, ground=False)
         opt = self.opt
         self.formation_loop = FormationLoop(
-            self.ms, rep.design.K, xL, rate_hz=opt.rate_hz, duration_s=opt.duration_s, stale_after_s=opt.stale_after_s,
+            self.ms, rep.K, xL, rate_hz=opt.rate_hz, duration_s=opt.duration_s, stale_after_s=opt.stale_after_s,
             altitude_m=opt.altitude_m, setpoint=opt.setpoint.value, max_velocity_m_s=opt.max_velocity_m_s,
             max_acceleration_m_s2=opt.max_acceleration_m_s2, loop=opt.loop.value,
             response=self.response())
-        freeze_heap()      # long-lived objects out of the collector's way (no full-GC stalls in flight)
 
     def response(self):
         """The vehicles' response to setpoints: the autopilot family's measured defaults
@@ -233,11 +234,22 @@ class Flight:
         self.formation_end_t = self.t()
         self.phase = "finish"
 
+    def reassign(self, order) -> None:
+        """Vehicle row r now flies the agent of row order[r] (formation entry's assignment): its
+        name, role and agent index change; its sysid, URL and link stay."""
+        specs = [v.spec for v in self.vehicles]
+        for r, v in enumerate(self.vehicles):
+            s = specs[int(order[r])]
+            v.spec, v.name, v.role, v.index = s, s.agent, s.role, s.index
+        self.followers = {v.index: v for v in self.vehicles if v.role == "follower"}
+        self.leaders = {v.index: v for v in self.vehicles if v.role != "follower"}
+        self.supervisor = Supervisor(self)
+
     async def _sequence(self, tasks: list) -> None:
         loop = asyncio.get_running_loop()
+        self.preflight_worker = PreflightWorker(self.ms.path)
         self.transport.open(self.vehicles)
         self.transport.attach(loop)
-        self.table = TickTable(self.rec, self.vehicles, self.ms.top.group_names, self.ms.dyn.position_index)
         tasks.append(loop.create_task(self._heartbeat()))
         await connect(self)
         self.phase = "preflight"
@@ -249,9 +261,17 @@ class Flight:
         self.log("taking off ...")
         self.phase = "takeoff"
         await all_or_fail(actions.takeoff(self, v) for v in self.vehicles)
-        rep = await run_preflight(self, "hover")        # in a worker thread: the loop goes on
-        self._setup_formation(rep)
+        plan = entry.plan(self) if self.opt.entry else None
+        self.table = TickTable(self.rec, self.vehicles, self.ms.top.group_names, self.ms.dyn.position_index)
+        # long-lived objects out of the collector's way: its full pass takes ~0.1 s, so it runs now,
+        # while the autopilots hold by themselves, not once the setpoint stream is what keeps them
+        freeze_heap()
         await self._offboard(tasks)
+        if plan is not None:
+            await entry.fly_entry(self, plan)
+        self.phase = "hover"
+        rep = await run_preflight(self, "hover")        # in a worker thread: the stream goes on
+        await asyncio.to_thread(self._setup_formation, rep)   # its tables take ~0.1 s: off the loop too
         await self._formation()
 
     # ================================================================ main
@@ -334,6 +354,8 @@ class Flight:
             self.tlog.close()
             self.transport.detach(loop)
             self.transport.close()
+            if self.preflight_worker is not None:
+                self.preflight_worker.close()
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
                     loop.remove_signal_handler(sig)

@@ -84,6 +84,8 @@ class FlyOptions:
     velocity_gain_per_s: float | None = None  # the vehicle's horizontal velocity-loop P gain; None: the
                                              # autopilot's default (PX4 MPC_XY_VEL_P_ACC, ArduCopter PSC_VELXY_P)
     loop: LoopKind = LoopKind.MEASURED
+    entry: bool = True                       # fly every vehicle to its slot for t = 0 after takeoff
+    assignment: str = "named"                # named: the mission's vehicle per agent; auto: nearest slot
     vehicle_drag_per_s: float | None = None  # override the autopilot's measured drag (accel mode, cancelled)
     setpoint_lead_s: float | None = None     # override how far ahead the reference is sent (reference loop)
     source_system: int = 255                 # our MAVLink system id (ArduPilot's default SYSID_MYGCS)

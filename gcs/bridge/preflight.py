@@ -6,22 +6,77 @@
 * **hover**: the states measured while hovering at the formation altitude: the formation's initial
   states at t = 0 (x_0k(0) of real leaders too). Failing (without ``--force``) lands everything.
 
-The check runs in a worker thread (``asyncio.to_thread``): the event loop goes on reading
-telemetry, sending the GCS HEARTBEAT (ArduCopter's GCS failsafe counts only those: 5 s without one
-is a failsafe) and streaming setpoints while it computes. The report is written to
-``preflight-<which>.json`` and printed.
+The check runs in a worker *process* (:class:`PreflightWorker`, started when the flight starts,
+with the mission already loaded): the event loop goes on reading telemetry, sending the GCS
+HEARTBEAT (ArduCopter's GCS failsafe counts only those: 5 s without one is a failsafe) and
+streaming setpoints while it computes. A worker thread was not enough: the check's Python work
+holds the interpreter lock, and the setpoint stream paused for up to 95 ms. The report is written
+to ``preflight-<which>.json`` and printed.
 """
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
+import multiprocessing
+from dataclasses import dataclass
 
 import numpy as np
 
 from gcs.errors import PreflightFailed
-from gcs.preflight.check import run_check
-from gcs.preflight.text import format_report
 
-__all__ = ["measured_initial", "run_preflight"]
+__all__ = ["measured_initial", "slot_initial", "run_preflight", "PreflightWorker", "Verdict"]
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the worker process sends back (picklable): the report as JSON and as text, and K."""
+
+    ok: bool
+    failed: list
+    json: dict
+    text: str
+    K: np.ndarray | None
+
+
+_MISSION = {}
+
+
+def _load(path: str) -> bool:
+    """(worker process) load and keep the mission, so the check later starts at once."""
+    from gcs.mission.loader import load_mission
+    _MISSION[path] = load_mission(path)
+    return True
+
+
+def _check(path: str, x_init: np.ndarray, x0_leaders: np.ndarray) -> Verdict:
+    """(worker process) the preflight on these initial states."""
+    from gcs.preflight.check import run_check
+    from gcs.preflight.text import format_report
+    ms = _MISSION.get(path)
+    if ms is None:
+        _load(path)
+        ms = _MISSION[path]
+    rep = run_check(ms, x_init=x_init, x0_leaders=x0_leaders)
+    return Verdict(rep.ok, [c.id for c in rep.checks if not c.ok], rep.to_json(), format_report(rep),
+                   None if rep.design is None else np.asarray(rep.design.K))
+
+
+class PreflightWorker:
+    """One worker process for the flight's preflights (spawned, so no thread of this process is
+    copied into it), warmed up with the mission at the start of the flight."""
+
+    def __init__(self, mission_path: str):
+        self.path = mission_path
+        self.pool = concurrent.futures.ProcessPoolExecutor(max_workers=1,
+                                                           mp_context=multiprocessing.get_context("spawn"))
+        self.warm = self.pool.submit(_load, mission_path)
+
+    async def check(self, x_init: np.ndarray, x0_leaders: np.ndarray) -> Verdict:
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self.pool, _check, self.path, x_init, x0_leaders)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _state(f, v, ground: bool) -> np.ndarray:
@@ -29,6 +84,13 @@ def _state(f, v, ground: bool) -> np.ndarray:
     if ground:                                            # on the formation plane, at rest
         p, vel = np.array([p[0], p[1], -f.opt.altitude_m]), np.zeros(3)
     return f.formation_states(p[None], vel[None])[0]
+
+
+def slot_initial(f) -> tuple[np.ndarray, np.ndarray]:
+    """(x_init (M, n), x0_leaders (N, n)) with every follower on its slot for t = 0, at the slot's
+    state x_0k(0) + h_i(0): where the entry brings them."""
+    ms = f.ms
+    return f.x0_leaders[ms.top.group_of] + ms.formation.h(0.0), f.x0_leaders.copy()
 
 
 def measured_initial(f, ground: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -43,19 +105,24 @@ def measured_initial(f, ground: bool) -> tuple[np.ndarray, np.ndarray]:
     return xi, xL
 
 
-async def run_preflight(f, which: str):
-    """Run the check on the measured ``which`` (ground | hover) states; returns the Report or raises
+async def run_preflight(f, which: str) -> Verdict:
+    """Run the check on the measured ``which`` (ground | hover) states; returns the Verdict or raises
     PreflightFailed (unless --force, which is recorded)."""
-    xi, xL = measured_initial(f, ground=(which == "ground"))
-    rep = await asyncio.to_thread(run_check, f.ms, x_init=xi, x0_leaders=xL)
-    f.preflight[which] = {"ok": rep.ok, "failed": [c.id for c in rep.checks if not c.ok]}
-    js = rep.to_json()
+    ground = which == "ground"
+    if ground and f.opt.entry:        # the entry flies everyone to its slot: check the formation from there
+        xi, xL = slot_initial(f)
+        _ground_separation(f)
+    else:
+        xi, xL = measured_initial(f, ground=ground)
+    rep = await f.preflight_worker.check(xi, xL)
+    f.preflight[which] = {"ok": rep.ok, "failed": rep.failed}
+    js = dict(rep.json)
     js["measured"] = {"x_init": xi.tolist(), "x0_leaders": xL.tolist(), "which": which}
     f.rec.write_json(f"preflight-{which}.json", js)
     f.log(f"\npreflight on the measured {which} states:")
-    f.log(format_report(rep))
+    f.log(rep.text)
     if not rep.ok:
-        failed = ", ".join(c.id for c in rep.checks if not c.ok)
+        failed = ", ".join(rep.failed)
         if f.opt.force:
             f.forced.append(which)
             f.event("override", f"preflight ({which}) FAILED ({failed}); continuing because of --force")
@@ -64,3 +131,18 @@ async def run_preflight(f, which: str):
                                   "nothing armed" + (" further" if which == "hover" else "")
                                   + " (use --force to override, at your own risk)")
     return rep
+
+
+def _ground_separation(f) -> None:
+    """Vehicles take off straight up: their ground points must be r_min apart (horizontal)."""
+    P = np.array([v.mission_pos_vel()[0][:2] for v in f.vehicles])
+    d = np.linalg.norm(P[:, None] - P[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    if d[i, j] < f.ms.r_min:
+        msg = (f"{f.vehicles[i].name} and {f.vehicles[j].name} stand {d[i, j]:.2f} m apart on the ground "
+               f"(< r_min {f.ms.r_min:g} m): they would take off into each other")
+        if not f.opt.force:
+            raise PreflightFailed(msg + "; nothing armed")
+        f.forced.append("ground separation")
+        f.event("override", msg + "; continuing because of --force")

@@ -130,7 +130,8 @@ class Ticker:
         f.supervisor.check_distances(t, P, has, dt, form)
         t_s = time.monotonic()
         self.part_s["safety"].append(t_s - t_c)
-        f.table.row(f, t, dt, P, V, has, now, result)
+        if f.table is not None:
+            f.table.row(f, t, dt, P, V, has, now, result)
         self.part_s["record"].append(time.monotonic() - t_s)
 
     def _formation(self, t, now, dt, P, V, has, X, tb):

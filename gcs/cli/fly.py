@@ -57,6 +57,11 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     f.add_argument("--loop", choices=("measured", "reference"),
                    help="protocol (6) on the measured states (the paper's loop) or on the agents' reference states "
                         "tracked by each autopilot (default: the mission's flight.loop)")
+    f.add_argument("--entry", action=argparse.BooleanOptionalAction, default=None,
+                   help="after takeoff fly every vehicle to its slot for t = 0 on altitude layers (default: the "
+                        "mission's flight.entry, on)")
+    f.add_argument("--assignment", choices=("named", "auto"),
+                   help="auto: match vehicles to the agents' slots by distance (default: the mission's, named)")
     f.add_argument("--vehicle-drag", type=float, default=None, metavar="1/S",
                    help="accel mode: the vehicle's own linear drag d (v' = a_sp - d v), cancelled by the bridge "
                         "(default: measured per autopilot, PX4 SIH 1, ArduCopter 0)")
@@ -156,6 +161,8 @@ def options_from_args(args, mission) -> FlyOptions:
         arm_timeout_s=args.arm_timeout, takeoff_timeout_s=args.takeoff_timeout, land_timeout_s=args.land_timeout,
         velocity_gain_per_s=args.velocity_gain, realtime=getattr(args, "realtime", False),
         loop=pick(getattr(args, "loop", None), getattr(fl, "loop", "measured")),
+        entry=pick(getattr(args, "entry", None), getattr(fl, "entry", True)),
+        assignment=pick(getattr(args, "assignment", None), getattr(fl, "assignment", "named")),
         vehicle_drag_per_s=getattr(args, "vehicle_drag", None), setpoint_lead_s=getattr(args, "setpoint_lead", None),
         backend=getattr(args, "backend", "pymavlink"), quiet=args.quiet, json_out=args.json)
 

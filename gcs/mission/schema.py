@@ -122,6 +122,10 @@ class FlightModel(_Strict):
     # which states protocol (6) runs on: the vehicles' measured states (the paper's loop) or the agents'
     # reference states, each tracked by its autopilot (gcs.bridge.formation_loop)
     loop: Literal["measured", "reference"] = "measured"
+    # after takeoff fly every vehicle to its slot for t = 0 (altitude layers); with assignment auto the
+    # vehicles are matched to the agents' slots by distance instead of by the mission's vehicle ids
+    entry: bool = True
+    assignment: Literal["named", "auto"] = "named"
     max_velocity: float = Field(default=5.0, gt=0)    # m/s, horizontal
     max_acceleration: float = Field(default=4.0, gt=0)  # m/s^2, horizontal
     duration: float = Field(default=60.0, gt=0)       # s of formation flight
