@@ -1,9 +1,10 @@
 """Benchmark: `tvgf check` on a mission of 1,000 followers in 20 groups (issue 2).
 
-Target: under 2 s on a 2-core machine. Prints the time of each stage, the total, and
-a ratio against a baseline measured in the same run: one dense (M, M) symmetric
-eigendecomposition (numpy), the unit of work the preflight cannot avoid (Lemma 2's
-lambda_min(D L1 + L1^T D)).
+Target: under 2 s on a 2-core machine. Prints the time of each stage, the total (wall and the
+process's CPU time, which other jobs on the machine disturb less), and a ratio against a baseline
+measured in the same run: one dense (M, M) symmetric eigendecomposition (numpy), the unit of work
+the preflight cannot avoid (Lemma 2's lambda_min(D L1 + L1^T D)). Then the figures of issue 10:
+the matrix-inequality gamma, the sampled loop, the certified minima.
 
     python3 benchmarks/bench_check.py [--followers 1000] [--groups 20] [--repeat 3]
 """
@@ -64,12 +65,12 @@ def main() -> None:
     data = big_mission(a.followers, a.groups)
     best = {}
     for _ in range(a.repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ms = mission_from_dict(data, "<bench>")
         t1 = time.perf_counter()
         rep = run_check(ms)
-        t2 = time.perf_counter()
-        for key, v in (("load+validate", t1 - t0), ("check", t2 - t1), ("total", t2 - t0)):
+        t2, c2 = time.perf_counter(), time.process_time()
+        for key, v in (("load+validate", t1 - t0), ("check", t2 - t1), ("total", t2 - t0), ("total (cpu)", c2 - c0)):
             best[key] = min(best.get(key, np.inf), v)
     M = ms.top.M
     S = rep.design.S if rep.design is not None else np.eye(M)
@@ -84,7 +85,16 @@ def main() -> None:
         print(f"  {key:<14} {v:8.3f} s")
     print(f"  baseline: one {M}x{M} eigvalsh {tb:.3f} s; total / baseline = {best['total'] / tb:.1f}")
     print(f"  target < 2 s: {'met' if best['total'] < 2.0 else 'NOT met'}; preflight ok = {rep.ok}; "
-          f"failed: {[c.id for c in rep.checks if not c.ok]}")
+          f"failed (gating): {[c.id for c in rep.checks if not c.ok and c.gating]}; "
+          f"reported only, failed: {[c.id for c in rep.checks if not c.ok and not c.gating]}")
+    d, sl = rep.design, rep.sampled or {}
+    print(f"  gamma = lambda_max(D, S) = {d.gamma:.4g} (D by {d.D_method}; the printed formula gives {d.gamma_printed:.4g})")
+    print(f"  sampled loop at {sl.get('rate_hz', float('nan')):g} Hz with a one-tick delay: spectral radius "
+          f"{sl.get('spectral_radius', float('nan')):.4g}, largest stable period {sl.get('largest_stable_period_s', float('nan')):.4g} s")
+    gs = rep.groups
+    print(f"  certified minima: A2 gamma_k min {min(g['gamma_k'] for g in gs):.4g}, predicted min in groups "
+          f"{min(g['min_distance_predicted'] for g in gs if g['min_distance_predicted'] is not None):.4g}; "
+          f"guarantee methods {sorted({g['guarantee_method'] for g in gs})}")
 
 
 if __name__ == "__main__":

@@ -281,7 +281,7 @@ def test_main_in_process(capsys, tmp_path):
 # ------------------------------------------------------------------- run_check in process
 def test_check_times():
     g = check_times(30.0)
-    assert g[0] == 0 and g[-1] == 30.0 and len(g) == 601
+    assert g[0] == 0 and g[-1] == 30.0 and len(g) == 501
     assert len(check_times(0.5)) == 201 and len(check_times(1e4)) == 2001
 
 
@@ -295,7 +295,7 @@ def test_run_check_measured_states_override():
     rep0 = run_check(ms, x_init=ms.x0_leaders[ms.top.group_of] + h0, horizon=10)
     assert all(g["e0_norm"] < 1e-12 for g in rep0.groups)
     for g in rep0.groups:
-        assert g["min_distance_predicted"] == pytest.approx(g["gamma_k"], rel=3e-4)
+        assert g["min_distance_predicted"] == pytest.approx(g["gamma_k"], rel=2.2e-3)   # both within CERT_RTOL
         assert g["guaranteed_min_distance"] == pytest.approx(g["gamma_k"], rel=1e-12)     # nothing to lose
     # two followers of G1 swapped: a large initial error; the sound checks refuse it
     x = ms.x_init.copy()
@@ -389,7 +389,7 @@ def test_random_missions_preflight(seed):
             continue
         side = 2 * 3.0 * np.sin(np.pi / size)
         assert g["gamma_k"] <= side * (1 + 1e-12) and side <= g["gamma_k_upper"] * (1 + 1e-12)
-        assert g["gamma_k"] == pytest.approx(side, rel=2e-4)
+        assert g["gamma_k"] == pytest.approx(side, rel=1.1e-3)                # CERT_RTOL
         # every guarantee is a sound bound for the nominal loop: never above the attained minimum
         for key in ("guaranteed_min_distance", "guaranteed_min_distance_rigorous", "min_distance_predicted"):
             assert g[key] <= g["min_distance_predicted_upper"] + 1e-9, key

@@ -581,9 +581,9 @@ def _pair_rho(top: Topology, design: Design, U: np.ndarray, mem: np.ndarray, CPC
     pos = np.searchsorted(U, mem) if np.all(np.diff(U) > 0) else np.array([int(np.flatnonzero(U == i)[0]) for i in mem])
     rhs = np.zeros((len(U), len(mem)))
     rhs[pos, np.arange(len(mem))] = 1.0
-    if sps.issparse(LU):
+    if sps.issparse(LU) or len(U) > 64:
         from scipy.sparse.linalg import splu
-        Z = splu(sps.csc_matrix(LU.T)).solve(rhs)
+        Z = splu(sps.csc_matrix(LU.T), permc_spec="MMD_AT_PLUS_A").solve(rhs)
     else:
         Z = np.linalg.solve(LU.T, rhs)                                 # L_U^-T unit_i
     Zs = Z / np.sqrt(design.D[U])[:, None]
@@ -612,7 +612,7 @@ def level_set_certificates(design: Design, top: Topology, e0: np.ndarray, gamma_
         LU = top.L1[np.ix_(U, U)] if len(U) <= DENSE_MAX else top.L1_sparse[U][:, U]
         delta = LU @ eU
         V0 = float(np.einsum("i,ij,jk,ik->", design.D[U], delta, P, delta))
-        if sps.issparse(LU):         # lambda_max(L^T D L) <= max(d) ||L||_2^2 <= max(d) ||L||_1 ||L||_inf (sound, cheap)
+        if sps.issparse(LU) or len(U) > 64:   # lambda_max(L^T D L) <= max(d) ||L||_2^2 <= max(d) ||L||_1 ||L||_inf
             w_max = float(design.D[U].max()) * norm2_bound(LU) ** 2
         else:
             w_max = float(np.linalg.eigvalsh(LU.T @ (design.D[U][:, None] * LU))[-1])

@@ -249,4 +249,4 @@ def sampled_track(traj: SampledTrajectory, dyn: Dynamics, dist_index) -> "Track"
             Xq[sel] = Xk[win[sel]] @ As.T + Ua[win[sel]] @ Gs.T
         Vq = Xq @ A.T + Ua[win] @ B.T
         return Xq[..., di], Vq[..., di]
-    return Track(kn, Xk[..., di], V0f[..., di], V1f[..., di], A0f[..., di], A1f[..., di], jerk, evaluate)
+    return Track(kn, Xk[..., di], V0f[..., di], V1f[..., di], A0f[..., di], A1f[..., di], jerk, evaluate, smooth=False)

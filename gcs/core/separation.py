@@ -226,7 +226,7 @@ def closest_between_labels(P, labels, stride: int = STRIDE) -> Closest:
 # (or a window narrower than MIN_WIDTH_S that still straddles, kept with its bound). No sample
 # cap: the knots are the caller's, the refinement goes as deep as the bound needs.
 
-CERT_RTOL = 1e-4          # certified minima are resolved to 0.01 % of their value ...
+CERT_RTOL = 1e-3          # certified minima are resolved to 0.1 % of their value ...
 CERT_ATOL = 1e-6          # ... or 1e-6 (units of the distance), whichever is larger
 MIN_WIDTH_S = 1e-10       # windows are not bisected below this width (s)
 MAX_LEVELS = 60
@@ -256,11 +256,20 @@ class Track:
     A1: np.ndarray
     jerk: np.ndarray
     evaluate: object
+    smooth: bool = True             # C^3 across knots (no input switches): blocks of windows are Taylor-bounded too
 
     def __post_init__(self):
         self._cache: dict = {}
         self._speed = None
         self._blocks: dict = {}
+
+    def block_jerk(self, stride: int) -> np.ndarray:
+        """(B, K): the jerk bound's maximum over each block of ``stride`` windows (computed once per stride)."""
+        key = ("jerk", stride)
+        if key not in self._blocks:
+            W = len(self.knots) - 1
+            self._blocks[key] = np.maximum.reduceat(self.jerk, np.arange(0, W, stride), axis=0)
+        return self._blocks[key]
 
     def block_speed(self, stride: int) -> np.ndarray:
         """(B, K): the speed bound's maximum over each block of ``stride`` windows (computed once per stride)."""
@@ -380,6 +389,20 @@ def certified_min_pairs(track: Track, pi: np.ndarray, pj: np.ndarray, stride: in
         floor = min(floor, float(lbc[pruned].min()))
     keep_c = ~pruned[cb, cp]
     cb, cp = cb[keep_c], cp[keep_c]
+    if track.smooth and len(cb):
+        # a smooth track: the Taylor bound over the whole block (from its two ends), before its windows
+        c0, c1 = starts[cb], ends[cb]
+        a, b = pi[cp], pj[cp]
+        Jb = track.block_jerk(stride)
+        width = kn[c1] - kn[c0]
+        alpha = (np.maximum(_norm_last(track.A0[c0, a] - track.A0[c0, b]), _norm_last(track.A1[c1 - 1, a] - track.A1[c1 - 1, b]))
+                 + 0.5 * width * (Jb[cb, a] + Jb[cb, b]))
+        lb2 = _taylor_lb(P[c0, a] - P[c0, b], track.V0[c0, a] - track.V0[c0, b], P[c1, a] - P[c1, b],
+                         track.V1[c1 - 1, a] - track.V1[c1 - 1, b], alpha, width)
+        done = lb2 >= lim()
+        if done.any():
+            floor = min(floor, float(lb2[done].min()))
+        cb, cp = cb[~done], cp[~done]
     # fine windows of the candidate blocks: the Taylor bound from both ends
     reps = ends[cb] - starts[cb]
     q = np.repeat(starts[cb], reps) + (np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps))

@@ -35,7 +35,7 @@ from gcs.core.certificate import (CertifiedPrediction, GroupBound, MinDistance, 
 from gcs.core.sampled import (SampledLoop, delayed_radius, laplacian_eigenvalues, largest_stable_period,
                               sampled_track, sampled_trajectory)
 from gcs.core.separation import CertifiedMin, certified_min_between, certified_min_within
-from gcs.core.design import Design, design
+from gcs.core.design import DENSE_MAX, Design, design
 from gcs.core.dynamics import input_transform, leader_states, uncontrollable_unstable_modes
 from gcs.core.formation import residual_7
 from gcs.core.topology import Check, check_A4, check_A5, check_A6, check_pinning, lemma3_residual
@@ -49,7 +49,7 @@ MODEL_MARGIN_FRACTION = 0.1     # predicted distances must exceed r_min by 10 % 
 BRIDGE_DELAY_TICKS = 1.0        # the bridge applies the input computed from the previous tick's measurement
 
 
-def check_times(horizon_s: float, max_step_s: float = 0.05, min_samples: int = 201, max_samples: int = 2001) -> np.ndarray:
+def check_times(horizon_s: float, max_step_s: float = 0.06, min_samples: int = 201, max_samples: int = 2001) -> np.ndarray:
     """Uniform knots (s) over [0, horizon_s] on which the time-dependent checks evaluate h and x_0k
     exactly. Minima over time are certified between the knots (:mod:`gcs.core.separation`), so the
     number of knots decides speed, not soundness; condition (7) is checked on them."""
@@ -376,7 +376,11 @@ def _collision_certificates(ctx: _Context, groups: list[dict]) -> None:
     ms, top, des = ctx.ms, ctx.ms.top, ctx.design
     e0 = ctx.e0
     pb = paper_bound(des, top, e0, ctx.gamma_k, ms.r_min)
-    rb = rigorous_bound(des, top, e0, ctx.gamma_k, ms.r_min)
+    # the earlier Lyapunov bound is a reported figure; above DENSE_MAX followers its eigenvalues (ARPACK per
+    # group) would cost a fifth of the check, so it is not computed there
+    rb = rigorous_bound(des, top, e0, ctx.gamma_k, ms.r_min) if top.M <= DENSE_MAX else None
+    if rb is None:
+        ctx.notes.append(f"collision_rigorous not computed above {DENSE_MAX} followers (a reported figure only)")
     ls = level_set_certificates(des, top, e0, ctx.gamma_k, ms.r_min, ms.dist_index)
     en = exact_norm_certificates(des, ms.dyn.A, ms.dyn.B, top, e0, ctx.gamma_k, ms.r_min, ms.dist_index)
     best = [max((c for c in (a, b) if c is not None), key=lambda c: c.guaranteed_min_distance) for a, b in zip(ls, en)]
@@ -388,11 +392,8 @@ def _collision_certificates(ctx: _Context, groups: list[dict]) -> None:
             "e0_norm": pb[k].e0_norm, "e0_norm_upstream": best[k].e0_norm_upstream,
             "bound_paper": pb[k].bound, "margin_paper": pb[k].margin, "k_e_paper": pb[k].extra["k_e"],
             "tolerable_radius_paper": pb[k].bound,
-            "bound_rigorous_E": rb[k].bound, "k_e_rigorous": rb[k].extra["k_e_rigorous"],
-            "guaranteed_min_distance_rigorous": rb[k].extra["guaranteed_min_distance"],
-            "tolerable_radius_rigorous": ((ctx.gamma_k[k] - ms.r_min) / (np.sqrt(2.0) * rb[k].extra["k_e_rigorous"])
-                                          if len(mem) > 1 else np.inf),
-            "margin_rigorous": rb[k].margin, "upstream_groups": rb[k].extra["upstream_groups"],
+            **_rigorous_columns(ctx, rb, k),
+            "upstream_groups": [top.group_names[s_] for s_ in sorted(top.ancestors(k))],
             "level_set": ls[k].as_dict(), "exact_norm": None if en[k] is None else en[k].as_dict(),
             "guaranteed_min_distance": best[k].guaranteed_min_distance, "guarantee_method": best[k].method,
             "tolerable_radius": max(c.tolerable_radius for c in (ls[k], en[k]) if c is not None),
@@ -405,14 +406,33 @@ def _collision_certificates(ctx: _Context, groups: list[dict]) -> None:
         })
     ctx.checks.append(_bound_check("collision_paper", pb, "paper's (10): ||e_k(0)|| < (gamma_k - r_min)/(k_e sqrt(g_k))",
                                    lambda b: f"{b.group} {b.e0_norm:.4g} vs {b.bound:.4g}", gating=False))
-    ctx.checks.append(_bound_check("collision_rigorous", rb, "Lyapunov (14) bound gamma_k - sqrt(2) E_k > r_min",
-                                   lambda b: f"{b.group} {b.extra['guaranteed_min_distance']:.4g} m", gating=False))
+    if rb is None:
+        ctx.checks.append(Check("collision_rigorous", True, f"not computed above {DENSE_MAX} followers (reported, does not gate)",
+                                gating=False))
+    else:
+        ctx.checks.append(_bound_check("collision_rigorous", rb, "Lyapunov (14) bound gamma_k - sqrt(2) E_k > r_min",
+                                       lambda b: f"{b.group} {b.extra['guaranteed_min_distance']:.4g} m", gating=False))
     ctx.checks.append(_certified_check(best))
     ctx.checks.append(_prediction_check(ctx, pred))
     upstream = [g["name"] for g in groups if g["upstream_groups"]]
     if upstream:
         ctx.notes.append("the paper's per-group condition (10) ignores coupling from upstream groups; it matters for "
                          + ", ".join(upstream) + " (the certificates include it)")
+
+
+def _rigorous_columns(ctx: _Context, rb, k: int) -> dict:
+    """The earlier Lyapunov (14) bound of group k for the groups table (None when not computed)."""
+    keys = ("bound_rigorous_E", "k_e_rigorous", "guaranteed_min_distance_rigorous", "tolerable_radius_rigorous",
+            "margin_rigorous")
+    if rb is None:
+        return dict.fromkeys(keys)
+    b = rb[k]
+    size = len(ctx.ms.top.members(k))
+    return {"bound_rigorous_E": b.bound, "k_e_rigorous": b.extra["k_e_rigorous"],
+            "guaranteed_min_distance_rigorous": b.extra["guaranteed_min_distance"],
+            "tolerable_radius_rigorous": ((ctx.gamma_k[k] - ctx.ms.r_min) / (np.sqrt(2.0) * b.extra["k_e_rigorous"])
+                                          if size > 1 else np.inf),
+            "margin_rigorous": b.margin}
 
 
 def _pair_names(c, names) -> list[str]:
