@@ -140,3 +140,53 @@ def test_link_logs_undecoded_frames_and_counts_them(tmp_path):
     logged = [m.get_type() for m in M.MAVLink(None).parse_buffer(
         b"".join(fr[8:] for fr in _tlog_frames((tmp_path / "t.tlog").read_bytes())))]
     assert logged == ["HEARTBEAT", "ATTITUDE"]
+
+
+def test_an_unsigned_stranger_cannot_take_a_bound_vehicle():
+    """Frames claiming a vehicle's sysid from another UDP address are dropped and counted once the
+    vehicle is bound (first heard); commands keep going to the first address; the policy may allow
+    the move (before arming, or with a valid signature)."""
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}")
+    try:
+        real, spoofer = Peer(port, 2), Peer(port, 2)
+        real.hb()
+        assert _read_until(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+        bound = link.addr[2]
+        decisions = []
+        link.allow_rebind = lambda sysid, signed, old, new: decisions.append((sysid, signed)) or False
+        for _ in range(5):
+            spoofer.hb()
+        got = _read_until(link, lambda got: False, timeout=0.3)
+        assert got == [] and link.spoofed[2] == 5 and decisions and decisions[0] == (2, False)
+        assert link.addr[2] == bound
+        link.send(M.MAVLink_command_long_message(2, 1, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0), 2)
+        real.c.port.settimeout(1.0)
+        m = real.c.recv_match(type="COMMAND_LONG", blocking=True, timeout=1.0)
+        assert m is not None and m.command == M.MAV_CMD_NAV_LAND
+        assert spoofer.c.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.3) is None
+        link.allow_rebind = lambda *a: True                  # e.g. the vehicle is still on the ground
+        spoofer.hb()
+        assert _read_until(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+        assert link.addr[2] != bound
+    finally:
+        link.close()
+
+
+def test_garbage_datagrams_are_counted_as_bad_frames():
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}")
+    try:
+        import socket
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = M.MAVLink(None, srcSystem=3, srcComponent=1)
+        good = M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(enc)
+        bad = bytearray(good)
+        bad[-1] ^= 0xFF                                      # wrong CRC
+        for data in (bytes(bad), b"\xfd" + bytes(30), bytes(range(200))):
+            s.sendto(data, ("127.0.0.1", port))
+        s.close()
+        _read_until(link, lambda got: False, timeout=0.3)
+        assert link.bad >= 3
+    finally:
+        link.close()

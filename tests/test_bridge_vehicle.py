@@ -72,3 +72,48 @@ def test_only_the_autopilot_component_and_acks_to_us_count():
         v.handle(wire(M.MAVLink_command_ack_message(M.MAV_CMD_NAV_LAND, M.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)), now)
         return await fut
     assert asyncio.run(acks()) == M.MAV_RESULT_ACCEPTED
+
+
+def test_non_finite_or_out_of_range_telemetry_never_reaches_the_state():
+    """One NaN LOCAL_POSITION_NED (the hardening review's first finding stopped every tick): dropped,
+    counted, reported once; the state keeps the last good values."""
+    reports = []
+    v = Vehicle(load_mission(DEMO).vehicles[0], None, "udpin:x:1", MissionFrame(*ORIGIN))
+    v.on_problem = lambda v_, text: reports.append(text)
+    now = time.monotonic()
+    v.handle(wire(M.MAVLink_local_position_ned_message(0, 1.0, 2.0, -3.0, 0.5, 0, 0)), now)
+    nan = float("nan")
+    for bad in (M.MAVLink_local_position_ned_message(0, nan, nan, nan, nan, nan, nan),
+                M.MAVLink_local_position_ned_message(0, 1e9, 0, 0, 0, 0, 0),
+                M.MAVLink_local_position_ned_message(0, 1.0, 2.0, -3.0, float("inf"), 0, 0)):
+        v.handle(wire(bad), now + 0.1)
+    assert np.allclose(v.position_local_m, [1, 2, -3]) and np.allclose(v.velocity_local_m_s, [0.5, 0, 0])
+    assert v.rejected["LOCAL_POSITION_NED"] == 3 and len(reports) == 1 and "non-finite" in reports[0]
+    assert v.position_time_s == now                    # a rejected message is not fresh telemetry
+    v.handle(wire(M.MAVLink_gps_raw_int_message(0, 99, 0, 0, 0, 0, 0, 0, 0, 0)), now)   # fix type 99
+    assert v.gps_fix is None and v.rejected["GPS_RAW_INT"] == 1
+
+
+def test_origin_is_learned_once_and_refused_while_armed():
+    """A GPS_GLOBAL_ORIGIN 30 m off, mid-flight, would re-frame the vehicle (the review flew one 40 m
+    off its slot): refused while armed, accepted on the ground, both reported."""
+    reports = []
+    v = Vehicle(load_mission(DEMO).vehicles[0], None, "udpin:x:1", MissionFrame(*ORIGIN))
+    v.on_problem = lambda v_, text: reports.append(text)
+    now = time.monotonic()
+    home = pymap3d.ned2geodetic(4.0, 0.0, 0.0, *ORIGIN)
+    far = pymap3d.ned2geodetic(34.0, 0.0, 0.0, *ORIGIN)
+
+    def origin(p):
+        return wire(M.MAVLink_gps_global_origin_message(int(round(p[0] * 1e7)), int(round(p[1] * 1e7)),
+                                                        int(round(p[2] * 1000)), 0))
+    v.handle(origin(home), now)
+    v.handle(wire(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                              M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED,
+                                              6 << 16, M.MAV_STATE_ACTIVE, 3)), now)
+    v.handle(origin(far), now)
+    assert np.allclose(v.frame.offset, [4, 0, 0], atol=0.05) and v.origin_refused == 1
+    assert "refused" in reports[-1]
+    v.armed = False
+    v.handle(origin(far), now)
+    assert np.allclose(v.frame.offset, [34, 0, 0], atol=0.05) and "accepted" in reports[-1]

@@ -33,7 +33,7 @@ from gcs.bridge.finish import finish
 from gcs.bridge.formation_loop import AXIS, FormationLoop, model_states
 from gcs.bridge.geodesy import MissionFrame
 from gcs.bridge.link import TlogWriter
-from gcs.bridge.options import Backend, FlyOptions, LoopKind
+from gcs.bridge.options import Backend, FinishAction, FlyOptions, LoopKind
 from gcs.bridge.preflight import PreflightWorker, measured_initial, run_preflight
 from gcs.bridge.realtime import freeze_heap, realtime_priority, single_thread_blas
 from gcs.bridge.records import RunRecorder, TickTable
@@ -66,6 +66,7 @@ class Flight:
         self.rec = RunRecorder(opt.out_dir)
         self.tlog = TlogWriter(self.rec.path("telemetry.tlog"))
         self.transport = transport or self._default_transport()
+        self.transport.on_event = self.event
         self.vehicles: list[Vehicle] = []
         self.followers: dict[int, Vehicle] = {}
         self.leaders: dict[int, Vehicle] = {}
@@ -73,6 +74,7 @@ class Flight:
             v = Vehicle(spec, None, opt.urls[spec.agent], self.mframe)
             v.gcs_sysid = opt.source_system
             v.requests = StreamRequests(min(50.0, max(30.0, opt.rate_hz)))
+            v.on_problem = lambda v_, text: self.event("warn", text, v_)
             self.vehicles.append(v)
             (self.followers if spec.role == "follower" else self.leaders)[spec.index] = v
         missing = [mission.top.follower_names[i] for i in range(mission.top.M) if i not in self.followers]
@@ -118,8 +120,12 @@ class Flight:
         return time.monotonic()
 
     def t(self) -> float:
-        """Formation time (s); before the formation starts: negative seconds since connect - big."""
-        return (self.now() - self.t_form) if self.t_form is not None else -(1e3 - (self.now() - self.t0_mono))
+        """Formation time (s): 0 when the formation starts; NaN before."""
+        return (self.now() - self.t_form) if self.t_form is not None else float("nan")
+
+    def run_time_s(self) -> float:
+        """Seconds since the flight started (connect)."""
+        return self.now() - self.t0_mono
 
     def time_boot_ms(self) -> int:
         return int((self.now() - self.t0_mono) * 1000)
@@ -216,6 +222,47 @@ class Flight:
             over["drag_per_s"] = 0.0
         return dataclasses.replace(base, **over)
 
+    def status_line(self) -> str:
+        """One line about the formation now: elapsed, worst tracking error, closest pairs, links."""
+        tk, sup, now = self.ticker, self.supervisor, self.now()
+        parts = [f"t={self.t():6.1f}/{self.opt.duration_s:g} s"]
+        if tk.last_err is not None and np.isfinite(tk.last_err).any():
+            i = int(np.nanargmax(tk.last_err))
+            parts.append(f"worst error {self.ms.top.follower_names[i]} {tk.last_err[i]:.2f} m")
+        mon = sup.monitor_followers
+        mins = [(m["value"], m["a"], m["b"]) for m in mon.min_group if m["value"] is not None]
+        if sup.dmin_followers is not None:
+            gm, bm = sup.dmin_followers
+            k = int(np.argmin(gm)) if len(gm) else None
+            if k is not None and np.isfinite(gm[k]):
+                parts.append(f"closest {self.ms.top.group_names[k]} {gm[k]:.2f} m")
+            if np.isfinite(bm):
+                parts.append(f"between groups {bm:.1f} m")
+        elif mins:
+            parts.append(f"closest {min(mins)[0]:.2f} m")
+        live = sum(1 for v in self.vehicles if v.position_age_s(now) < self.opt.stale_after_s)
+        parts.append(f"links {live}/{len(self.vehicles)}")
+        held = sum(1 for v in self.vehicles if v.held is not None)
+        if held:
+            parts.append(f"held {held}")
+        return " | ".join(parts)
+
+    async def _status(self) -> None:
+        """The live status line during the formation: every second on a terminal (overwritten in
+        place), every 5 s as a line otherwise; nothing with --quiet."""
+        tty = sys.stdout.isatty() and not self.opt.json_out
+        out = sys.stderr if self.opt.json_out else sys.stdout
+        k = 0
+        while True:
+            await asyncio.sleep(1.0)
+            if self.opt.quiet or self.phase != "formation":
+                continue
+            k += 1
+            if tty:
+                print("\r" + self.status_line() + "\033[K", end="", file=out, flush=True)
+            elif k % 5 == 0:
+                print(self.status_line(), file=out, flush=True)
+
     async def _formation(self) -> None:
         self.t_form = self.now()
         self.phase = "formation"
@@ -230,9 +277,23 @@ class Flight:
         opt = self.opt
         self.event("info", f"formation started: {len(self.followers)} followers, {self.ms.top.N} groups, "
                            f"{opt.rate_hz:g} Hz, {opt.duration_s:g} s, {opt.setpoint.value} setpoints")
-        await asyncio.sleep(max(0.0, self.t_form + opt.duration_s - self.now()))
+        status = asyncio.get_running_loop().create_task(self._status())
+        try:
+            await asyncio.sleep(max(0.0, self.t_form + opt.duration_s - self.now()))
+        finally:
+            status.cancel()
+            await asyncio.gather(status, return_exceptions=True)
+            if sys.stdout.isatty() and not opt.quiet and not opt.json_out:
+                print(file=sys.stdout)
         self.formation_end_t = self.t()
         self.phase = "finish"
+
+    def landing_confirmed(self) -> bool:
+        """Every vehicle disarmed, or (``on_finish: hold`` after a completed flight) in its
+        autopilot's hold mode: the only ends that count as success."""
+        hold = self.opt.on_finish == FinishAction.HOLD and self.formation_end_t is not None
+        return all((not v.armed) or (hold and v.autopilot is not None and v.autopilot.is_mode(v.custom_mode, "hold"))
+                   for v in self.vehicles)
 
     def reassign(self, order) -> None:
         """Vehicle row r now flies the agent of row order[r] (formation entry's assignment): its
@@ -343,9 +404,16 @@ class Flight:
                 t.cancel()
             if pending:
                 await asyncio.gather(*pending, return_exceptions=True)
+            if self.interrupted and code != 130:       # a Ctrl-C during the landing is still an interrupt
+                status, code = "interrupted", 130
             summ = build_summary(self, status, code)
-            if status == "completed" and not summ["formation_reached"]:
+            confirmed = self.landing_confirmed()
+            summ["landing_confirmed"] = confirmed
+            if code == 0 and not (summ["formation_reached"] and confirmed):
                 code = summ["exit_code"] = 1
+                if not confirmed:
+                    err = err or ("not every vehicle is confirmed landed and disarmed (or held): "
+                                  + ", ".join(v.name for v in self.vehicles if v.armed))
             if err:
                 summ["error"] = err
             self.status = summ

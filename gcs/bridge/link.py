@@ -12,7 +12,10 @@ connection is counted (``Link.disconnects``) and reconnected in the background, 
 attempt at most every ``RECONNECT_S``; the vehicle's silence is what the flight's watchdog sees.
 
 The link owns its MAVLink encoder (one sequence counter per link), signs everything it sends
-when given a key, and can ignore unsigned telemetry. Every message received or sent is appended
+when given a key, and can ignore unsigned telemetry. On a UDP server link a vehicle's address is
+learned once, when it is first heard; frames claiming its system id from another address are
+dropped and counted (``spoofed``) unless the flight's ``allow_rebind`` policy accepts the move (a
+valid signature, or before arming), so an unsigned stranger cannot take a vehicle's commands. Every message received or sent is appended
 to the run's telemetry log (``.tlog``: 8-byte big-endian microseconds since the epoch, then the
 raw MAVLink frame; readable by pymavlink's mavlogdump.py and ground stations).
 """
@@ -205,7 +208,9 @@ class Link:
                 return True
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
         self.decode: set[int] | None = None       # message ids to decode (None: all); see fastpath.split
-        self.addr: dict[int, tuple] = {}          # sysid -> UDP address last heard from
+        self.addr: dict[int, tuple] = {}          # sysid -> UDP address it was first heard from (bound)
+        self.spoofed: dict[int, int] = {}         # sysid -> frames dropped: from another address than the bound one
+        self.allow_rebind = None                  # callback(sysid, signed, old, new) -> bool
         self.last_seq: dict[tuple[int, int], int] = {}
         self.received: dict[int, int] = {}        # sysid -> messages received
         self.lost: dict[int, int] = {}            # sysid -> messages lost (sequence gaps)
@@ -254,13 +259,18 @@ class Link:
                 self.bad += nbad
         if data:
             try:
-                msgs += self.mav.parse_buffer(data) or []
-            except Exception:
-                self.bad += 1
-        msgs = [m for m in msgs if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
+                parsed = self.mav.parse_buffer(data) or []
+            except Exception:                                # noqa: BLE001 - pymavlink raises many kinds
+                parsed, self.bad = [], self.bad + 1
+            good = [m for m in parsed if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
+            self.bad += len(parsed) - len(good)
+            msgs += good
         if seqs is None:                                     # wire order = parse order
             seqs = [(m.get_srcSystem(), m.get_srcComponent(), m.get_seq()) for m in msgs]
+        blocked = self._blocked(addr, msgs, seqs) if addr is not None else set()
         for src, comp, seq in seqs:                          # loss from sequence gaps, in wire order
+            if src in blocked:
+                continue
             key = (src, comp)
             last = self.last_seq.get(key)
             if last is not None:
@@ -271,17 +281,39 @@ class Link:
         now = time.time()
         for frame in raw:                                    # not decoded: logged and counted only
             src = frame[5]
+            if src in blocked:
+                continue
             self.received[src] = self.received.get(src, 0) + 1
             if self.tlog is not None:
                 self.tlog.write(frame, now)
         for m in msgs:
             src = m.get_srcSystem()
-            if addr is not None and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
-                self.addr[src] = addr
+            if src in blocked:
+                continue
             self.received[src] = self.received.get(src, 0) + 1
             if self.tlog is not None:
                 self.tlog.write(m.get_msgbuf(), now)
             out.append(m)
+
+    def _blocked(self, addr, msgs, seqs) -> set:
+        """Senders whose frames in this datagram are dropped: a system id already bound to another
+        UDP address, unless ``allow_rebind(sysid, signed)`` says yes (then it is re-bound)."""
+        blocked = set()
+        signed = {m.get_srcSystem() for m in msgs if getattr(m, "_signed", False)}
+        for src, comp, _ in seqs:
+            if comp != mavlink.MAV_COMP_ID_AUTOPILOT1 or src in blocked:
+                continue
+            bound = self.addr.get(src)
+            if bound is None:
+                self.addr[src] = addr                        # learned once, when the vehicle is first heard
+            elif bound != addr:
+                if self.allow_rebind is not None and self.allow_rebind(src, src in signed, bound, addr):
+                    self.addr[src] = addr
+                else:
+                    blocked.add(src)
+        for src in blocked:
+            self.spoofed[src] = self.spoofed.get(src, 0) + sum(1 for s_, _, _ in seqs if s_ == src)
+        return blocked
 
     # --------------------------------------------------------------------- send
     def send(self, msg, sysid: int | None = None) -> None:

@@ -38,6 +38,8 @@ class PymavlinkTransport(Transport):
         self._attached = False
         self._closed = False
         self._loop = None
+        self._rebind_reported: set = set()
+        self.on_event = None               # callback(kind, text, vehicle) for what the flight should log
 
     # ------------------------------------------------------------------ links
     def open(self, vehicles) -> None:
@@ -49,6 +51,7 @@ class PymavlinkTransport(Transport):
                 except LinkError as exc:
                     raise LinkError(f"vehicle {v.name} (sysid {v.sysid}): {exc}") from None
                 link.decode = HANDLED
+                link.allow_rebind = lambda sysid, signed, old, new, link=link: self._rebind(link, sysid, signed, old, new)
                 if hasattr(link.conn, "on_fd_change"):          # TCP: a reconnect opens a new socket
                     link.conn.on_fd_change = lambda old, new, link=link: self._refd(link, old, new)
                 self.links[v.url] = link
@@ -81,6 +84,20 @@ class PymavlinkTransport(Transport):
             except (ValueError, OSError):
                 pass
         self._attached = False
+
+    def _rebind(self, link: Link, sysid: int, signed: bool, old, new) -> bool:
+        """A vehicle's frames from a new address: accepted with a valid signature, or before it is
+        armed; refused (dropped, counted, reported once) otherwise."""
+        v = self.by_link_sysid.get((id(link), sysid))
+        ok = signed or v is None or not v.armed
+        key = (id(link), sysid, ok)
+        if key not in self._rebind_reported:
+            self._rebind_reported.add(key)
+            what = ("accepted (signed)" if signed else "accepted (not armed)") if ok else \
+                "refused while armed (unsigned): frames dropped, commands still go to the first address"
+            if self.on_event is not None:
+                self.on_event("warn", f"frames as sysid {sysid} from {new[0]}:{new[1]}, not {old[0]}:{old[1]}: {what}", v)
+        return ok
 
     def _refd(self, link: Link, old: int, new: int) -> None:
         if self._attached and self._loop is not None:
@@ -160,6 +177,8 @@ class PymavlinkTransport(Transport):
             "loss_fraction": lost / (rx + lost) if rx + lost else 0.0,
             "unsigned_rejected": sum(ln.unsigned_rejected for ln in links),
             "bad_frames": sum(ln.bad for ln in links),
+            "spoofed_frames": sum(sum(ln.spoofed.values()) for ln in links),
+            "tcp_disconnects": sum(ln.disconnects for ln in links),
             "per_vehicle": {v.name: {"sysid": v.sysid, "received": v.link.received.get(v.sysid, 0),
                                      "lost": v.link.lost.get(v.sysid, 0), "max_setpoint_gap": v.max_setpoint_gap_s}
                             for v in vehicles if v.link is not None},

@@ -2,9 +2,9 @@
 
 Files (all written as the flight goes, flushed at least once a second and on every exit path):
 
-* ``ticks.csv``     one row per loop tick. Columns: ``t`` (s of formation time; negative before the
-  formation starts), ``wall`` (UNIX s), ``phase`` (hover|formation|finish), ``loop_dt`` (s since the
-  previous tick), then per agent ``NAME.n, NAME.e, NAME.d`` (mission NED m), ``NAME.vn, NAME.ve``
+* ``ticks.csv``     one row per loop tick. Columns: ``t`` (s of formation time; empty before the
+  formation starts), ``t_run`` (s since the flight started), ``wall`` (UNIX s, ms resolution),
+  ``phase`` (hover|entry|formation|finish), ``loop_dt`` (s since the previous tick), then per agent ``NAME.n, NAME.e, NAME.d`` (mission NED m), ``NAME.vn, NAME.ve``
   (m/s), ``NAME.age`` (s since its last position), and for followers ``NAME.ux, NAME.uy`` (u_i of
   protocol (6), m/s^2 along the state's position axes), ``NAME.spx, NAME.spy`` (the horizontal
   setpoint sent: acceleration m/s^2 or velocity m/s in the mission frame), ``NAME.err`` (position
@@ -49,7 +49,8 @@ class RunRecorder:
 
     def set_columns(self, columns: list[str], text_cols: set[str]) -> None:
         self.columns = columns
-        self._fmt = ",".join("%s" if c in text_cols else "%.5g" for c in columns) + "\n"
+        fmt = {"wall": "%.3f", "t": "%.4f", "t_run": "%.3f"}
+        self._fmt = ",".join("%s" if c in text_cols else fmt.get(c, "%.5g") for c in columns) + "\n"
         self._ticks.write(",".join(columns) + "\n")
 
     def row(self, values: tuple) -> None:
@@ -108,7 +109,7 @@ class TickTable:
         self.vehicles = vehicles
         self.group_names = list(group_names)
         self.pidx = list(position_index)
-        cols = ["t", "wall", "phase", "loop_dt"]
+        cols = ["t", "t_run", "wall", "phase", "loop_dt"]
         text = {"phase"}
         for v in vehicles:
             cols += [f"{v.name}.{c}" for c in ("n", "e", "d", "vn", "ve", "age")]
@@ -123,7 +124,7 @@ class TickTable:
     def row(self, f, t, dt, P, V, has, now, res) -> None:
         """One row: the flight f's phase, the tick's positions P, V (K, 3) and the formation loop's
         result ``res`` (:class:`gcs.bridge.formation_loop.TickResult`, or None before the formation)."""
-        row = [t, time.time(), f.phase, dt]
+        row = [t, f.run_time_s(), time.time(), f.phase, dt]
         nan = math.nan
         for j, v in enumerate(self.vehicles):
             if has[j]:

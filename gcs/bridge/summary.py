@@ -52,6 +52,8 @@ def build_summary(f, status: str, exit_code: int) -> dict:
         "setpoint_gaps_over_100ms": sum(v.setpoint_gaps_over_100ms for v in f.vehicles),
         "setpoint_gap_limit": STREAM_GAP_LIMIT_S,
         "signed": opt.key is not None,
+        "rejected_messages": {v.name: dict(v.rejected) for v in f.vehicles if v.rejected},
+        "origin_changes_refused": {v.name: v.origin_refused for v in f.vehicles if v.origin_refused},
     })
     loop = tk.figures()
     loop["scheduling"] = f.scheduling
@@ -99,6 +101,7 @@ def build_summary(f, status: str, exit_code: int) -> dict:
         "formation_mode": dict(f.formation_modes),
         "landed_at_end": {v.name: bool(v.landed()) for v in f.vehicles if v.heartbeat_time_s is not None},
         "armed_at_end": [v.name for v in f.vehicles if v.armed],
+        "mode_at_end": {v.name: v.mode_name for v in f.vehicles if v.heartbeat_time_s is not None},
         "run_folder": os.path.abspath(f.rec.folder),
     }
     out.update(opt.extra_summary)

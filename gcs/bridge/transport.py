@@ -44,6 +44,7 @@ class Transport(abc.ABC):
     """The bridge's side of the links to every vehicle of a mission."""
 
     name = "abstract"
+    on_event = None        # callback(kind, text, vehicle): set by the flight
 
     @abc.abstractmethod
     def open(self, vehicles) -> None:

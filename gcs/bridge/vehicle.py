@@ -19,8 +19,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.bridge.geodesy import LocalFrame, MissionFrame
 from gcs.mavlink.modes import Autopilot, autopilot_of
 from gcs.mavlink.statustext import StatusTextAssembler
+from gcs.mavlink.validate import problem
 
 __all__ = ["Vehicle", "SetpointKind", "HANDLED", "result_name"]
+
+ORIGIN_MOVE_M = 0.05        # a GPS_GLOBAL_ORIGIN this far from the learned one is a change of frame
 
 
 class SetpointKind(str, enum.Enum):
@@ -64,6 +67,10 @@ class Vehicle:
         self.frame: LocalFrame | None = None
         self.landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
         self.last_seen: dict[str, float] = {}      # message type -> monotonic s it last arrived
+        self.rejected: dict[str, int] = {}         # message type -> messages dropped by gcs.mavlink.validate
+        self._reported: set = set()
+        self.on_problem = None                     # callback(vehicle, text): the flight logs it
+        self.origin_refused = 0
         self.requests = None                       # gcs.bridge.streams.StreamRequests (set by the flight)
         self.statustexts: deque = deque(maxlen=16)  # (monotonic s, severity, text), chunks joined
         self._texts = StatusTextAssembler()
@@ -90,9 +97,17 @@ class Vehicle:
             return
         t = m.get_type()
         h = HANDLERS.get(t)
-        if h is not None:
-            self.last_seen[t] = now
-            h(self, m, now)
+        if h is None:
+            return
+        why = problem(m)
+        if why is not None:                            # never let a bad value reach the state
+            self.rejected[t] = self.rejected.get(t, 0) + 1
+            if t not in self._reported and self.on_problem is not None:
+                self._reported.add(t)
+                self.on_problem(self, f"{t} rejected: {why} (counted; reported once)")
+            return
+        self.last_seen[t] = now
+        h(self, m, now)
 
     def _on_heartbeat(self, m, now: float) -> None:
         if m.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -152,8 +167,20 @@ class Vehicle:
     def _set_origin(self, origin, source: str) -> None:
         if self.origin_source == "GPS_GLOBAL_ORIGIN" and source != "GPS_GLOBAL_ORIGIN":
             return
-        if self.origin is not None and np.allclose(origin, self.origin, atol=1e-9) and self.origin_source == source:
+        if self.origin is not None and np.allclose(origin, self.origin, rtol=0.0, atol=1e-9) and self.origin_source == source:
             return
+        if self.origin_source == "GPS_GLOBAL_ORIGIN" and self.frame is not None:
+            moved = float(np.linalg.norm(self.frame.offset - self.mframe.ned(*origin)))
+            if moved > ORIGIN_MOVE_M:
+                # learned once: a new origin in flight would re-frame every position it sends
+                if self.armed:
+                    self.origin_refused += 1
+                    if self.on_problem is not None and self.origin_refused == 1:
+                        self.on_problem(self, f"GPS_GLOBAL_ORIGIN {moved:.2f} m from the one learned, while armed: "
+                                              "refused (counted)")
+                    return
+                if self.on_problem is not None:
+                    self.on_problem(self, f"GPS_GLOBAL_ORIGIN moved {moved:.2f} m while on the ground: accepted")
         self.origin, self.origin_source = origin, source
         self.frame = self.mframe.local_frame(*origin)
 

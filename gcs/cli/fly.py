@@ -201,10 +201,25 @@ def format_summary(s: dict) -> str:
 
 
 def fly(mission, opt: FlyOptions) -> tuple[int, dict]:
-    """Fly ``mission`` with ``opt``; returns (exit code, summary dict)."""
-    flight = Flight(mission, opt)
-    code = asyncio.run(flight.fly())
-    return code, flight.status
+    """Fly ``mission`` with ``opt``; returns (exit code, summary dict). A signal before the flight's
+    own handlers are in place still leaves a run folder with a summary (status interrupted, 130)."""
+    flight = None
+    try:
+        flight = Flight(mission, opt)
+        code = asyncio.run(flight.fly())
+        return code, flight.status
+    except KeyboardInterrupt:
+        os.makedirs(opt.out_dir, exist_ok=True)
+        path = os.path.join(opt.out_dir, "summary.json")
+        if not os.path.exists(path) or flight is None or flight.status is None:
+            summ = {"mission": mission.name, "status": "interrupted", "exit_code": 130, "formation_reached": False,
+                    "phase": getattr(flight, "phase", "startup"), "landing_confirmed": False,
+                    "armed_at_end": [v.name for v in getattr(flight, "vehicles", []) if v.armed],
+                    "run_folder": os.path.abspath(opt.out_dir)}
+            with open(path, "w") as fh:
+                json.dump(summ, fh, indent=2)
+            return 130, summ
+        return 130, flight.status
 
 
 def run(args) -> int:

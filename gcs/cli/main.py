@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 from gcs.errors import EXIT_INTERRUPTED, TvgfError
@@ -40,7 +41,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt        # SIGTERM is an interrupt too: exit 130, run folders written
+
+
 def main(argv: list[str] | None = None) -> int:
+    try:
+        signal.signal(signal.SIGTERM, _sigterm)
+    except ValueError:             # not the main thread (tests calling main in a thread)
+        pass
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
