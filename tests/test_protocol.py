@@ -8,7 +8,7 @@ from gcs.core.design import design
 from gcs.core.dynamics import paper_3d, uav
 from gcs.core.formation import Formation, from_flat_output, from_positions, polygon_positions
 from gcs.mission.loader import load_mission
-from gcs.core.protocol import Shared, controllers_for, protocol_vectorised
+from gcs.core.protocol import AgentController, Shared, controllers_for, protocol_vectorised
 
 
 def _inputs(ctrls, t, x, x0):
@@ -138,3 +138,38 @@ def test_controller_knows_only_its_row():
     a = ctrls[2].control(t, x[2], fol, {0: Shared(np.zeros(4), t)})
     b = ctrls[2].control(t, x[2], {**fol, 99: Shared(np.ones(4) * 1e6, t)}, {0: Shared(np.zeros(4), t), 5: Shared(np.ones(4), t)})
     np.testing.assert_array_equal(a.u, b.u)
+
+
+def test_a_stale_inter_group_neighbour_drops_its_whole_zero_sum_set():
+    """Assumption 6 when data goes stale: F4 hears F1 (+1) and F2 (-1) of group G1. F1 stale: dropping
+    F1 alone would leave +... -1 from F2: a non-zero row sum that pulls F4 towards G1's leader. The
+    whole set from G1 is dropped instead, so F4's input is exactly what it would be without G1."""
+    from pathlib import Path
+    from gcs.mission.loader import load_mission
+    from gcs.preflight.check import run_check
+    ms = load_mission(Path(__file__).resolve().parents[1] / "missions" / "demo-uav.yaml")
+    K = run_check(ms).design.K
+    ctrl = controllers_for(ms.dyn, ms.top, ms.formation, K, stale_after=1.0)
+    i4 = ms.top.follower_names.index("F4")
+    c = ctrl[i4]
+    rng = np.random.default_rng(0)
+    t = 5.0
+    z = {j: Shared(rng.normal(0, 2, 4), t) for j in range(ms.top.M)}
+    lead = {k: Shared(ms.x0_leaders[k], t) for k in range(ms.top.N)}
+    x = ms.x_init[i4] + rng.normal(0, 0.5, 4)
+    i1 = ms.top.follower_names.index("F1")
+    stale = dict(z)
+    stale[i1] = Shared(z[i1].z, t - 5.0)                    # F1's data is 5 s old
+    out = c.control(t, x, stale, lead)
+    g1 = int(ms.top.group_of[i1])
+    assert out.dropped_groups == (g1,) and "F1" in out.stale
+    # the same as a controller that never had the G1 links
+    own = {j: w for j, w in c.weights.items() if ms.top.group_of[j] == ms.top.group_of[i4]}
+    ref = AgentController(i4, "F4", ms.dyn, K, c.formation, own, c.pins, stale_after=1.0)
+    np.testing.assert_allclose(out.u, ref.control(t, x, z, lead).u, atol=1e-12)
+    # an own-group neighbour going stale is dropped alone
+    i5 = ms.top.follower_names.index("F6")
+    stale2 = dict(z)
+    stale2[i5] = Shared(z[i5].z, t - 5.0)
+    out2 = c.control(t, x, stale2, lead)
+    assert out2.dropped_groups == () and "F6" in out2.stale

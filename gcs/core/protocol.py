@@ -12,8 +12,14 @@ each with the time it was measured. The same class runs in ``tvgf simulate`` and
 ``tvgf fly``; :func:`protocol_vectorised` is the whole-fleet reference used by tests.
 
 Stale neighbours (rule, documented in the README): a message older than ``stale_after``
-seconds is dropped from delta_i and the remaining weights are used unchanged; if the
-pinned leader itself is stale the controller reports it so the caller holds the group.
+seconds is dropped from delta_i. Inside the follower's own group the remaining weights are used
+unchanged. An inter-group neighbour is never dropped alone: Assumption 6 makes the weights into
+follower i from one other group sum to zero (that is what makes -L1^-1 L2 = blockdiag(1_gk),
+Lemma 3, so that group k tracks its own leader); dropping one of them (+1 from F1 without its -1
+partner F2) leaves a non-zero row sum and pulls follower i towards the other group's leader
+(measured on real PX4: groups 18 m -> 4.4 m apart). So when any in-neighbour from group s is stale,
+every in-neighbour from group s is dropped (the whole zero-sum set). If the pinned leader itself
+is stale the controller reports it so the caller holds the group.
 
 Units: x in the mission frame (m, m/s, ...), t in s, u in the units of B u (m/s^2 for uav).
 """
@@ -46,6 +52,7 @@ class ControlOutput:
     h: np.ndarray                 # (n,) h_i(t)
     stale: tuple[str, ...] = field(default_factory=tuple)   # neighbours dropped as stale
     leader_stale: bool = False
+    dropped_groups: tuple[int, ...] = field(default_factory=tuple)   # other groups dropped whole (Assumption 6)
 
 
 class AgentController:
@@ -53,8 +60,12 @@ class AgentController:
 
     def __init__(self, index: int, name: str, dyn: Dynamics, K: np.ndarray, formation: AgentFormation,
                  weights: dict[int, float], pins: dict[int, float], neighbour_names: dict[int, str] | None = None,
-                 stale_after: float = np.inf, table: FormationTable | None = None):
+                 stale_after: float = np.inf, table: FormationTable | None = None,
+                 neighbour_groups: dict[int, int] | None = None, group: int | None = None):
         self.index, self.name = index, name
+        self.group = group
+        # group of each in-neighbour (None: unknown, every neighbour treated as of the own group)
+        self.neighbour_groups = dict(neighbour_groups or {})
         self.A, self.K = dyn.A, np.asarray(K, dtype=float)
         self.Bbar, _ = input_transform(dyn.B)
         self.formation = formation
@@ -90,10 +101,18 @@ class AgentController:
         zi = np.asarray(x, dtype=float) - h
         delta = np.zeros_like(zi)
         stale = []
-        for j, w in self.weights.items():
+        fresh = {}
+        for j in self.weights:
             s = followers.get(j)
             if s is None or t - s.stamp > self.stale_after:
                 stale.append(self.names.get(j, str(j)))
+            else:
+                fresh[j] = s
+        dropped = sorted({self.neighbour_groups[j] for j in self.weights
+                          if j not in fresh and self.neighbour_groups.get(j, self.group) != self.group})
+        for j, w in self.weights.items():
+            s = fresh.get(j)
+            if s is None or (dropped and self.neighbour_groups.get(j, self.group) in dropped):
                 continue
             delta += w * (zi - s.z)
         leader_stale = False
@@ -106,7 +125,7 @@ class AgentController:
             delta += w * (zi - s.z)
         r = compensation_one(self.A, self.Bbar, h, hd)
         return ControlOutput(u=self.K @ delta + r, delta=delta, r=r, h=h, stale=tuple(stale),
-                             leader_stale=leader_stale)
+                             leader_stale=leader_stale, dropped_groups=tuple(dropped))
 
 
 def compensation_one(A: np.ndarray, Bbar: np.ndarray, h: np.ndarray, hd: np.ndarray) -> np.ndarray:
@@ -119,8 +138,10 @@ def controllers_for(dyn: Dynamics, top: Topology, formation: Formation, K: np.nd
     """One AgentController per follower, each knowing only its own row of the graph (and, if
     given, reading its h_i from the shared :class:`FormationTable`)."""
     names = dict(enumerate(top.follower_names))
+    group = [int(g) for g in top.group_of]
     return [AgentController(i, top.follower_names[i], dyn, K, formation.agents[i], top.neighbours(i), top.pins(i),
-                            names, stale_after, table) for i in range(top.M)]
+                            names, stale_after, table, {j: group[j] for j in top.neighbours(i)}, group[i])
+            for i in range(top.M)]
 
 
 def protocol_vectorised(dyn: Dynamics, top: Topology, K: np.ndarray, x: np.ndarray, h: np.ndarray,
