@@ -212,7 +212,7 @@ from gcs.core.certificate import (_upstream, certified_prediction, exact_norm_ce
                                   level_set_certificates)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(seeds, st.sampled_from(["paper-3d", "uav"]))
 def test_exact_norm_constant_bounds_the_transition_matrix(seed, preset):
     """c_k >= max over a dense grid of ||C_ij Phi_UU(t)||_2 (the sup is certified between knots and

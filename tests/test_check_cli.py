@@ -97,9 +97,6 @@ def runs(bad):
         "paper_json": _start(["--json", "missions/paper-3d.yaml"]),
         "uav_json": _start(["--json", "missions/paper-uav.yaml", "--horizon", "15"]),
         "horizon_neg": _start(["missions/demo-uav.yaml", "--horizon", "-1"]),
-        "counterexample_json": _start(["--json", "missions/theorem1-counterexample.yaml"]),
-        "crossing_json": _start(["--json", "missions/crossing-slots.yaml"]),
-        "demo5_json": _start(["--json", "missions/demo-uav-5hz.yaml"]),
     }
     for name in SUBPROCESS_KINDS:
         jobs["bad:" + name] = _start([bad[name][0]])
@@ -160,10 +157,20 @@ def test_paper_3d_fails_with_ids(runs):
         assert g["gamma_k"] > 1.5 and g["e0_norm"] > 0 and g["bound_paper"] > 0
 
 
-def test_theorem1_counterexample_is_refused(runs):
+def _in_process(argv):
+    """main() in this process (the subprocess path is covered above): (exit code, stdout, stderr)."""
+    import contextlib
+    import io
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def test_theorem1_counterexample_is_refused():
     """(10) holds in every group, the followers of G2 start on their slots, yet G1's errors reach G2
     through the inter-group pair and two of its followers come within r_min: check refuses it."""
-    rc, out, err = runs["counterexample_json"]
+    rc, out, err = _in_process(["check", "--json", "missions/theorem1-counterexample.yaml"])
     assert rc == 1, err
     d = json.loads(out)
     checks = {c["id"]: c for c in d["checks"]}
@@ -178,9 +185,9 @@ def test_theorem1_counterexample_is_refused(runs):
     assert d["ok"] is False
 
 
-def test_crossing_slots_are_refused(runs):
+def test_crossing_slots_are_refused():
     """Slots crossing at 4 m/s half-way between two knots: 1.0 m apart at every knot, 0 in between."""
-    rc, out, err = runs["crossing_json"]
+    rc, out, err = _in_process(["check", "--json", "missions/crossing-slots.yaml"])
     assert rc == 1, err
     d = json.loads(out)
     checks = {c["id"]: c for c in d["checks"]}
@@ -193,9 +200,9 @@ def test_crossing_slots_are_refused(runs):
     assert np.linalg.norm(P[:, 0] - P[:, 1], axis=1).min() == pytest.approx(1.0, abs=1e-9)
 
 
-def test_demo_uav_at_5_hz_is_refused(runs):
+def test_demo_uav_at_5_hz_is_refused():
     """The one-tick delay makes the 5 Hz sampled loop unstable; check names the largest stable period."""
-    rc, out, err = runs["demo5_json"]
+    rc, out, err = _in_process(["check", "--json", "missions/demo-uav-5hz.yaml"])
     assert rc == 1, err
     d = json.loads(out)
     checks = {c["id"]: c for c in d["checks"]}

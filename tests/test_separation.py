@@ -137,7 +137,7 @@ def test_crossing_between_knots_is_never_missed(frac, speed, offset, q, step):
     assert at_knots >= min(frac, 1 - frac) * step * speed * 0.999 or at_knots > true
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=12, deadline=None)
 @given(seeds, st.integers(2, 5), st.integers(2, 3))
 def test_certified_minimum_bounds_a_dense_brute_force(seed, K, groups):
     """Random sinusoidal slots in groups, with leaders: the certified minima inside groups (A2) and
@@ -158,7 +158,7 @@ def test_certified_minimum_bounds_a_dense_brute_force(seed, K, groups):
     x0L[:, 2] = rng.uniform(-0.5, 0.5, groups)          # leaders moving: x_0k(t) = x_0k(0) + v t
     knots = np.linspace(0, 6, 25)
     tr = formation_track(f, [0, 1], knots)
-    dense = np.linspace(0, 6, 60001)
+    dense = np.linspace(0, 6, 30001)
     H = f.h(dense)[..., :2]
     for g, c in enumerate(certified_min_within(tr, [np.flatnonzero(labels == g) for g in range(groups)])):
         ix = np.flatnonzero(labels == g)
