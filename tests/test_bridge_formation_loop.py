@@ -11,20 +11,20 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "demo-uav.yaml"
 
 
-def test_tabulated_controller_is_the_same_protocol():
-    from gcs.preflight.check import run_check
+def test_the_loop_reads_h_from_one_formation_table_and_it_is_the_same_protocol():
+    """The loop's controllers read h_i from the core's FormationTable: u equals the exact-formula
+    controller's (h within 1e-6 m between grid points)."""
+    from gcs.bridge.formation_loop import FormationLoop
     from gcs.core.protocol import Shared, controllers_for
-    from gcs.bridge.formation_loop import TabulatedController
+    from gcs.preflight.check import run_check
     ms = load_mission(DEMO)
     K = run_check(ms).design.K
-    base = controllers_for(ms.dyn, ms.top, ms.formation, K, 1.0)
-    dt = 0.02
-    times = np.arange(-1.0, 20.0, dt)
-    H, Hd = ms.formation.h(times), ms.formation.hdot(times)
+    loop = FormationLoop(ms, K, ms.x0_leaders, rate_hz=20, duration_s=20, stale_after_s=1.0, altitude_m=3.0,
+                         setpoint="accel", max_velocity_m_s=5.0, max_acceleration_m_s2=4.0)
+    exact = controllers_for(ms.dyn, ms.top, ms.formation, K, 1.0)
     rng = np.random.default_rng(1)
-    for c in base[:4]:
-        tc = TabulatedController(c.index, c.name, ms.dyn, K, c.formation, c.weights, c.pins, c.names, 1.0)
-        tc.set_table(times[0], dt, H[:, c.index].copy(), Hd[:, c.index].copy())
+    for c, tc in zip(exact[:4], loop.controllers[:4]):
+        assert tc.table is loop.table
         for t in rng.uniform(0, 19, 20):
             h0, hd0 = c.h(t)
             h1, hd1 = tc.h(t)

@@ -37,11 +37,12 @@ import numpy as np
 
 from gcs.bridge import setpoints as spt
 from gcs.core.certificate import leader_states
-from gcs.core.protocol import AgentController, Shared, controllers_for
+from gcs.core.formation import FormationTable
+from gcs.core.protocol import Shared, controllers_for
 from gcs.core.sampled import zoh
 from gcs.mavlink.modes import VehicleResponse
 
-__all__ = ["AXIS", "model_states", "TabulatedController", "FormationLoop", "TickResult"]
+__all__ = ["AXIS", "model_states", "FormationLoop", "TickResult"]
 
 AXIS = {"north": 0, "east": 1, "down": 2}
 
@@ -56,28 +57,6 @@ def model_states(dyn, axes: list[int], altitude_m: float, P: np.ndarray, V: np.n
         X[:, pi] = P[:, k] + (altitude_m if k == 2 else 0.0)
         X[:, vi] = V[:, k]
     return X
-
-
-class TabulatedController(AgentController):
-    """AgentController whose h_i(t), dh_i/dt come from a table (same control law, faster):
-    exact on the grid, cubic Hermite for h and linear for dh/dt in between (error < 1e-6 m for the
-    shipped formations). Outside the table the formulas are evaluated exactly."""
-
-    def set_table(self, t0: float, dt: float, H: np.ndarray, Hd: np.ndarray) -> None:
-        """H, Hd (T, n): h_i and dh_i/dt at t0 + k dt. Stored as the Hermite coefficient rows
-        C[k] = [h_k, dt hd_k, h_k+1, dt hd_k+1] (T-1, 4, n), so that h(t) is one (4,) @ (4, n) product."""
-        self._t0, self._dt, self._H, self._Hd = t0, dt, H, Hd
-        self._C = np.stack([H[:-1], dt * Hd[:-1], H[1:], dt * Hd[1:]], axis=1)
-
-    def h(self, t: float):
-        k = (t - self._t0) / self._dt
-        j = int(math.floor(k))
-        if j < 0 or j + 1 >= len(self._H):
-            return super().h(t)
-        s = k - j
-        s2, s3 = s * s, s * s * s
-        w = np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2])   # h00 h10 h01 h11
-        return w @ self._C[j], self._Hd[j] + s * (self._Hd[j + 1] - self._Hd[j])
 
 
 @dataclass
@@ -126,16 +105,11 @@ class FormationLoop:
         self._Al, self._Bl = zoh(ms.dyn.A, ms.dyn.B, self.lead_s) if self.lead_s > 0 else (np.eye(ms.dyn.n), np.zeros_like(ms.dyn.B))
         self.pidx = list(ms.dyn.position_index)
         self.vidx = list(ms.dyn.velocity_index)
-        base = controllers_for(ms.dyn, ms.top, ms.formation, self.K, stale_after_s)
+        # h_i(t), dh_i/dt of every follower from one table (exact on its grid, cubic Hermite between)
         dt_tab = min(0.02, 1.0 / rate_hz)
         times = np.arange(-1.0, duration_s + 5.0, dt_tab)
-        H, Hd = ms.formation.h(times), ms.formation.hdot(times)       # (T, M, n)
-        self.controllers: list[TabulatedController] = []
-        for c in base:
-            tc = TabulatedController(c.index, c.name, ms.dyn, self.K, c.formation, c.weights, c.pins, c.names,
-                                     stale_after_s)
-            tc.set_table(times[0], dt_tab, H[:, c.index, :].copy(), Hd[:, c.index, :].copy())
-            self.controllers.append(tc)
+        self.table = FormationTable.of(ms.formation, times[0], dt_tab, len(times))
+        self.controllers = controllers_for(ms.dyn, ms.top, ms.formation, self.K, stale_after_s, self.table)
         self.x0_leaders = np.asarray(x0_leaders, dtype=float)
         self._lt0, self._ldt = times[0], dt_tab
         self._XL = leader_states(ms.dyn.A, self.x0_leaders, times)      # (T, N, n)
@@ -169,6 +143,7 @@ class FormationLoop:
         """
         M, m, N = self.top.M, self.dyn.m, self.top.N
         XL = self.leader_ref(t)
+        self.dropped = {}
         leaders: dict[int, Shared] = {}
         x_leader: dict[int, np.ndarray] = {}        # the leader state each group's errors are taken against
         for k in range(N):
@@ -198,6 +173,8 @@ class FormationLoop:
                 continue
             out = self.controllers[i].control(t, Xown[i], shared, leaders)
             U[i] = out.u
+            if out.dropped_groups:
+                self.dropped[i] = out.dropped_groups
             k = int(self.top.group_of[i])
             xl = x_leader.get(k)
             if xl is not None:                  # the measured tracking error, h_i at the measurement's time
