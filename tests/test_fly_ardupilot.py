@@ -78,7 +78,7 @@ def test_fly_demo_on_ardupilot_in_guided_accel(tmp_path):
     out = tmp_path / "r"
     with ardupilot_fleet(extra=FS_ON) as fl:
         r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--duration", "20", "--altitude", "3",
-                 "--out", str(out), "--json", timeout=150)
+                 "--loop", "measured", "--setpoint", "accel", "--out", str(out), "--json", timeout=150)
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads(r.stdout)
     assert s == summary(out)
