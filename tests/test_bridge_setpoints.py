@@ -21,10 +21,15 @@ def test_type_masks_name_what_is_ignored():
             assert bool(mask & bit) == (ax not in used), (mask, ax)
         assert mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE and mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
     assert (spt.MASK_ACCEL, spt.MASK_VELOCITY) == (0x0C3F, 0x0DC7)   # ArduCopter's "Use Acceleration/Velocity"
-    msg = spt.message(7, 1, 1234, spt.MASK_ACCEL, p=(math.nan, 0, -10), a=(1.5, -0.5, math.nan))
+    msg = spt.message(7, 1, 1234, spt.MASK_ACCEL, p=(math.nan, 0, -10), a=(1.5, -0.5, 0.25))
     assert msg.coordinate_frame == M.MAV_FRAME_LOCAL_NED and msg.target_system == 7
-    assert (msg.afx, msg.afy, msg.z, msg.x, msg.afz) == (1.5, -0.5, -10, 0.0, 0.0)
+    assert (msg.afx, msg.afy, msg.afz, msg.x, msg.y, msg.z) == (1.5, -0.5, 0.25, 0.0, 0.0, 0.0)   # ignored: zeros
     msg.pack(M.MAVLink(None))          # valid on the wire
+    # a non-finite value in a used field is never sent as something else (it used to become 0)
+    with pytest.raises(ValueError, match="non-finite a"):
+        spt.message(7, 1, 1234, spt.MASK_ACCEL, a=(1.5, -0.5, math.nan))
+    with pytest.raises(ValueError, match="non-finite p"):
+        spt.message(7, 1, 1234, spt.MASK_PVA, p=(math.inf, 0, 0))
 
 
 def test_clipping_limits_acceleration_and_speed():

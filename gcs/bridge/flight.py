@@ -131,7 +131,8 @@ class Flight:
         return int((self.now() - self.t0_mono) * 1000)
 
     def event(self, kind: str, text: str, v: Vehicle | None = None, **extra) -> None:
-        ev = self.rec.event(kind, text, v.name if v else None, self.t() if self.t_form else None, **extra)
+        ev = self.rec.event(kind, text, v.name if v else None, self.t() if self.t_form else None,
+                            t_run=round(self.run_time_s(), 3), **extra)
         if kind == "failsafe":
             self.failsafes.append(ev)
         prefix = {"failsafe": "FAILSAFE", "warn": "warning", "override": "OVERRIDE", "error": "error"}.get(kind, "")

@@ -55,10 +55,19 @@ def altitude_velocity(z_sp, z):
 
 def message(target_system: int, target_component: int, time_boot_ms: int, mask: int,
             p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0), a=(0.0, 0.0, 0.0)):
-    """One SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED); ignored fields are sent as 0."""
-    p = [0.0 if not math.isfinite(x) else float(x) for x in p]
-    v = [0.0 if not math.isfinite(x) else float(x) for x in v]
-    a = [0.0 if not math.isfinite(x) else float(x) for x in a]
+    """One SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED); ignored fields are sent as 0. A
+    non-finite value in a field the mask uses is a ValueError (never sent: ArduCopter SITL aborts on
+    it, PX4 falls back to zero velocity); in an ignored field it is sent as 0."""
+    used = {"p": not (mask & _X), "v": not (mask & _VX), "a": not (mask & _AX)}
+    vecs = {}
+    for name, vec in (("p", p), ("v", v), ("a", a)):
+        vec = [float(x) for x in vec]
+        if not all(math.isfinite(x) for x in vec):
+            if used[name]:
+                raise ValueError(f"non-finite {name} in a setpoint: {vec}")
+            vec = [0.0, 0.0, 0.0]
+        vecs[name] = vec
+    p, v, a = vecs["p"], vecs["v"], vecs["a"]
     return M.MAVLink_set_position_target_local_ned_message(
         time_boot_ms & 0xFFFFFFFF, target_system, target_component, M.MAV_FRAME_LOCAL_NED, mask,
         p[0], p[1], p[2], v[0], v[1], v[2], a[0], a[1], a[2], 0.0, 0.0)

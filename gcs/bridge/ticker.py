@@ -42,6 +42,7 @@ class Ticker:
         self.part_s = {k: [] for k in PARTS}
         self.ticks = 0
         self.failed_ticks = 0
+        self.invalid_setpoints = 0        # non-finite setpoints computed (never sent; the vehicle held)
         self.overruns = 0
         self.effort = 0.0                 # int sum ||u_i||^2 dt over the formation
         self.last_err = None              # (M,) position tracking errors of the last formation tick
@@ -204,6 +205,16 @@ class Ticker:
                     np.nanmean(np.array(self.err_state_window), axis=0))
 
     def _send(self, v, sp: LocalSetpoint, now: float, tb: int) -> None:
+        if not (np.isfinite(sp.p_m).all() and np.isfinite(sp.v_m_s).all() and np.isfinite(sp.a_m_s2).all()):
+            # never on the wire (ArduCopter SITL aborts on a NaN it computes with): this agent holds,
+            # every other agent goes on
+            self.invalid_setpoints += 1
+            if v.held is None:
+                self.f.event("failsafe", f"computed a non-finite {sp.type.value} setpoint; holding", v)
+            self.f.supervisor.hold(v, "non-finite setpoint")
+            if v.hold_target_m is None or not np.isfinite(v.hold_target_m).all() or v.frame is None:
+                return
+            sp = LocalSetpoint(SetpointType.POSITION, p_m=v.frame.to_local(v.hold_target_m))
         if v.last_setpoint_s is not None and v.in_offboard():
             gap = now - v.last_setpoint_s
             if gap > v.max_setpoint_gap_s:
@@ -218,7 +229,7 @@ class Ticker:
     def figures(self) -> dict:
         per = np.array(self.periods_s)
         q = (lambda p: _f(np.percentile(per, p))) if len(per) else (lambda p: None)   # noqa: E731
-        return {"ticks": self.ticks, "failed_ticks": self.failed_ticks,
+        return {"ticks": self.ticks, "failed_ticks": self.failed_ticks, "invalid_setpoints": self.invalid_setpoints,
                 "period_p50": q(50), "period_p99": q(99), "period_max": q(100),
                 "nominal": self.f.opt.period_s, "overruns": self.overruns,
                 "tick_work_p50": _f(np.percentile(self.work_s, 50)) if self.work_s else None,

@@ -28,11 +28,11 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.mavlink import px4
+from gcs.mavlink import ardupilot, px4
 
 __all__ = ["px4", "Autopilot", "autopilot_of", "ACM", "VehicleResponse", "PX4_SIH", "ARDUCOPTER_SITL"]
 
-ACM = {name: num for num, name in mavutil.mode_mapping_acm.items()}   # 'GUIDED' -> 4
+ACM = ardupilot.NUMBER        # 'GUIDED' -> 4 (pymavlink's mode_mapping_acm, by name)
 
 
 @dataclass(frozen=True)
