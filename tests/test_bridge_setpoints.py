@@ -5,6 +5,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as M
 
 from gcs.bridge import setpoints as spt
