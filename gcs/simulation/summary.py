@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from gcs.simulation.loop import (CONTINUOUS_CHECK_MAX, INTERSAMPLE, SimResult, continuous_reference, inter_min_series, intersample, intra_pairs, pair_distances)
-from gcs.core.certificate import formation_separation, paper_bound, rigorous_bound
+from gcs.core.certificate import formation_track, paper_bound, rigorous_bound
 from gcs.core.sampled import SampledTrajectory, sampled_track
 from gcs.core.separation import certified_min_between, certified_min_within
 from gcs.core.formation import residual_7
@@ -64,8 +64,10 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
     res7, tres7 = residual_7(ms.dyn, ms.formation, res.times[:: max(1, len(res.times) // 2000)])
     feasible = bool(np.all(res7 <= 1e-8))
     tg = res.times
-    seps = formation_separation(res.H[..., di], top, tg)
-    gamma_k = [s.value for s in seps]
+    # gamma_k (A2) certified over the run: the formation's own formulas on at most 2,001 uniform knots
+    knots = np.linspace(float(tg[0]), float(tg[-1]), int(min(len(tg), 2001)))
+    gamma_k = [c.lower for c in certified_min_within(formation_track(ms.formation, di, knots),
+                                                     [top.members(k) for k in range(top.N)])]
     e0 = E[0]
     pb = paper_bound(res.design, top, e0, gamma_k, ms.r_min)
     rb = rigorous_bound(res.design, top, e0, gamma_k, ms.r_min)
