@@ -190,3 +190,37 @@ def test_garbage_datagrams_are_counted_as_bad_frames():
         assert link.bad >= 3
     finally:
         link.close()
+
+
+def test_forward_relays_vehicle_frames_out_and_ground_station_commands_back():
+    """--forward: accepted frames of the vehicle go out unchanged to the ground station; what the
+    ground station sends reaches the vehicle it targets."""
+    import socket
+    from gcs.bridge.forward import Forwarder
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}")
+    qgc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    qgc.bind(("127.0.0.1", 0))
+    qgc.settimeout(1.0)
+    try:
+        fw = Forwarder([f"udpout:127.0.0.1:{qgc.getsockname()[1]}"], lambda target: [(link, 2)])
+        link.on_frame = fw.frame
+        real = Peer(port, 2)
+        real.hb(custom_mode=6 << 16)
+        assert _read_until(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+        data, addr = qgc.recvfrom(4096)
+        m = M.MAVLink(None).parse_char(data)
+        assert m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2 and m.custom_mode == 6 << 16
+        enc = M.MAVLink(None, srcSystem=250, srcComponent=190)
+        qgc.sendto(M.MAVLink_command_long_message(2, 1, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0, 0)
+                   .pack(enc), addr)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end and fw.outs[0].received == 0:
+            fw.poll()
+            time.sleep(0.01)
+        got = real.c.recv_match(type="COMMAND_LONG", blocking=True, timeout=1.0)
+        assert got is not None and got.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH and got.get_srcSystem() == 250
+        fw.close()
+    finally:
+        qgc.close()
+        link.close()

@@ -106,10 +106,12 @@ class Flight:
     def _default_transport(self):
         opt = self.opt
         if opt.backend == Backend.MAVSDK:
+            if opt.forward:
+                raise InputError("--forward: not available with --backend mavsdk (it exposes no raw frames)")
             from gcs.bridge.mavsdk_transport import MavsdkTransport
             return MavsdkTransport(min(50.0, max(30.0, opt.rate_hz)), opt.key)
         from gcs.bridge.pymavlink_transport import PymavlinkTransport
-        return PymavlinkTransport(opt.source_system, opt.key, opt.require_signed, self.tlog)
+        return PymavlinkTransport(opt.source_system, opt.key, opt.require_signed, self.tlog, opt.forward)
 
     # ================================================================ helpers
     def log(self, text: str) -> None:

@@ -211,6 +211,7 @@ class Link:
         self.addr: dict[int, tuple] = {}          # sysid -> UDP address it was first heard from (bound)
         self.spoofed: dict[int, int] = {}         # sysid -> frames dropped: from another address than the bound one
         self.allow_rebind = None                  # callback(sysid, signed, old, new) -> bool
+        self.on_frame = None                      # callback(frame bytes) for every accepted frame (--forward)
         self.last_seq: dict[tuple[int, int], int] = {}
         self.received: dict[int, int] = {}        # sysid -> messages received
         self.lost: dict[int, int] = {}            # sysid -> messages lost (sequence gaps)
@@ -286,6 +287,8 @@ class Link:
             self.received[src] = self.received.get(src, 0) + 1
             if self.tlog is not None:
                 self.tlog.write(frame, now)
+            if self.on_frame is not None:
+                self.on_frame(bytes(frame))
         for m in msgs:
             src = m.get_srcSystem()
             if src in blocked:
@@ -293,6 +296,8 @@ class Link:
             self.received[src] = self.received.get(src, 0) + 1
             if self.tlog is not None:
                 self.tlog.write(m.get_msgbuf(), now)
+            if self.on_frame is not None:
+                self.on_frame(bytes(m.get_msgbuf()))
             out.append(m)
 
     def _blocked(self, addr, msgs, seqs) -> set:
@@ -323,6 +328,10 @@ class Link:
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)
+        self.send_raw(buf, sysid)
+
+    def send_raw(self, buf: bytes, sysid: int | None = None) -> None:
+        """Send an already framed message (ours, or one relayed from a forward ground station)."""
         if self.tlog is not None:
             self.tlog.write(buf)
         try:

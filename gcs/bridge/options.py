@@ -88,6 +88,7 @@ class FlyOptions:
     assignment: str = "named"                # named: the mission's vehicle per agent; auto: nearest slot
     vehicle_drag_per_s: float | None = None  # override the autopilot's measured drag (accel mode, cancelled)
     setpoint_lead_s: float | None = None     # override how far ahead the reference is sent (reference loop)
+    forward: tuple = ()                      # URLs every vehicle's traffic is relayed to (QGroundControl)
     source_system: int = 255                 # our MAVLink system id (ArduPilot's default SYSID_MYGCS)
     realtime: bool = False                   # ask for SCHED_RR (gcs.bridge.realtime.realtime_priority)
     backend: Backend = Backend.PYMAVLINK

@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.bridge import setpoints as spt
 from gcs.bridge.commands import send_command
+from gcs.bridge.forward import Forwarder
 from gcs.bridge.link import Link, LinkError
 from gcs.bridge.transport import LocalSetpoint, SetpointType, Transport
 from gcs.bridge.vehicle import HANDLED
@@ -28,7 +29,7 @@ class PymavlinkTransport(Transport):
     name = "pymavlink"
 
     def __init__(self, source_system: int = 255, key: bytes | None = None, require_signed: bool = False,
-                 tlog=None):
+                 tlog=None, forward=()):
         self.source_system, self.key, self.require_signed, self.tlog = source_system, key, require_signed, tlog
         self.links: dict[str, Link] = {}
         self.by_link_sysid: dict[tuple[int, int], object] = {}
@@ -39,6 +40,7 @@ class PymavlinkTransport(Transport):
         self._closed = False
         self._loop = None
         self._rebind_reported: set = set()
+        self.forwarder = Forwarder(forward, self._route) if forward else None
         self.on_event = None               # callback(kind, text, vehicle) for what the flight should log
 
     # ------------------------------------------------------------------ links
@@ -51,6 +53,8 @@ class PymavlinkTransport(Transport):
                 except LinkError as exc:
                     raise LinkError(f"vehicle {v.name} (sysid {v.sysid}): {exc}") from None
                 link.decode = HANDLED
+                if self.forwarder is not None:
+                    link.on_frame = self.forwarder.frame
                 link.allow_rebind = lambda sysid, signed, old, new, link=link: self._rebind(link, sysid, signed, old, new)
                 if hasattr(link.conn, "on_fd_change"):          # TCP: a reconnect opens a new socket
                     link.conn.on_fd_change = lambda old, new, link=link: self._refd(link, old, new)
@@ -66,6 +70,8 @@ class PymavlinkTransport(Transport):
         self._closed = True
         for link in self.links.values():
             link.close()
+        if self.forwarder is not None:
+            self.forwarder.close()
 
     def attach(self, loop) -> None:
         if self._attached or self._closed:
@@ -73,14 +79,18 @@ class PymavlinkTransport(Transport):
         self._loop = loop
         for link in self.links.values():
             loop.add_reader(link.fileno(), self._read, link, None)
+        for o in (self.forwarder.outs if self.forwarder is not None else ()):
+            loop.add_reader(o.sock.fileno(), self.forwarder.poll)
         self._attached = True
 
     def detach(self, loop) -> None:
         if not self._attached:
             return
-        for link in self.links.values():
+        fds = [link.fileno() for link in self.links.values()]
+        fds += [o.sock.fileno() for o in (self.forwarder.outs if self.forwarder is not None else ())]
+        for fd in fds:
             try:
-                loop.remove_reader(link.fileno())
+                loop.remove_reader(fd)
             except (ValueError, OSError):
                 pass
         self._attached = False
@@ -118,10 +128,17 @@ class PymavlinkTransport(Transport):
     def poll(self, now: float) -> None:
         for link in self.links.values():
             self._read(link, now)
+        if self.forwarder is not None:
+            self.forwarder.poll()
+
+    def _route(self, target: int):
+        """(link, sysid) pairs a forward ground station's message for ``target`` goes to (0: all)."""
+        return [(v.link, v.sysid) for v in self._vehicles if target in (0, v.sysid)]
 
     def flush(self) -> None:
         if self.tlog is not None:
             self.tlog.maybe_flush()
+
 
     # ------------------------------------------------------------------ output
     def _send(self, v, msg) -> None:
@@ -179,6 +196,7 @@ class PymavlinkTransport(Transport):
             "bad_frames": sum(ln.bad for ln in links),
             "spoofed_frames": sum(sum(ln.spoofed.values()) for ln in links),
             "tcp_disconnects": sum(ln.disconnects for ln in links),
+            "forward": self.forwarder.stats() if self.forwarder is not None else {},
             "per_vehicle": {v.name: {"sysid": v.sysid, "received": v.link.received.get(v.sysid, 0),
                                      "lost": v.link.lost.get(v.sysid, 0), "max_setpoint_gap": v.max_setpoint_gap_s}
                             for v in vehicles if v.link is not None},

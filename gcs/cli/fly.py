@@ -40,7 +40,11 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--signing-key", metavar="HEX|@FILE",
                    help="MAVLink 2 signing key (overrides flight.signing_key; never printed)")
     g.add_argument("--require-signed", action="store_true", help="with a key: ignore unsigned telemetry")
-    g.add_argument("--connect-timeout", type=float, default=20.0, metavar="S")
+    g.add_argument("--forward", action="append", default=[], metavar="URL",
+                   help="relay every vehicle's traffic to a ground station such as QGroundControl (udpout:HOST:PORT, "
+                        "e.g. udpout:127.0.0.1:14550; repeatable), as MAVProxy's --out")
+    g.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
+                   help="s to wait for every vehicle (ArduCopter's EKF needs ~40 s after boot; default 60)")
     g.add_argument("--arm-timeout", type=float, default=30.0, metavar="S")
     g.add_argument("--takeoff-timeout", type=float, default=60.0, metavar="S")
     g.add_argument("--land-timeout", type=float, default=90.0, metavar="S")
@@ -164,7 +168,8 @@ def options_from_args(args, mission) -> FlyOptions:
         entry=pick(getattr(args, "entry", None), getattr(fl, "entry", True)),
         assignment=pick(getattr(args, "assignment", None), getattr(fl, "assignment", "named")),
         vehicle_drag_per_s=getattr(args, "vehicle_drag", None), setpoint_lead_s=getattr(args, "setpoint_lead", None),
-        backend=getattr(args, "backend", "pymavlink"), quiet=args.quiet, json_out=args.json)
+        backend=getattr(args, "backend", "pymavlink"), forward=tuple(getattr(args, "forward", []) or ()),
+        quiet=args.quiet, json_out=args.json)
 
 
 def format_summary(s: dict) -> str:
