@@ -70,13 +70,22 @@ class PreflightWorker:
         self.pool = concurrent.futures.ProcessPoolExecutor(max_workers=1,
                                                            mp_context=multiprocessing.get_context("spawn"))
         self.warm = self.pool.submit(_load, mission_path)
+        self.broken = False
 
     async def check(self, x_init: np.ndarray, x0_leaders: np.ndarray) -> Verdict:
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self.pool, _check, self.path, x_init, x0_leaders)
+        if self.pool is not None:
+            try:
+                return await loop.run_in_executor(self.pool, _check, self.path, x_init, x0_leaders)
+            except concurrent.futures.process.BrokenProcessPool:
+                # the worker could not start (e.g. an embedding program whose main module runs on
+                # import): the same check in a thread of this process; the stream may pause a little
+                self.pool, self.broken = None, True
+        return await asyncio.to_thread(_check, self.path, x_init, x0_leaders)
 
     def close(self) -> None:
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _state(f, v, ground: bool) -> np.ndarray:
