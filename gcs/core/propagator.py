@@ -95,9 +95,12 @@ def expm_grid(A, x0: np.ndarray, dt: float, steps: int) -> np.ndarray:
         if r_sub == 1:
             X = taylor(Z, jj) * decay[:jj, None, None]                   # (jj, N, R)
         else:
+            # the shift exp(mu tau) per sub-step, not once per sample: with a large |mu| the unshifted
+            # exp(As dt) Z alone can overflow (or underflow) although the solution is representable
+            step_decay = math.exp(mu * tau)
             for _ in range(r_sub):
-                Z = taylor(Z, 1)[0]
-            X = (Z * decay[0])[None]
+                Z = taylor(Z, 1)[0] * step_decay
+            X = Z[None]
         out[q + 1:q + 1 + jj] = X.reshape((jj,) + x0.shape)
         Z = X[-1]
         q += jj
