@@ -221,6 +221,8 @@ class Flight:
         opt = self.opt
         over = {k: getattr(opt, f) for k, f in (("drag_per_s", "vehicle_drag_per_s"), ("lead_s", "setpoint_lead_s"))
                 if getattr(opt, f) is not None}
+        if opt.setpoint_lead_s is not None:
+            over["accel_lead_s"] = opt.setpoint_lead_s
         if opt.loop == LoopKind.MEASURED and opt.vehicle_drag_per_s is None:
             over["drag_per_s"] = 0.0
         return dataclasses.replace(base, **over)

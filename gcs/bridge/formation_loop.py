@@ -98,7 +98,9 @@ class FormationLoop:
         self.response = response if response is not None else VehicleResponse(drag_per_s=0.0, lead_s=0.0)
         self.drag_per_s = self.response.drag_per_s
         self.period_s = 1.0 / rate_hz
-        self.lead_s, self.anchor_m = float(self.response.lead_s), float(anchor_m)
+        lead = self.response.accel_lead_s if setpoint == "accel" and self.response.accel_lead_s is not None \
+            else self.response.lead_s
+        self.lead_s, self.anchor_m = float(lead), float(anchor_m)
         self.Xref: np.ndarray | None = None
         self.anchored = np.zeros(ms.top.M, dtype=int)
         self._Ad, self._Bd = zoh(ms.dyn.A, ms.dyn.B, self.period_s)

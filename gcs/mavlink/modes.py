@@ -113,8 +113,9 @@ class VehicleResponse:
 
     * ``drag_per_s``: in acceleration-only offboard the vehicle realises v' = a_sp - d v (PX4 adds no
       velocity damping, the airframe's drag remains); the bridge adds d v to cancel it.
-    * ``lead_s``: a position+velocity+acceleration setpoint is followed about this late; the bridge
-      sends the reference this far ahead.
+    * ``lead_s``: a position+velocity+acceleration (or velocity) setpoint is followed about this late;
+      the bridge sends the reference this far ahead; ``accel_lead_s`` the same for acceleration
+      setpoints (their response is faster: PX4 SIH 0.18 s).
     * ``track_kp_per_s2``, ``track_kv_per_s`` (accel mode) and ``track_kp_per_s`` (velocity mode): the
       bridge's own tracking gains around an agent's reference state, where the autopilot gets no
       position (PX4's own MPC_XY_P 0.95 and MPC_XY_VEL_P_ACC 1.8 as a guide); ``velocity_gain_per_s``
@@ -125,6 +126,7 @@ class VehicleResponse:
 
     drag_per_s: float
     lead_s: float
+    accel_lead_s: float | None = None     # the lead for acceleration setpoints (None: lead_s)
     track_kp_per_s2: float = 1.0
     track_kv_per_s: float = 1.8
     track_kp_per_s: float = 1.0
@@ -133,8 +135,13 @@ class VehicleResponse:
 
 
 #: PX4 main (v1.17+) SIH quadrotor, measured (lab, FINDINGS.md 6): linear drag SIH_KDV/SIH_MASS = 1/s;
-#: P+V+A tracking of a 5 m circle best at a 0.28 s shift; hold wander up to 1.3 m (estimate)
-PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, velocity_gain_per_s=1.8, tracking_error_m=1.5)
+#: P+V+A tracking of a 5 m circle best at a 0.28 s shift, acceleration response delay 0.18 s; hold
+#: wander up to 1.3 m (estimate). Tracking gains chosen on 6 SIH instances flying sitl-px4 (reference
+#: loop, 25 s; mean error over the last 10 s): accel kp/kv 1.0/1.8 -> 0.70 m, 1.5/2.5 -> 0.50 m,
+#: 2.0/3.0 -> 0.40-0.50 m, 2.5/3.5 -> 0.40 m (lead 0.2 s; 0.3 s: 0.62 m); velocity kp 1.0 -> 0.69 m,
+#: 1.5 -> 0.46 m, 2.0 -> 0.40 m (lead 0.3 s). PX4's own position hold on the same SITL: 0.50-0.57 m.
+PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, accel_lead_s=0.2, track_kp_per_s2=2.0, track_kv_per_s=3.0,
+                          track_kp_per_s=2.0, velocity_gain_per_s=1.8, tracking_error_m=1.5)
 #: ArduCopter 4.5.7 SITL, measured: GUIDED integrates acceleration targets into its own position
 #: controller (accel 0 does not stop it), so no drag to cancel; circle tracking lag 55 ms, error 0.14 m
 ARDUCOPTER_SITL = VehicleResponse(drag_per_s=0.0, lead_s=0.05, velocity_gain_per_s=2.0, tracking_error_m=0.3)
