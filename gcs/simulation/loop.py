@@ -36,6 +36,16 @@ CLI (``tvgf simulate``): one run (files, figures, summary), ``--compare`` (Fig. 
 ``--runs N`` (Monte Carlo, :mod:`gcs.simulation.montecarlo`). Exit status: 0; 1 when a single run
 brings two followers of one group within r_min (its success criterion); 2 for bad input.
 
+Safety filter (``safety``, opt-in; ``tvgf simulate --filter``): the runtime CBF filter of
+:mod:`gcs.core.safety_filter` between u_i and the plant on every tick: the commanded acceleration of
+model (21), a_i = (A x_i + B u_i) on the velocity rows, is filtered against every other follower and
+every real leader (a leader with a ``vehicle``, flying x_0k(t), not filtered), and u_i is recomputed
+from it. ``SimResult.safety`` logs every tick (:class:`SafetyLog`). Test harnesses may also pass
+``plant`` (replaces the exact ZOH step: disturbances, latency, saturation, a vehicle that ignores its
+input) and ``controlled`` (the followers whose autopilot flies the setpoints; the others get no
+share of the filter's constraints). The paper's protocol alone is what ``simulate`` reproduces by
+default, so the filter is off unless asked for.
+
 Shapes: M followers, N leaders, n states, m inputs, T samples; x (T, M, n), u (T, M, m).
 """
 from __future__ import annotations
@@ -55,8 +65,9 @@ from gcs.mission.loader import Mission
 from gcs.core.choices import Controller, SimPath
 from gcs.core.formation import FormationTable
 from gcs.core.protocol import AgentController, Shared, controllers_for, protocol_vectorised
+from gcs.core.safety_filter import SafetyFilter
 
-__all__ = ["SimResult", "simulate", "tick_times", "intra_pairs", "pair_distances", "inter_min_series", "intersample",
+__all__ = ["SimResult", "SafetyLog", "mission_filter", "simulate", "tick_times", "intra_pairs", "pair_distances", "inter_min_series", "intersample",
            "continuous_reference", "DEFAULT_DT"]
 
 DEFAULT_DT = 0.01
@@ -67,6 +78,28 @@ CONVERGED_TOL = 0.05       # final ||e_i|| counted as "converged" in the printed
 
 
 # ----------------------------------------------------------------------------- core (pure)
+@dataclass
+class SafetyLog:
+    """What the safety filter did on every tick, (T, M) arrays for the followers (m/s^2, m, s).
+
+    active: a CBF share changed a_i; clipped: the nominal exceeded a_max; change: ||a_i - a_nominal,i||;
+    correction: ||a_i - clip(a_nominal,i)|| (the barrier's part of the change); slack: the CBF
+    relaxation left (0 when feasible); min_h: the smallest h_ij = d - r_min - delta (inf:
+    nothing in reach); U_nominal (T, M, m): protocol (6)'s u before the filter; filter_s (T,): wall
+    time of the filter per tick; params: :meth:`SafetyFilter.describe`.
+    """
+
+    active: np.ndarray
+    clipped: np.ndarray
+    change: np.ndarray
+    correction: np.ndarray
+    slack: np.ndarray
+    min_h: np.ndarray
+    U_nominal: np.ndarray
+    filter_s: np.ndarray
+    params: dict
+
+
 @dataclass
 class SimResult:
     """A simulated run. times (T,), X (T, M, n), XL (T, N, n), H (T, M, n), U (T, M, m).
@@ -89,6 +122,7 @@ class SimResult:
     apf: ApfParams | None = None
     notes: list[str] = field(default_factory=list)
     wall_time: float = 0.0
+    safety: SafetyLog | None = None
 
     def errors(self, group_of: np.ndarray) -> np.ndarray:
         """e_i = x_i - h_i - x_0k, (T, M, n)."""
@@ -112,13 +146,32 @@ def intra_pairs(group_of: np.ndarray) -> np.ndarray:
     return np.asarray(out, dtype=int).reshape(-1, 2)
 
 
+def mission_filter(ms: Mission, dt: float, latency_s: float = 0.0, a_max_m_s2: float | None = None,
+                   **kw) -> SafetyFilter:
+    """The safety filter for a mission's vehicles: r_min = the mission's, a_max = ``flight.max_acceleration``
+    unless given, acting on the north and east position axes of model (21) (``uav`` preset only; distances
+    on all the model's position axes). ``kw``: k1, k2, omega, a_unfiltered_m_s2 of :class:`SafetyFilter`."""
+    dyn = ms.dyn
+    if dyn.preset != "uav" or dyn.velocity_index is None:
+        raise ValueError(f"the safety filter needs model (21) (preset uav); {ms.name} uses {dyn.preset}")
+    axes = [c for c, a in enumerate(dyn.position_axes) if a in ("north", "east")]
+    if not axes:
+        raise ValueError(f"the safety filter acts on north/east; {ms.name} has axes {list(dyn.position_axes)}")
+    a_max = float(ms.flight.max_acceleration if a_max_m_s2 is None else a_max_m_s2)
+    return SafetyFilter(ms.r_min, a_max, dt, latency_s, axes=axes, **kw)
+
+
 def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT, controller: str = "tvgf",
              x_init: np.ndarray | None = None, x0_leaders: np.ndarray | None = None, des: Design | None = None,
-             apf: ApfParams | None = None, path: str = "agents", progress=None) -> SimResult:
+             apf: ApfParams | None = None, path: str = "agents", progress=None, safety: SafetyFilter | None = None,
+             plant=None, controlled: np.ndarray | None = None) -> SimResult:
     """Run the sampled-data closed loop (see module doc). Pure: arrays in, a SimResult out.
 
     x_init (M, n), x0_leaders (N, n) override the mission's. ``progress(k_done)`` is
     called every few hundred steps if given. ``path="vectorised"`` supports only tvgf.
+    ``safety``: the runtime filter (:func:`mission_filter`), applied on every tick (agents path only).
+    ``plant(k, t, X_k, U_k) -> X_{k+1}`` replaces the exact ZOH step; ``controlled`` (M,) bool: the
+    followers that fly their setpoints (default all), the others take no share of the filter.
     """
     t_wall = time.perf_counter()
     dyn, top = ms.dyn, ms.top
@@ -147,6 +200,8 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
     if path == "vectorised":
         if controller != "tvgf":
             raise ValueError("the vectorised path runs protocol (6) only")
+        if safety is not None or plant is not None:
+            raise ValueError("the safety filter and a plant run on the agents path only")
         G = fleet_operator(dyn, top, K)                                     # (M m, M n)
         C = protocol_vectorised(dyn, top, K, np.zeros((len(times), M, n)), H, Hd, XL)   # (T, M, m): u at x = 0
         # x_{k+1} = (I (x) Ad) x_k + (I (x) Bd) u_k with u_k = G x_k + c_k, as one recurrence
@@ -167,6 +222,7 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
         if controller == "apf":
             Gin = input_map(A, B, ms.dist_index)
             di = ms.dist_index
+        hook = None if safety is None else _SafetyHook(ms, safety, len(times), controlled)
         for k in range(len(times)):
             t = float(times[k])
             Xk = X[k]
@@ -180,13 +236,63 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
                 if controller == "apf":
                     u = u + repulsion_input(Gin, P[i], np.delete(P, i, axis=0), apf)
                 U[k, i] = u
+            if hook is not None:
+                U[k] = hook(k, Xk, U[k], XL[k])
             if k < steps:
-                X[k + 1] = Xk @ Ad.T + U[k] @ Bd.T
+                X[k + 1] = Xk @ Ad.T + U[k] @ Bd.T if plant is None else plant(k, t, Xk, U[k])
             if progress is not None and (k % 200 == 0 or k == steps):
                 progress(k)
     return SimResult(times=times, X=X, XL=XL, H=H, U=U, dt=dt, controller=controller, path=path, design=des,
                      x_init=xi, x0_leaders=xL0, apf=apf if controller == "apf" else None,
-                     wall_time=time.perf_counter() - t_wall)
+                     wall_time=time.perf_counter() - t_wall, safety=None if hook is None else hook.log())
+
+
+class _SafetyHook:
+    """The safety filter on one tick of the agents path: a_i = (A x_i + B u_i)_v of model (21), filtered
+    against the other followers and the real leaders (not filtered), back to u_i = Bv^-1 (a_i - (A x_i)_v)."""
+
+    def __init__(self, ms: Mission, flt: SafetyFilter, T: int, controlled):
+        dyn, top = ms.dyn, ms.top
+        M, m = top.M, dyn.m
+        self.flt, self.A, self.B = flt, dyn.A, dyn.B
+        self.pidx, self.vidx = list(dyn.position_index), list(dyn.velocity_index)
+        self.Bv = dyn.B[self.vidx, :]                                  # (d, m), the identity for model (21)
+        self.real = np.array(sorted(v.index for v in ms.vehicles if v.role == "leader"), dtype=int)
+        ctrl = np.ones(M, dtype=bool) if controlled is None else np.asarray(controlled, dtype=bool).reshape(M)
+        self.ctrl = np.concatenate([ctrl, np.zeros(len(self.real), dtype=bool)])
+        self.M = M
+        self.active = np.zeros((T, M), dtype=bool)
+        self.clipped = np.zeros((T, M), dtype=bool)
+        self.change = np.zeros((T, M))
+        self.correction = np.zeros((T, M))
+        self.slack = np.zeros((T, M))
+        self.min_h = np.full((T, M), np.inf)
+        self.U_nominal = np.zeros((T, M, m))
+        self.filter_s = np.zeros(T)
+
+    def __call__(self, k: int, Xk: np.ndarray, Uk: np.ndarray, XLk: np.ndarray) -> np.ndarray:
+        X = np.concatenate([Xk, XLk[self.real]]) if len(self.real) else Xk
+        U = np.concatenate([Uk, np.zeros((len(self.real), Uk.shape[1]))]) if len(self.real) else Uk
+        drift = (X @ self.A.T)[:, self.vidx]                           # (A x)_v
+        a_nom = drift + U @ self.B[self.vidx].T                         # model (21): v' = beta1 p + beta2 v + u
+        t0 = time.perf_counter()
+        res = self.flt.filter(X[:, self.pidx], X[:, self.vidx], a_nom, self.ctrl)
+        self.filter_s[k] = time.perf_counter() - t0
+        M = self.M
+        self.U_nominal[k] = Uk
+        self.active[k], self.clipped[k] = res.active[:M], res.clipped[:M]
+        self.change[k], self.correction[k] = res.change[:M], res.correction[:M]
+        self.slack[k], self.min_h[k] = res.slack[:M], res.min_h[:M]
+        out = Uk.copy()
+        c = self.ctrl[:M]
+        out[c] = np.linalg.lstsq(self.Bv, (res.A[:M] - drift[:M])[c].T, rcond=None)[0].T
+        return out
+
+    def log(self) -> SafetyLog:
+        return SafetyLog(active=self.active, clipped=self.clipped, change=self.change, correction=self.correction,
+                         slack=self.slack,
+                         min_h=self.min_h, U_nominal=self.U_nominal, filter_s=self.filter_s,
+                         params=self.flt.describe())
 
 
 def pair_distances(P: np.ndarray, pairs: np.ndarray) -> np.ndarray:
