@@ -48,16 +48,18 @@ def _load(path: str) -> bool:
     return True
 
 
-def _check(path: str, x_init: np.ndarray, x0_leaders: np.ndarray) -> Verdict:
-    """(worker process) the preflight on these initial states."""
+def _check(path: str, x_init: np.ndarray, x0_leaders: np.ndarray, loop: dict) -> Verdict:
+    """(worker process) the preflight on these initial states, certifying the loop that flies
+    (``loop``: rate_hz, delay_ticks, latency_s, margin_m of :func:`gcs.preflight.check.run_check`)."""
     from gcs.preflight.check import run_check
     from gcs.preflight.text import format_report
     ms = _MISSION.get(path)
     if ms is None:
         _load(path)
         ms = _MISSION[path]
-    rep = run_check(ms, x_init=x_init, x0_leaders=x0_leaders)
-    return Verdict(rep.ok, [c.id for c in rep.checks if not c.ok], rep.to_json(), format_report(rep),
+    rep = run_check(ms, x_init=x_init, x0_leaders=x0_leaders, **loop)
+    return Verdict(rep.ok, [c.id for c in rep.checks if not c.ok and getattr(c, "gating", True)], rep.to_json(),
+                   format_report(rep),
                    None if rep.design is None else np.asarray(rep.design.K))
 
 
@@ -72,16 +74,16 @@ class PreflightWorker:
         self.warm = self.pool.submit(_load, mission_path)
         self.broken = False
 
-    async def check(self, x_init: np.ndarray, x0_leaders: np.ndarray) -> Verdict:
+    async def check(self, x_init: np.ndarray, x0_leaders: np.ndarray, certify: dict) -> Verdict:
         loop = asyncio.get_running_loop()
         if self.pool is not None:
             try:
-                return await loop.run_in_executor(self.pool, _check, self.path, x_init, x0_leaders)
+                return await loop.run_in_executor(self.pool, _check, self.path, x_init, x0_leaders, certify)
             except concurrent.futures.process.BrokenProcessPool:
                 # the worker could not start (e.g. an embedding program whose main module runs on
                 # import): the same check in a thread of this process; the stream may pause a little
                 self.pool, self.broken = None, True
-        return await asyncio.to_thread(_check, self.path, x_init, x0_leaders)
+        return await asyncio.to_thread(_check, self.path, x_init, x0_leaders, certify)
 
     def close(self) -> None:
         if self.pool is not None:
@@ -123,7 +125,7 @@ async def run_preflight(f, which: str) -> Verdict:
         _ground_separation(f)
     else:
         xi, xL = measured_initial(f, ground=ground)
-    rep = await f.preflight_worker.check(xi, xL)
+    rep = await f.preflight_worker.check(xi, xL, certified_loop(f))
     f.preflight[which] = {"ok": rep.ok, "failed": rep.failed}
     js = dict(rep.json)
     js["measured"] = {"x_init": xi.tolist(), "x0_leaders": xL.tolist(), "which": which}
@@ -140,6 +142,21 @@ async def run_preflight(f, which: str) -> Verdict:
                                   "nothing armed" + (" further" if which == "hover" else "")
                                   + " (use --force to override, at your own risk)")
     return rep
+
+
+def certified_loop(f) -> dict:
+    """What the check certifies for this flight (run_check's keywords). Measured loop: the flight's
+    rate, one tick of computing delay plus the autopilot's response delay (PX4 SIH 0.2 s for
+    acceleration setpoints). Reference loop: the reference states are integrated exactly at the
+    rate (no delay), and each vehicle stays within its autopilot's tracking error of its reference,
+    so the predicted distances must clear r_min by twice that."""
+    opt = f.opt
+    r = f.response()
+    if opt.loop.value == "reference":
+        return {"rate_hz": opt.rate_hz, "delay_ticks": 0.0, "latency_s": 0.0,
+                "margin_m": 2.0 * (r.tracking_error_m if r is not None else 0.0) + 0.1 * f.ms.r_min}
+    lead = 0.0 if r is None else (r.accel_lead_s if r.accel_lead_s is not None else r.lead_s)
+    return {"rate_hz": opt.rate_hz, "delay_ticks": 1.0, "latency_s": float(lead)}
 
 
 def _ground_separation(f) -> None:

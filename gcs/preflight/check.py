@@ -136,14 +136,16 @@ class _Context:
 
 def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np.ndarray | None = None,
               horizon: float | None = None, rate_hz: float | None = None, delay_ticks: float = BRIDGE_DELAY_TICKS,
-              latency_s: float = 0.0) -> Report:
+              latency_s: float = 0.0, margin_m: float | None = None) -> Report:
     """Run the whole preflight on ``mission`` (optionally with measured initial states).
 
     x_init (M, n) follower states and x0_leaders (N, n) leader states at t = 0 override the mission's;
     ``horizon`` (s) overrides the mission's horizon. The sampled-data loop is certified at ``rate_hz``
     (default: the mission's flight.rate) with the input applied ``delay_ticks`` periods plus
     ``latency_s`` seconds after its measurement; it gates when the mission has a flight section or
-    ``rate_hz`` is given.
+    ``rate_hz`` is given. ``margin_m``: the model-error margin the predicted distances must clear
+    above r_min (default MODEL_MARGIN_FRACTION of r_min; ``tvgf fly`` passes twice the autopilot's
+    tracking error when the vehicles track reference states).
     """
     ms = mission
     H_s = ms.horizon if horizon is None else float(horizon)
@@ -154,7 +156,8 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
                    horizon_s=H_s, times=times, H=ms.formation.h(times), Hd=ms.formation.hdot(times),
                    loop=SampledLoop(1.0 / rate, delay_ticks, latency_s),
                    loop_gates=bool(ms.flight_given or rate_hz is not None),
-                   margin_m=MODEL_MARGIN_FRACTION * ms.r_min, notes=list(ms.notes))
+                   margin_m=MODEL_MARGIN_FRACTION * ms.r_min if margin_m is None else float(margin_m),
+                   notes=list(ms.notes))
     _structure_checks(ctx)
     _time_checks(ctx)
     ctx.checks.sort(key=lambda c: CHECK_ORDER.index(c.id))
