@@ -3,6 +3,11 @@
 
 Exit status: 0 when the run completes; 1 when a single run brings two followers of one group
 within r_min; 2 for bad input. ``--compare`` and ``--runs`` are reports and exit 0.
+
+``--filter`` (off by default: simulate reproduces the paper's protocol) runs the runtime CBF safety
+filter of :mod:`gcs.core.safety_filter` on every tick (``--filter-latency``, ``--filter-amax``,
+``--filter-disturbance`` its parameters); summary.json's ``safety_filter`` counts its interventions
+and distances.png marks where it acted.
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ from gcs.mission.loader import Mission, load_mission
 from gcs.simulation import plots
 from gcs.simulation.compare import _compare_mission, _group_metrics, compare_cases
 from gcs.simulation.loop import (CONVERGED_TOL, DEFAULT_DT, INTERSAMPLE, MAX_PAIR_COLUMNS, SimResult, intersample,
-                                 intra_pairs, pair_distances, simulate)
+                                 intra_pairs, mission_filter, pair_distances, simulate)
 from gcs.simulation.montecarlo import distribution_for, mission_random_spec, run_montecarlo
 from gcs.simulation.summary import clean_json, record, summarize
 from gcs.simulation.timeseries import write_summary, write_timeseries
@@ -47,6 +52,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--apf-radius", type=float, default=None, help="APF influence radius rho_0 (default 2 r_min)")
     p.add_argument("--apf-gain", type=float, default=None, help="APF gain eta (default 1e4; uav 20)")
     p.add_argument("--apf-umax", type=float, default=None, help="APF clip of the repulsive input (default 1e4; uav 20)")
+    p.add_argument("--filter", action=argparse.BooleanOptionalAction, default=False,
+                   help="run the runtime CBF safety filter between u_i and the plant on every tick (default off: the "
+                   "paper's protocol alone; uav missions)")
+    p.add_argument("--filter-latency", type=float, default=0.0,
+                   help="latency margin of the filter in s (the input applied this late; default 0)")
+    p.add_argument("--filter-amax", type=float, default=None,
+                   help="acceleration limit of the filter in m/s^2 (default the mission's flight.max_acceleration)")
+    p.add_argument("--filter-disturbance", type=float, default=0.0,
+                   help="unmeasured acceleration (gust) per vehicle the filter must reject, m/s^2 (default 0)")
 
 
 def _out_dir(args, ms: Mission, suffix: str = "") -> Path:
@@ -78,10 +92,16 @@ def _validate(args) -> None:
         raise InputError("--runs: expected an integer between 1 and 1000000")
     if args.compare and args.runs is not None:
         raise InputError("--compare and --runs: choose one")
-    for nm in ("apf_radius", "apf_gain", "apf_umax"):
-        v = getattr(args, nm)
+    for nm in ("apf_radius", "apf_gain", "apf_umax", "filter_amax"):
+        v = getattr(args, nm, None)
         if v is not None and not (np.isfinite(v) and v > 0):
             raise InputError(f"--{nm.replace('_', '-')}: expected a positive number")
+    for nm in ("filter_latency", "filter_disturbance"):
+        v = getattr(args, nm, 0.0)
+        if not (np.isfinite(v) and v >= 0):
+            raise InputError(f"--{nm.replace('_', '-')}: expected a non-negative number")
+    if getattr(args, "filter", False) and (args.compare or args.runs is not None):
+        raise InputError("--filter: runs on a single simulation, not with --compare or --runs")
 
 
 def _apf_params(args, ms: Mission) -> ApfParams:
@@ -109,13 +129,24 @@ class _Progress:
             self.bar.close()
 
 
-def _run_one(ms: Mission, des: Design, args, controller: str, x_init=None, x0_leaders=None) -> SimResult:
+def _safety(args, ms: Mission):
+    """The safety filter asked for on the command line, or None."""
+    if not getattr(args, "filter", False):
+        return None
+    try:
+        return mission_filter(ms, args.dt, args.filter_latency, args.filter_amax,
+                              disturbance_m_s2=args.filter_disturbance)
+    except ValueError as exc:
+        raise InputError(f"--filter: {exc}") from None
+
+
+def _run_one(ms: Mission, des: Design, args, controller: str, x_init=None, x0_leaders=None, safety=None) -> SimResult:
     dur = ms.horizon if args.duration is None else args.duration
     steps = int(np.ceil(dur / args.dt))
     prog = _Progress(steps, steps * ms.top.M * 25e-6, args.quiet, f"simulate {controller}")
     try:
         return simulate(ms, args.duration, args.dt, controller, x_init=x_init, x0_leaders=x0_leaders, des=des,
-                        apf=_apf_params(args, ms) if controller == "apf" else None, progress=prog)
+                        apf=_apf_params(args, ms) if controller == "apf" else None, progress=prog, safety=safety)
     finally:
         prog.close()
 
@@ -156,6 +187,12 @@ def format_summary(s: dict) -> str:
     if bg:
         lines.append(f"  between groups: min distance {bg['value']:.4g} ({bg['a']}-{bg['b']} at t={bg['t']:.2f} s)")
     lines.append(f"  control effort int ||u||^2 dt: {s['control_effort']:.4g}")
+    sf = s.get("safety_filter") or {}
+    if sf.get("enabled"):
+        lines.append(f"  safety filter: active on {sf['ticks_active']} of {sf['ticks']} ticks "
+                     f"({100 * sf['fraction_active']:.2g} %), largest correction {sf['max_correction_m_s2']:.3g} m/s^2 "
+                     f"(change from the nominal {sf['max_change_m_s2']:.3g}), slack on {sf['ticks_with_slack']} ticks "
+                     f"(max {sf['max_slack_m_s2']:.3g} m/s^2), {1e3 * sf['filter_time_s']['p50']:.2g} ms per tick")
     if "continuous_loop_deviation" in s:
         lines.append(f"  deviation from the continuous-time loop (sampling at dt): {s['continuous_loop_deviation']:.3g}")
     lines.append("  COLLISION: a pair of a group came within r_min" if s["collision"] else "  no pair of a group within r_min")
@@ -177,8 +214,9 @@ def run(args) -> int:
         dist = distribution_for(ms)
         x_init, x0L = dist.draw(ms, args.seed)
         notes.append(f"initial states drawn with seed {args.seed}: {dist.describe()}")
+    safety = _safety(args, ms)
     out = _out_dir(args, ms)
-    res = _run_one(ms, des, args, args.controller, x_init, x0L)
+    res = _run_one(ms, des, args, args.controller, x_init, x0L, safety=safety)
     s = summarize(ms, res)
     s["notes"] = notes
     s["output"] = str(out)

@@ -197,6 +197,7 @@ def simulate(ms: Mission, duration: float | None = None, dt: float = DEFAULT_DT,
     if apf is None and controller == "apf":
         apf = ApfParams.default(ms.r_min, ms.dyn.preset)
 
+    hook = None
     if path == "vectorised":
         if controller != "tvgf":
             raise ValueError("the vectorised path runs protocol (6) only")

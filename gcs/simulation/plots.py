@@ -156,7 +156,8 @@ def errors(ms, rec: dict, path: Path) -> Path:
 
 
 def distances(ms, rec: dict, path: Path) -> Path:
-    """Figs. 7-8: pairwise distances inside each group with the r_min line."""
+    """Figs. 7-8: pairwise distances inside each group with the r_min line (and, with the safety
+    filter, a mark at the bottom where it acted on a follower of the group)."""
     top = ms.top
     _, unit = axis_labels(ms)
     t = rec["t"]
@@ -170,6 +171,10 @@ def distances(ms, rec: dict, path: Path) -> Path:
             a, b = pairs[p]
             ax.plot(t, D[:, p], lw=1, label=f"{names[a]}-{names[b]}")
         ax.axhline(ms.r_min, color="k", ls="--", lw=1.2, label=f"r_min = {ms.r_min:g}")
+        if "filter_active" in rec:                   # the runtime safety filter acted on a follower of the group
+            acted = rec["filter_active"][:, top.group_of == k].any(axis=1)
+            if acted.any():
+                ax.plot(t[acted], np.zeros(int(acted.sum())), "|", color="m", ms=9, label="safety filter acted")
         ax.set_title(f"group {top.group_names[k]}")
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3)

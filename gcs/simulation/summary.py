@@ -3,7 +3,8 @@ time below r_min, control effort, deviation from the continuous loop) and the ar
 to ``timeseries.npz``/``.csv`` (:mod:`gcs.simulation.timeseries`). Pure: a SimResult in, dicts out.
 
 Distances use the mission's distance components (positions, or the full state for paper-3d);
-times in s; effort = int ||u||^2 dt.
+times in s; effort = int ||u||^2 dt. With the runtime safety filter (``simulate(safety=...)``,
+``tvgf simulate --filter``) ``safety_filter`` counts its interventions (:func:`safety_summary`).
 """
 from __future__ import annotations
 import numpy as np
@@ -104,17 +105,65 @@ def summarize(ms: Mission, res: SimResult, continuous_check: bool = True) -> dic
     }
     if res.apf is not None:
         out["apf"] = {"radius": res.apf.radius, "gain": res.apf.gain, "u_max": res.apf.u_max}
-    if continuous_check and feasible and res.controller == "tvgf" and M_ * n_ <= CONTINUOUS_CHECK_MAX:
+    out["safety_filter"] = safety_summary(ms, res)
+    filtered = res.safety is not None and bool(res.safety.active.any())     # the filter changed the loop: no comparison
+    if continuous_check and feasible and res.controller == "tvgf" and M_ * n_ <= CONTINUOUS_CHECK_MAX and not filtered:
         Xc = continuous_reference(ms, res.design, res.x_init, res.x0_leaders, res.times)
         out["continuous_loop_deviation"] = float(np.abs(res.X - Xc).max())
     return out
+
+
+LARGEST = 5        # the largest interventions listed in summary.json
+
+
+def safety_summary(ms: Mission, res: SimResult) -> dict:
+    """The runtime safety filter's interventions (pure): ticks with an active filter (a CBF share changed
+    some a_i), vehicle-ticks, the largest change ||a - a_nominal|| and the largest correction beyond the
+    acceleration clip (m/s^2), ticks with slack (the CBF relaxed: the limits could not meet it), the
+    filter's time per tick (s), and the LARGEST biggest corrections (t, follower, size)."""
+    lg = res.safety
+    if lg is None:
+        return {"enabled": False}
+    names = list(ms.top.follower_names)
+    T = len(res.times)
+    act = lg.active
+    tick_act = act.any(axis=1)
+    k_big = np.argsort(lg.correction, axis=None)[::-1][:LARGEST]
+    largest = []
+    for q in k_big:
+        k, i = np.unravel_index(q, lg.correction.shape)
+        if lg.correction[k, i] <= 0:
+            break
+        largest.append({"t": float(res.times[k]), "follower": names[i], "correction_m_s2": float(lg.correction[k, i]),
+                        "change_m_s2": float(lg.change[k, i]), "slack_m_s2": float(lg.slack[k, i])})
+    first = np.flatnonzero(tick_act)
+    return {
+        "enabled": True,
+        "params": lg.params,
+        "ticks": T,
+        "ticks_active": int(tick_act.sum()),
+        "fraction_active": float(tick_act.mean()) if T else 0.0,
+        "vehicle_ticks_active": int(act.sum()),
+        "first_active_t": float(res.times[first[0]]) if first.size else None,
+        "ticks_active_per_follower": {names[i]: int(act[:, i].sum()) for i in range(len(names))},
+        "max_change_m_s2": float(lg.change.max()) if lg.change.size else 0.0,
+        "max_correction_m_s2": float(lg.correction.max()) if lg.correction.size else 0.0,
+        "ticks_clipped": int(lg.clipped.any(axis=1).sum()),
+        "ticks_with_slack": int((lg.slack > 0).any(axis=1).sum()),
+        "max_slack_m_s2": float(lg.slack.max()) if lg.slack.size else 0.0,
+        "filter_time_s": {"p50": float(np.percentile(lg.filter_s, 50)), "p99": float(np.percentile(lg.filter_s, 99)),
+                          "max": float(lg.filter_s.max())} if T else None,
+        "largest": largest,
+    }
 
 
 def record(ms: Mission, res: SimResult, every: int = 1, max_pairs: int | None = None) -> dict:
     """The arrays written to timeseries.npz/.csv (see gcs.simulation.timeseries), every ``every``-th sample.
 
     With ``max_pairs`` and more intra-group pairs than that, each group keeps only its
-    max_pairs // N pairs that come closest during the run (``pairs`` says which).
+    max_pairs // N pairs that come closest during the run (``pairs`` says which). With the safety
+    filter: ``filter_active`` (T, M) (a tick of the decimation window had the filter active on F),
+    ``filter_correction`` (T, M) (its largest correction there, m/s^2) and ``u_nominal`` (T, M, m).
     """
     top = ms.top
     sl = slice(None, None, every)
@@ -132,7 +181,15 @@ def record(ms: Mission, res: SimResult, every: int = 1, max_pairs: int | None = 
                 dmin = pair_distances(P, pairs[sel]).min(axis=0)
                 keep.extend(sel[np.argsort(dmin)[:per]])
         pairs = pairs[np.sort(np.asarray(keep, dtype=int))]
+    extra = {}
+    if res.safety is not None:
+        lg = res.safety
+        starts = np.concatenate([[0], idx[:-1] + 1])       # sample q stands for ticks (idx[q-1], idx[q]]
+        extra = {"filter_active": np.logical_or.reduceat(lg.active, starts, axis=0),
+                 "filter_correction": np.maximum.reduceat(lg.correction, starts, axis=0),
+                 "u_nominal": lg.U_nominal[idx]}
     return {
+        **extra,
         "t": res.times[idx], "x": res.X[idx], "h": res.H[idx], "e": res.errors(top.group_of)[idx],
         "u": res.U[idx], "x_leaders": res.XL[idx], "dist": pair_distances(P, pairs), "pairs": pairs,
         "dist_inter_min": inter_min_series(P, top.group_of),
