@@ -518,6 +518,8 @@ class SafetyFilter:
         (k1 ||dv|| + e) / k2.
         """
         K, D = P.shape
+        if K == 0:
+            return (np.zeros(0, dtype=int), np.zeros(0, dtype=int)), np.zeros(0, dtype=int), np.zeros(0)
         d2 = np.zeros((K, K))
         v2 = np.zeros((K, K))
         for c in range(D):
