@@ -77,7 +77,8 @@ def assert_reached(code: int, s: dict, err: str, what: str, n: int) -> None:
     assert s["forced"] == [] and all(p["ok"] for p in s["preflight"].values()), (what, s["preflight"])
     for g in s["min_distance"]["groups"].values():
         assert g["value"] is None or g["value"] > s["r_min"], (what, g)
-    assert s["min_distance"]["between_groups"] is None or s["min_distance"]["between_groups"]["value"] > s["r_min"]
+    between = (s["min_distance"]["between_groups"] or {}).get("value")
+    assert between is None or between > s["r_min"], (what, between)
     assert s["armed_at_end"] == [] and len(s["landed_at_end"]) == n and all(s["landed_at_end"].values()), what
     print(f"{what}: final error max {s['final_position_error_max']:.3f} m, min distance "
           f"{min(g['value'] for g in s['min_distance']['groups'].values()):.2f} m in groups, loop p99 "
