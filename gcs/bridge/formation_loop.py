@@ -135,9 +135,12 @@ class FormationLoop:
 
     # ------------------------------------------------------------------ one tick
     def step(self, t: float, Xf: np.ndarray, stamp_f: np.ndarray, real_leader: np.ndarray, Xl: np.ndarray,
-             stamp_l: np.ndarray, active: np.ndarray, Pf: np.ndarray, Vf: np.ndarray, kv: np.ndarray) -> TickResult:
+             stamp_l: np.ndarray, active: np.ndarray, Pf: np.ndarray, Vf: np.ndarray, kv: np.ndarray,
+             remote: dict | None = None) -> TickResult:
         """One tick at formation time t (s).
 
+        ``remote``: the Shared states (follower index -> z_j = x_j - h_j, stamped) of agents this
+        process does not fly (they arrive over a transport; NaN rows of Xf for them).
         Xf (M, n) follower states and stamp_f (M,) their measurement times (formation s; NaN: no
         measurement); real_leader (N,) bool; Xl (N, n), stamp_l (N,) the measured states of real
         leaders (NaN stamp: none); active (M,) bool: followers to fly; Pf, Vf (M, 3) their
@@ -157,11 +160,12 @@ class FormationLoop:
                 x_leader[k] = Xl[k]
         reference = self.loop == "reference"
         Xown = self._reference(Xf, stamp_f) if reference else Xf
-        shared: dict[int, Shared] = {}
+        shared: dict[int, Shared] = dict(remote or {})      # agents flown elsewhere (another shard, onboard)
         for i in range(M):
             if not np.isnan(stamp_f[i]):        # what follower i shares: x_i - h_i at its measurement time
                 tz = t if reference else float(stamp_f[i])
                 shared[i] = Shared(Xown[i] - self.controllers[i].h(tz)[0], float(stamp_f[i]))
+        self.shared = shared                    # what this tick's agents share (a shard publishes its own)
         U = np.full((M, m), np.nan)
         SP = np.full((M, 3), np.nan)
         SP2 = np.full((M, 2), np.nan)
