@@ -98,8 +98,10 @@ def takeoff_altitude_param(v, local_target: np.ndarray) -> float:
     return float(-local_target[2])
 
 
-TAKEOFF_ALT_TOL_M = 0.3        # |altitude - target| counted as "there"
-TAKEOFF_VZ_TOL_M_S = 0.3
+TAKEOFF_ALT_TOL_M = 1.0        # |altitude - target| counted as "there": the entry then flies every
+                               # vehicle to its exact altitude (PX4 through MAVSDK climbs relative to
+                               # its home, which can sit 0.4 m off its EKF origin: 10.4 m for 10 m)
+TAKEOFF_VZ_TOL_M_S = 0.5
 TAKEOFF_VH_TOL_M_S = 0.5       # PX4's hover velocity estimate wanders 0.2-0.6 m/s (SITL): not 0.1
 TAKEOFF_SETTLE_S = 1.0         # within all of these for this long
 
