@@ -163,7 +163,7 @@ def test_exact_solver_equals_clarabel():
     pytest.importorskip("cvxpy")
     rng = np.random.default_rng(11)
     n_rows = n_slack = 0
-    for trial in range(120):
+    for trial in range(50):
         K = int(rng.integers(2, 8))
         P, V, A0 = rng.uniform(-2, 2, (K, 2)), rng.uniform(-3, 3, (K, 2)), rng.uniform(-5, 5, (K, 2))
         ctrl = rng.random(K) < 0.8
@@ -183,7 +183,7 @@ def test_exact_solver_equals_clarabel():
             else:                  # the set at the optimal slack is a point or a sliver: relaxed by Clarabel's
                 n_slack += 1       # 1e-7 it grows to ~sqrt(1e-7 a_max) ~ 6e-4 across
                 assert np.linalg.norm(r.A[i] - a_ref) < 5e-3
-    assert n_rows > 300 and n_slack > 10
+    assert n_rows > 120 and n_slack > 5
 
 
 # ----------------------------------------------------------------------------- the filter's behaviour

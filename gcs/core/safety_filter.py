@@ -203,11 +203,20 @@ def cbf_residual(terms: PairTerms, A: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- the exact 2-D solver
 # Rows are vehicles (B of them), columns their shares (w in a working set, m in all). The 2-D vectors
 # are complex numbers z = x + i y (fewer array operations): g . a = Re(conj(g) a). A share is g . a >= b.
-PER_ROUND = 3          # shares added to a row's working set per round of constraint generation
+PER_ROUND = 2          # shares added to a row's working set per round of constraint generation
+FIRST_ROUND = 5        # in the first round of the projection (measured: benchmarks/bench_filter.py)
 
 
 def _dot(g, a):
     return g.real * a.real + g.imag * a.imag
+
+
+def _margins(g, C):
+    """g_k . c for every candidate c of every row: (B, Cn, w) from g (B, w) and C (B, Cn), contiguous
+    real arithmetic (the strided .real / .imag views of a complex array are slower here)."""
+    gx, gy = np.ascontiguousarray(g.real), np.ascontiguousarray(g.imag)
+    cx, cy = np.ascontiguousarray(C.real), np.ascontiguousarray(C.imag)
+    return cx[:, :, None] * gx[:, None, :] + cy[:, :, None] * gy[:, None, :]
 
 
 def _abs2(z):
@@ -265,8 +274,7 @@ def _project_subset(g, bw, a0, R):
         parts.append(_two_lines(g[:, i], bw[:, i], g[:, j], bw[:, j]))
     C = np.concatenate(parts, axis=1)                                  # (B, Cn)
     tol = _TOL_FEAS * (1.0 + np.abs(bw) + R[:, None] * np.sqrt(gg))
-    marg = _dot(g[:, None, :], C[:, :, None]) - (bw - tol)[:, None, :]  # (B, Cn, w)
-    feas = _inside(C, R) & (marg >= 0).all(axis=2)
+    feas = _inside(C, R) & (_margins(g, C) >= (bw - tol)[:, None, :]).all(axis=2)
     dist = np.where(feas, _abs2(C - a0[:, None]), np.inf)
     dist = np.where(np.isnan(dist), np.inf, dist)
     k = np.argmin(dist, axis=1)
@@ -289,61 +297,73 @@ def _maxmin_subset(g, bw, a0, R):
         gi, bi = g[:, i], bw[:, i]
         parts.append(_two_lines(gi - g[:, j], bi - bw[:, j], gi - g[:, k], bi - bw[:, k]))
     C = np.concatenate(parts, axis=1)
-    val = (_dot(g[:, None, :], C[:, :, None]) - bw[:, None, :]).min(axis=2)
+    val = (_margins(g, C) - bw[:, None, :]).min(axis=2)
     val = np.where(_inside(C, R) & ~np.isnan(val), val, -np.inf)
     q = np.argmax(val, axis=1)
     r = np.arange(B)
     return C[r, q], val[r, q]
 
 
-def _generate(g, b, use, a0, R, maxmin: bool):
+def _generate(g, b, use, a0, R, maxmin: bool, W0=None):
     """Constraint generation for all rows at once; g (complex), b, use (B, m).
 
-    maxmin False: the projection, returns (a, feasible). maxmin True: the max-min margin point,
-    returns (a, value). Each round adds to each open row's working set up to PER_ROUND shares: the
-    most violated ones (projection), the smallest margins below the working set's value (max-min;
-    first round: the largest b). A working set's solution is that of a relaxation, so it is the
-    answer as soon as it satisfies every share: exact on termination, at most m rounds.
+    maxmin False: the projection, returns (a, feasible, W). maxmin True: the max-min margin point,
+    returns (a, value, W). W (B, w) is each row's final working set (padded with its first entry,
+    -1 for an empty one); W0 (B, w0) an initial one. Each round adds to each open row's working
+    set up to PER_ROUND shares: the most violated ones (projection), the smallest margins below the
+    working set's value (max-min; without W0 the first round takes the largest b). A working set's
+    solution is that of a relaxation, so it is the answer as soon as it satisfies every share: exact
+    on termination, at most m rounds.
     """
     B, m = b.shape
     b = np.where(use, b, 0.0)                   # unused shares are masked out of every decision below
     scale = 1.0 + np.abs(b) + R[:, None] * np.abs(g)
+    gx, gy = np.ascontiguousarray(g.real), np.ascontiguousarray(g.imag)
     a = _clip(a0, R)
     value = np.full(B, np.inf)
     ok = np.ones(B, dtype=bool)
-    W = np.zeros((B, 0), dtype=int)
+    p, p1 = min(PER_ROUND, m), min(FIRST_ROUND, m)
+    Wout = np.full((B, m + max(p, p1) + (0 if W0 is None else W0.shape[1])), -1, dtype=int)
     rows = np.arange(B)
-    p = min(PER_ROUND, m)
+
+    def solve(rows, W):
+        sel = (rows[:, None], W)
+        Wout[rows, :W.shape[1]] = W
+        if maxmin:
+            a[rows], value[rows] = _maxmin_subset(g[sel], b[sel], a0[rows], R[rows])
+            return rows, W
+        an, feas = _project_subset(g[sel], b[sel], a0[rows], R[rows])
+        a[rows[feas]] = an[feas]
+        ok[rows[~feas]] = False
+        return rows[feas], W[feas]
+
+    if W0 is not None and W0.shape[1] and B:
+        rows, W = solve(rows, W0)
+    else:
+        W = np.zeros((B, 0), dtype=int)
     for rnd in range(m + 1):
         if rows.size == 0:
             break
         bo = b[rows]
-        if maxmin and rnd == 0:
+        if maxmin and W.shape[1] == 0:
             excess = 1.0 + bo - bo.min(axis=1, keepdims=True)
-        elif maxmin:
-            excess = value[rows, None] - (_dot(g[rows], a[rows, None]) - bo)
         else:
-            excess = bo - _dot(g[rows], a[rows, None])
+            ar = a[rows]
+            ga = gx[rows] * ar.real[:, None] + gy[rows] * ar.imag[:, None]           # g . a
+            excess = value[rows, None] - (ga - bo) if maxmin else bo - ga
         excess = np.where(use[rows], excess / scale[rows], -np.inf)
-        top = np.argsort(-excess, axis=1)[:, :p]
+        top = np.argsort(-excess, axis=1)[:, :(p if maxmin or W.shape[1] else p1)]
         ex_top = np.take_along_axis(excess, top, axis=1)
         need = ex_top[:, 0] > _TOL_GEN
         top = np.where(ex_top > _TOL_GEN, top, top[:, :1])                # pad with the worst (harmless)
         rows, W, top = rows[need], W[need], top[need]
         if rows.size == 0:
             break
-        W = np.concatenate([W, top], axis=1)
-        sel = (rows[:, None], W)
-        if maxmin:
-            a[rows], value[rows] = _maxmin_subset(g[sel], b[sel], a0[rows], R[rows])
-        else:
-            an, feas = _project_subset(g[sel], b[sel], a0[rows], R[rows])
-            a[rows[feas]] = an[feas]
-            ok[rows[~feas]] = False
-            rows, W = rows[feas], W[feas]
+        rows, W = solve(rows, np.concatenate([W, top], axis=1))
+    Wout = np.where(Wout < 0, Wout[:, :1], Wout)
     if maxmin:
-        return a, np.where(use, _dot(g, a[:, None]) - b, np.inf).min(axis=1)
-    return a, ok
+        return a, np.where(use, _dot(g, a[:, None]) - b, np.inf).min(axis=1), Wout
+    return a, ok, Wout
 
 
 def solve_projection(G: np.ndarray, b: np.ndarray, use: np.ndarray, a0: np.ndarray, a_max_m_s2: float):
@@ -360,6 +380,15 @@ def solve_projection(G: np.ndarray, b: np.ndarray, use: np.ndarray, a0: np.ndarr
         return _solve(G, b, use, a0, a_max_m_s2)
 
 
+def _trim(W):
+    """Working sets (B, w) without the columns that only repeat each row's first entry."""
+    if W.shape[1] == 0:
+        return W
+    keep = (W != W[:, :1]).any(axis=0)
+    keep[0] = True
+    return W[:, keep] if (W[:, :1] >= 0).all() else W[:, :0]
+
+
 def _solve(G, b, use, a0, a_max_m_s2):
     B, m, F = G.shape
     g = G[..., 0] + 1j * G[..., 1] if F == 2 else G[..., 0].astype(complex)
@@ -374,16 +403,19 @@ def _solve(G, b, use, a0, a_max_m_s2):
     a = _clip(z0, R)
     ok = ~hopeless
     slack = np.zeros(B)
+    Wfail = np.full((B, 0), -1, dtype=int)
     q = np.flatnonzero(~hopeless)
     if q.size:
-        a[q], ok[q] = _generate(g[q], b[q], use[q], z0[q], R[q], maxmin=False)
+        a[q], ok[q], Wq = _generate(g[q], b[q], use[q], z0[q], R[q], maxmin=False)
+        Wfail = np.full((B, Wq.shape[1]), -1, dtype=int)
+        Wfail[q] = Wq
     bad = np.flatnonzero(~ok)
     if bad.size:
-        gb, bb, ub = g[bad], b[bad], use[bad]
-        am, val = _generate(gb, bb, ub, z0[bad], R[bad], maxmin=True)
+        gb, bb, ub, zb, Rb = g[bad], b[bad], use[bad], z0[bad], R[bad]
+        am, val, Wm = _generate(gb, bb, ub, zb, Rb, maxmin=True)
         s = np.maximum(0.0, -val)
         relax = s[:, None] * (1.0 + 1e-9) + _TOL_FEAS * scale[bad]
-        ar, okr = _generate(gb, bb - relax, ub, z0[bad], R[bad], maxmin=False)
+        ar, okr, _ = _generate(gb, bb - relax, ub, zb, Rb, maxmin=False, W0=_trim(Wm))
         a[bad] = np.where(okr, ar, am)
         slack[bad] = s
     a = _clip(a, R)
@@ -396,6 +428,15 @@ def _solve(G, b, use, a0, a_max_m_s2):
 
 
 # ----------------------------------------------------------------------------- the filter
+@functools.lru_cache(maxsize=8)
+def _upper(K: int):
+    """(a, b) of the pairs a < b of K vehicles (read-only arrays)."""
+    out = np.triu_indices(K, 1)
+    for x in out:
+        x.flags.writeable = False
+    return out
+
+
 OMEGA_MAX = 2.5          # rad/s: the stiffest default barrier
 OMEGA_T = 0.35           # rad: default omega (dt + latency), keeps the delayed barrier loop well damped
 
@@ -520,26 +561,36 @@ class SafetyFilter:
         K, D = P.shape
         if K == 0:
             return (np.zeros(0, dtype=int), np.zeros(0, dtype=int)), np.zeros(0, dtype=int), np.zeros(0)
-        d2 = np.zeros((K, K))
-        v2 = np.zeros((K, K))
+        # nearest: the index from the Gram form of ||p_i - p_j||^2 (cheap, rounding ~1e-16 |p|^2), the
+        # distance itself exactly
+        sq = np.einsum("kd,kd->k", P, P)
+        g2 = sq[:, None] + sq[None, :] - 2.0 * (P @ P.T)
+        if not known.all():
+            g2[~known, :] = np.inf
+            g2[:, ~known] = np.inf
+        np.fill_diagonal(g2, np.inf)
+        j = np.argmin(g2, axis=1)
+        dmin = np.where(np.isfinite(g2[np.arange(K), j]), np.sqrt(np.einsum("kd,kd->k", P - P[j], P - P[j])), np.inf)
+        ia, ib = _upper(K)                                         # the pairs a < b
+        d2u = np.zeros(len(ia))
+        v2u = np.zeros(len(ia))
         for c in range(D):
-            x = P[:, c, None] - P[None, :, c]
-            d2 += x * x
-            y = V[:, c, None] - V[None, :, c]
-            v2 += y * y
-        dvn = np.sqrt(v2)
+            x, y = P[:, c], V[:, c]
+            dx, dy = x[ia] - x[ib], y[ia] - y[ib]
+            d2u += dx * dx
+            v2u += dy * dy
+        dvn = np.sqrt(v2u)
         w, au, am = self.disturbance_m_s2, self.a_unfiltered_m_s2, self.a_max_m_s2
         a_cl = 2.0 * max(am + w, au)
         lim = (self.r_min_m + closing_margin(dvn, a_cl, am - w - au, self.horizon_s)
                + (2.0 * (am + w + fixed_max_m_s2) + au) / self.k2
                + dvn * (self.k1 / self.k2))
-        ok = known[:, None] & known[None, :] & (ctrl[:, None] | ctrl[None, :])
-        np.fill_diagonal(ok, False)
-        near = ok & (d2 < lim * lim)
-        a, b = np.nonzero(np.triu(near, 1))
-        d2 = np.where(ok, d2, np.inf)
-        j = np.argmin(d2, axis=1)
-        dmin = np.sqrt(d2[np.arange(K), j])
+        near = d2u < lim * lim
+        if not known.all():
+            near &= known[ia] & known[ib]
+        if not ctrl.all():
+            near &= ctrl[ia] | ctrl[ib]
+        a, b = ia[near], ib[near]
         return (a, b), np.where(np.isfinite(dmin), j, -1), dmin
 
     def filter(self, P: np.ndarray, V: np.ndarray, A_nominal: np.ndarray, controlled=None) -> FilterResult:
