@@ -65,7 +65,8 @@ and then needs (c + a_cl T)^2 / (2 a_br) to stop:
 
 So h_ij >= 0 means: whatever the committed inputs do, braking at the limit from the moment this
 tick's input acts stops the pair before r_min (1-D worst case along n; tested by brute force in
-tests/test_safety_filter.py), and full braking keeps h >= 0 (h' = T a_br > 0 at a = a_br). delta is
+tests/test_safety_filter.py), and full braking keeps h >= 0 (along n, h' = (a_cl + a_br) T > 0 while
+the pair closes at relative deceleration a_br). delta is
 evaluated at the current state and held constant in (ECBF) (its derivative is not differentiated);
 when (ECBF) asks for more than the limits allow, the slack fallback below is exactly that braking.
 
@@ -87,9 +88,30 @@ Solver: exact, written once for this shape of problem: the projection of a0 onto
 disc in 2-D is one of finitely many candidates (a0 clipped; the foot on one line; a line-circle
 point; a vertex of two lines), the feasible one nearest a0; constraint generation adds the most
 violated share until none is violated (exact on termination: the optimum of a relaxation that is
-feasible for all constraints is the optimum). Shares that hold everywhere on the disc
-(b_k <= -a_max ||g_k||) are dropped before, exactly. Measured against CVXPY + Clarabel on the same
-QP (benchmarks/bench_filter.py): same solutions to 1e-6 m/s^2, 100-1000x faster.
+feasible for all constraints is the optimum); the max-min point the same way (candidates: a0
+clipped, a_max g_k / ||g_k||, the circle points where two margins are equal, the points where three
+are). Pairs and shares that hold everywhere on the disc are dropped before, exactly
+(:meth:`SafetyFilter.reach`). All vehicles of a tick are solved at once, vectorised. Measured
+(benchmarks/bench_filter.py, a shared 2-core machine): the same actions as Clarabel to 3e-5 m/s^2;
+0.14 ms of CPU per vehicle with shares for the whole stress tick against 1.2 ms per QP for Clarabel
+called directly and 21 ms through CVXPY; at 100 vehicles in a closed loop 1.2 ms per tick (CPU p50)
+against ~120 ms per tick for Clarabel. That is why a maintained solver is used only in the tests,
+as the reference (tests/test_safety_filter.py::test_exact_solver_equals_clarabel).
+
+Use from the bridge (one call per tick, pure, no state)
+-------------------------------------------------------
+Once per flight: ``flt = SafetyFilter(r_min, flight.max_acceleration, 1 / flight.rate, latency)``
+(latency: the measured setpoint-to-vehicle delay, e.g. the one-tick delay plus the link's; 3-D
+P, V: keep ``axes=(0, 1)``). Every tick, after protocol (6) and before the setpoints are made:
+P, V (K, 3) the measured mission-NED positions and velocities of every vehicle that flies (followers
+and real leaders; stale or lost ones as NaN rows: they take part in no pair), A_nominal (K, 3) the
+acceleration each would fly (followers: (A x_i + B u_i) on the velocity rows, the model's
+acceleration before drag compensation, already through the bridge's own speed and acceleration
+limits, with the altitude hold in the vertical; leaders: their reference's acceleration),
+controlled (K,) True for the followers whose setpoints this tick sends (False for leaders, held,
+landing or unresponsive vehicles). Then ``res = flt.filter(P, V, A_nominal, controlled)`` and the
+setpoint is made from ``res.A`` (accel: res.A + drag v, not clipped again, the filter's output is
+within a_max; velocity: v + res.A / k_v); log ``res.active``, ``res.correction``, ``res.slack``.
 
 Shapes: K vehicles, D position components; all arrays float64. Units: m, m/s, m/s^2, s.
 """
