@@ -108,11 +108,12 @@ def test_default_gains():
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(K=st.integers(2, 9), seed=st.integers(0, 100_000), latency=st.sampled_from([0.0, 0.2]),
        a_max=st.sampled_from([0.5, 2.0, 4.0]), frac=st.floats(0.3, 1.0), dim=st.sampled_from([2, 3]),
-       w=st.sampled_from([0.0, 0.2]))
-def test_filtered_accelerations_meet_the_barrier_and_the_limits(K, seed, latency, a_max, frac, dim, w):
-    """Random states: the output is finite, within the disc, unfiltered rows untouched, and every
-    share of (ECBF) (all pairs, none pruned) holds up to the reported slack; where both vehicles are
-    filtered the pair's condition n . (a_i - a_j) >= beta holds up to their slacks."""
+       w=st.sampled_from([0.0, 0.2]), axes=st.sampled_from([(0, 1), (0, 1), (1,)]))
+def test_filtered_accelerations_meet_the_barrier_and_the_limits(K, seed, latency, a_max, frac, dim, w, axes):
+    """Random states: the output is finite, within the disc, unfiltered rows untouched, the fixed
+    components untouched, and every share of (ECBF) (all pairs, none pruned) holds up to the
+    reported slack; where both vehicles are filtered the pair's condition n . (a_i - a_j) >= beta
+    holds up to their slacks (and the disturbance allowance)."""
     rng = np.random.default_rng(seed)
     P = rng.uniform(-3, 3, (K, dim))
     V = rng.uniform(-3, 3, (K, dim))
@@ -120,17 +121,18 @@ def test_filtered_accelerations_meet_the_barrier_and_the_limits(K, seed, latency
     if dim == 3:
         P[:, 2] = rng.uniform(-1, 1, K)                    # altitude offsets (down), the filter acts on N, E
     ctrl = rng.random(K) < frac
-    flt = SafetyFilter(0.8, a_max, DT, latency, disturbance_m_s2=min(w, 0.4 * a_max))
+    flt = SafetyFilter(0.8, a_max, DT, latency, disturbance_m_s2=min(w, 0.4 * a_max), axes=axes)
     r = flt.filter(P, V, A0, ctrl)
+    ax = list(axes)
+    fixed = [c for c in range(dim) if c not in ax]
     assert np.isfinite(r.A).all() and np.isfinite(r.slack).all() and (r.slack >= 0).all()
-    nh = np.linalg.norm(r.A[:, :2], axis=1)
+    nh = np.linalg.norm(r.A[:, ax], axis=1)
     assert (nh[ctrl] <= a_max * (1 + 1e-9)).all()
     assert np.array_equal(r.A[~ctrl], A0[~ctrl])
-    if dim == 3:
-        assert np.array_equal(r.A[:, 2], A0[:, 2])        # the vertical is not the filter's
+    assert np.array_equal(r.A[:, fixed], A0[:, fixed])      # the vertical (and any fixed axis) is not the filter's
     owner, G, b, t = shares_of(flt, P, V, A0, ctrl)
     own_ctrl = ctrl[owner]
-    g_a = np.einsum("ef,ef->e", G, r.A[owner][:, :2])
+    g_a = np.einsum("ef,ef->e", G, r.A[owner][:, ax])
     tol = 1e-6 * (1 + np.abs(b))
     assert (g_a[own_ctrl] >= b[own_ctrl] - r.slack[owner][own_ctrl] - tol[own_ctrl]).all()
     both = ctrl[t.a] & ctrl[t.b]
@@ -453,6 +455,25 @@ def test_crossing_slots_mission():
     assert s["min_distance"]["groups"]["G1"]["value"] >= ms.r_min
     rec = record(ms, res1, 10)
     assert rec["filter_active"].shape == (len(rec["t"]), 2) and rec["filter_active"].any()
+
+
+def test_real_leader_is_avoided_and_not_filtered():
+    """A real leader (a vehicle flying x_0k(t), here at rest at the origin) sits on a follower's
+    path: simulate passes it to the filter as an unfiltered vehicle, so the follower goes around it
+    (every distance between ticks >= r_min) where without the filter it flies through it."""
+    data = {"name": "leader-in-the-way", "dynamics": {"preset": "uav", "beta1": 0, "beta2": 0, "axes": ["north", "east"]},
+            "r_min": 1.0, "horizon": 20.0,
+            "groups": [{"name": "G1", "leader": {"name": "L1", "x0": [0, 0, 0, 0], "vehicle": {"sysid": 11}},
+                        "followers": [{"name": "F1", "position": ["0.1", "1.5*(t - 8)"], "x0": [0.1, -12, 0, 1.5]}]}],
+            "topology": {"edges": [], "pins": [{"leader": "L1", "follower": "F1"}]}}
+    ms = mission_from_dict(data)
+    d = []
+    for flt in (None, mission_filter(ms, DT)):
+        res = simulate(ms, 16.0, DT, safety=flt)
+        _, X = intersample(ms, res, 8)
+        d.append(float(np.linalg.norm(X[:, 0, :2] - res.XL[0, 0, :2], axis=1).min()))
+    assert d[0] < 0.2
+    assert d[1] >= ms.r_min
 
 
 def test_summary_without_filter_says_so():

@@ -642,7 +642,7 @@ class SafetyFilter:
         min_h = np.full(K, np.inf)
         Pk = np.where(known[:, None], P, 0.0)
         Vk = np.where(known[:, None], V, 0.0)
-        fixed_max = float(np.abs(A0[:, fixed]).max()) if fixed and K else 0.0
+        fixed_max = float(np.sqrt((A0[:, fixed] ** 2).sum(axis=1)).max()) if fixed and K else 0.0   # >= |n_fixed . a0|
         pairs, nearest, min_d = self.reach(Pk, Vk, known, ctrl, fixed_max)
         if len(pairs[0]):
             terms = self.terms(Pk, Vk, ctrl, pairs)
