@@ -91,7 +91,7 @@ def runs(bad):
     """All subprocesses of this module, started together (they are import-bound) and collected."""
     exe = _tvgf()
     jobs = {
-        "corrected": _start(["missions/paper-3d-corrected.yaml", "--horizon", "20"], exe=exe),
+        "corrected": _start(["missions/paper-3d-corrected.yaml", "--horizon", "20", "--verbose"], exe=exe),
         "corrected_json": _start(["--json", "missions/paper-3d-corrected.yaml"]),
         "demo_json": _start(["--json", "missions/demo-uav.yaml"]),
         "paper_json": _start(["--json", "missions/paper-3d.yaml"]),
@@ -105,9 +105,9 @@ def runs(bad):
 
 
 def test_corrected_passes(runs):
-    rc, out, err = runs["corrected"]                    # the installed `tvgf` entry point
+    rc, out, err = runs["corrected"]                    # the installed `tvgf` entry point, --verbose
     assert rc == 0, err
-    assert "PREFLIGHT PASSED" in out and "horizon 20 s" in out
+    assert out.splitlines()[0].startswith("PREFLIGHT PASSED") and "horizon 20 s" in out      # the verdict first
     for cid in CHECK_IDS:
         if cid in REPORTED_ONLY or cid == "sampled_loop":         # no flight section: the loop is reported
             assert any(line.startswith(cid + " ") and ("(ok)" in line or "(fail)" in line) for line in out.splitlines()), cid

@@ -163,7 +163,7 @@ def test_duplicate_names():
     d = base()
     d["groups"][1]["followers"][0]["name"] = "F1"
     e = err(d)
-    assert e.field_path == "groups" and "'F1' is used twice" in str(e)
+    assert e.field_path == "groups[1].followers[0].name" and "'F1' is used twice (also at groups[0].followers[0].name)" in str(e)
     d = base()
     d["groups"][1]["leader"]["name"] = "F2"
     assert "'F2' is used twice" in str(err(d))

@@ -23,7 +23,9 @@ from gcs.core.apf import ApfParams
 from gcs.core.design import Design, design
 from gcs.core.sampled import sampled_closed_loop_radius
 from gcs.errors import InputError
+from gcs.mission.horizon import check_horizon
 from gcs.mission.loader import Mission, load_mission
+from gcs.mission.structure import require_designable
 from gcs.simulation import plots
 from gcs.simulation.compare import _compare_mission, _group_metrics, compare_cases
 from gcs.simulation.loop import (CONVERGED_TOL, DEFAULT_DT, INTERSAMPLE, MAX_PAIR_COLUMNS, SimResult, intersample,
@@ -202,6 +204,9 @@ def format_summary(s: dict) -> str:
 def run(args) -> int:
     _validate(args)
     ms = load_mission(args.mission)
+    require_designable(ms)                          # A3-A6: no K otherwise (one line, exit 2)
+    if args.duration is not None and args.duration != ms.horizon:
+        check_horizon(ms, args.duration, "--duration")  # the formulas and leaders on the longer span too
     if args.runs is not None:
         return _run_montecarlo(ms, args)
     if args.compare:

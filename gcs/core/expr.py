@@ -32,7 +32,8 @@ from typing import Callable
 import numpy as np
 import sympy as sp
 
-__all__ = ["FormulaError", "Formula", "parse_formula", "T"]
+__all__ = ["FormulaError", "Formula", "parse_formula", "T", "MAX_FORMULA_CHARS", "MAX_FORMULA_NODES",
+           "MAX_DERIVATIVE_NODES", "MAX_MISSION_DERIVATIVE_NODES"]
 
 T = sp.Symbol("t", real=True)
 
@@ -44,8 +45,14 @@ _FUNCS = {
     "abs": sp.Abs, "sign": sp.sign,
 }
 _CONSTS = {"pi": sp.pi, "e": sp.E}
-_MAX_LEN = 2000
-_MAX_NODES = 500
+#: the cost of a formula is bounded at three levels: its text, its syntax tree, and each exact derivative
+#: the checks need (estimated before SymPy builds it: a product of k factors has k products of k factors as
+#: its derivative, so sizes can square with each order); a mission bounds the sum over its formulas
+MAX_FORMULA_CHARS = 2000
+MAX_FORMULA_NODES = 500
+MAX_DERIVATIVE_NODES = 5000
+MAX_MISSION_DERIVATIVE_NODES = 200_000
+_MAX_LEN, _MAX_NODES = MAX_FORMULA_CHARS, MAX_FORMULA_NODES
 
 
 class FormulaError(InputError):
@@ -243,15 +250,73 @@ class Template:
         return tpl
 
     def derivative_expr(self, k: int) -> sp.Expr:
+        """The exact k-th derivative; refused (:class:`FormulaError`) when its estimated size exceeds
+        MAX_DERIVATIVE_NODES, before SymPy spends the time to build it."""
         if k not in self._deriv:
-            self._deriv[k] = sp.diff(self.derivative_expr(k - 1), T)
+            prev = self.derivative_expr(k - 1)
+            est = derivative_size_estimate(prev)
+            if est > MAX_DERIVATIVE_NODES:
+                raise FormulaError(f"formula too costly: its derivative of order {k} (the checks need it) would have "
+                                   f"about {est:,} terms, above the limit of {MAX_DERIVATIVE_NODES:,}; simplify it")
+            self._deriv[k] = sp.diff(prev, T)
         return self._deriv[k]
+
+    def derivative_size(self, k: int) -> int:
+        """Nodes of the k-th derivative's SymPy tree (computing it if needed)."""
+        sizes = self.__dict__.setdefault("_sizes", {})
+        if k not in sizes:
+            sizes[k] = expr_size(self.derivative_expr(k))
+        return sizes[k]
 
     def fn(self, k: int) -> Callable:
         f = self._fn.get(k)
         if f is None:
             f = self._fn[k] = _compile(self.derivative_expr(k))
         return f
+
+
+def expr_size(e: sp.Expr) -> int:
+    """Nodes of a SymPy tree (shared sub-trees counted every time they occur, as they are evaluated)."""
+    return sum(1 for _ in sp.preorder_traversal(e))
+
+
+def derivative_size_estimate(e: sp.Expr) -> int:
+    """An estimate (from above, up to SymPy's own simplifications) of the nodes of d e / dt, in one pass
+    over e: sums differentiate term by term, a product of k factors gives k products (Leibniz), a
+    function f(a) gives f'(a) da, a power b**x gives x b**(x-1) db (plus the log term if x depends on t)."""
+    size: dict = {}
+    dsize: dict = {}
+
+    def sz(x) -> int:
+        v = size.get(x)
+        if v is None:
+            v = size[x] = 1 + sum(sz(a) for a in x.args)
+        return v
+
+    def dz(x) -> int:
+        v = dsize.get(x)
+        if v is not None:
+            return v
+        if x == T:
+            v = 1
+        elif not x.has(T):
+            v = 0
+        elif isinstance(x, sp.Add):
+            v = 1 + sum(dz(a) for a in x.args)
+        elif isinstance(x, sp.Mul):
+            tot = sum(sz(a) for a in x.args)
+            v = 1 + sum(dz(a) + 1 + tot - sz(a) for a in x.args if a.has(T))
+        elif isinstance(x, sp.Pow):
+            b, ex = x.args
+            v = 4 + sz(b) + sz(ex) + dz(b)
+            if ex.has(T):
+                v += 4 + sz(x) + dz(ex) + sz(b)
+        else:                                  # f(a): f'(a) has a few nodes more than a (tan: 1 + tan(a)**2)
+            v = 1 + sum(2 * sz(a) + 6 + dz(a) for a in x.args)
+        dsize[x] = v
+        return v
+
+    return dz(e)
 
 
 @dataclass(frozen=True)
@@ -326,8 +391,8 @@ def parse_formula(text) -> Formula:
         text = repr(float(text))
     if not isinstance(text, str):
         raise FormulaError(f"expected a number or a formula string, got {type(text).__name__}")
-    if len(text) > _MAX_LEN:
-        raise FormulaError(f"formula longer than {_MAX_LEN} characters")
+    if len(text) > MAX_FORMULA_CHARS:
+        raise FormulaError(f"formula longer than the limit of {MAX_FORMULA_CHARS} characters")
     # ``^`` is a power with the precedence of ``**`` (Python's ``^`` is XOR and binds looser than
     # ``+``: ``3*t^2 - 1`` would parse as ``(3*t) ^ (2 - 1)``); formulas hold no strings, so a
     # textual replacement is exact
@@ -338,7 +403,7 @@ def parse_formula(text) -> Formula:
     # an expression has at most 2 syntax nodes per character plus the root ('t' is Expression,
     # Name, Load); with a 2x margin only texts longer than _MAX_NODES / 4 are walked and counted
     if 4 * len(text) + 1 > _MAX_NODES and sum(1 for _ in ast.walk(tree)) > _MAX_NODES:
-        raise FormulaError(f"formula has more than {_MAX_NODES} syntax nodes")
+        raise FormulaError(f"formula has more than the limit of {MAX_FORMULA_NODES} syntax nodes")
     params: list[float] = []
     key = _shape_key(tree)
     tpl = Template._registry.get(key)

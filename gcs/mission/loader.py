@@ -1,13 +1,20 @@
 """Mission files (YAML): validation and conversion into the arrays of the math core.
 
-A mission file is untrusted input. It is read with ``yaml.safe_load``, validated
-with the strict pydantic schema of :mod:`gcs.mission.schema` (unknown fields are errors),
-and every formula goes through :mod:`gcs.core.expr` (no eval). Any problem raises
-:class:`MissionError`, whose text is one line: ``FILE: FIELD.PATH: what was expected``.
+A mission file is untrusted input, checked at one boundary in four layers, each refusing with
+:class:`MissionError`, whose text is one line: ``FILE: FIELD.PATH: what was expected``:
 
-:func:`mission_from_dict` builds the :class:`gcs.mission.model.Mission` section by section,
-one small function each: dynamics, agents, formations (groups), topology, initial states,
-design weights, vehicles.
+1. the file (:mod:`gcs.mission.source`): a regular file of bounded size, strict YAML (safe
+   constructors only, duplicate keys refused, bounded nodes and nesting);
+2. the schema (:mod:`gcs.mission.schema`): types, finite numbers, ranges, names, unknown fields;
+3. the semantics (this module, section by section, one small function each: dynamics, agents,
+   formations (groups), topology, initial states, design weights, vehicles): lengths, names,
+   duplicates, weights, the model's size, the formulas (no eval: :mod:`gcs.core.expr`) and the
+   cost of their exact derivatives;
+4. the horizon (:mod:`gcs.mission.horizon`): every formula and leader trajectory finite and bounded
+   on [0, horizon], or the time where it is not.
+
+The limits are in :mod:`gcs.mission.limits` (docs/limits.md). Nothing after this boundary needs to
+check a mission's numbers again.
 
 Units: metres, seconds, radians; positions in the mission's NED frame around
 ``flight.origin`` (north, east, down), or abstract components for ``paper-3d``.
@@ -15,17 +22,13 @@ The README documents every field with an annotated example.
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from pydantic import ValidationError
-
-# libyaml's C implementation of the safe loader when PyYAML was built with it (7x faster on
-# large missions); both build only plain YAML types (no Python objects)
-_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 from gcs.core.choices import DistanceNorm
 from gcs.core.dynamics import Dynamics, paper_3d, uav
@@ -34,21 +37,30 @@ from gcs.core.formation import (AgentFormation, Formation, FormationError, from_
                                 from_state, polygon_positions)
 from gcs.core.topology import Topology
 from gcs.errors import MissionError
+from gcs.mission.horizon import check_horizon, formula_cost
+from gcs.mission.limits import (MAX_DESIGN_ENTRY, MAX_FOLLOWERS, MAX_GROUP_SIZE, MAX_GROUPS, MAX_MISSION_DERIVATIVE_NODES,
+                                MAX_NAME_CHARS, MAX_STATES, MAX_WEIGHT, MIN_DESIGN_EIG, MIN_WEIGHT)
 from gcs.mission.model import Mission, Placement, VehicleSpec
-from gcs.mission.schema import (DynamicsModel, EdgeModel, FlightModel, FollowerModel, GroupModel, MissionModel,
-                                RandomInitModel)
+from gcs.mission.schema import (NAME_PATTERN, DynamicsModel, EdgeModel, FlightModel, FollowerModel, GroupModel,
+                                MissionModel, RandomInitModel, as_number)
+from gcs.mission.source import parse_yaml, read_mission_text
 
-__all__ = ["MissionError", "Mission", "VehicleSpec", "Placement", "FlightModel", "load_mission", "mission_from_dict"]
+__all__ = ["MissionError", "Mission", "VehicleSpec", "Placement", "FlightModel", "load_mission", "mission_from_dict",
+           "check_horizon"]
+
+
+_TYPE_TAG = re.compile(r"^(constrained-|function-|literal\[|list\[|tuple\[|dict\[|union\[|lax-|json-)|^(str|int|float|bool|"
+                       r"EdgeModel|PinModel)$")
 
 
 def _loc(loc: tuple) -> str:
+    """A pydantic error location as the file's field path (``groups[0].followers[1].x0[2]``), without the
+    names pydantic gives to the members of a union."""
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        else:
-            if part in ("EdgeModel", "PinModel") or str(part).startswith(("list[", "function-")):
-                continue
+        elif not _TYPE_TAG.search(str(part)):
             out += ("." if out else "") + str(part)
     return out or "(top level)"
 
@@ -56,34 +68,48 @@ def _loc(loc: tuple) -> str:
 def load_mission(path: str | Path) -> Mission:
     """Read, validate and convert a mission file; raises MissionError (one line)."""
     p = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MissionError(p, "", "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionError(p, "", f"cannot read file ({exc.__class__.__name__}: {exc})") from None
-    try:
-        data = yaml.load(text, Loader=_SAFE_LOADER)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "?"
-        raise MissionError(p, "", f"not valid YAML at {where}: {getattr(exc, 'problem', exc)}") from None
-    return mission_from_dict(data, p)
+    return mission_from_dict(parse_yaml(read_mission_text(path), p), p)
 
 
 def _matrix(p: str, fld: str, v, shape: tuple[int, int]) -> np.ndarray:
+    """A weight matrix of (9): "identity", a diagonal list or a full matrix of the given shape."""
+    n = shape[0]
     if v == "identity":
-        if shape[0] != shape[1]:
-            raise MissionError(p, fld, "identity needs a square matrix")
-        return np.eye(shape[0])
-    arr = np.asarray(v, dtype=float)
-    if arr.ndim == 1:
-        arr = np.diag(arr)
-    if arr.shape != shape:
-        raise MissionError(p, fld, f"expected a {shape[0]}x{shape[1]} matrix (or a diagonal list), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise MissionError(p, fld, "entries must be finite numbers")
+        return np.eye(n)
+    what = f"expected identity, a list of {n} numbers (the diagonal) or a {n}x{n} matrix"
+    if not isinstance(v, list) or not v:
+        raise MissionError(p, fld, f"{what}, got {_kind(v)}")
+    rows = v if all(isinstance(r, list) for r in v) else None
+    if rows is None and any(isinstance(r, list) for r in v):
+        raise MissionError(p, fld, f"{what}: a mix of numbers and rows")
+    try:
+        if rows is None:
+            if len(v) != n:
+                raise MissionError(p, fld, f"{what}, got {len(v)} numbers")
+            arr = np.diag([as_number(x, MAX_DESIGN_ENTRY) for x in v])
+        else:
+            if len(rows) != n or any(len(r) != n for r in rows):
+                raise MissionError(p, fld, f"{what}, got rows of lengths {[len(r) for r in rows][:8]}")
+            arr = np.array([[as_number(x, MAX_DESIGN_ENTRY) for x in r] for r in rows])
+    except MissionError:
+        raise
+    except ValueError as exc:
+        raise MissionError(p, fld, str(exc)) from None
     return arr
+
+
+def _kind(v) -> str:
+    if v is None:
+        return "null"
+    return {bool: "a boolean", str: "text", dict: "a mapping", list: "a list"}.get(type(v), type(v).__name__)
+
+
+def _explicit_matrix(p: str, fld: str, rows) -> np.ndarray:
+    if not rows or not rows[0]:
+        raise MissionError(p, fld, "expected a non-empty matrix (a list of equal-length rows of numbers)")
+    if any(len(r) != len(rows[0]) for r in rows):
+        raise MissionError(p, fld, f"rows of different lengths {[len(r) for r in rows][:8]}: expected equal-length rows")
+    return np.array(rows, dtype=float)
 
 
 def _dynamics(p: str, d: DynamicsModel) -> Dynamics:
@@ -105,15 +131,14 @@ def _dynamics(p: str, d: DynamicsModel) -> Dynamics:
         return uav(d.beta1, d.beta2, axes)
     if d.A is None or d.B is None:
         raise MissionError(p, "dynamics.A" if d.A is None else "dynamics.B", "preset explicit needs matrices A and B")
-    try:
-        A = np.asarray(d.A, dtype=float)
-        B = np.asarray(d.B, dtype=float)
-    except ValueError:
-        raise MissionError(p, "dynamics.A", "rows of A and B must have equal lengths") from None
-    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+    A = _explicit_matrix(p, "dynamics.A", d.A)
+    B = _explicit_matrix(p, "dynamics.B", d.B)
+    if A.shape[0] != A.shape[1]:
         raise MissionError(p, "dynamics.A", f"expected a square matrix, got shape {A.shape}")
     n = A.shape[0]
-    if B.ndim != 2 or B.shape[0] != n:
+    if n > MAX_STATES:
+        raise MissionError(p, "dynamics.A", f"{n} states is above the limit of {MAX_STATES}")
+    if B.shape[0] != n:
         raise MissionError(p, "dynamics.B", f"expected {n} rows (one per state), got shape {B.shape}")
     if np.linalg.matrix_rank(B) != B.shape[1]:
         raise MissionError(p, "dynamics.B", f"expected full column rank (rank B = m = {B.shape[1]}), got rank {np.linalg.matrix_rank(B)}")
@@ -122,7 +147,7 @@ def _dynamics(p: str, d: DynamicsModel) -> Dynamics:
     names = tuple(d.state or [f"x{i + 1}" for i in range(n)])
     if len(names) != n:
         raise MissionError(p, "dynamics.state", f"expected {n} state names, got {len(names)}")
-    if d.positions is None:
+    if not d.positions:
         raise MissionError(p, "dynamics.positions", "preset explicit needs the list of position components (indices or state names)")
     pos = []
     for q, v in enumerate(d.positions):
@@ -132,7 +157,11 @@ def _dynamics(p: str, d: DynamicsModel) -> Dynamics:
             v = names.index(v)
         if not 0 <= v < n:
             raise MissionError(p, f"dynamics.positions[{q}]", f"index must be in 0..{n - 1}")
+        if v in pos:
+            raise MissionError(p, f"dynamics.positions[{q}]", f"state {names[v]} is listed twice")
         pos.append(int(v))
+    if len(set(names)) != len(names):
+        raise MissionError(p, "dynamics.state", "state names must be distinct")
     axes = tuple(d.axes) if d.axes else tuple(names[i] for i in pos)
     if len(axes) != len(pos):
         raise MissionError(p, "dynamics.axes", f"expected one axis per position component ({len(pos)})")
@@ -140,17 +169,29 @@ def _dynamics(p: str, d: DynamicsModel) -> Dynamics:
 
 
 def _pair_list(p, fld, items, keys):
+    """[(a, b, weight)] from mappings or [a, b] / [a, b, weight] lists; weights finite numbers."""
     out = []
     for q, it in enumerate(items):
         if isinstance(it, list):
-            if not all(isinstance(x, str) for x in it[:2]) or (len(it) == 3 and isinstance(it[2], (str, bool))):
-                raise MissionError(p, f"{fld}[{q}]", f"expected [{keys[0]}, {keys[1]}, weight] with names and a number")
-            out.append((it[0], it[1], float(it[2]) if len(it) == 3 else 1.0))
+            if not all(isinstance(x, str) for x in it[:2]):
+                raise MissionError(p, f"{fld}[{q}]", f"expected [{keys[0]}, {keys[1]}, weight] with two names and a number")
+            w = 1.0
+            if len(it) == 3:
+                try:
+                    w = as_number(it[2])
+                except ValueError as exc:
+                    raise MissionError(p, f"{fld}[{q}][2]", f"weight: {exc}") from None
+            out.append((it[0], it[1], w))
         elif isinstance(it, EdgeModel):
             out.append((it.from_, it.to, it.weight))
         else:
             out.append((it.leader, it.follower, it.weight))
     return out
+
+
+def _weight(p: str, fld: str, w: float) -> None:
+    if not MIN_WEIGHT <= abs(w) <= MAX_WEIGHT:
+        raise MissionError(p, fld, f"expected a non-zero weight with {MIN_WEIGHT:g} <= |w| <= {MAX_WEIGHT:g} (the limits), got {w:g}")
 
 
 @dataclass(frozen=True)
@@ -176,19 +217,22 @@ def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
     """Validate a mission given as a plain dict (the parsed YAML) and build the :class:`Mission`."""
     p = path
     mm = _validate(p, data)
+    agents = _agents(p, mm)
     dyn = _dynamics(p, mm.dynamics)
-    agents = _agents(mm)
     notes: list[str] = []
     x0L = _leader_states(p, mm, dyn)
-    formation = _formations(p, mm, dyn, agents, notes)
     top = _topology(p, mm, agents)
     xi, x0L = _initial_states(p, mm, dyn, agents, x0L, notes)
     Q, R = _design_weights(p, mm, dyn)
     vehicles = _vehicles(p, mm, agents)
-    return Mission(path=p, name=mm.name, description=mm.description, dyn=dyn, top=top,
-                   formation=formation, leader_names=tuple(agents.leader_names), x0_leaders=x0L, x_init=xi,
-                   r_min=mm.r_min, horizon=mm.horizon, full_state_distance=(DistanceNorm(mm.distance) is DistanceNorm.FULL_STATE),
-                   Q=Q, R=R, vehicles=vehicles, flight=mm.flight, notes=notes, flight_given="flight" in data)
+    formation = _formations(p, mm, dyn, agents, notes)
+    ms = Mission(path=p, name=mm.name, description=mm.description, dyn=dyn, top=top,
+                 formation=formation, leader_names=tuple(agents.leader_names), x0_leaders=x0L, x_init=xi,
+                 r_min=mm.r_min, horizon=mm.horizon, full_state_distance=(DistanceNorm(mm.distance) is DistanceNorm.FULL_STATE),
+                 Q=Q, R=R, vehicles=vehicles, flight=mm.flight, notes=notes, flight_given="flight" in data,
+                 formation_fields=tuple(_formula_field(f, k, loc) for (k, q, f), loc in zip(agents.followers, agents.locations)))
+    check_horizon(ms, ms.horizon, "horizon")
+    return ms
 
 
 def _validate(p: str, data: Any) -> MissionModel:
@@ -204,18 +248,44 @@ def _validate(p: str, data: Any) -> MissionModel:
             msg = "unknown field (check its spelling; see the README's mission format)"
         elif err["type"] == "missing":
             msg = "required field is missing"
-        raise MissionError(p, _loc(err["loc"]), msg) from None
+        elif err["type"] == "value_error":
+            msg = msg.removeprefix("Value error, ")
+        elif err["type"] == "string_pattern_mismatch":
+            msg = (f"expected a name of 1 to {MAX_NAME_CHARS} letters, digits and _ . + - (not starting with . + -), "
+                   f"got {err.get('input')!r:.80}")
+        elif err["type"] in ("int_type", "int_from_float", "int_parsing"):
+            msg = f"expected an integer, got {_kind(err.get('input'))}"
+        raise MissionError(p, _loc(err["loc"]), " ".join(msg.split())) from None
 
 
-def _agents(mm: MissionModel) -> _Agents:
+def _agents(p: str, mm: MissionModel) -> _Agents:
+    """Names in file order, each used once (agents and groups), and the model's size within the limits."""
     fnames, gof, fmods, flocs, lnames = [], [], [], [], []
+    if len(mm.groups) > MAX_GROUPS:
+        raise MissionError(p, "groups", f"{len(mm.groups)} groups is above the limit of {MAX_GROUPS}")
+    where: dict[str, str] = {}
+    gwhere: dict[str, str] = {}
+
+    def once(nm: str, loc: str, seen: dict, what: str) -> None:
+        if nm in seen:
+            raise MissionError(p, loc, f"{what} name '{nm}' is used twice (also at {seen[nm]})")
+        seen[nm] = loc
+
     for k, g in enumerate(mm.groups):
+        once(g.name, f"groups[{k}].name", gwhere, "group")
+        if len(g.followers) > MAX_GROUP_SIZE:
+            raise MissionError(p, f"groups[{k}].followers",
+                               f"{len(g.followers)} followers in one group is above the limit of {MAX_GROUP_SIZE}")
         lnames.append(g.leader.name)
+        once(g.leader.name, f"groups[{k}].leader.name", where, "agent")
         for q, f in enumerate(g.followers):
+            once(f.name, f"groups[{k}].followers[{q}].name", where, "agent")
             fnames.append(f.name)
             gof.append(k)
             fmods.append((k, q, f))
             flocs.append(f"groups[{k}].followers[{q}]")
+    if len(fnames) > MAX_FOLLOWERS:
+        raise MissionError(p, "groups", f"{len(fnames)} followers is above the limit of {MAX_FOLLOWERS}")
     return _Agents(fnames, gof, fmods, flocs, lnames)
 
 
@@ -237,11 +307,18 @@ def _formations(p: str, mm: MissionModel, dyn: Dynamics, agents: _Agents, notes:
     """h_i(t) of every follower (given as h, positions, flat outputs or a group shape)."""
     out: list[AgentFormation] = []
     completed: dict[str, list[str]] = {key: [] for key, _ in _COMPLETED}
+    seen: set = set()
+    cost = 0
     for (k, q, f), loc in zip(agents.followers, agents.locations):
+        fld = _formula_field(f, k, loc)
         try:
             af, how = _follower_formation(p, dyn, mm.groups[k], k, q, f, loc)
-        except FormationError as exc:
-            raise MissionError(p, loc, str(exc)) from None
+            cost += formula_cost(af, seen)
+        except (FormationError, FormulaError) as exc:
+            raise MissionError(p, fld if isinstance(exc, FormulaError) else loc, str(exc)) from None
+        if cost > MAX_MISSION_DERIVATIVE_NODES:
+            raise MissionError(p, fld, f"the formulas' exact derivatives up to here have {cost:,} nodes, above the "
+                                       f"mission's limit of {MAX_MISSION_DERIVATIVE_NODES:,}; use fewer distinct formula shapes")
         out.append(af)
         if how is not None:
             completed[how].append(f.name)
@@ -250,6 +327,14 @@ def _formations(p: str, mm: MissionModel, dyn: Dynamics, agents: _Agents, notes:
             notes.append(f"h completed {what} so that (7) holds ({dyn.n} components, exact derivatives): "
                          + ", ".join(completed[key]))
     return Formation(out)
+
+
+def _formula_field(f: FollowerModel, k: int, loc: str) -> str:
+    """The field that holds follower f's formation formulas."""
+    for key in ("h", "position", "flat_output"):
+        if getattr(f, key) is not None:
+            return f"{loc}.{key}"
+    return f"groups[{k}].formation"
 
 
 def _follower_formation(p: str, dyn: Dynamics, group: GroupModel, k: int, q: int, f: FollowerModel,
@@ -295,21 +380,21 @@ def _topology(p: str, mm: MissionModel, agents: _Agents) -> Topology:
         for role, nm in (("from", a), ("to", b)):
             if nm not in fidx:
                 hint = " (leaders are linked with topology.pins)" if nm in lidx else ""
-                raise MissionError(p, f"topology.edges[{q}].{role}", f"unknown follower '{nm}'{hint}")
+                raise MissionError(p, f"topology.edges[{q}].{role}", f"unknown follower {nm!r}{hint}")
         if a == b:
             raise MissionError(p, f"topology.edges[{q}]", "self-loop: 'from' and 'to' are the same follower")
-        if not np.isfinite(w) or w == 0:
-            raise MissionError(p, f"topology.edges[{q}].weight", "expected a finite non-zero number")
+        _weight(p, f"topology.edges[{q}].weight", w)
         if W[fidx[b], fidx[a]] != 0:
             raise MissionError(p, f"topology.edges[{q}]", f"duplicate edge {a} -> {b}")
         W[fidx[b], fidx[a]] = w
     for q, (ln, fn, w) in enumerate(_pair_list(p, "topology.pins", mm.topology.pins, ("leader", "follower"))):
         if ln not in lidx:
-            raise MissionError(p, f"topology.pins[{q}].leader", f"unknown leader '{ln}'")
+            raise MissionError(p, f"topology.pins[{q}].leader", f"unknown leader {ln!r}")
         if fn not in fidx:
-            raise MissionError(p, f"topology.pins[{q}].follower", f"unknown follower '{fn}'")
-        if not np.isfinite(w) or w == 0:
-            raise MissionError(p, f"topology.pins[{q}].weight", "expected a finite non-zero number")
+            raise MissionError(p, f"topology.pins[{q}].follower", f"unknown follower {fn!r}")
+        _weight(p, f"topology.pins[{q}].weight", w)
+        if W0[fidx[fn], lidx[ln]] != 0:
+            raise MissionError(p, f"topology.pins[{q}]", f"duplicate pin {ln} -> {fn}")
         W0[fidx[fn], lidx[ln]] = w
     return Topology(W=W, W0=W0, group_of=np.asarray(agents.group_of, dtype=int),
                     follower_names=tuple(agents.follower_names), group_names=tuple(g.name for g in mm.groups))
@@ -357,8 +442,14 @@ def _design_weights(p: str, mm: MissionModel, dyn: Dynamics) -> tuple[np.ndarray
     Q = _matrix(p, "design.Q", mm.design.Q, (dyn.n, dyn.n))
     R = _matrix(p, "design.R", mm.design.R, (dyn.m, dyn.m))
     for fld, X in (("design.Q", Q), ("design.R", R)):
-        if np.abs(X - X.T).max() > 1e-12 or np.linalg.eigvalsh(X).min() <= 0:
+        if np.abs(X - X.T).max() > 1e-12 * max(1.0, np.abs(X).max()):
+            raise MissionError(p, fld, "expected a symmetric positive definite matrix (it is not symmetric)")
+        lo = float(np.linalg.eigvalsh(X).min())
+        if lo <= 0:
             raise MissionError(p, fld, "expected a symmetric positive definite matrix")
+        if lo < MIN_DESIGN_EIG:
+            raise MissionError(p, fld, f"smallest eigenvalue {lo:.3g} is below the limit of {MIN_DESIGN_EIG:g} "
+                                       "(Riccati equation (9) is ill-conditioned)")
     return Q, R
 
 

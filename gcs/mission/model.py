@@ -66,6 +66,7 @@ class Mission:
     flight: FlightModel
     notes: list[str] = field(default_factory=list)
     flight_given: bool = False       # the file has a flight section: it says at which rate it flies
+    formation_fields: tuple[str, ...] = ()   # the file's field of each follower's formation (for messages)
 
     @property
     def origin(self) -> tuple[float, float, float]:
