@@ -595,24 +595,32 @@ class SafetyFilter:
         dmin = np.where(np.isfinite(g2[np.arange(K), j]), np.sqrt(np.einsum("kd,kd->k", P - P[j], P - P[j])), np.inf)
         ia, ib = _upper(K)                                         # the pairs a < b
         d2u = np.zeros(len(ia))
-        v2u = np.zeros(len(ia))
         for c in range(D):
-            x, y = P[:, c], V[:, c]
-            dx, dy = x[ia] - x[ib], y[ia] - y[ib]
+            x = P[:, c]
+            dx = x[ia] - x[ib]
             d2u += dx * dx
-            v2u += dy * dy
-        dvn = np.sqrt(v2u)
         w, au, am = self.disturbance_m_s2, self.a_unfiltered_m_s2, self.a_max_m_s2
         a_cl = 2.0 * max(am + w, au)
-        lim = (self.r_min_m + closing_margin(dvn, a_cl, am - w - au, self.horizon_s)
-               + (2.0 * (am + w + fixed_max_m_s2) + au) / self.k2
-               + dvn * (self.k1 / self.k2))
-        near = d2u < lim * lim
+
+        def lim(dvn):                                              # increasing in ||dv||
+            return (self.r_min_m + closing_margin(dvn, a_cl, am - w - au, self.horizon_s)
+                    + (2.0 * (am + w + fixed_max_m_s2) + au) / self.k2 + dvn * (self.k1 / self.k2))
+
+        vk = np.sqrt(np.einsum("kd,kd->k", V, V))
+        top = np.sort(vk[known])[-2:].sum() if known.sum() >= 2 else 0.0   # >= every ||v_a - v_b||
+        q = np.flatnonzero(d2u < float(lim(top)) ** 2)             # a coarse cut first, then each pair
         if not known.all():
-            near &= known[ia] & known[ib]
+            q = q[known[ia[q]] & known[ib[q]]]
         if not ctrl.all():
-            near &= ctrl[ia] | ctrl[ib]
-        a, b = ia[near], ib[near]
+            q = q[ctrl[ia[q]] | ctrl[ib[q]]]
+        a, b = ia[q], ib[q]
+        v2 = np.zeros(len(q))
+        for c in range(D):
+            y = V[:, c]
+            dy = y[a] - y[b]
+            v2 += dy * dy
+        near = d2u[q] < lim(np.sqrt(v2)) ** 2
+        a, b = a[near], b[near]
         return (a, b), np.where(np.isfinite(dmin), j, -1), dmin
 
     def filter(self, P: np.ndarray, V: np.ndarray, A_nominal: np.ndarray, controlled=None) -> FilterResult:
