@@ -117,7 +117,7 @@ def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
     # only the input combinations PX4 documents for multicopters (position, velocity, acceleration
     # only; position + velocity; position + velocity + acceleration; yaw ignored): no partial vectors
     assert masks and masks <= {0x0DF8, 0x0DC7, 0x0C3F, 0x0DC0, 0x0C00}, masks
-    assert 0x0C3F in masks                   # the formation itself: accelerations on all three axes
+    assert 0x0C00 in masks                   # the formation itself (demo-uav's pva): position, velocity, acceleration
     # the bridge's stream requests took effect: GLOBAL_POSITION_INT asked for at 2 Hz (the fleet's
     # default is 10 Hz, as PX4's onboard link streams it faster than the bridge needs)
     assert len(gpi) == 13
@@ -234,7 +234,8 @@ def test_failing_preflight_refuses_to_arm_unless_forced(tmp_path):
     with running_fleet(mission=PAPER) as fl:
         r = tvgf("fly", PAPER, *connect_args(PAPER, fl), "--out", str(tmp_path / "r"))
         assert r.returncode == 1
-        assert "preflight on the measured ground states failed" in r.stderr and "nothing armed" in r.stderr
+        # the paper's initial states put F5 and F10 0.78 m apart: the ground separation refuses first
+        assert "F5 and F10 stand 0.78 m apart on the ground" in r.stderr and "nothing armed" in r.stderr
         s = summary(tmp_path / "r")
         assert s["armed_at_end"] == [] and s["status"] == "preflight_failed"
         log = mavutil.mavlink_connection(str(tmp_path / "r" / "telemetry.tlog"))

@@ -53,8 +53,10 @@ def plan(f):
     layer = f.ms.r_min + 2 * VERTICAL_ERROR_M
     p = plan_entry(now, slots_m(f), f.opt.altitude_m, layer, groups)
     if p.ground_min_m < f.ms.r_min:
-        raise FlightError(f"entry: two vehicles took off {p.ground_min_m:.2f} m apart (< r_min {f.ms.r_min:g} m); "
-                          "place them farther apart")
+        msg = f"entry: two vehicles took off {p.ground_min_m:.2f} m apart (< r_min {f.ms.r_min:g} m)"
+        if not f.opt.force:
+            raise FlightError(msg + "; place them farther apart")
+        f.event("override", msg + "; continuing because of --force (the ground separation was forced)")
     moved = [(r, int(p.order[r])) for r in range(len(f.vehicles)) if p.order[r] != r]
     if moved:
         f.reassign(p.order)
@@ -76,11 +78,12 @@ async def fly_entry(f, p) -> None:
         for v, w in zip(order, wp):
             if v.held is None:
                 v.hold_target_m = w.copy()
-        dist = max(float(np.linalg.norm(v.mission_pos_vel()[0] - w)) for v, w in zip(order, wp))
+        flying = [(v, w) for v, w in zip(order, wp) if v.held is None]   # a held vehicle stays where it is
+        dist = max((float(np.linalg.norm(v.mission_pos_vel()[0] - w)) for v, w in flying), default=0.0)
         timeout = dist / STEP_SPEED_M_S + 20.0
         end = f.now() + timeout
         while f.now() < end:
-            far = [v for v, w in zip(order, wp) if np.linalg.norm(v.mission_pos_vel()[0] - w) > ENTRY_TOL_M]
+            far = [v for v, w in flying if v.held is None and np.linalg.norm(v.mission_pos_vel()[0] - w) > ENTRY_TOL_M]
             if not far:
                 break
             await asyncio.sleep(0.1)

@@ -47,6 +47,7 @@ from gcs.errors import FlightError, InputError, PreflightFailed
 __all__ = ["Flight", "all_or_fail"]
 
 HEARTBEAT_PERIOD_S = 1.0        # autopilots send HEARTBEAT at 1 Hz
+HEARTBEATS_MISSED = 3           # heartbeat periods without one before a link counts as lost
 
 
 class Flight:
@@ -169,8 +170,10 @@ class Flight:
                 continue
             now = self.now()
             for v in self.vehicles:
-                # positions come at 30-50 Hz, HEARTBEATs at 1 Hz (PX4 cannot send them faster)
-                age = max(v.position_age_s(now), v.heartbeat_age_s(now) - HEARTBEAT_PERIOD_S)
+                # positions come at 30-50 Hz, HEARTBEATs at 1 Hz (PX4 cannot send them faster): a
+                # heartbeat link counts as lost after HEARTBEATS_MISSED periods, as ground stations do
+                # (one lost heartbeat on a 10 %-loss link is common, three in a row 1e-3)
+                age = max(v.position_age_s(now), v.heartbeat_age_s(now) - HEARTBEATS_MISSED * HEARTBEAT_PERIOD_S)
                 if age > opt.stale_after_s and v.failsafe is None:
                     v.failsafe = f"no telemetry for {age:.1f} s during the {self.phase} phase"
                     self.lost = f"vehicle {v.label()}: lost during the {self.phase} phase (no telemetry for " \
