@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -55,6 +56,7 @@ def test_clip():
     assert np.isclose(np.linalg.norm(u), 5.0) and u[0] < 0
 
 
+@pytest.mark.slow
 def test_apf_equals_tvgf_when_far_apart_and_differs_when_close():
     ms = load_mission(ROOT / "missions" / "paper-3d-corrected.yaml")
     a = simulate(ms, 2.0, 0.01, "tvgf")

@@ -82,6 +82,7 @@ def test_paper_bound_hand_computed():
         assert b.ok == (b.e0_norm < b.bound)
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(seeds, st.sampled_from(["paper-3d", "uav"]), st.integers(0, 10**6), st.floats(0.01, 10))
 def test_rigorous_bound_bounds_exact_trajectories(seed, preset, eseed, scale):
@@ -212,6 +213,7 @@ from gcs.core.certificate import (_upstream, certified_prediction, exact_norm_ce
                                   level_set_certificates)
 
 
+@pytest.mark.slow
 @settings(max_examples=10, deadline=None)
 @given(seeds, st.sampled_from(["paper-3d", "uav"]))
 def test_exact_norm_constant_bounds_the_transition_matrix(seed, preset):
@@ -243,6 +245,7 @@ def test_exact_norm_constant_bounds_the_transition_matrix(seed, preset):
         assert c >= best * (1 - 1e-9) and c <= best * 1.05, (c, best)
 
 
+@pytest.mark.slow
 @settings(max_examples=20, deadline=None)
 @given(seeds, st.sampled_from(["paper-3d", "uav"]), st.integers(0, 10**6), st.floats(0.05, 3))
 def test_pair_certificates_hold_on_exact_trajectories(seed, preset, eseed, scale):

@@ -104,6 +104,7 @@ def runs(bad):
     return {name: _finish(p) for name, p in jobs.items()}
 
 
+@pytest.mark.e2e
 def test_corrected_passes(runs):
     rc, out, err = runs["corrected"]                    # the installed `tvgf` entry point, --verbose
     assert rc == 0, err
@@ -116,6 +117,7 @@ def test_corrected_passes(runs):
     assert "2.2575" in out and "Traceback" not in err
 
 
+@pytest.mark.e2e
 def test_demo_uav_passes_json(runs):
     rc, out, err = runs["demo_json"]
     assert rc == 0, err
@@ -131,6 +133,7 @@ def test_demo_uav_passes_json(runs):
     assert sl["largest_stable_period_s"] == pytest.approx(0.1929, rel=2e-3)
 
 
+@pytest.mark.e2e
 def test_paper_3d_fails_with_ids(runs):
     rc, out, err = runs["paper_json"]
     assert rc == 1, err
@@ -214,6 +217,7 @@ def test_demo_uav_at_5_hz_is_refused():
     assert "largest stable period 0.1929 s" in checks["sampled_loop"]["detail"]
 
 
+@pytest.mark.e2e
 def test_paper_uav_fails_A1(runs):
     rc, out, err = runs["uav_json"]
     assert rc == 1, err
@@ -222,6 +226,7 @@ def test_paper_uav_fails_A1(runs):
     assert "A1" in failing and "feasibility_7" not in failing and "hurwitz" not in failing
 
 
+@pytest.mark.e2e
 def test_corrected_json_groups(runs):
     rc, out, err = runs["corrected_json"]
     assert rc == 0, err
@@ -250,6 +255,7 @@ def _assert_one_line(rc, out, err, path, must, kind):
         assert "C =" in lines[0]
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("kind", SUBPROCESS_KINDS)
 def test_bad_files_exit_2_one_line_subprocess(runs, bad, kind):
     _assert_one_line(*runs["bad:" + kind], *bad[kind], kind)
@@ -263,11 +269,13 @@ def test_bad_files_exit_2_one_line_in_process(bad, kind, capsys):
     _assert_one_line(rc, cap.out, cap.err, path, must, kind)
 
 
+@pytest.mark.e2e
 def test_import_formula_refused_by_entry_point(runs):
     rc, out, err = runs["bad_tvgf:import_formula"]
     assert rc == 2 and out == "" and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.e2e
 def test_bad_horizon_exit_2(runs, capsys):
     rc, out, err = runs["horizon_neg"]
     msg = ["tvgf check: error: --horizon: expected a positive number of seconds"]
@@ -375,6 +383,7 @@ def mission_dict_from_topology(top, rng, radius=3.0, noise=0.3):
             "horizon": 6, "groups": groups, "topology": {"edges": edges, "pins": pins}}
 
 
+@pytest.mark.slow
 @settings(max_examples=15, deadline=None)
 @given(seeds)
 def test_random_missions_preflight(seed):

@@ -83,6 +83,7 @@ def test_contradiction_is_reported_loudly_with_its_seed(corrected, monkeypatch):
     assert seeds == {100 + r for r in np.flatnonzero(coll)}
 
 
+@pytest.mark.e2e
 def test_cli_prints_contradictions_loudly(tmp_path):
     code = (
         "import sys, gcs.simulation.montecarlo as mc\n"

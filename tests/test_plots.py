@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gcs.simulation import plots
 from gcs.mission.loader import load_mission
@@ -18,6 +19,7 @@ def _check_png(p: Path):
     assert b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) > 5000
 
 
+@pytest.mark.slow
 def test_all_figures_uav_and_3d(tmp_path):
     for name in ("paper-uav", "paper-3d-corrected"):
         ms = load_mission(ROOT / "missions" / f"{name}.yaml")

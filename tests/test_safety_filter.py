@@ -158,6 +158,7 @@ def _reference_qp(G, b, a0, a_max):
     return np.asarray(a2.value), smin
 
 
+@pytest.mark.slow
 def test_exact_solver_equals_clarabel():
     """The closed-form active-set solution is the QP's optimum: same slack as Clarabel's SOCP (to 1e-6),
     and on feasible rows an action as near the nominal as Clarabel's (never farther than 1e-6) that
@@ -419,6 +420,7 @@ def test_gust_pushes_a_vehicle_into_its_neighbour():
     assert res.safety.active.any()
 
 
+@pytest.mark.slow
 def test_vehicle_that_ignores_setpoints():
     """F3's autopilot ignores setpoints and flies a straight line across the ring at 1 m/s (controlled
     False: it gets no share, the others take all of theirs against it): without the filter two
@@ -436,6 +438,7 @@ def test_vehicle_that_ignores_setpoints():
     assert not res.safety.active[:, 2].any()                      # the free vehicle is never filtered
 
 
+@pytest.mark.slow
 def test_crossing_slots_mission():
     """missions/crossing-slots.yaml (refused by check), simulated through the Python API at 20 Hz: the
     slots pass through each other at 500.25 s; without the filter the followers come 1e-13 m apart;

@@ -40,6 +40,7 @@ def _dense_radius(A, B, L1, K, loop):
     return np.abs(np.linalg.eigvals(F)).max()
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(seeds, st.sampled_from(["paper-3d", "uav"]), st.sampled_from([0.0, 1.0, 0.5, 2.0, 1.3]),
        st.floats(0.005, 0.3))
@@ -79,6 +80,7 @@ def _old_design(ms):
     return dataclasses.replace(new, gamma=g, K=-g * np.linalg.solve(ms.R, ms.dyn.B.T @ new.P)), new
 
 
+@pytest.mark.slow
 def test_issue_10_facts_about_the_flown_loop():
     """The figures of issue 10, recomputed: with the old gamma (7.49) demo-uav at 5 Hz has spectral
     radius 1.375 and paper-3d is stable up to dt = 0.041 s (README note 12 said 0.03), at 20 Hz 1.448;
@@ -104,6 +106,7 @@ def test_issue_10_facts_about_the_flown_loop():
         assert (delayed_radius(A, B, lam, p_old.K, SampledLoop(p, 0.0)) < 1.0) == stable
 
 
+@pytest.mark.slow
 @settings(max_examples=15, deadline=None)
 @given(seeds, st.sampled_from([0.0, 1.0, 1.5]))
 def test_sampled_trajectory_equals_a_step_by_step_simulation(seed, ticks):
@@ -132,6 +135,7 @@ def test_sampled_trajectory_equals_a_step_by_step_simulation(seed, ticks):
         np.testing.assert_allclose(tr.X[k + 1], x, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_certified_minimum_of_the_sampled_loop_bounds_the_dense_trajectory():
     ms = load_mission("missions/demo-uav.yaml")
     K = design(ms.dyn.A, ms.dyn.B, ms.top, ms.Q, ms.R).K

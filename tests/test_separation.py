@@ -137,6 +137,7 @@ def test_crossing_between_knots_is_never_missed(frac, speed, offset, q, step):
     assert at_knots >= min(frac, 1 - frac) * step * speed * 0.999 or at_knots > true
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(seeds, st.integers(2, 5), st.integers(2, 3))
 def test_certified_minimum_bounds_a_dense_brute_force(seed, K, groups):

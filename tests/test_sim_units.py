@@ -168,6 +168,7 @@ def _cli(*argv, timeout=30):
                           text=True, timeout=timeout)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("argv, needle", [
     (["--faults", "/nonexistent/faults.yaml"], "/nonexistent/faults.yaml"),
     (["--signing-key", "xyz"], "--signing-key"),
@@ -181,6 +182,7 @@ def test_cli_bad_input_exit_2_one_line(argv, needle):
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr
 
 
+@pytest.mark.e2e
 def test_cli_runs_prints_table_and_stops_on_sigterm():
     import signal
     proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fleet", "--count", "2", "--api-port-base", "0",
@@ -205,6 +207,7 @@ def test_cli_runs_prints_table_and_stops_on_sigterm():
     assert r.returncode == 0
 
 
+@pytest.mark.e2e
 def test_ready_fd_reports_the_ports_the_os_chose():
     from gcs.cli.fleet_process import FleetProcess
     with FleetProcess(["--count", "3"], gcs_link=True) as f:
@@ -217,6 +220,7 @@ def test_ready_fd_reports_the_ports_the_os_chose():
     assert f.returncode == 0 and not f.alive()
 
 
+@pytest.mark.e2e
 def test_fleet_process_reports_a_failed_start_in_one_line():
     from gcs.cli.fleet_process import FleetProcess
     from gcs.errors import InputError

@@ -21,6 +21,7 @@ def tvgf(*args, cwd=None):
                           cwd=cwd or ROOT, timeout=300)
 
 
+@pytest.mark.e2e
 def test_run_writes_files_that_load_back(tmp_path):
     out = tmp_path / "run"
     p = tvgf(CORR, "--duration", "8", "--out", str(out), "--quiet")
@@ -43,6 +44,7 @@ def test_run_writes_files_that_load_back(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.e2e
 def test_json_and_collision_exit_code(tmp_path):
     p = tvgf(PRINTED, "--duration", "2", "--json", "--out", str(tmp_path / "a"), "--quiet")
     assert p.returncode == 1, p.stderr          # paper-3d as printed: followers start within r_min
@@ -56,6 +58,7 @@ def in_process(*args):
     return main(["simulate", *args])
 
 
+@pytest.mark.e2e
 def test_seed_reproducible_tvgf_and_apf(tmp_path, capsys):
     outs = {}
     for name, args in {"a": ("--seed", "7"), "b": ("--seed", "7"), "c": ("--seed", "8")}.items():
@@ -71,6 +74,7 @@ def test_seed_reproducible_tvgf_and_apf(tmp_path, capsys):
     assert not np.allclose(outs["a", "tvgf"]["u"], outs["a", "apf"]["u"])     # the repulsion acts
 
 
+@pytest.mark.e2e
 def test_compare_writes_figure_and_table(tmp_path):
     out = tmp_path / "cmp"
     p = tvgf(PRINTED, "--compare", "--duration", "4", "--out", str(out), "--quiet")
@@ -85,6 +89,7 @@ def test_compare_writes_figure_and_table(tmp_path):
     assert "tvgf, (10) violated" in (out / "compare.txt").read_text()
 
 
+@pytest.mark.e2e
 def test_runs_monte_carlo(tmp_path):
     out = tmp_path / "mc"
     p = tvgf(CORR, "--runs", "40", "--mc-scale", "0.5,0.1,0.5", "--seed", "3", "--out", str(out), "--quiet")
@@ -96,6 +101,7 @@ def test_runs_monte_carlo(tmp_path):
     assert "(10) holds in every group" in p.stdout and (out / "montecarlo.png").exists()
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("args, needle", [
     (["missing.yaml"], "missing.yaml: file not found"),
     ([CORR, "--dt", "0.2"], "unstable"),
@@ -128,6 +134,7 @@ def test_bad_option_exit_2_one_line_in_process(tmp_path, capsys, args, needle):
     assert len(lines) == 1 and needle in lines[0], err
 
 
+@pytest.mark.e2e
 def test_bad_mission_field_exit_2(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text((ROOT / "missions" / "paper-3d-corrected.yaml").read_text().replace("r_min: 1.5", "r_min: -1"))

@@ -166,6 +166,7 @@ def test_silent_or_dying_instance_is_named_with_its_log(tmp_path):
         silent.wait()
 
 
+@pytest.mark.e2e
 def test_launcher_stops_every_process_of_a_silent_build(tmp_path, monkeypatch):
     """A fake ArduPilot build that never answers and ignores SIGTERM: start() fails with one line
     naming instance 1 and its log, and stop() (SIGKILL after the grace time) leaves nothing behind."""
@@ -218,6 +219,7 @@ def test_busy_ports_are_named_and_the_shadow_bin_is_removed(tmp_path):
     assert not (tmp_path / "run").exists() and L._LIVE == set()
 
 
+@pytest.mark.e2e
 def test_instances_sharing_one_port_are_told_apart_by_sysid(tmp_path):
     """PX4 instances 9.. all send their API link to 14549: one socket waits for each sysid's own
     HEARTBEAT (fake senders on an OS-chosen port, no real SITL)."""
@@ -280,6 +282,7 @@ def test_sitl_is_found_from_the_environment_and_never_skipped_in_ci(tmp_path, mo
     assert src.script == script.resolve() and src.build == tree.resolve()
 
 
+@pytest.mark.e2e
 def test_demo_refuses_a_bad_dir_and_fleet_options_in_one_line(tmp_path, capsys):
     from gcs.cli.main import main
     cases = [(["--px4", str(tmp_path / "nothing")], "--px4"),

@@ -118,6 +118,7 @@ def test_random_valid_topologies(seed):
         assert np.linalg.eigvalsh(_S(top, d)).min() > 0
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(seeds, st.sampled_from(["paper-3d", "uav"]))
 def test_random_valid_topologies_design_hurwitz(seed, preset):
