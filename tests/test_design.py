@@ -109,6 +109,7 @@ def test_D_candidates_and_refinement(seed):
     assert gamma_of(L1, -d_opt) == np.inf and gamma_gevp(L1, -d_opt) == np.inf
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(seeds)
 def test_sdp_D_is_at_least_as_gentle_as_lbfgsb(seed):
