@@ -162,6 +162,9 @@ CASES = [
     ("name with a newline", _set("groups", 0, "followers", 0, "name", "F\n1"), "groups[0].followers[0].name",
      "expected a name"),
     ("mission name a path", _set("name", "../../etc"), "name", "expected a name"),
+    # found by tests/test_fuzz_missions.py: a non-text key was named as the field "None"
+    ("integer key", _set("groups", 0, "followers", 0, 1, 2), "groups[0].followers[0]", "a key that is int"),
+    ("null key", _set(None, 1), "(top level)", "a key that is null"),
 ]
 
 

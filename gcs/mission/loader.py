@@ -255,6 +255,10 @@ def _validate(p: str, data: Any) -> MissionModel:
                    f"got {err.get('input')!r:.80}")
         elif err["type"] in ("int_type", "int_from_float", "int_parsing"):
             msg = f"expected an integer, got {_kind(err.get('input'))}"
+        elif err["type"] == "invalid_key":     # the loc's last part is the key itself (None became 'None')
+            key = err.get("input")
+            raise MissionError(p, _loc(err["loc"][:-1]), f"a key that is {_kind(key)} ({key!r:.40}), expected a "
+                                                         f"field name (text)") from None
         raise MissionError(p, _loc(err["loc"]), " ".join(msg.split())) from None
 
 
