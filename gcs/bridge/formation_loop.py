@@ -73,6 +73,9 @@ class TickResult:
     leader_stale: dict         # group index -> True when its pinned leader was stale
     XL: np.ndarray             # (N, n) the leaders' references x_0k(t)
     ref: tuple | None = None   # reference loop: (p^, v^, a^) (M, 3) each, lead_s ahead (mission NED)
+    accel: np.ndarray | None = None     # (M, 3) the acceleration each flown follower is expected to fly
+                                        # this tick (mission NED, m/s^2; the safety filter's nominal)
+    filtered: np.ndarray | None = None  # (M,) bool: the setpoint is the safety filter's (apply_filter)
 
 
 class FormationLoop:
@@ -103,6 +106,7 @@ class FormationLoop:
         self.lead_s, self.anchor_m = float(lead), float(anchor_m)
         self.Xref: np.ndarray | None = None
         self.anchored = np.zeros(ms.top.M, dtype=int)
+        self.filter_anchored = np.zeros(ms.top.M, dtype=int)   # re-anchors after the safety filter flew i
         self._Ad, self._Bd = zoh(ms.dyn.A, ms.dyn.B, self.period_s)
         self._Al, self._Bl = zoh(ms.dyn.A, ms.dyn.B, self.lead_s) if self.lead_s > 0 else (np.eye(ms.dyn.n), np.zeros_like(ms.dyn.B))
         self.pidx = list(ms.dyn.position_index)
@@ -192,19 +196,100 @@ class FormationLoop:
                 continue
             flown[i] = True
         ref = None
+        ACC = np.full((M, 3), np.nan)
         if reference:
             ref = self._advance(U, flown)
             if flown.any():
                 fi = np.flatnonzero(flown)
                 sp, sp2, clipped = self._tracking(ref, fi, Pf[fi], Vf[fi])
                 SP[fi], SP2[fi], CLIP[fi] = sp, sp2, clipped
+                ACC[fi] = self._expected_accel(sp, ref, fi, Pf[fi], Vf[fi], kv[fi])
         elif flown.any():
             fi = np.flatnonzero(flown)
             # model (21): p' = v, v' = beta1 p + beta2 v + u; the setpoint is the acceleration it asks for
             acc = (Xf[fi] @ self.dyn.A.T + U[fi] @ self.dyn.B.T)[:, self.vidx]
             sp, sp2, clipped = self._setpoints(acc, Pf[fi], Vf[fi], kv[fi])
             SP[fi], SP2[fi], CLIP[fi] = sp, sp2, clipped
-        return TickResult(U, SP, SP2, ERR, ERRX, CLIP, flown, stale_groups, XL, ref)
+            ACC[fi] = self._expected_accel(sp, None, fi, Pf[fi], Vf[fi], kv[fi])
+        return TickResult(U, SP, SP2, ERR, ERRX, CLIP, flown, stale_groups, XL, ref, ACC, np.zeros(M, dtype=bool))
+
+    # ------------------------------------------------------------------ the safety filter's side
+    def _expected_accel(self, sp: np.ndarray, ref, fi: np.ndarray, P: np.ndarray, V: np.ndarray,
+                        kv: np.ndarray) -> np.ndarray:
+        """The acceleration (F, 3) (mission NED, m/s^2) followers fi are expected to fly under this
+        tick's setpoints sp (F, 3): the safety filter's nominal A. ``accel``: the setpoint minus the
+        drag it cancels (the vehicle realises a_sp - d v). ``velocity``: k_v (v_sp - v), what the
+        autopilot's velocity loop asks. ``pva``: the bridge's own model of the autopilot's position
+        loop around (p^, v^, a^), a^ + k_p (p^ - p) + k_v (v^ - v) (the accel-mode tracking gains of
+        :class:`VehicleResponse`), limited as an accel setpoint, with the altitude hold vertically."""
+        if self.setpoint == "accel":
+            a = sp.copy()
+            a[:, :2] -= self.drag_per_s * V[:, :2]
+            return a
+        if self.setpoint == "velocity":
+            return (sp - V) * kv[:, None]
+        p_r, v_r, a_r = (x[fi] for x in ref)
+        r = self.response
+        a = a_r + r.track_kp_per_s2 * (p_r - P) + r.track_kv_per_s * (v_r - V)
+        a[:, :2], _ = spt.clip_accel(a[:, :2], V[:, :2], self.max_acceleration_m_s2, self.max_velocity_m_s)
+        if self.hold_altitude:
+            a[:, 2] = spt.altitude_accel(-self.altitude_m, P[:, 2], V[:, 2])
+        return a
+
+    def apply_filter(self, res: TickResult, A: np.ndarray, override: np.ndarray, Pf: np.ndarray,
+                     Vf: np.ndarray, kv: np.ndarray) -> np.ndarray:
+        """Make the safety filter's accelerations A (M, 3) (mission NED, m/s^2, the filter's output
+        for the followers) the setpoints of the followers in ``override`` (M,) bool (flown ones only);
+        Pf, Vf (M, 3) measured, kv (M,) velocity-loop gains (1/s). Returns the followers changed.
+
+        * measured loop, ``velocity``: v + A / k_v (the velocity loop produces k_v (v_sp - v) = A);
+        * every other case (measured ``accel``; reference ``accel``, ``velocity`` and ``pva``): an
+          acceleration-only setpoint (MASK_ACCEL, "acceleration setpoint (only afx, afy, afz)", one
+          of the input combinations PX4's offboard page lists for multicopters, and ArduCopter's
+          "use acceleration") of A itself; vertically the nominal's own value (the altitude hold or
+          the model's; the filter changes north and east only). Not clipped again: A is within the
+          filter's acceleration disc, and a clip would undo the barrier.
+
+        Drag: NOT compensated here (accel mode's nominal setpoints still add d v). A vehicle with
+        drag d flies A - d v: relative to its neighbour the drag term is -d dv, which along a
+        closing direction only adds braking to h'' (the barrier's error is on the safe side while
+        the pair closes, and the latency margin covers the rest). Compensating a drag the vehicle
+        does not have is positive velocity feedback, v' = A + d v: on the built-in fleet (no drag;
+        PX4's response model says 1/s) the filtered followers ran away (error 71 m in 10 s) and the
+        pair breached r_min; ArduCopter integrates acceleration targets into its own position loop
+        (no drag either).
+
+        Reference consistency (reference loop): a follower the filter flew this tick is re-anchored:
+        its reference state x^_i becomes its measured state propagated over one period with A
+        (p + v dt + A dt^2 / 2, v + A dt: where the vehicle is expected at the next tick), counted in
+        ``filter_anchored``. Left alone, x^_i would go on along the nominal path the filter refused,
+        and when the filter lets go the autopilot's position loop would pull the vehicle back onto
+        it, through the conflict the filter avoided, and agent i would share a state its vehicle is
+        not in. Filtering the reference's own input instead was rejected: the reference is up to the
+        tracking error (PX4 SIH 1.5 m, the order of r_min) away from the vehicle, so a safe
+        reference says nothing about the measured distances the filter must keep."""
+        fi = np.flatnonzero(np.asarray(override, dtype=bool) & res.flown)
+        if not fi.size:
+            return fi
+        Af, P, V = A[fi], Pf[fi], Vf[fi]
+        if self.loop == "measured" and self.setpoint == "velocity":
+            sp = res.setpoint[fi].copy()
+            sp[:, :2] = V[:, :2] + Af[:, :2] / kv[fi, None]
+        else:
+            sp = Af.copy()
+        res.setpoint[fi] = sp
+        res.horizontal[fi] = sp[:, :2]
+        res.filtered[fi] = True
+        if self.loop == "reference" and self.Xref is not None:
+            dt = self.period_s
+            ok = np.isfinite(P).all(axis=1) & np.isfinite(V).all(axis=1) & np.isfinite(Af).all(axis=1)
+            g = fi[ok]
+            if g.size:
+                Pn = P[ok] + V[ok] * dt + 0.5 * Af[ok] * dt * dt
+                Vn = V[ok] + Af[ok] * dt
+                self.Xref[g] = self.states_from(Pn, Vn)
+                self.filter_anchored[g] += 1
+        return fi
 
     # ------------------------------------------------------------------ pva: reference states
     def _reference(self, Xf: np.ndarray, stamp_f: np.ndarray) -> np.ndarray:

@@ -92,6 +92,11 @@ class FlyOptions:
     source_system: int = 255                 # our MAVLink system id (ArduPilot's default SYSID_MYGCS)
     realtime: bool = False                   # ask for SCHED_RR (gcs.bridge.realtime.realtime_priority)
     backend: Backend = Backend.PYMAVLINK
+    safety_filter: bool = True               # the runtime CBF filter between u_i and the setpoint (ticker.py);
+                                             # off only with --no-filter (recorded as an unsafe choice)
+    filter_latency_s: float | None = None    # its latency margin (s); None: what the flown loop is certified
+                                             # with, at least the autopilot's acceleration response delay
+    filter_amax_m_s2: float | None = None    # its acceleration limit (m/s^2); None: max_acceleration_m_s2
     quiet: bool = False
     json_out: bool = False
     extra_summary: dict = field(default_factory=dict)

@@ -9,7 +9,10 @@ Files (all written as the flight goes, flushed at least once a second and on eve
   protocol (6), m/s^2 along the state's position axes), ``NAME.spx, NAME.spy`` (the horizontal
   setpoint sent: acceleration m/s^2 or velocity m/s in the mission frame), ``NAME.err`` (position
   tracking error ||p_i - h_i,p - p_0k|| m), ``NAME.clip`` (1 if clipped this tick), ``NAME.state``
-  (F formation, H held, X failsafe, - not streaming); for leaders ``NAME.refn, NAME.refe`` (x_0k(t));
+  (F formation, H held, X failsafe, - not streaming), ``NAME.filt`` (1 when the runtime safety filter
+  was active on it this tick: a barrier share changed its acceleration; empty with ``--no-filter``
+  and before the formation) and ``NAME.fcorr`` (the filter's correction ||A - clip(A_nominal)||,
+  m/s^2); for leaders ``NAME.refn, NAME.refe`` (x_0k(t));
   then ``dmin.GROUP`` per group and ``dmin.between`` (m, smallest distance among followers).
 * ``events.jsonl``  one JSON object per event (``t``, ``wall``, ``kind`` info|warn|failsafe|override|
   error, ``vehicle``, ``text``): every failsafe with its reason, warnings, the --force override.
@@ -114,7 +117,7 @@ class TickTable:
         for v in vehicles:
             cols += [f"{v.name}.{c}" for c in ("n", "e", "d", "vn", "ve", "age")]
             if v.role == "follower":
-                cols += [f"{v.name}.{c}" for c in ("ux", "uy", "spx", "spy", "err", "clip", "state")]
+                cols += [f"{v.name}.{c}" for c in ("ux", "uy", "spx", "spy", "err", "clip", "state", "filt", "fcorr")]
                 text.add(f"{v.name}.state")
             else:
                 cols += [f"{v.name}.refn", f"{v.name}.refe"]
@@ -140,7 +143,9 @@ class TickTable:
                 else:
                     u, sp, err, clip = (nan, nan), (nan, nan), nan, 0.0
                 st = "X" if v.failsafe else ("H" if v.held else ("F" if v.setpoint_kind == "formation" else "-"))
-                row += [u[0], u[1], sp[0], sp[1], err, clip, st]
+                sf = f.ticker.safety if res is not None else None
+                filt = (float(sf.last_active[i]), float(sf.last_correction[i])) if sf is not None else (nan, nan)
+                row += [u[0], u[1], sp[0], sp[1], err, clip, st, filt[0], filt[1]]
             elif res is not None:
                 ref = [res.XL[v.index][self.pidx[c]] for c in range(min(2, len(self.pidx)))]
                 row += (ref + [nan, nan])[:2]

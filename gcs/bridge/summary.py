@@ -104,5 +104,18 @@ def build_summary(f, status: str, exit_code: int) -> dict:
         "mode_at_end": {v.name: v.mode_name for v in f.vehicles if v.heartbeat_time_s is not None},
         "run_folder": os.path.abspath(f.rec.folder),
     }
+    out["safety_filter"] = safety_block(f)
     out.update(opt.extra_summary)
     return out
+
+
+def safety_block(f) -> dict:
+    """summary.json ``safety_filter``: what the runtime filter did (gcs.bridge.ticker.SafetyStage), or
+    that it was turned off (``--no-filter``: recorded as an unsafe choice, as the override event says)."""
+    st = f.ticker.safety if f.ticker is not None else None
+    if st is not None:
+        return st.summary()
+    if not f.opt.safety_filter:
+        return {"enabled": False, "unsafe": True,
+                "note": "turned off with --no-filter: nothing kept the vehicles r_min apart before a breach"}
+    return {"enabled": True, "ticks": 0, "note": "no formation tick ran"}

@@ -13,6 +13,11 @@ From the hover before the offboard switch to the end of the flight the ticker ru
 4. **safety**: stale telemetry, r_min, geofence (:class:`gcs.bridge.supervisor.Supervisor`);
 5. **record**: one ticks.csv row; and the loop's own timing (periods, work per part, overruns).
 
+Between control and the setpoints, the runtime safety filter (:class:`SafetyStage`, on unless
+``--no-filter``): the followers' expected accelerations are filtered against the measured positions
+and velocities of ALL vehicles, and a follower the filter corrects flies the filter's acceleration
+this tick (:meth:`gcs.bridge.formation_loop.FormationLoop.apply_filter`).
+
 A tick that raises is logged and counted; the stream never stops for it.
 """
 from __future__ import annotations
@@ -20,14 +25,16 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+import warnings
 from collections import deque
 
 import numpy as np
 
 from gcs.bridge.transport import LocalSetpoint, SetpointType
 from gcs.bridge.vehicle import SetpointKind
+from gcs.core.safety_filter import SafetyFilter
 
-__all__ = ["Ticker", "STREAM_GAP_LIMIT_S", "FINAL_WINDOW_S"]
+__all__ = ["Ticker", "SafetyStage", "filter_latency_s", "STREAM_GAP_LIMIT_S", "FINAL_WINDOW_S"]
 
 STREAM_GAP_LIMIT_S = 0.5     # longest allowed pause of the setpoint stream while in offboard
 FINAL_WINDOW_S = 2.0         # the final tracking error is the mean over this last part of the formation
@@ -39,6 +46,8 @@ class Ticker:
         self.f = flight
         self.periods_s: list[float] = []
         self.work_s: list[float] = []
+        self.work_unfiltered_s: list[float] = []   # each tick's work minus its safety filter call
+        self._tick_filter_s = 0.0
         self.part_s = {k: [] for k in PARTS}
         self.ticks = 0
         self.failed_ticks = 0
@@ -56,6 +65,8 @@ class Ticker:
         self._frames = None
         self._row = {id(v): j for j, v in enumerate(flight.vehicles)}
         self.columns_set = False
+        self.safety: SafetyStage | None = None     # made at the first formation tick (filter on)
+        self._safety_checked = False
 
     # ------------------------------------------------------------------ loop
     async def run(self) -> None:
@@ -76,7 +87,9 @@ class Ticker:
                 except Exception as exc:          # noqa: BLE001 - one bad tick never stops the stream
                     self.failed_ticks += 1
                     f.event("error", f"tick failed: {type(exc).__name__}: {exc}")
-                self.work_s.append(time.monotonic() - now)
+                w = time.monotonic() - now
+                self.work_s.append(w)
+                self.work_unfiltered_s.append(w - self._tick_filter_s)
                 last = now
                 nxt += dt
                 delay = nxt - time.monotonic()
@@ -109,6 +122,7 @@ class Ticker:
     def tick(self, now: float, dt: float) -> None:
         f = self.f
         t_in = time.monotonic()
+        self._tick_filter_s = 0.0
         f.transport.poll(now)
         now = time.monotonic()
         self.part_s["drain"].append(now - t_in)
@@ -157,6 +171,11 @@ class Ticker:
         for k in res.leader_stale:
             f.supervisor.hold_group(k, f"pinned leader {ms.leader_names[k]} stale (no state within "
                                        f"{f.opt.stale_after_s:g} s)")
+        if not self._safety_checked:
+            self._safety_checked = True
+            self.safety = SafetyStage.for_flight(f)
+        if self.safety is not None:
+            self._tick_filter_s = self.safety.tick(t, P, V, has, res, rows_f, kv)
         mode = f.opt.setpoint.value
         accel = mode == "accel"
         for i in np.flatnonzero(res.flown):
@@ -165,7 +184,15 @@ class Ticker:
                 continue
             R = v.frame.R
             sp = res.setpoint[i]
-            if mode == "pva":
+            if res.filtered[i]:                                  # the safety filter's acceleration
+                if mode == "velocity" and loop_.loop == "measured":
+                    kvi = f.opt.velocity_gain_per_s or v.autopilot.velocity_gain
+                    v.last_accel_m_s2 = (sp - V[row[id(v)]]) * kvi
+                    lsp = LocalSetpoint(SetpointType.VELOCITY, v_m_s=R.T @ sp)
+                else:
+                    v.last_accel_m_s2 = sp.copy()
+                    lsp = LocalSetpoint(SetpointType.ACCEL, a_m_s2=R.T @ sp)
+            elif mode == "pva":
                 p, vel, acc = (x[i] for x in res.ref)
                 v.last_accel_m_s2 = acc.copy()
                 lsp = LocalSetpoint(SetpointType.PVA, p_m=v.frame.to_local(p), v_m_s=R.T @ sp, a_m_s2=R.T @ acc)
@@ -199,7 +226,8 @@ class Ticker:
         formation (NaN where a follower had no value), or None before the formation."""
         if not self.err_window:
             return None
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)       # a follower held all window: NaN
             return (np.nanmean(np.array(self.err_window), axis=0) if np.isfinite(self.err_window).any() else
                     np.full(len(self.err_window[0]), np.nan),
                     np.nanmean(np.array(self.err_state_window), axis=0))
@@ -234,8 +262,165 @@ class Ticker:
                 "nominal": self.f.opt.period_s, "overruns": self.overruns,
                 "tick_work_p50": _f(np.percentile(self.work_s, 50)) if self.work_s else None,
                 "tick_work_p99": _f(np.percentile(self.work_s, 99)) if self.work_s else None,
+                # the same ticks without their safety filter call (equal to tick_work_* with --no-filter)
+                "tick_work_without_filter_p50": _f(np.percentile(self.work_unfiltered_s, 50))
+                if self.work_unfiltered_s else None,
+                "tick_work_without_filter_p99": _f(np.percentile(self.work_unfiltered_s, 99))
+                if self.work_unfiltered_s else None,
                 "tick_parts_p50": {k: _f(np.percentile(v, 50)) if v else None for k, v in self.part_s.items()},
                 "tick_parts_p99": {k: _f(np.percentile(v, 99)) if v else None for k, v in self.part_s.items()}}
+
+
+def filter_latency_s(f) -> float:
+    """The safety filter's default latency margin (s) for flight f: what the preflight certifies for
+    the flown loop (:func:`gcs.bridge.preflight.certified_loop`: measured loop, one tick plus the
+    autopilot's response delay; reference loop, none), and at least the autopilot's delay for
+    acceleration setpoints (``VehicleResponse.accel_lead_s``, PX4 SIH 0.2 s, ArduCopter 0.05 s),
+    since a follower the filter corrects flies an acceleration setpoint."""
+    from gcs.bridge.preflight import certified_loop
+    cl = certified_loop(f)
+    cert = float(cl.get("delay_ticks", 0.0)) / float(cl["rate_hz"]) + float(cl.get("latency_s", 0.0))
+    r = f.response()
+    acc = 0.0 if r is None else float(r.accel_lead_s if r.accel_lead_s is not None else r.lead_s)
+    return max(cert, acc)
+
+
+class SafetyStage:
+    """The runtime safety filter of the bridge (:class:`gcs.core.safety_filter.SafetyFilter`, the
+    same filter ``tvgf simulate --filter`` runs) on every formation tick, and its log.
+
+    Per tick: P, V (K, 3) the measured mission-NED positions and velocities of ALL the flight's
+    vehicles (followers and leaders; a vehicle without a position is a NaN row and takes part in no
+    pair; a stale one stays an obstacle at its last measured state); A_nominal (K, 3) the expected
+    accelerations (followers in formation: :attr:`TickResult.accel`; leaders: their reference's
+    acceleration; the rest 0); controlled (K,): the followers whose formation setpoint this tick
+    sends (leaders, held, landing and failsafed vehicles get no share: the followers take all of
+    each constraint they are in). A follower is flown on the filter's acceleration when a barrier
+    share changed it (``active``) or when the filter clipped its nominal to the acceleration disc
+    with a share in reach (the nominal it would otherwise fly is not the one the filter checked);
+    otherwise its normal setpoint goes out unchanged, bit for bit.
+
+    Logged: per follower the ticks active and the largest correction ||A - clip(A_nominal)||
+    (m/s^2), the slack (m/s^2: the barrier relaxed because the acceleration limit could not meet
+    it), an ``info`` event at each follower's first activation and at each pair's (follower and its
+    nearest vehicle) first, and the filter's own time per tick (s, CPU of the call)."""
+
+    def __init__(self, f, flt: SafetyFilter, latency_default: bool):
+        self.f, self.flt, self.latency_default = f, flt, latency_default
+        vs = f.vehicles
+        K, M = len(vs), f.ms.top.M
+        self.rows_l = {k: j for j, v in enumerate(vs) for k, lv in f.leaders.items() if lv is v}
+        self.ticks = 0
+        self.ticks_active = 0
+        self.ticks_with_slack = 0
+        self.active_count = np.zeros(M, dtype=int)
+        self.override_count = np.zeros(M, dtype=int)
+        self.max_correction = np.zeros(M)
+        self.max_slack = 0.0
+        self.first_t = None
+        self.largest = []                       # (correction, t, follower, nearest)
+        self.time_s: list[float] = []
+        self.first_vehicle: set[int] = set()
+        self.first_pair: set[tuple] = set()
+        self.last_active = np.zeros(M, dtype=bool)
+        self.last_correction = np.zeros(M)
+        self.K = K
+
+    @classmethod
+    def for_flight(cls, f):
+        """The stage for flight f, or None with ``--no-filter`` (an ``override`` event: unsafe)."""
+        opt = f.opt
+        if not opt.safety_filter:
+            f.event("override", "runtime safety filter OFF (--no-filter): nothing keeps the vehicles r_min apart "
+                                "before a breach (on_rmin acts only after one)")
+            return None
+        lat = opt.filter_latency_s if opt.filter_latency_s is not None else filter_latency_s(f)
+        amax = opt.filter_amax_m_s2 if opt.filter_amax_m_s2 is not None else opt.max_acceleration_m_s2
+        flt = SafetyFilter(f.ms.r_min, amax, opt.period_s, lat)
+        f.event("info", f"runtime safety filter on: r_min {f.ms.r_min:g} m, a_max {amax:g} m/s^2, "
+                        f"period {opt.period_s:g} s, latency {lat:g} s, omega {math.sqrt(flt.k2):.3g} rad/s")
+        return cls(f, flt, opt.filter_latency_s is None)
+
+    def tick(self, t: float, P: np.ndarray, V: np.ndarray, has: np.ndarray, res, rows_f: np.ndarray,
+             kv: np.ndarray) -> None:
+        f, loop_ = self.f, self.f.formation_loop
+        M = len(rows_f)
+        A0 = np.zeros((self.K, 3))
+        ctrl = np.zeros(self.K, dtype=bool)
+        form = np.array([f.followers[i].setpoint_kind == SetpointKind.FORMATION for i in range(M)], dtype=bool)
+        ok = res.flown & form & np.isfinite(res.accel).all(axis=1)
+        A0[rows_f[ok]] = res.accel[ok]
+        ctrl[rows_f[ok]] = True
+        for k, j in self.rows_l.items():
+            v = f.leaders[k]
+            if v.setpoint_kind == SetpointKind.LEADER:
+                A0[j] = loop_.leader_vectors(res.XL[k])[2]
+        Pk = np.where(has[:, None], P, np.nan)
+        t0 = time.perf_counter()
+        fr = self.flt.filter(Pk, V, A0, ctrl)
+        el = time.perf_counter() - t0
+        self.time_s.append(el)
+        act = fr.active[rows_f] & ok
+        over = (act | (fr.clipped[rows_f] & (fr.shares[rows_f] > 0))) & ok
+        loop_.apply_filter(res, fr.A[rows_f], over, P[rows_f], V[rows_f], kv)
+        corr = np.where(ok, fr.correction[rows_f], 0.0)
+        self.last_active, self.last_correction = act, corr
+        self.ticks += 1
+        self.override_count += over
+        if act.any():
+            self.ticks_active += 1
+            self.active_count += act
+            if self.first_t is None:
+                self.first_t = t
+            self.max_correction = np.maximum(self.max_correction, corr)
+            names = f.ms.top.follower_names
+            vs = f.vehicles
+            for i in np.flatnonzero(act):
+                j = int(fr.nearest[rows_f[i]])
+                other = vs[j].name if j >= 0 else None
+                self.largest.append((float(corr[i]), t, names[i], other, float(fr.min_distance[rows_f[i]])))
+                if i not in self.first_vehicle:
+                    self.first_vehicle.add(int(i))
+                    f.event("info", f"safety filter first active: correction {corr[i]:.3g} m/s^2, nearest {other} at "
+                                    f"{fr.min_distance[rows_f[i]]:.2f} m", f.followers[int(i)])
+                pair = tuple(sorted((names[i], other or "-")))
+                if pair not in self.first_pair:
+                    self.first_pair.add(pair)
+                    f.event("info", f"safety filter first active on the pair {pair[0]}-{pair[1]} "
+                                    f"({fr.min_distance[rows_f[i]]:.2f} m apart)", f.followers[int(i)])
+            self.largest = sorted(self.largest, reverse=True)[:5]
+        s = fr.slack[rows_f]
+        if (s > 0).any():
+            self.ticks_with_slack += 1
+            self.max_slack = max(self.max_slack, float(s.max()))
+        return el
+
+    def summary(self) -> dict:
+        """summary.json ``safety_filter`` (m/s^2, s; ticks are formation ticks)."""
+        names = self.f.ms.top.follower_names
+        ts = np.array(self.time_s)
+        q = (lambda p: float(np.percentile(ts, p))) if ts.size else (lambda p: None)   # noqa: E731
+        return {
+            "enabled": True,
+            "params": self.flt.describe(),
+            "latency_source": "default: the certified loop's delay, at least the autopilot's acceleration delay"
+                              if self.latency_default else "--filter-latency",
+            "ticks": self.ticks,
+            "ticks_active": self.ticks_active,
+            "fraction_active": self.ticks_active / self.ticks if self.ticks else 0.0,
+            "first_active_t": self.first_t,
+            "ticks_active_per_follower": {names[i]: int(self.active_count[i]) for i in range(len(names))},
+            "ticks_flown_by_filter_per_follower": {names[i]: int(self.override_count[i]) for i in range(len(names))},
+            "max_correction_m_s2": float(self.max_correction.max()) if self.max_correction.size else 0.0,
+            "max_correction_per_follower_m_s2": {names[i]: float(self.max_correction[i]) for i in range(len(names))},
+            "ticks_with_slack": self.ticks_with_slack,
+            "max_slack_m_s2": self.max_slack,
+            "filter_time_s": {"p50": q(50), "p99": q(99), "max": q(100)},
+            "reanchored": {names[i]: int(n) for i, n in enumerate(self.f.formation_loop.filter_anchored) if n}
+            if self.f.formation_loop is not None else {},
+            "largest": [{"t": t, "follower": a, "nearest": b, "distance_m": d, "correction_m_s2": c}
+                        for c, t, a, b, d in self.largest],
+        }
 
 
 def _f(x):

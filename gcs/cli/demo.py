@@ -47,6 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     p.add_argument("--force", action="store_true", help="fly even if the preflight fails (recorded)")
     p.add_argument("--realtime", action="store_true", help="the bridge at real-time priority (as tvgf fly)")
+    from gcs.cli.fly import add_filter_arguments
+    add_filter_arguments(p)
     p.add_argument("--out", metavar="DIR", help="run folder (default runs/MISSION-UTCSTAMP)")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the text summary")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
@@ -138,6 +140,7 @@ def run(args) -> int:
         max_velocity=None, max_acceleration=None, velocity_gain=None, stale_after=None, on_rmin=None,
         on_stale="land", on_finish="land", geofence_radius=None, tolerance=None, force=args.force,
         realtime=getattr(args, "realtime", False), backend=args.backend,
+        filter=args.filter, filter_latency=args.filter_latency, filter_amax=args.filter_amax,
         out=args.out, json=args.json, quiet=args.quiet)
     opt = options_from_args(fa, mission)
     model = args.model or "px4"

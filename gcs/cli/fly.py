@@ -81,6 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     f.add_argument("--tolerance", type=float, metavar="M", help="final tracking error for 'formation reached'")
     f.add_argument("--force", action="store_true",
                    help="fly even if the preflight fails (recorded in the run folder; voids every guarantee)")
+    add_filter_arguments(f)
     f.add_argument("--realtime", action="store_true",
                    help="run at real-time priority (SCHED_RR 10) so other processes cannot delay a tick; needs "
                         "root, CAP_SYS_NICE or an rtprio limit (refused: normal priority, logged)")
@@ -89,6 +90,26 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     o.add_argument("--json", action="store_true", help="print summary.json on stdout (progress on stderr)")
     o.add_argument("--quiet", action="store_true", help="print only the summary")
     return p
+
+
+def add_filter_arguments(g) -> None:
+    """The runtime safety filter's options (the names of ``tvgf simulate``'s; on by default here)."""
+    g.add_argument("--filter", action=argparse.BooleanOptionalAction, default=True,
+                   help="the runtime CBF safety filter between u_i and the setpoint on every tick (default on; "
+                   "--no-filter turns it off, recorded in events.jsonl and summary.json as an unsafe choice)")
+    g.add_argument("--filter-latency", type=float, default=None, metavar="S",
+                   help="latency margin of the filter in s (default: the delay the preflight certifies for the "
+                   "flown loop, at least the autopilot's acceleration response delay, PX4 0.2 s)")
+    g.add_argument("--filter-amax", type=float, default=None, metavar="M/S2",
+                   help="acceleration limit of the filter in m/s^2 (default the flight's max acceleration)")
+
+
+def _filter_options(args) -> dict:
+    lat, amax = getattr(args, "filter_latency", None), getattr(args, "filter_amax", None)
+    if lat is not None and not (lat >= 0 and lat < 10):
+        raise InputError(f"--filter-latency: expected a number of s in [0, 10), got {lat}")
+    _positive("--filter-amax", amax)
+    return {"safety_filter": bool(getattr(args, "filter", True)), "filter_latency_s": lat, "filter_amax_m_s2": amax}
 
 
 def _positive(name: str, v, hi=None):
@@ -169,7 +190,7 @@ def options_from_args(args, mission) -> FlyOptions:
         assignment=pick(getattr(args, "assignment", None), getattr(fl, "assignment", "named")),
         vehicle_drag_per_s=getattr(args, "vehicle_drag", None), setpoint_lead_s=getattr(args, "setpoint_lead", None),
         backend=getattr(args, "backend", "pymavlink"), forward=tuple(getattr(args, "forward", []) or ()),
-        quiet=args.quiet, json_out=args.json)
+        quiet=args.quiet, json_out=args.json, **_filter_options(args))
 
 
 def format_summary(s: dict) -> str:
@@ -195,6 +216,14 @@ def format_summary(s: dict) -> str:
     clipped = sum(s["clipped_ticks"].values())
     if clipped:
         lines.append(f"  clipped setpoints: {clipped} tick(s) ({s['clipping_note']})")
+    sf = s.get("safety_filter") or {}
+    if sf.get("enabled") and sf.get("ticks"):
+        ft = sf.get("filter_time_s") or {}
+        lines.append(f"  safety filter: active on {sf['ticks_active']} of {sf['ticks']} ticks "
+                     f"(largest correction {sf['max_correction_m_s2']:.3g} m/s^2, slack on {sf['ticks_with_slack']} "
+                     f"ticks), {f(ft.get('p50') and 1000 * ft['p50'], ' ms')} per tick")
+    elif sf.get("enabled") is False:
+        lines.append("  safety filter OFF (--no-filter): no run-time separation guarantee")
     if s["forced"]:
         lines.append(f"  PREFLIGHT OVERRIDDEN with --force: {', '.join(s['forced'])}")
     for fs in s["failsafes"]:
