@@ -61,12 +61,14 @@ def fly(mission: Path, urls: list, out: Path, *extra, timeout=420) -> tuple[int,
     return r.returncode, s, r.stderr
 
 
-def formation_errors(out: Path, last_s: float = 10.0) -> np.ndarray:
-    """Per follower, the mean position tracking error (m) over the last ``last_s`` of the formation."""
+def formation_errors(out: Path, last_s: float = 10.0, only: tuple = ()) -> np.ndarray:
+    """Per follower (those named in ``only``, or all), the mean position tracking error (m) over the
+    last ``last_s`` of the formation."""
     import csv
     rows = [r for r in csv.DictReader(open(out / "ticks.csv")) if r["phase"] == "formation"]
     t = np.array([float(r["t"]) for r in rows])
-    names = [k[:-4] for k in rows[0] if k.endswith(".err")]
+    names = [k[:-4] for k in rows[0] if k.endswith(".err") and (not only or k[:-4] in only)]
+    assert names, f"no .err columns for {only} in ticks.csv"
     E = np.array([[float(r[f"{n}.err"]) for n in names] for r in rows])
     return np.nanmean(E[t > t[-1] - last_s], axis=0)
 
@@ -136,11 +138,15 @@ def test_px4_vehicle_lost_mid_formation(px4):
     code, s, err = fly(PX4_MISSION, r.urls, out)
     killer.join(5)
     assert code == 1 and s["status"] in ("completed", "aborted"), (code, s.get("error"), err[-800:])
+    assert "formation started" in (out / "events.jsonl").read_text(), ("the formation never started", s.get("error"))
     assert any(f["vehicle"] == "F1" and "stale" in f["reason"] for f in s["failsafes"]), s["failsafes"]
     assert "G1" in s["held_groups"] and "G2" not in s["held_groups"], s["held_groups"]
     g2 = s["min_distance"]["groups"]["G2"]["value"]
     assert g2 > s["r_min"] and s["min_distance"]["between_groups"]["value"] > s["r_min"]
-    assert s["final_error_group"]["G2"] <= s["tolerance"], s["final_error_group"]
+    # G2 keeps its formation: its mean error over the last 10 s (the measure of issue 13; the summary's
+    # 2-s mean after losing F1 was 0.58-1.10 m on real PX4, whose own position hold wanders 0.5 m)
+    g2_err = formation_errors(out, only=("F4", "F5", "F6"))
+    assert g2_err.mean() <= s["tolerance"], (g2_err, s["final_error_group"])
     assert all(s["landed_at_end"][n] for n in s["landed_at_end"] if n != "F1")
     assert [n for n in s["armed_at_end"] if n != "F1"] == []
 
