@@ -153,6 +153,7 @@ def test_an_unsigned_stranger_cannot_take_a_bound_vehicle():
         real.hb()
         assert _read_until(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
         bound = link.addr[2]
+        link.rebind_quiet_s = 0.0          # the policy is asked only once the bound address is silent (below)
         decisions = []
         link.allow_rebind = lambda sysid, signed, old, new: decisions.append((sysid, signed)) or False
         for _ in range(5):
@@ -169,6 +170,75 @@ def test_an_unsigned_stranger_cannot_take_a_bound_vehicle():
         spoofer.hb()
         assert _read_until(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
         assert link.addr[2] != bound
+    finally:
+        link.close()
+
+
+def test_a_stranger_cannot_move_a_vehicle_that_is_still_heard_nor_claim_one_on_udpout():
+    """Issue 11: before arming the policy would accept a move, so a spoofer could steal the binding just
+    before the arm; while the vehicle is heard at its address (within REBIND_QUIET_S) unsigned frames from
+    elsewhere are dropped without asking, and reported once. On udpout the destination is the only address
+    a vehicle can answer from: a stranger claiming sysid 2 first is dropped, the vehicle then binds."""
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}")
+    try:
+        real, spoofer = Peer(port, 2), Peer(port, 2)
+        real.hb()
+        assert _read_until(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+        bound, asked, reported = link.addr[2], [], []
+        link.allow_rebind = lambda *a: asked.append(a) or True          # on the ground: the policy says yes
+        link.on_spoof = lambda *a: reported.append(a)
+        for _ in range(3):
+            spoofer.hb()
+        assert _read_until(link, lambda got: False, timeout=0.2) == []
+        assert link.addr[2] == bound and link.spoofed[2] == 3 and asked == [] and len(reported) == 1
+        time.sleep(link.rebind_quiet_s)                                  # the vehicle went silent: a reboot
+        spoofer.hb()
+        assert _read_until(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+        assert asked and link.addr[2] != bound
+    finally:
+        link.close()
+    import socket
+    srv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    srv.bind(("127.0.0.1", 0))
+    out = Link(f"udpout:127.0.0.1:{srv.getsockname()[1]}")
+    try:
+        out.send(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))          # the vehicle learns our address
+        _, ours = srv.recvfrom(1000)
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = M.MAVLink(None, srcSystem=2, srcComponent=1)
+        stranger.sendto(M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(enc), ours)
+        assert _read_until(out, lambda got: False, timeout=0.2) == [] and out.spoofed[2] == 1 and 2 not in out.addr
+        srv.sendto(M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(enc), ours)
+        assert _read_until(out, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+        assert out.addr[2] == srv.getsockname()
+        stranger.close()
+    finally:
+        out.close()
+        srv.close()
+
+
+def test_a_truncated_datagram_does_not_swallow_the_next_one_on_a_signed_link():
+    """Issue 11 (found by tests/test_fuzz_wire.py): pymavlink's parser kept a stranger's partial frame
+    across datagrams, and the vehicle's next frame completed it (bad CRC, both lost): 3.5 % loss under a
+    garbage flood on signed links. A UDP datagram never continues a frame."""
+    import socket
+    key = bytes(range(32))
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}", key=key, require_signed=True)
+    try:
+        enc = M.MAVLink(None, srcSystem=3, srcComponent=1)
+        enc.signing.secret_key, enc.signing.sign_outgoing, enc.signing.link_id = key, True, 0
+        enc.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        got = []
+        for k in range(5):
+            frame = M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(enc)
+            s.sendto(frame[:7], ("127.0.0.1", port))              # a truncated frame, then a whole one
+            s.sendto(frame, ("127.0.0.1", port))
+            got += _read_until(link, lambda got: False, timeout=0.05)
+        s.close()
+        assert sum(m.get_type() == "HEARTBEAT" for m in got) == 5 and link.bad >= 4
     finally:
         link.close()
 

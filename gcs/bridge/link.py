@@ -15,7 +15,12 @@ The link owns its MAVLink encoder (one sequence counter per link), signs everyth
 when given a key, and can ignore unsigned telemetry. On a UDP server link a vehicle's address is
 learned once, when it is first heard; frames claiming its system id from another address are
 dropped and counted (``spoofed``) unless the flight's ``allow_rebind`` policy accepts the move (a
-valid signature, or before arming), so an unsigned stranger cannot take a vehicle's commands. Every message received or sent is appended
+valid signature, or before arming), so an unsigned stranger cannot take a vehicle's commands. Without a
+valid signature the policy is asked only once the bound address has been silent for ``REBIND_QUIET_S``
+(a vehicle that rebooted onto a new port): while the vehicle is heard, a stranger's frames are dropped
+even on the ground, so one cannot steal the binding just before the arm. On a ``udpout`` link (not a
+broadcast) the vehicle can only answer from the address we send to: that address is bound from the start,
+and frames claiming an autopilot from anywhere else are spoofed, even before the vehicle is first heard. Every message received or sent is appended
 to the run's telemetry log (``.tlog``: 8-byte big-endian microseconds since the epoch, then the
 raw MAVLink frame; readable by pymavlink's mavlogdump.py and ground stations).
 """
@@ -37,6 +42,7 @@ from gcs.mavlink import framing as fastpath  # noqa: E402
 __all__ = ["Link", "LinkError", "TlogWriter", "check_url"]
 
 GCS_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER
+REBIND_QUIET_S = 1.0        # s of silence from a vehicle's bound address before an unsigned move is considered
 
 
 class LinkError(InputError):
@@ -211,6 +217,17 @@ class Link:
         self.addr: dict[int, tuple] = {}          # sysid -> UDP address it was first heard from (bound)
         self.spoofed: dict[int, int] = {}         # sysid -> frames dropped: from another address than the bound one
         self.allow_rebind = None                  # callback(sysid, signed, old, new) -> bool
+        self.on_spoof = None                      # callback(sysid, bound, new): once per stranger address
+        self._spoof_reported: set = set()
+        self.rebind_quiet_s = REBIND_QUIET_S
+        self.heard: dict[int, float] = {}         # sysid -> monotonic s of its last frame from the bound address
+        self.expected_addr = None                 # udpout: the only address a vehicle can answer from
+        if self.sock is not None and not self.is_udp_server and not getattr(self.conn, "broadcast", False):
+            try:
+                host, port = self.conn.destination_addr
+                self.expected_addr = (socket.gethostbyname(host), int(port))
+            except (OSError, TypeError, ValueError):
+                self.expected_addr = None
         self.on_frame = None                      # callback(frame bytes) for every accepted frame (--forward)
         self.last_seq: dict[tuple[int, int], int] = {}
         self.received: dict[int, int] = {}        # sysid -> messages received
@@ -259,6 +276,14 @@ class Link:
                 msgs, data, nbad, seqs, raw = res
                 self.bad += nbad
         if data:
+            mav = self.mav
+            if self.sock is not None and mav.buf_len():
+                # UDP: a datagram holds whole frames and never continues one. A partial frame left by the
+                # last datagram (a stranger's truncated frame) would swallow the start of this one: the
+                # vehicle's next frames were lost (3.5 % under a garbage flood, signed links)
+                self.bad += 1
+                mav.buf, mav.buf_index = bytearray(), 0
+                mav.expected_length, mav.have_prefix_error = mavlink.HEADER_LEN_V1 + 2, False
             try:
                 parsed = self.mav.parse_buffer(data) or []
             except Exception:                                # noqa: BLE001 - pymavlink raises many kinds
@@ -269,6 +294,9 @@ class Link:
         if seqs is None:                                     # wire order = parse order
             seqs = [(m.get_srcSystem(), m.get_srcComponent(), m.get_seq()) for m in msgs]
         blocked = self._blocked(addr, msgs, seqs) if addr is not None else set()
+        if addr is not None:             # a stranger's frames as a bound sysid (any component): not loss, not relayed
+            bound = self.addr
+            blocked |= {src for src, _, _ in seqs if bound.get(src, addr) != addr}
         for src, comp, seq in seqs:                          # loss from sequence gaps, in wire order
             if src in blocked:
                 continue
@@ -305,17 +333,30 @@ class Link:
         UDP address, unless ``allow_rebind(sysid, signed)`` says yes (then it is re-bound)."""
         blocked = set()
         signed = {m.get_srcSystem() for m in msgs if getattr(m, "_signed", False)}
+        now = time.monotonic()
         for src, comp, _ in seqs:
             if comp != mavlink.MAV_COMP_ID_AUTOPILOT1 or src in blocked:
                 continue
             bound = self.addr.get(src)
             if bound is None:
-                self.addr[src] = addr                        # learned once, when the vehicle is first heard
-            elif bound != addr:
-                if self.allow_rebind is not None and self.allow_rebind(src, src in signed, bound, addr):
-                    self.addr[src] = addr
-                else:
-                    blocked.add(src)
+                bound = self.expected_addr
+                if bound is None or bound == addr:
+                    self.addr[src] = bound = addr            # learned once, when the vehicle is first heard
+            if bound == addr:
+                self.heard[src] = now
+                continue
+            # udpout: a vehicle answers only from the address we send to, so an unsigned move is never one
+            quiet = self.expected_addr is None and now - self.heard.get(src, -1e18) >= self.rebind_quiet_s
+            if (src in signed or quiet) and self.allow_rebind is not None and \
+                    self.allow_rebind(src, src in signed, bound, addr):
+                self.addr[src] = addr
+                self.heard[src] = now
+            else:
+                blocked.add(src)
+                if not (src in signed or quiet) and src not in self._spoof_reported:
+                    self._spoof_reported.add(src)            # reported once per sysid, counted always
+                    if self.on_spoof is not None:
+                        self.on_spoof(src, bound, addr)
         for src in blocked:
             self.spoofed[src] = self.spoofed.get(src, 0) + sum(1 for s_, _, _ in seqs if s_ == src)
         return blocked

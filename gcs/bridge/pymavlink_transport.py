@@ -56,6 +56,7 @@ class PymavlinkTransport(Transport):
                 if self.forwarder is not None:
                     link.on_frame = self.forwarder.frame
                 link.allow_rebind = lambda sysid, signed, old, new, link=link: self._rebind(link, sysid, signed, old, new)
+                link.on_spoof = lambda sysid, old, new, link=link: self._spoofed(link, sysid, old, new)
                 if hasattr(link.conn, "on_fd_change"):          # TCP: a reconnect opens a new socket
                     link.conn.on_fd_change = lambda old, new, link=link: self._refd(link, old, new)
                 self.links[v.url] = link
@@ -108,6 +109,13 @@ class PymavlinkTransport(Transport):
             if self.on_event is not None:
                 self.on_event("warn", f"frames as sysid {sysid} from {new[0]}:{new[1]}, not {old[0]}:{old[1]}: {what}", v)
         return ok
+
+    def _spoofed(self, link: Link, sysid: int, old, new) -> None:
+        """Unsigned frames as sysid from a stranger while the vehicle is still heard at its address."""
+        v = self.by_link_sysid.get((id(link), sysid))
+        if v is not None and self.on_event is not None:      # other sysids on this link are ignored anyway
+            self.on_event("warn", f"frames as sysid {sysid} from {new[0]}:{new[1]} while it is heard at "
+                                  f"{old[0]}:{old[1]}: dropped (spoofed; counted)", v)
 
     def _refd(self, link: Link, old: int, new: int) -> None:
         if self._attached and self._loop is not None:
