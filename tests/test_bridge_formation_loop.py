@@ -75,3 +75,37 @@ def test_one_tick_equals_the_whole_fleet_reference_and_respects_the_limits():
     res = loop.step(6.0, X, stamps, np.zeros(N, bool), np.full((N, n), np.nan), np.full(N, np.nan),
                     np.ones(M, bool), P, Vv, np.full(M, 1.8))
     assert not res.flown[3] and np.isnan(res.setpoint[3]).all() and res.flown[[0, 1, 2]].all()
+
+
+def test_expected_acceleration_is_what_the_vehicle_flies_under_each_setpoint():
+    """TickResult.accel (the safety filter's nominal): accel setpoints minus the drag they cancel
+    (the vehicle realises a_sp - d v); pva: the tracking law a^ + kp (p^ - p) + kv (v^ - v), within
+    the acceleration limit, the altitude hold vertically."""
+    from gcs.bridge import setpoints as spt
+    from gcs.bridge.formation_loop import FormationLoop
+    from gcs.mavlink.modes import PX4_SIH
+    from gcs.preflight.check import run_check
+    ms = load_mission(DEMO)
+    K = run_check(ms).design.K
+    M, N, n = ms.top.M, ms.top.N, ms.dyn.n
+    rng = np.random.default_rng(5)
+    P = np.zeros((M, 3))
+    P[:, :2] = ms.x_init[:, list(ms.dyn.position_index)] + rng.normal(0, 0.5, (M, 2))
+    P[:, 2] = -3.2
+    V = np.zeros((M, 3))
+    V[:, :2] = rng.normal(0, 1.0, (M, 2))
+    for sp in ("accel", "pva"):
+        loop = FormationLoop(ms, K, ms.x0_leaders, rate_hz=20, duration_s=10, stale_after_s=1.0, altitude_m=3.0,
+                             setpoint=sp, max_velocity_m_s=5.0, max_acceleration_m_s2=4.0, loop="reference",
+                             response=PX4_SIH)
+        res = loop.step(0.0, loop.states_from(P, V), np.zeros(M), np.zeros(N, bool), np.full((N, n), np.nan),
+                        np.full(N, np.nan), np.ones(M, bool), P, V, np.full(M, 1.8))
+        assert res.flown.all() and not res.filtered.any()
+        if sp == "accel":
+            np.testing.assert_allclose(res.accel[:, :2], res.setpoint[:, :2] - 1.0 * V[:, :2])
+        else:
+            p_r, v_r, a_r = res.ref
+            a = a_r + 2.0 * (p_r - P) + 3.0 * (v_r - V)
+            np.testing.assert_allclose(res.accel[:, :2], spt.clip_accel(a[:, :2], V[:, :2], 4.0, 5.0)[0])
+            assert np.all(np.hypot(res.accel[:, 0], res.accel[:, 1]) <= 4.0 + 1e-9)
+        np.testing.assert_allclose(res.accel[:, 2], spt.altitude_accel(-3.0, P[:, 2], V[:, 2]))

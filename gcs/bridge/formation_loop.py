@@ -23,6 +23,11 @@ Two loops (``loop``):
   0.17 rad/s) its estimator's wandering velocity (0.25 m/s RMS) and the airframe's drag leave
   1-3 m of error; PX4's own loops reject them at about 1 rad/s (see the README's notes).
 
+The runtime safety filter (:class:`gcs.bridge.ticker.SafetyStage`) gets each follower's expected
+acceleration (:attr:`TickResult.accel`) and hands back the corrected ones
+(:meth:`FormationLoop.apply_filter`: the setpoint of a corrected follower, and the re-anchoring of
+its reference).
+
 Without a vertical model axis (the 2-D ``uav`` preset) the bridge holds the formation plane itself
 (a PD on a_z, a P on v_z; pva: z = the plane). Shapes: M followers, N leaders, n states, m inputs;
 mission states x (M, n) with the model's position axes (``down`` measured from the formation plane)

@@ -110,8 +110,10 @@ acceleration before drag compensation, already through the bridge's own speed an
 limits, with the altitude hold in the vertical; leaders: their reference's acceleration),
 controlled (K,) True for the followers whose setpoints this tick sends (False for leaders, held,
 landing or unresponsive vehicles). Then ``res = flt.filter(P, V, A_nominal, controlled)`` and the
-setpoint is made from ``res.A`` (accel: res.A + drag v, not clipped again, the filter's output is
-within a_max; velocity: v + res.A / k_v); log ``res.active``, ``res.correction``, ``res.slack``.
+setpoint is made from ``res.A`` (an acceleration-only setpoint of res.A, not clipped again, the
+filter's output is within a_max; measured-loop velocity setpoints: v + res.A / k_v); log
+``res.active``, ``res.correction``, ``res.slack``. As built: gcs.bridge.ticker.SafetyStage and
+gcs.bridge.formation_loop.FormationLoop.apply_filter (docs/fly.md, "The runtime safety filter").
 
 Shapes: K vehicles, D position components; all arrays float64. Units: m, m/s, m/s^2, s.
 """
