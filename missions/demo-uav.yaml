@@ -18,10 +18,10 @@ dynamics:
   axes: [north, east]          # x = [p_north, p_east, v_north, v_east] in the mission NED frame
 r_min: 1.5                     # m
 design:
-  # u weight of Algorithm 1's Riccati equation. With R = I the fastest consensus mode of
-  # I (x) A + L1 (x) B K is at -30 rad/s (lambda_max(L1) = 2.38 times |K_v| = 13 1/s): beyond a
-  # multicopter's acceleration bandwidth (~0.1 s lag), `tvgf fly` on the built-in px4 model then
-  # limit-cycles on the acceleration limit. R = 25 I puts it at -11.5 rad/s (slowest mode -0.45).
+  # u weight of Algorithm 1's Riccati equation. With the matrix-inequality gamma (2.77) the closed
+  # loop I (x) A + L1 (x) B K has its modes between -10.8 and -0.43 rad/s for R = I, and between
+  # -4.04 and -0.166 rad/s for R = 25 I: well inside a multicopter's acceleration bandwidth (PX4
+  # SIH answers acceleration setpoints with ~0.2 s of lead; docs/paper-notes.md note 7).
   R: [25, 25]
 horizon: 60                    # s
 flight:

@@ -76,7 +76,7 @@ class FlyOptions:
     force: bool = False
     key: bytes | None = None
     require_signed: bool = False
-    connect_timeout_s: float = 20.0
+    connect_timeout_s: float = 60.0            # ArduCopter's EKF needs ~40 s after boot
     arm_timeout_s: float = 30.0
     takeoff_timeout_s: float = 60.0
     land_timeout_s: float = 90.0

@@ -245,7 +245,7 @@ def _validate(p: str, data: Any) -> MissionModel:
         err = exc.errors()[0]
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
-            msg = "unknown field (check its spelling; see the README's mission format)"
+            msg = "unknown field (check its spelling; see docs/missions.md)"
         elif err["type"] == "missing":
             msg = "required field is missing"
         elif err["type"] == "value_error":
