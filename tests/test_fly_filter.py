@@ -81,13 +81,15 @@ def _design(ms):
     return run_check(ms).design.K
 
 
-def _fly_crossing(path, filter_on: bool, setpoint="pva", loop="reference", steps=240):
+def _fly_crossing(path, filter_on: bool, setpoint="pva", loop="reference", steps=240, delay_ticks=0, held=(),
+                  **kw):
     """Fly the crossing mission on a point-mass plant at 20 Hz: each vehicle realises the
     acceleration the bridge expects of it (TickResult.accel: the autopilot's position loop around
-    its pva reference), or the filter's acceleration when its setpoint is the filter's. Returns
-    (the smallest distance (m), the stage, the loop)."""
+    its pva reference), or the filter's acceleration when its setpoint is the filter's,
+    ``delay_ticks`` ticks late; followers in ``held`` hold (hover where they are, not controlled).
+    Returns (the smallest distance (m), the stage, the loop, the stub flight)."""
     ms = load_mission(path)
-    opt = _options(loop=loop, setpoint=setpoint, safety_filter=filter_on, altitude_m=ALT)
+    opt = _options(loop=loop, setpoint=setpoint, safety_filter=filter_on, altitude_m=ALT, **kw)
     resp = PX4_SIH if loop == "reference" else None
     lp = FormationLoop(ms, _design(ms), ms.x0_leaders, rate_hz=opt.rate_hz, duration_s=steps * opt.period_s,
                        stale_after_s=1.0, altitude_m=ALT, setpoint=setpoint, max_velocity_m_s=5.0,
@@ -103,6 +105,9 @@ def _fly_crossing(path, filter_on: bool, setpoint="pva", loop="reference", steps
     rows = np.arange(M)
     kv = np.full(M, 1.8)
     dmin = math.inf
+    for i in held:
+        f.followers[i].setpoint_kind = SetpointKind.HOLD
+    queue = [np.zeros((M, 3))] * delay_ticks
     for k in range(steps):
         t = k * dt
         X = lp.states_from(P, V)
@@ -112,6 +117,9 @@ def _fly_crossing(path, filter_on: bool, setpoint="pva", loop="reference", steps
             stage.tick(t, P, V, np.ones(M, bool), res, rows, kv)
         flown = res.setpoint if not (loop == "measured" and setpoint == "velocity") else kv[:, None] * (res.setpoint - V)
         a = np.where(res.filtered[:, None], flown, res.accel)
+        a[list(held)] = 0.0
+        queue.append(a)
+        a = queue.pop(0)
         P, V = P + V * dt + 0.5 * a * dt * dt, V + a * dt
         dmin = min(dmin, float(np.linalg.norm(P[0] - P[1])))
     return dmin, stage, lp, f
@@ -143,6 +151,27 @@ def test_crossing_slots_measured_accel_loop_keeps_r_min(tmp_path):
     d_on, st, _, _ = _fly_crossing(path, True, setpoint="accel", loop="measured")
     d_off, _, _, _ = _fly_crossing(path, False, setpoint="accel", loop="measured")
     assert d_off < 0.5 <= d_on and st.ticks_active > 10
+
+
+def test_a_held_vehicle_in_a_followers_path_is_avoided_by_that_follower_alone(tmp_path):
+    """F2 holds at its start (a held vehicle gets no share) while F1's slot runs through it: F1 takes
+    the whole constraint and stops short; without the filter F1 flies into it."""
+    path = crossing_mission(tmp_path)
+    d_on, st, _, _ = _fly_crossing(path, True, held=(1,), steps=200)
+    d_off, _, _, _ = _fly_crossing(path, False, held=(1,), steps=200)
+    assert d_off < 0.5 <= d_on
+    assert st.active_count[0] > 10 and st.active_count[1] == 0
+
+
+def test_200_ms_of_latency_is_covered_by_the_latency_margin(tmp_path):
+    """Every acceleration applied 200 ms (4 ticks) late: with the filter's latency margin at
+    0.2 s the pair stays r_min apart (1.06 m); with no margin the filter is too late (0.47 m);
+    without the filter the slots cross."""
+    path = crossing_mission(tmp_path)
+    d_on, st, _, _ = _fly_crossing(path, True, delay_ticks=4, filter_latency_s=0.2)
+    d_late, _, _, _ = _fly_crossing(path, True, delay_ticks=4, filter_latency_s=0.0)
+    d_off, _, _, _ = _fly_crossing(path, False, delay_ticks=4)
+    assert d_off < d_late < 0.5 <= d_on and st.flt.latency_s == 0.2
 
 
 @pytest.mark.parametrize("loop", ["measured", "reference"])
@@ -274,18 +303,25 @@ def test_cli_filter_options_on_by_default_and_shared_with_demo_and_simulate():
 
 # ----------------------------------------------------------------------------- e2e on the fleet
 @pytest.mark.e2e
-@pytest.mark.parametrize("filter_on", [True, False], ids=["filter", "no-filter"])
-def test_fleet_crossing_slots_with_and_without_the_filter(tmp_path, filter_on):
+@pytest.mark.parametrize("filter_on,latency_ms", [(True, 0), (False, 0), (True, 100)],
+                         ids=["filter", "no-filter", "filter-link-latency-2x100ms"])
+def test_fleet_crossing_slots_with_and_without_the_filter(tmp_path, filter_on, latency_ms):
     """The built-in fleet flies the crossing mission (pva on the reference loop, PX4's default; --force:
     check refuses it). With the filter: zero time below r_min and the interventions logged in
-    ticks.csv, events.jsonl and summary.json; with --no-filter: a breach, and the choice recorded."""
+    ticks.csv, events.jsonl and summary.json, also with 100 ms of added latency each way on every
+    link (the fleet's latency_ms fault; the filter's default latency margin, 0.2 s); with
+    --no-filter: a breach, and the choice recorded. About 47 s each."""
     import csv
     import json
     from test_fly_e2e import connect_args, running_fleet, summary, tvgf
     path = crossing_mission(tmp_path)
     out = tmp_path / "run"
     extra = [] if filter_on else ["--no-filter"]
-    with running_fleet(path) as fl:
+    faults = None
+    if latency_ms:
+        faults = tmp_path / "faults.yaml"
+        faults.write_text(f"defaults:\n  latency_ms: {latency_ms}\n")
+    with running_fleet(path, faults=None if faults is None else str(faults)) as fl:
         r = tvgf("fly", path, *connect_args(path, fl), "--altitude", "3", "--loop", "reference", "--setpoint", "pva",
                  "--force", "--out", str(out), "--json", *extra, timeout=180)
     s = summary(out)

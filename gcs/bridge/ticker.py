@@ -388,7 +388,7 @@ class SafetyStage:
                     self.first_pair.add(pair)
                     f.event("info", f"safety filter first active on the pair {pair[0]}-{pair[1]} "
                                     f"({fr.min_distance[rows_f[i]]:.2f} m apart)", f.followers[int(i)])
-            self.largest = sorted(self.largest, reverse=True)[:5]
+            self.largest = sorted(self.largest, key=lambda x: -x[0])[:5]
         s = fr.slack[rows_f]
         if (s > 0).any():
             self.ticks_with_slack += 1
