@@ -127,10 +127,11 @@ def test_demo_uav_passes_json(runs):
     assert all(c["ok"] for c in d["checks"] if c["gating"])
     assert {c["id"] for c in d["checks"] if not c["gating"]} == REPORTED_ONLY
     assert all(GROUP_KEYS <= set(g) for g in d["groups"])
-    # the flown loop: 20 Hz with the one-tick delay is stable; the largest stable period is named
+    # the flown loop (flight.loop: reference, as `tvgf fly` certifies it): the reference states are
+    # integrated exactly at 20 Hz (no delay); stable, and the largest stable period is named
     sl = d["sampled_loop"]
-    assert sl["gating"] and sl["stable"] and sl["safe"] and sl["rate_hz"] == 20 and sl["delay_s"] == pytest.approx(0.05)
-    assert sl["largest_stable_period_s"] == pytest.approx(0.1929, rel=2e-3)
+    assert sl["gating"] and sl["stable"] and sl["safe"] and sl["rate_hz"] == 20 and sl["delay_s"] == 0.0
+    assert sl["largest_stable_period_s"] == pytest.approx(0.4576, rel=2e-3)
 
 
 @pytest.mark.e2e
@@ -204,8 +205,16 @@ def test_crossing_slots_are_refused():
 
 
 def test_demo_uav_at_5_hz_is_refused():
-    """The one-tick delay makes the 5 Hz sampled loop unstable; check names the largest stable period."""
+    """The one-tick delay makes the 5 Hz sampled loop unstable; check names the largest stable period.
+    By default check certifies the measured loop as `tvgf fly` flies it on PX4 (one tick plus PX4
+    SIH's 0.2 s response delay): more unstable still, and a shorter largest stable period."""
     rc, out, err = _in_process(["check", "--json", "missions/demo-uav-5hz.yaml"])
+    assert rc == 1, err
+    sl = json.loads(out)["sampled_loop"]
+    assert sl["delay_s"] == pytest.approx(0.4) and not sl["stable"] and sl["spectral_radius"] == pytest.approx(1.146, abs=2e-3)
+    assert sl["largest_stable_period_s"] == pytest.approx(0.0613, rel=5e-3)
+    # the issue's facts: the one-tick delay alone
+    rc, out, err = _in_process(["check", "--json", "missions/demo-uav-5hz.yaml", "--delay-ticks", "1"])
     assert rc == 1, err
     d = json.loads(out)
     checks = {c["id"]: c for c in d["checks"]}

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.errors import PreflightFailed
+from gcs.mavlink.modes import loop_to_certify
 
 __all__ = ["measured_initial", "slot_initial", "run_preflight", "PreflightWorker", "Verdict"]
 
@@ -145,18 +146,9 @@ async def run_preflight(f, which: str) -> Verdict:
 
 
 def certified_loop(f) -> dict:
-    """What the check certifies for this flight (run_check's keywords). Measured loop: the flight's
-    rate, one tick of computing delay plus the autopilot's response delay (PX4 SIH 0.2 s for
-    acceleration setpoints). Reference loop: the reference states are integrated exactly at the
-    rate (no delay), and each vehicle stays within its autopilot's tracking error of its reference,
-    so the predicted distances must clear r_min by twice that."""
-    opt = f.opt
-    r = f.response()
-    if opt.loop.value == "reference":
-        return {"rate_hz": opt.rate_hz, "delay_ticks": 0.0, "latency_s": 0.0,
-                "margin_m": 2.0 * (r.tracking_error_m if r is not None else 0.0) + 0.1 * f.ms.r_min}
-    lead = 0.0 if r is None else (r.accel_lead_s if r.accel_lead_s is not None else r.lead_s)
-    return {"rate_hz": opt.rate_hz, "delay_ticks": 1.0, "latency_s": float(lead)}
+    """What the check certifies for this flight (run_check's keywords): the flight's loop and rate
+    with its autopilots' response (:func:`gcs.mavlink.modes.loop_to_certify`, the same as `tvgf check`)."""
+    return loop_to_certify(f.opt.loop.value, f.opt.rate_hz, f.response(), f.ms.r_min)
 
 
 def _ground_separation(f) -> None:

@@ -1,6 +1,8 @@
 """``tvgf check MISSION``: the preflight certificate of a mission (report or ``--json``); exit 0 when
 every gating check passes, 1 when one fails, 2 for an unusable file. ``--rate``, ``--delay-ticks`` and
-``--latency`` describe the loop that flies (default: flight.rate, the bridge's one-tick delay). The
+``--latency`` describe the loop that flies; by default it is the one `tvgf fly`'s preflight certifies
+(:func:`gcs.mavlink.modes.loop_to_certify`: the mission's flight.loop and flight.rate with the
+``--autopilot``'s measured response; a mission without a flight section: one tick of delay). The
 report starts with the verdict; ``--verbose`` adds the design block and the column legend. A
 ``--horizon`` beyond the mission's is validated like the mission's own (:mod:`gcs.mission.horizon`)."""
 from __future__ import annotations
@@ -10,6 +12,7 @@ import json
 
 from gcs.errors import EXIT_FAIL, EXIT_OK, InputError
 from gcs.jsonable import json_default
+from gcs.mavlink.modes import ARDUCOPTER_SITL, PX4_SIH, loop_to_certify
 from gcs.mission.horizon import check_horizon
 from gcs.mission.limits import MAX_HORIZON_S
 from gcs.mission.loader import load_mission
@@ -23,9 +26,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=float, default=None, help="seconds for the time-dependent checks (default: mission's)")
     p.add_argument("--rate", type=float, default=None,
                    help="Hz of the flown loop to certify (default: the mission's flight.rate; given, it gates)")
-    p.add_argument("--delay-ticks", type=float, default=1.0,
-                   help="periods between a measurement and the application of its input (default 1, the bridge's)")
-    p.add_argument("--latency", type=float, default=0.0, help="extra transport latency in s (default 0)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="whose measured response to setpoints the certified loop assumes (default px4; "
+                        "`tvgf fly` learns it from the vehicles' HEARTBEATs)")
+    p.add_argument("--delay-ticks", type=float, default=None,
+                   help="periods between a measurement and the application of its input (default: as "
+                        "`tvgf fly` flies the mission's flight.loop: measured 1, reference 0)")
+    p.add_argument("--latency", type=float, default=None,
+                   help="extra latency in s (default: the autopilot's response delay for the measured loop)")
     p.add_argument("--verbose", "-v", action="store_true",
                    help="also print the design (P, K, gamma, D of Algorithm 1) and the group columns' legend")
 
@@ -37,12 +45,20 @@ def run(args) -> int:
         raise InputError(f"--horizon: {args.horizon:g} s is above the limit of {MAX_HORIZON_S:g} s")
     if args.rate is not None and not 0 < args.rate <= 1000:
         raise InputError("--rate: expected a rate in Hz in (0, 1000]")
-    if not (args.delay_ticks >= 0 and args.latency >= 0):
-        raise InputError("--delay-ticks, --latency: expected non-negative numbers")
+    for name, v in (("--delay-ticks", args.delay_ticks), ("--latency", args.latency)):
+        if v is not None and not 0 <= v <= 1000:
+            raise InputError(f"{name}: expected a non-negative number (at most 1000)")
     ms = load_mission(args.mission)
     if args.horizon is not None and args.horizon != ms.horizon:
         check_horizon(ms, args.horizon, "--horizon")
-    rep = run_check(ms, horizon=args.horizon, rate_hz=args.rate, delay_ticks=args.delay_ticks, latency_s=args.latency)
+    # the loop `tvgf fly` would certify for this mission (gcs.mavlink.modes.loop_to_certify)
+    response = (PX4_SIH if args.autopilot == "px4" else ARDUCOPTER_SITL) if ms.flight_given else None
+    loop = loop_to_certify(ms.flight.loop, float(ms.flight.rate), response, ms.r_min)
+    if args.delay_ticks is not None or args.latency is not None:     # a loop given by hand: no margin
+        loop = {"delay_ticks": 1.0 if args.delay_ticks is None else args.delay_ticks,
+                "latency_s": 0.0 if args.latency is None else args.latency}
+    loop.pop("rate_hz", None)
+    rep = run_check(ms, horizon=args.horizon, rate_hz=args.rate, **loop)
     if args.json:
         print(json.dumps(rep.to_json(), indent=2, default=json_default))
     else:

@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink import ardupilot, px4
 
-__all__ = ["px4", "Autopilot", "autopilot_of", "ACM", "VehicleResponse", "PX4_SIH", "ARDUCOPTER_SITL"]
+__all__ = ["px4", "Autopilot", "autopilot_of", "ACM", "VehicleResponse", "PX4_SIH", "ARDUCOPTER_SITL", "loop_to_certify"]
 
 ACM = ardupilot.NUMBER        # 'GUIDED' -> 4 (pymavlink's mode_mapping_acm, by name)
 
@@ -145,6 +145,23 @@ PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, accel_lead_s=0.2, track_kp
 #: ArduCopter 4.5.7 SITL, measured: GUIDED integrates acceleration targets into its own position
 #: controller (accel 0 does not stop it), so no drag to cancel; circle tracking lag 55 ms, error 0.14 m
 ARDUCOPTER_SITL = VehicleResponse(drag_per_s=0.0, lead_s=0.05, velocity_gain_per_s=2.0, tracking_error_m=0.3)
+
+
+def loop_to_certify(loop: str, rate_hz: float, response: VehicleResponse | None, r_min_m: float) -> dict:
+    """The loop that flies, as ``run_check``'s keywords (``rate_hz``, ``delay_ticks``, ``latency_s``,
+    ``margin_m``), for `tvgf check` and `tvgf fly`'s preflight alike.
+
+    * ``measured`` (the paper's loop on measured states): one tick of computing delay plus the
+      autopilot's response delay (PX4 SIH 0.2 s for acceleration setpoints), no margin.
+    * ``reference`` (reference states integrated exactly at the rate, each vehicle tracking its own):
+      no delay, and the predicted distances must clear r_min by twice the autopilot's tracking
+      error plus 10 % of r_min (m).
+    """
+    if loop == "reference":
+        return {"rate_hz": rate_hz, "delay_ticks": 0.0, "latency_s": 0.0,
+                "margin_m": 2.0 * (response.tracking_error_m if response is not None else 0.0) + 0.1 * r_min_m}
+    lead = 0.0 if response is None else (response.accel_lead_s if response.accel_lead_s is not None else response.lead_s)
+    return {"rate_hz": rate_hz, "delay_ticks": 1.0, "latency_s": float(lead)}
 
 
 def autopilot_of(heartbeat_autopilot: int) -> Autopilot | None:
