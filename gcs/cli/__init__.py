@@ -6,7 +6,9 @@
 * :mod:`.fleet`     ``tvgf fleet``: the built-in simulated fleet from options or a mission;
 * :mod:`.fly`       ``tvgf fly``: options -> :class:`gcs.bridge.options.FlyOptions`, the flight;
 * :mod:`.demo`      ``tvgf demo``: a fleet (or a SITL build) plus ``tvgf fly``;
-* :mod:`.report`    ``tvgf report``: figures of a run folder.
+* :mod:`.report`    ``tvgf report``: figures of a run folder;
+* :mod:`.fleet_process`  the fleet as a child process with OS-chosen ports and a readiness line;
+* :mod:`.sitl`      the launcher of N real PX4 SIH / ArduCopter SITL instances of a user's build.
 
 Nothing outside this package imports it.
 """
