@@ -82,11 +82,13 @@ def _design(ms):
 
 
 def _fly_crossing(path, filter_on: bool, setpoint="pva", loop="reference", steps=240, delay_ticks=0, held=(),
-                  **kw):
+                  ignores=(), **kw):
     """Fly the crossing mission on a point-mass plant at 20 Hz: each vehicle realises the
     acceleration the bridge expects of it (TickResult.accel: the autopilot's position loop around
     its pva reference), or the filter's acceleration when its setpoint is the filter's,
-    ``delay_ticks`` ticks late; followers in ``held`` hold (hover where they are, not controlled).
+    ``delay_ticks`` ticks late; followers in ``held`` hold (hover where they are, not controlled);
+    followers in ``ignores`` fly on at their slot's velocity of t = 0 whatever they are sent (the
+    bridge does not know: it counts them as controlled).
     Returns (the smallest distance (m), the stage, the loop, the stub flight)."""
     ms = load_mission(path)
     opt = _options(loop=loop, setpoint=setpoint, safety_filter=filter_on, altitude_m=ALT, **kw)
@@ -107,6 +109,8 @@ def _fly_crossing(path, filter_on: bool, setpoint="pva", loop="reference", steps
     dmin = math.inf
     for i in held:
         f.followers[i].setpoint_kind = SetpointKind.HOLD
+    for i in ignores:
+        V[i, :2] = ms.x_init[i, list(ms.dyn.velocity_index)]
     queue = [np.zeros((M, 3))] * delay_ticks
     for k in range(steps):
         t = k * dt
@@ -117,7 +121,7 @@ def _fly_crossing(path, filter_on: bool, setpoint="pva", loop="reference", steps
             stage.tick(t, P, V, np.ones(M, bool), res, rows, kv)
         flown = res.setpoint if not (loop == "measured" and setpoint == "velocity") else kv[:, None] * (res.setpoint - V)
         a = np.where(res.filtered[:, None], flown, res.accel)
-        a[list(held)] = 0.0
+        a[list(held) + list(ignores)] = 0.0
         queue.append(a)
         a = queue.pop(0)
         P, V = P + V * dt + 0.5 * a * dt * dt, V + a * dt
@@ -161,6 +165,16 @@ def test_a_held_vehicle_in_a_followers_path_is_avoided_by_that_follower_alone(tm
     d_off, _, _, _ = _fly_crossing(path, False, held=(1,), steps=200)
     assert d_off < 0.5 <= d_on
     assert st.active_count[0] > 10 and st.active_count[1] == 0
+
+
+def test_a_vehicle_that_ignores_its_setpoints_is_avoided(tmp_path):
+    """F2's autopilot ignores its setpoints and flies on at 2 m/s along its slot straight at F1; the
+    bridge still counts F2 as controlled (half shares), and F1 keeps r_min anyway (the barrier's
+    feedback grows as h shrinks); without the filter they collide."""
+    path = crossing_mission(tmp_path)
+    d_on, st, _, _ = _fly_crossing(path, True, ignores=(1,))
+    d_off, _, _, _ = _fly_crossing(path, False, ignores=(1,))
+    assert d_off < 0.5 <= d_on and st.active_count[0] > 10
 
 
 def test_200_ms_of_latency_is_covered_by_the_latency_margin(tmp_path):
