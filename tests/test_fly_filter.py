@@ -62,6 +62,7 @@ class _Flight:
         self.followers = dict(enumerate(self.vehicles))
         self.leaders = {}
         self.events = []
+        self.forced = []
         self._response = response
 
     def event(self, kind, text, v=None, **extra):
@@ -139,6 +140,7 @@ def test_crossing_slots_keep_r_min_with_the_filter_and_cross_without(tmp_path):
     d_on, st, lp, f = _fly_crossing(path, True)
     d_off, none, _, f_off = _fly_crossing(path, False)
     assert none is None and any(k == "override" and "--no-filter" in t for k, t, _ in f_off.events)
+    assert f_off.forced == ["safety filter off"] and f.forced == []
     assert d_off < r_min
     assert d_on >= r_min
     s = st.summary()
@@ -357,4 +359,5 @@ def test_fleet_crossing_slots_with_and_without_the_filter(tmp_path, filter_on, l
         assert below > 0.0 or md < s["r_min"], (md, below)
         assert sf == {"enabled": False, "unsafe": True, "note": sf["note"]}
         assert any(e["kind"] == "override" and "--no-filter" in e["text"] for e in events)
+        assert "safety filter off" in s["forced"]
         assert all(x["F1.filt"] == "" or math.isnan(float(x["F1.filt"])) for x in rows)

@@ -328,9 +328,11 @@ class SafetyStage:
 
     @classmethod
     def for_flight(cls, f):
-        """The stage for flight f, or None with ``--no-filter`` (an ``override`` event: unsafe)."""
+        """The stage for flight f, or None with ``--no-filter`` (an ``override`` event, and "safety filter
+        off" in the flight's ``forced`` list: an unsafe choice, like a forced preflight)."""
         opt = f.opt
         if not opt.safety_filter:
+            f.forced.append("safety filter off")
             f.event("override", "runtime safety filter OFF (--no-filter): nothing keeps the vehicles r_min apart "
                                 "before a breach (on_rmin acts only after one)")
             return None

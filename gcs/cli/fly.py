@@ -224,8 +224,9 @@ def format_summary(s: dict) -> str:
                      f"ticks), {f(ft.get('p50') and 1000 * ft['p50'], ' ms')} per tick")
     elif sf.get("enabled") is False:
         lines.append("  safety filter OFF (--no-filter): no run-time separation guarantee")
-    if s["forced"]:
-        lines.append(f"  PREFLIGHT OVERRIDDEN with --force: {', '.join(s['forced'])}")
+    pre = [x for x in s["forced"] if x != "safety filter off"]
+    if pre:
+        lines.append(f"  PREFLIGHT OVERRIDDEN with --force: {', '.join(pre)}")
     for fs in s["failsafes"]:
         lines.append(f"  failsafe at t={f(fs['t'], ' s')}: {fs['vehicle'] or ''} {fs['reason']}")
     if s.get("error"):
