@@ -45,11 +45,22 @@ async def finish(f, reason: str) -> None:
     for v in f.vehicles:
         if v.setpoint_kind is not None and v.held is None:
             f.supervisor.hold(v, f"finish ({reason})")
+    if getattr(f, "arm_commanded", False):
+        # an ARM sent just before an interrupt may be carried out after it: the bridge's view is only as
+        # new as the last HEARTBEAT (1 Hz), so wait for one sent after the command could act (issue 11:
+        # a Ctrl-C 0.05 s into the arm phase left all six armed on the ground, the summary saying none)
+        t0 = f.now() + 0.3
+        while f.now() < t0 + 2.5 and any(v.heartbeat_time_s is not None and v.heartbeat_time_s < t0
+                                         for v in f.vehicles):
+            await asyncio.sleep(0.1)
     airborne = [v for v in f.vehicles if v.armed and v.failsafe is None]
     on_ground = [v for v in airborne if v.landed_state == ON_GROUND]
     flying = [v for v in airborne if v not in on_ground]
     if on_ground:
         await asyncio.gather(*(disarm(f, v) for v in on_ground))
+        # a vehicle still armed was taking off (its landed state lags the climb; issue 11: an interrupt
+        # 0.3 s into the takeoff left all six armed in AUTO.LOITER at 3 m): it is flying, land it
+        flying += [v for v in on_ground if v.armed]
     what = "hold" if (f.opt.on_finish == FinishAction.HOLD and reason == "completed") else "land"
     if flying:
         f.log(f"{'landing' if what == 'land' else 'holding'} {len(flying)} vehicle(s) ({reason})")

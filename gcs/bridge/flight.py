@@ -325,6 +325,7 @@ class Flight:
         tasks.append(loop.create_task(self._watchdog(asyncio.current_task())))
         await run_preflight(self, "ground")
         self.phase = "arm"
+        self.arm_commanded = True       # the finish then waits for a HEARTBEAT that shows the outcome
         self.log("arming ...")
         await all_or_fail(actions.arm(self, v) for v in self.vehicles)
         self.log("taking off ...")
@@ -349,9 +350,15 @@ class Flight:
         main = asyncio.current_task()
         status, code, err = "completed", 0, None
 
-        def on_signal():
+        def on_signal(sig=None):
             self.interrupted += 1
-            if self.interrupted == 1:
+            name = signal.Signals(sig).name if sig is not None else "signal"
+            self.event("info", f"{name} during the {self.phase} phase ({self.interrupted} of 3)")
+            if self.interrupted == 1 and self.phase == "finish":
+                # already landing (or holding): cancelling would stop the wait and leave them armed
+                self.log("\nCtrl-C during the landing: still landing everything (Ctrl-C twice more to quit "
+                         "without waiting)")
+            elif self.interrupted == 1:
                 self.log("\nCtrl-C: stopping the formation, landing everything (Ctrl-C twice more to quit "
                          "without waiting)")
                 main.cancel()
@@ -369,7 +376,7 @@ class Flight:
                 self.log("landing in progress; Ctrl-C once more exits without waiting")
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
-                loop.add_signal_handler(sig, on_signal)
+                loop.add_signal_handler(sig, on_signal, sig)
             except (NotImplementedError, RuntimeError):
                 pass
         self.rec.write_mission(self.ms.path)
@@ -407,6 +414,12 @@ class Flight:
         finally:
             self.stopping = True
             self.ticker.stop = True
+            if self.table is None:      # ended before the takeoff (an interrupt, an abort): ticks.csv has its header
+                try:
+                    self.table = TickTable(self.rec, self.vehicles, self.ms.top.group_names,
+                                           self.ms.dyn.position_index)
+                except Exception:       # noqa: BLE001 - the summary matters more than an empty table
+                    pass
             pending = tasks + list(self.supervisor.failsafe_tasks)
             for t in pending:
                 t.cancel()

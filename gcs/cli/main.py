@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 
@@ -50,8 +51,18 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _sigterm)
     except ValueError:             # not the main thread (tests calling main in a thread)
         pass
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:                           # a signal while the sub-commands import (1-2 s): no traceback either
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        words = sys.argv[1:] if argv is None else argv
+        name = f"tvgf {words[0]}" if words and words[0] in COMMANDS else "tvgf"
+        print(f"{name}: interrupted", file=sys.stderr)
+        if argv is None:           # the console script: a half-imported interpreter exited -2 (SIGINT) here
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(EXIT_INTERRUPTED)
+        return EXIT_INTERRUPTED
     try:
         return int(args.func(args) or 0)
     except TvgfError as exc:

@@ -1,0 +1,214 @@
+"""Issue 11 item 7: SIGINT and SIGTERM at every phase of ``tvgf fly`` exit 130 with a run folder whose
+files parse, and nothing is left armed.
+
+For each phase (connect, preflight, arm, takeoff, entry, formation, landing) and each signal, one flight
+of missions/sitl-px4.yaml (6 vehicles; its horizon cut to 10 s so that the preflights take a second)
+against its own built-in fleet, at 3 m with 2 s of formation and without the entry except in the entry
+case; the 14 flights run WORKERS at a time. The moment is found from the flight's own output (the line
+that starts the phase, then a short wait well inside it); in the connect case the fleet boots 3 s late
+so that the phase lasts. The flight's events.jsonl names the phase the signal arrived in, and the test
+checks it is the intended one. Afterwards: exit status 130, the summary line and no traceback,
+summary.json (status interrupted), events.jsonl (one JSON object a line) and ticks.csv (rows as long
+as the header) parse, summary.json says nothing is armed, and the fleet itself, asked over MAVLink,
+reports every vehicle disarmed. A last case signals the process while Python is still importing
+(before any handler of the flight exists).
+
+The table of outcomes is printed at the end of each case (``-s``).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from gcs.cli.demo import fleet_arguments  # noqa: E402
+from gcs.cli.fleet_process import FleetProcess  # noqa: E402
+from gcs.mission.loader import load_mission  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = str(ROOT / "missions" / "sitl-px4.yaml")
+WORKERS = 7                      # flights at a time (each: a fleet and a bridge, mostly waiting)
+
+# phase -> (what in the flight's output starts it, seconds to wait after it, the flight's phase name)
+PHASES = {
+    "connect": ("connecting to ", 0.5, "connect"),
+    "preflight": ("agent    sysid", 0.3, "preflight"),
+    "arm": ("arming ...", 0.05, "arm"),         # the arm takes a HEARTBEAT or two (~0.5-1 s)
+    "takeoff": ("taking off ...", 1.0, "takeoff"),
+    "entry": ("vehicles in OFFBOARD", 1.0, "entry"),
+    "formation": ("formation started", 1.0, "formation"),
+    "landing": ("landing 6 vehicle(s) (completed)", 1.0, "finish"),
+}
+
+
+def _env():
+    return {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+def armed_vehicles(fleet: FleetProcess, seconds: float = 2.0) -> dict[int, bool]:
+    """sysid -> armed, from each vehicle's own HEARTBEATs (the fleet, not the bridge's view)."""
+    out: dict[int, bool] = {}
+    conns = [mavutil.mavlink_connection(f"udpout:127.0.0.1:{fleet.port(i)}", source_system=254)
+             for i in range(len(fleet.vehicles))]
+    try:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and len(out) < len(conns):
+            for c in conns:
+                c.mav.heartbeat_send(6, 8, 0, 0, 4)          # the vehicle answers whoever talks to it
+                m = c.recv_match(type="HEARTBEAT", blocking=False)
+                while m is not None:
+                    if m.get_srcComponent() == 1 and m.type != 6:
+                        out[m.get_srcSystem()] = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                    m = c.recv_match(type="HEARTBEAT", blocking=False)
+            time.sleep(0.1)
+    finally:
+        for c in conns:
+            c.close()
+    return out
+
+
+def _fly_and_signal(phase: str, sig: signal.Signals, tmp: Path) -> dict:
+    marker, wait_s, _ = PHASES[phase]
+    out = tmp / f"{phase}-{sig.name}"
+    # the connect case: vehicles boot 3 s late, so that the phase lasts
+    fleet = FleetProcess(fleet_arguments(MISSION, "px4", 0.0, None, None, []),
+                         boot_delay=3.0 if phase == "connect" else 0.5)
+    fleet.start()
+    res = {"phase": phase, "signal": sig.name, "out": out}
+    try:
+        urls = fleet.urls_by_name()
+        conn = [a for v in load_mission(MISSION).vehicles for a in ("--connect", f"{v.agent}={urls[v.agent]}")]
+        errf = open(tmp / f"{phase}-{sig.name}.stderr", "w+")
+        extra = [] if phase == "entry" else ["--no-entry"]      # the entry costs 15-20 s; only its case needs it
+        p = subprocess.Popen([sys.executable, "-u", "-m", "gcs.cli", "fly", str(_short_mission(tmp)), *conn, "--duration", "2",
+                              "--altitude", "3", "--out", str(out), "--land-timeout", "40", *extra], cwd=str(ROOT),
+                             env=_env(), stdout=subprocess.PIPE, stderr=errf, text=True)
+        lines: list[str] = []
+        seen = threading.Event()
+
+        def reader():
+            for ln in p.stdout:
+                lines.append(ln)
+                if marker in ln:
+                    seen.set()
+        th = threading.Thread(target=reader, daemon=True)
+        th.start()
+        if not seen.wait(240):
+            p.kill()
+            pytest.fail(f"{phase}: never saw {marker!r}; output: {''.join(lines)[-2000:]}")
+        if wait_s is None:           # the entry: its first step is well under way
+            time.sleep(1.0)
+        else:
+            time.sleep(wait_s)
+        p.send_signal(sig)
+        try:
+            p.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            pytest.fail(f"{phase} {sig.name}: still running 120 s after the signal")
+        th.join(10)
+        errf.seek(0)
+        err = errf.read()
+        errf.close()
+        res.update(rc=p.returncode, stderr=err, stdout="".join(lines), armed=armed_vehicles(fleet))
+    finally:
+        fleet.stop()
+    return res
+
+
+def _short_mission(tmp: Path) -> Path:
+    """sitl-px4 with a 10 s horizon: its two preflights take ~1 s instead of ~6 s each (same vehicles)."""
+    path = tmp / "sitl-px4-short.yaml"
+    if not path.exists():
+        text = Path(MISSION).read_text()
+        assert "\nhorizon: 60 " in text
+        path.write_text(text.replace("\nhorizon: 60 ", "\nhorizon: 10 ", 1))
+    return path
+
+
+def _check_run_folder(out: Path) -> dict:
+    """summary.json, events.jsonl and ticks.csv parse: (summary, events, tick rows)."""
+    s = json.loads((out / "summary.json").read_text())
+    events = [json.loads(ln) for ln in (out / "events.jsonl").read_text().splitlines() if ln.strip()]
+    with open(out / "ticks.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows, "ticks.csv has no header"
+    assert all(len(r) == len(rows[0]) for r in rows[1:]), "ticks.csv rows of other lengths than the header"
+    return {"summary": s, "events": events, "ticks": len(rows) - 1}
+
+
+def test_sigint_and_sigterm_at_every_phase_exit_130_with_a_run_folder_and_nothing_armed(tmp_path, capsys):
+    """The 14 cases run WORKERS at a time, the longest first (each has its own fleet and ports)."""
+    cases = [(ph, sig) for ph in reversed(list(PHASES)) for sig in (signal.SIGINT, signal.SIGTERM)]
+    results: dict[tuple, dict] = {}
+
+    def run(case):
+        try:
+            results[case] = _fly_and_signal(case[0], case[1], tmp_path)
+        except BaseException as exc:            # noqa: BLE001 - reported below
+            results[case] = {"error": exc}
+    t0 = time.monotonic()
+    with ThreadPoolExecutor(WORKERS) as pool:
+        list(pool.map(run, cases))
+    table, problems = [], []
+    for phase in PHASES:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            r, name = results[(phase, sig)], sig.name
+            if "error" in r:
+                problems.append(f"{phase} {name}: {r['error']!r}")
+                continue
+            try:
+                rf = _check_run_folder(r["out"])
+            except Exception as exc:            # noqa: BLE001
+                problems.append(f"{phase} {name}: run folder: {exc!r}")
+                continue
+            s, ev = rf["summary"], rf["events"]
+            where = [e["text"] for e in ev if e["text"].startswith(f"{name} during the ")]
+            seen = where[0].split(" during the ")[1].split(" phase")[0] if where else "?"
+            fleet_armed = sorted(k for k, a in r["armed"].items() if a)
+            table.append(f"{phase:>9} {name:<7} -> exit {r['rc']}, status {s['status']}, in phase {seen}; files parse "
+                         f"(ticks.csv {rf['ticks']} rows, {len(ev)} events); armed at end {s['armed_at_end']}, "
+                         f"fleet armed {fleet_armed} of {len(r['armed'])}")
+            checks = [
+                (r["rc"] == 130, f"exit {r['rc']}: {r['stderr'][-600:]}"),
+                ("Traceback" not in r["stderr"] + r["stdout"], f"traceback: {r['stderr'][-1500:]}"),
+                ("flight sitl-px4: interrupted" in r["stdout"], f"no summary line: {r['stdout'][-600:]}"),
+                (s["status"] == "interrupted" and s["exit_code"] == 130, f"summary {s['status']} {s['exit_code']}"),
+                (seen == PHASES[phase][2], f"the signal came in the {seen} phase"),
+                (s["armed_at_end"] == [], f"armed at end {s['armed_at_end']}"),
+                (len(r["armed"]) == 6 and not fleet_armed, f"fleet: {r['armed']}"),
+                (phase not in ("formation", "landing") or rf["ticks"] > 0, "no formation ticks"),
+            ]
+            problems += [f"{phase} {name}: {why}" for ok, why in checks if not ok]
+    with capsys.disabled():
+        print(f"\nsignals: {len(cases)} flights in {time.monotonic() - t0:.0f} s ({WORKERS} at a time)\n"
+              + "\n".join(table))
+    assert not problems, "\n".join(problems)
+
+
+def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path):
+    """Before gcs.cli.main has installed anything (Python still importing): one line, exit 130."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", MISSION, "--out", str(tmp_path / sig.name)],
+                             cwd=str(ROOT), env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(0.3)                 # Python is importing the sub-commands (1-2 s)
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 130, (sig.name, p.returncode, err[-2000:])
+        assert "Traceback" not in err, err[-2000:]
+        assert err.strip().splitlines()[-1].endswith("interrupted"), err[-500:]
