@@ -45,7 +45,7 @@ async def finish(f, reason: str) -> None:
     for v in f.vehicles:
         if v.setpoint_kind is not None and v.held is None:
             f.supervisor.hold(v, f"finish ({reason})")
-    if getattr(f, "arm_commanded", False):
+    if getattr(f, "arm_commanded", False) and any(not v.armed for v in f.vehicles):   # all armed: nothing pending
         # an ARM sent just before an interrupt may be carried out after it: the bridge's view is only as
         # new as the last HEARTBEAT (1 Hz), so wait for one sent after the command could act (issue 11:
         # a Ctrl-C 0.05 s into the arm phase left all six armed on the ground, the summary saying none)
