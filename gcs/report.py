@@ -50,6 +50,25 @@ def load_run(folder: str):
     return ms, summ, cols, pre
 
 
+FLIGHT_FIGURES = ("flight-trajectories.png", "flight-snapshots.png", "flight-errors.png", "flight-distances.png")
+
+
+def flight_figures(folder, out=None) -> list[Path]:
+    """The flight's own figures (no simulation: about 2 s), into ``out`` (default RUN/report):
+    trajectories with the desired paths, formation snapshots, tracking errors, distances. Raises
+    InputError when the run folder has no formation phase to draw."""
+    from gcs.simulation import plots
+    ms, summ, cols, pre = load_run(folder)
+    out = Path(out) if out else Path(folder) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    fl = flight_record(ms, summ, cols, pre)
+    names = [out / n for n in FLIGHT_FIGURES]
+    return [plots.trajectories(ms, fl, names[0], title="flight"),
+            plots.snapshots(ms, fl, names[1], at=tuple(np.linspace(0, fl["t"][-1], 4).round(1))),
+            plots.errors(ms, fl, names[2]),
+            plots.distances(ms, fl, names[3])]
+
+
 def flight_record(ms, summ: dict, cols: dict, pre: dict | None) -> dict:
     """The flight in the arrays of gcs.simulation.timeseries (t, x, h, e, u, x_leaders, dist, pairs, ...)."""
     from gcs.core.dynamics import leader_states

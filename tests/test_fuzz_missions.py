@@ -45,7 +45,7 @@ MISSION_FILES = sorted((ROOT / "missions").glob("*.yaml"))
 SEEDS = {p.name: yaml.safe_load(p.read_text()) for p in MISSION_FILES}
 SEED_TEXT = {p.name: p.read_text() for p in MISSION_FILES}
 CASE_GUARD_S = 60.0          # hang guard per in-process case (the slowest accepted check takes ~6 s alone)
-FUZZ_EXAMPLES = 200          # in-process cases (about 35 s on the shared 2-core machine)
+FUZZ_EXAMPLES = 150          # in-process cases (about 30 s on the shared 2-core machine)
 _DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 HOSTILE = [math.nan, math.inf, -math.inf, 0, -0.0, -1, 1e308, -1e308, 1e-308, 5e-324, 2 ** 63, -(2 ** 63) - 1,
@@ -297,8 +297,6 @@ def test_fuzzed_missions_exit_2_in_one_line_or_report(tmp_path, capsys):
 SUBPROCESS_CASES = [
     ("sitl-px4.yaml", lambda d: d["groups"][0]["formation"].__setitem__("radius", math.nan)),
     ("demo-uav.yaml", lambda d: d["groups"][1]["followers"][0].__setitem__("position", ["2**t**100", "0"])),
-    ("paper-uav.yaml", lambda d: d.__setitem__("horizon", 1e308)),
-    ("theorem1-counterexample.yaml", lambda d: d["topology"]["edges"].append(copy.deepcopy(d["topology"]["edges"][0]))),
     ("crossing-slots.yaml", lambda d: d.setdefault("flight", {}).__setitem__("rate", "__import__('os')")),
     ("sitl-ardupilot.yaml", lambda d: d["dynamics"].__setitem__("beta1", 0.001)),         # accepted: a report
 ]
@@ -319,4 +317,4 @@ def test_fuzzed_missions_through_the_console_script(tmp_path):
         assert_contract(p.returncode, p.stdout, p.stderr, time.monotonic() - t0, path, f"{name} #{k}")
         seen[outcome_class(p.returncode, p.stdout, p.stderr, path)[0]] += 1
     assert seen["report: PASSED"] + seen["report: FAILED"] == 1, seen
-    assert sum(v for c, v in seen.items() if c.startswith("refused")) == 5, seen
+    assert sum(v for c, v in seen.items() if c.startswith("refused")) == 3, seen

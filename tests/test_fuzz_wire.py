@@ -16,6 +16,7 @@ and the fleet must have survived with no internal error. The figures are printed
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 import random
@@ -33,9 +34,10 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from gcs.cli.demo import fleet_arguments  # noqa: E402
+from gcs.cli.demo import _figures as _demo_figures, fleet_arguments  # noqa: E402
 from gcs.cli.fleet_process import FleetProcess  # noqa: E402
 from gcs.mission.loader import load_mission  # noqa: E402
+from gcs.report import FLIGHT_FIGURES  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 
@@ -260,6 +262,12 @@ def test_flight_under_garbage_and_spoofing_unsigned(tmp_path):
     events = (out / "events.jsonl").read_text()
     assert "dropped (spoofed; counted)" in events
     assert fst.get("rx_bad", 0) > 50 and fst.get("internal_errors") == 0, fst
+    # the operator's view (issue 11): what tvgf demo draws and prints after a flight, on this run folder
+    said = io.StringIO()
+    files = _demo_figures(s, said, False)
+    assert [f.name for f in files] == list(FLIGHT_FIGURES)
+    assert all(f.parent == out / "report" and f.stat().st_size > 10_000 for f in files)
+    assert all(str(f) in said.getvalue() for f in files), said.getvalue()
 
 
 def test_flight_under_garbage_and_spoofing_signed(tmp_path):

@@ -181,4 +181,28 @@ def run(args) -> int:
         print(json.dumps(summ, indent=2))
     else:
         print(format_summary(summ))
+    _figures(summ, sys.stderr if args.json else sys.stdout, args.quiet)
     return code
+
+
+def _figures(summ: dict, say, quiet: bool) -> list:
+    """The flight's figures into RUN/report (what ``tvgf report RUN --no-ideal`` draws), paths printed.
+    A flight that never reached its formation has none; a failure to draw never changes the exit status."""
+    from gcs.report import flight_figures
+    run = summ.get("run_folder")
+    if not run:
+        return []
+    try:
+        files = flight_figures(run)
+    except InputError as exc:
+        if not quiet:
+            print(f"  figures: none ({str(exc).split(': ', 1)[-1]})", file=say)
+        return []
+    except Exception as exc:            # noqa: BLE001 - the flight is over; its figures are a bonus
+        print(f"  figures: not drawn ({type(exc).__name__}: {exc}); try tvgf report {run}", file=say)
+        return []
+    if not quiet:
+        print("  figures (tvgf report RUN adds the ideal simulation):", file=say)
+        for f in files:
+            print(f"    {f}", file=say)
+    return files

@@ -24,6 +24,22 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
+def _num(x) -> str:
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.3g}"
+
+
+def _table(f: dict, i: dict | None) -> str:
+    """The flight against the ideal simulation, columns aligned to the longest label and value."""
+    rows = [("final position error max (m)", f["final_position_error_max"], i and i["final_position_error_max"]),
+            ("final error max ||e_i||", f["final_error_max"], i and i["final_error_max"])]
+    rows += [(f"min distance {g} (m)", v, i["min_distance"].get(g) if i else None)
+             for g, v in f["min_distance"].items()]
+    cells = [(a, _num(b), _num(c) if i else "") for a, b, c in rows]
+    head = ("", "flight", "ideal" if i else "")
+    w = [max(len(r[k]) for r in cells + [head]) for k in range(3)]
+    return "\n".join(f"{a:<{w[0]}}  {b:>{w[1]}}  {c:>{w[2]}}".rstrip() for a, b, c in [head] + cells)
+
+
 def run(args) -> int:
     try:
         ms, summ, cols, pre = load_run(args.run)
@@ -57,14 +73,6 @@ def run(args) -> int:
     else:
         f, i = result["flight"], result.get("ideal")
         print(f"report of {args.run} ({ms.name}, {f['duration']:.1f} s of formation flight)")
-        print(f"{'':<28} {'flight':>10} {'ideal':>10}")
-        print(f"{'final position error max (m)':<28} {f['final_position_error_max']:>10.3g} "
-              f"{(i['final_position_error_max'] if i else float('nan')):>10.3g}")
-        print(f"{'final error max ||e_i||':<28} {f['final_error_max']:>10.3g} "
-              f"{(i['final_error_max'] if i else float('nan')):>10.3g}")
-        for g, v in f["min_distance"].items():
-            iv = i["min_distance"][g] if i else None
-            print(f"{'min distance ' + g + ' (m)':<28} {v if v is not None else float('nan'):>10.3g} "
-                  f"{iv if iv is not None else float('nan'):>10.3g}")
+        print(_table(f, i))
         print("figures: " + ", ".join(Path(p).name for p in result["figures"]) + f" in {out}")
     return 0

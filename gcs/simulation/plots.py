@@ -61,17 +61,28 @@ def trajectories(ms, rec: dict, path: Path, title: str = "") -> Path:
     fig = plt.figure(figsize=(8, 7))
     ax = _ax(fig, (1, 1, 1), three)
     X, XL = rec["x"], rec["x_leaders"]
+    desired = rec.get("h")
     for i in range(top.M):
         c = cols[top.group_of[i]]
         pts = X[:, i, comp]
         ax.plot(*pts.T, color=c, lw=0.9, alpha=0.85)
+        if desired is not None:      # x_0k + h_i, drawn over the flown path so it stays visible
+            ref = (XL[:, top.group_of[i]] + desired[:, i])[:, comp]
+            ax.plot(*ref.T, color="0.15", lw=1.0, ls=(0, (1, 2)), alpha=0.9, zorder=4)
         ax.scatter(*pts[0], color=c, marker="o", facecolors="none", s=30)
         ax.scatter(*pts[-1], color=c, marker="o", s=30)
     for k in range(top.N):
         pts = XL[:, k, comp]
         ax.plot(*pts.T, color="k", lw=1.4, ls="--")
         ax.scatter(*pts[-1], color=cols[k], edgecolors="k", marker="*", s=220, zorder=5,
-                   label=f"leader {ms.leader_names[k]} (group {top.group_names[k]})")
+                   label=f"leader {ms.leader_names[k]} at the end (group {top.group_names[k]})")
+    from matplotlib.lines import Line2D           # what every other marker and line is
+    proxies = [Line2D([], [], color="0.4", lw=0.9, label="follower path (colour: its group)"),
+               Line2D([], [], color="0.4", marker="o", mfc="none", ls="", label="follower at the start"),
+               Line2D([], [], color="0.4", marker="o", ls="", label="follower at the end"),
+               Line2D([], [], color="k", lw=1.4, ls="--", label="leader path x_0k(t)")]
+    if desired is not None:
+        proxies.append(Line2D([], [], color="0.15", lw=1.0, ls=(0, (1, 2)), label="desired path x_0k(t) + h_i(t)"))
     ax.set_xlabel(lab[0])
     ax.set_ylabel(lab[1])
     if three:
@@ -79,8 +90,9 @@ def trajectories(ms, rec: dict, path: Path, title: str = "") -> Path:
     else:
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
-    ax.set_title(title or f"{ms.name}: trajectories (o start, dot end, * leader)")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(f"{ms.name}: {title or 'trajectories'}")
+    handles, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=proxies + handles, loc="upper left", fontsize=7, framealpha=0.85)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -142,7 +154,7 @@ def errors(ms, rec: dict, path: Path) -> Path:
     for k in range(top.N):
         ax = axes[0, k]
         for i in np.flatnonzero(top.group_of == k):
-            ax.semilogy(t, np.maximum(en[:, i], floor), lw=1, label=top.follower_names[i])
+            ax.semilogy(t, np.maximum(en[:, i], floor), lw=1, label=f"follower {top.follower_names[i]}")
         ax.set_title(f"group {top.group_names[k]}")
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3, which="both")
@@ -169,8 +181,8 @@ def distances(ms, rec: dict, path: Path) -> Path:
         sel = [p for p in range(len(pairs)) if top.group_of[pairs[p, 0]] == k]
         for p in sel:
             a, b = pairs[p]
-            ax.plot(t, D[:, p], lw=1, label=f"{names[a]}-{names[b]}")
-        ax.axhline(ms.r_min, color="k", ls="--", lw=1.2, label=f"r_min = {ms.r_min:g}")
+            ax.plot(t, D[:, p], lw=1, label=f"{names[a]}-{names[b]} distance")
+        ax.axhline(ms.r_min, color="k", ls="--", lw=1.2, label=f"r_min = {ms.r_min:g} (smallest allowed)")
         if "filter_active" in rec:                   # the runtime safety filter acted on a follower of the group
             acted = rec["filter_active"][:, top.group_of == k].any(axis=1)
             if acted.any():
@@ -205,7 +217,7 @@ def compare_distances(ms, cases: list[tuple[str, dict]], group: int, path: Path)
             a, b = pairs[p]
             if top.group_of[a] == group:
                 ax.plot(t, D[:, p], lw=1.1, label=f"{names[a]}-{names[b]}")
-        ax.axhline(ms.r_min, color="k", ls="--", lw=1.2, label=f"r_min = {ms.r_min:g}")
+        ax.axhline(ms.r_min, color="k", ls="--", lw=1.2, label=f"r_min = {ms.r_min:g} (smallest allowed)")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("t (s), linear below 0.1 s, log above")
         ax.set_xscale("symlog", linthresh=0.1)
