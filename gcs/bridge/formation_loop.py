@@ -143,6 +143,21 @@ class FormationLoop:
                 + (-2 * s3 + 3 * s2) * self._XL[j + 1] + (s3 - s2) * d * self._XLd[j + 1])
 
     # ------------------------------------------------------------------ one tick
+    def own_shared(self, t: float, Xf: np.ndarray, stamp_f: np.ndarray) -> dict[int, Shared]:
+        """What the followers with a measurement (stamp_f (M,) not NaN) share at formation time t (s),
+        before :meth:`step` (a shard publishes them, :mod:`gcs.bridge.share`): follower index ->
+        z_i = x_i - h_i stamped with the measurement time; the same values :meth:`step` computes
+        (measured loop: x_i measured, h_i at its stamp; reference loop: the reference state x^_i,
+        re-anchored as :meth:`step` does, h_i at t; the re-anchoring is idempotent within a tick)."""
+        reference = self.loop == "reference"
+        Xown = self._reference(Xf, stamp_f) if reference else Xf
+        out: dict[int, Shared] = {}
+        for i in np.flatnonzero(~np.isnan(stamp_f)):
+            i = int(i)
+            tz = t if reference else float(stamp_f[i])
+            out[i] = Shared(Xown[i] - self.controllers[i].h(tz)[0], float(stamp_f[i]))
+        return out
+
     def step(self, t: float, Xf: np.ndarray, stamp_f: np.ndarray, real_leader: np.ndarray, Xl: np.ndarray,
              stamp_l: np.ndarray, active: np.ndarray, Pf: np.ndarray, Vf: np.ndarray, kv: np.ndarray,
              remote: dict | None = None) -> TickResult:

@@ -1,0 +1,520 @@
+"""What agents share between processes: their stamped z_j = x_j - h_j over Zenoh (issue 12).
+
+Protocol (6) is per agent: follower i needs only its in-neighbours' shared z_j = x_j - h_j
+(:class:`gcs.core.protocol.Shared`, stamped with the measurement time) and its pinned leader's
+state. A *shard* is one process that flies some of a mission's followers (a partition by groups,
+:class:`Partition`); :class:`Share` carries its agents' shared states to the other shards and
+theirs to it. The transport is Zenoh (``eclipse-zenoh``) in peer mode.
+
+Session. Peer mode, explicit endpoints only: ``listen`` and ``connect`` are ``tcp/127.0.0.1:PORT``
+locators given by the caller; multicast scouting (``scouting/multicast/enabled``) and gossip
+(``scouting/gossip/enabled``) are off, so a session talks to the endpoints it is given and nothing
+else. Only loopback endpoints are accepted: there is no authentication or signing on this data yet
+(issue 12 asks for it before a link leaves the machine; docs/sharding.md). A ``connect`` endpoint
+that is not up yet is retried by Zenoh in the background.
+
+Key expressions: ``tvgf/<mission>/agent/<name>`` (one per follower, published by its owner shard)
+and ``tvgf/<mission>/shard/<name>/phase`` (a shard's phase, :meth:`Share.barrier`). Subscriptions
+are to the agents a shard needs (its agents' in-neighbours in other shards; ``tvgf/<mission>/agent/*``
+if not told) and to ``tvgf/<mission>/shard/*/phase``, from remote sessions only.
+
+Payload of an agent sample (little-endian, :func:`encode_agent`): magic ``b"TVGF"``, schema version
+(u8, :data:`SCHEMA`), kind (u8: 1 agent, 2 phase), n (u8, the model's state size), length of the
+sender's name (u8), epoch (u64: the sender's start, ns since the Unix epoch, so that a restarted
+shard's sequence numbers are newer), sequence number (u64, per sender, increasing), measurement
+time (f64, formation time, s), then z (n f64, mission units: m, m/s), the vehicle's measured
+position p (3 f64, mission NED, m) and velocity v (3 f64, mission NED, m/s), then the sender's name
+(UTF-8). A phase sample has n = 0, no floats after the time, and a small JSON object
+(``{"phase": name, "seen": [shards]}``) after the sender's name.
+
+Decoding is a validation boundary (as :mod:`gcs.mavlink.validate` is for MAVLink): garbage, a wrong
+magic, schema, kind or size, non-finite or out-of-range values, an unknown agent, a sender that
+does not own the agent (or a sample about one of our own agents), an old (epoch, sequence) or a
+measurement time more than ``max_future_s`` ahead of our formation clock are dropped and counted
+by reason in :attr:`Share.dropped`, never raised into the loop. Gaps in an agent's sequence numbers
+are counted in :attr:`Share.lost` (a sample lost on the way, or a tick its owner had no measurement
+for it). The accepted states go to :meth:`gcs.bridge.formation_loop.FormationLoop.step` as
+``remote=`` unchanged, and the stale rule of :mod:`gcs.core.protocol` ages them from their own
+stamps (no receive-time re-stamping).
+
+Concurrency. The bridge runs on one asyncio loop; Zenoh calls subscriber callbacks on its own
+threads. The callback is ``collections.deque.append`` of a bounded deque itself (append and popleft
+are thread-safe without a lock of ours: atomic under the GIL, internally locked in the
+free-threaded build), so nothing runs on Zenoh's threads beyond that one enqueue: no decoding, no
+touching the loop's state. (Each call still takes the GIL for the append; that cost is inside
+bench_share's CPU figures.) :meth:`Share.drain` (called in the tick, on the loop's
+thread) pops what has arrived, decodes, validates and keeps the newest state per agent. If the
+deque is full the oldest samples are discarded by the deque itself; they show up as sequence gaps
+(:attr:`Share.lost`). Publishing (:meth:`Share.publish`) is a non-blocking ``put`` per agent
+(congestion control DROP: a full Zenoh queue loses a sample instead of stalling the tick); phase
+samples use BLOCK (a few a second, and the barrier counts on them arriving).
+"""
+from __future__ import annotations
+
+import asyncio
+import collections
+import json
+import math
+import re
+import struct
+import time
+from dataclasses import dataclass
+from typing import Iterable, NamedTuple, Sequence
+
+import numpy as np
+
+from gcs.core.protocol import Shared
+from gcs.errors import FlightError, InputError
+from gcs.mavlink.validate import LIMITS
+
+__all__ = ["SCHEMA", "PHASES", "Partition", "AgentSample", "PhaseSample", "Rejected", "encode_agent",
+           "encode_phase", "decode", "key_agent", "key_phase", "zenoh_config", "Share", "RemoteStates"]
+
+SCHEMA = 1
+MAGIC = b"TVGF"
+KIND_AGENT, KIND_PHASE = 1, 2
+#: the phases every shard passes, in order (issue 12); a shard further on has also reached the earlier ones
+PHASES = ("connected", "armed", "airborne", "entry", "formation", "finish")
+_HEAD = struct.Struct("<4sBBBBQQd")          # magic, schema, kind, n, sender length, epoch, seq, stamp
+_MAX_N = 32                                  # state sizes a mission can have (limits.md keeps them far smaller)
+_MAX_PHASE_JSON = 4096
+_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_ENDPOINT = re.compile(r"^tcp/127\.0\.0\.1:(\d{1,5})$")
+#: generous physical bounds, the same as the MAVLink boundary's (gcs.mavlink.validate.LIMITS)
+BOUND_POSITION_M = LIMITS["local_m"]
+BOUND_SPEED_M_S = LIMITS["speed_m_s"]
+BOUND_Z = 1e6                                # |z| components (m, m/s): far beyond any mission
+
+
+class Rejected(ValueError):
+    """Why a received payload cannot be used (the reason is the counter's key)."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+class AgentSample(NamedTuple):
+    """One decoded agent sample. z (n,) = x_j - h_j (mission units); p, v (3,) mission NED (m, m/s);
+    stamp: measurement time (formation time, s)."""
+
+    sender: str
+    epoch: int
+    seq: int
+    stamp: float
+    z: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+
+
+class PhaseSample(NamedTuple):
+    """One decoded phase sample: the sender has reached ``phase`` and has seen ``seen`` there."""
+
+    sender: str
+    epoch: int
+    seq: int
+    phase: str
+    seen: tuple[str, ...]
+
+
+# ---------------------------------------------------------------------------------------- keys
+def _check_name(what: str, name: str) -> str:
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise InputError(f"{what} {name!r}: expected 1-64 characters of letters, digits, '_', '.', '-'")
+    return name
+
+
+def key_agent(mission: str, agent: str) -> str:
+    """``tvgf/<mission>/agent/<name>``: where an agent's shared state is published."""
+    return f"tvgf/{mission}/agent/{agent}"
+
+
+def key_phase(mission: str, shard: str) -> str:
+    """``tvgf/<mission>/shard/<name>/phase``: where a shard publishes the phase it has reached."""
+    return f"tvgf/{mission}/shard/{shard}/phase"
+
+
+# ---------------------------------------------------------------------------------------- codec
+def encode_agent(sender: str, epoch: int, seq: int, stamp: float, z, p, v) -> bytes:
+    """The payload of one agent sample (layout in the module docstring); z (n,), p, v (3,)."""
+    z = np.asarray(z, dtype=float).ravel()
+    s = sender.encode()
+    return (_HEAD.pack(MAGIC, SCHEMA, KIND_AGENT, len(z), len(s), epoch, seq, float(stamp))
+            + _floats(len(z)).pack(*z.tolist(), *np.asarray(p, dtype=float).ravel()[:3].tolist(),
+                                   *np.asarray(v, dtype=float).ravel()[:3].tolist()) + s)
+
+
+def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[str]) -> bytes:
+    """The payload of one phase sample: the sender has reached ``phase`` and heard ``seen`` there."""
+    s = sender.encode()
+    body = json.dumps({"phase": phase, "seen": sorted(seen)}, separators=(",", ":")).encode()
+    return _HEAD.pack(MAGIC, SCHEMA, KIND_PHASE, 0, len(s), epoch, seq, math.nan) + s + body
+
+
+_FLOATS: dict[int, struct.Struct] = {}
+
+
+def _floats(n: int) -> struct.Struct:
+    """The n + 6 little-endian doubles of an agent sample (cached per n)."""
+    f = _FLOATS.get(n)
+    if f is None:
+        f = _FLOATS[n] = struct.Struct(f"<{n + 6}d")
+    return f
+
+
+def _name(raw: bytes) -> str:
+    try:
+        name = raw.decode()
+    except UnicodeDecodeError:
+        raise Rejected("garbage", "sender name is not UTF-8") from None
+    if not _NAME.match(name):
+        raise Rejected("garbage", f"sender name {name!r}")
+    return name
+
+
+def decode(payload: bytes, n: int) -> AgentSample | PhaseSample:
+    """One payload to a sample, or :class:`Rejected` (reasons: garbage, schema, size, non-finite,
+    range). ``n``: the mission's state size; an agent sample of another size is refused."""
+    if len(payload) < _HEAD.size:
+        raise Rejected("garbage", f"{len(payload)} bytes")
+    magic, schema, kind, nz, ls, epoch, seq, stamp = _HEAD.unpack_from(payload)
+    if magic != MAGIC:
+        raise Rejected("garbage", "magic")
+    if schema != SCHEMA:
+        raise Rejected("schema", f"version {schema}, expected {SCHEMA}")
+    rest = memoryview(payload)[_HEAD.size:]
+    if kind == KIND_AGENT:
+        if nz != n:
+            raise Rejected("size", f"state size {nz}, expected {n}")
+        nb = 8 * (n + 6)
+        if len(rest) != nb + ls or ls == 0:
+            raise Rejected("size", f"{len(payload)} bytes for n = {n} and a {ls}-byte name")
+        vals = _floats(n).unpack_from(payload, _HEAD.size)
+        sender = _name(bytes(rest[nb:]))
+        if not math.isfinite(stamp) or not all(map(math.isfinite, vals)):
+            raise Rejected("non-finite")
+        if max(map(abs, vals[:n]), default=0.0) > BOUND_Z or max(map(abs, vals[n:n + 3])) > BOUND_POSITION_M \
+                or max(map(abs, vals[n + 3:])) > BOUND_SPEED_M_S or abs(stamp) > 1e7:
+            raise Rejected("range")
+        a = np.array(vals)
+        z, p, v = a[:n], a[n:n + 3], a[n + 3:]
+        return AgentSample(sender, epoch, seq, float(stamp), z, p, v)
+    if kind == KIND_PHASE:
+        if nz != 0 or ls == 0 or len(rest) < ls or len(rest) - ls > _MAX_PHASE_JSON:
+            raise Rejected("size", f"phase sample of {len(payload)} bytes")
+        sender = _name(bytes(rest[:ls]))
+        try:
+            obj = json.loads(bytes(rest[ls:]))
+        except (ValueError, UnicodeDecodeError):
+            raise Rejected("garbage", "phase body is not JSON") from None
+        if not isinstance(obj, dict) or obj.get("phase") not in PHASES or not isinstance(obj.get("seen"), list) \
+                or not all(isinstance(x, str) and _NAME.match(x) for x in obj["seen"]):
+            raise Rejected("garbage", "phase body")
+        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]))
+    raise Rejected("garbage", f"kind {kind}")
+
+
+# ---------------------------------------------------------------------------------------- partition
+@dataclass(frozen=True)
+class Partition:
+    """Which shard flies which followers: ``owner[name]`` is the shard of follower ``name``."""
+
+    shards: tuple[str, ...]
+    owner: dict
+
+    @classmethod
+    def parse(cls, spec: str, group_names: Sequence[str], followers_of: Sequence[Sequence[str]]) -> "Partition":
+        """``"A=G1,G2;B=G3"``: every group in exactly one shard. ``group_names`` (K,) and
+        ``followers_of`` (K lists of follower names) from the mission. Bad specs: :class:`InputError`."""
+        index = {g: k for k, g in enumerate(group_names)}
+        owner: dict[str, str] = {}
+        taken: dict[str, str] = {}
+        shards = []
+        for part in [s for s in spec.split(";") if s.strip()]:
+            if "=" not in part:
+                raise InputError(f"--shards {spec!r}: expected NAME=GROUP,GROUP;NAME=GROUP")
+            name, groups = (x.strip() for x in part.split("=", 1))
+            _check_name("shard", name)
+            if name in shards:
+                raise InputError(f"--shards: shard {name} named twice")
+            shards.append(name)
+            for g in [g.strip() for g in groups.split(",") if g.strip()]:
+                if g not in index:
+                    raise InputError(f"--shards: unknown group {g!r} (groups: {', '.join(group_names)})")
+                if g in taken:
+                    raise InputError(f"--shards: group {g} in both {taken[g]} and {name}")
+                taken[g] = name
+                for f in followers_of[index[g]]:
+                    owner[f] = name
+        missing = [g for g in group_names if g not in taken]
+        if missing:
+            raise InputError(f"--shards: groups {', '.join(missing)} are in no shard")
+        return cls(tuple(shards), owner)
+
+    @classmethod
+    def of_mission(cls, spec: str, mission) -> "Partition":
+        """:meth:`parse` with the groups and followers of a loaded :class:`gcs.mission.model.Mission`."""
+        top = mission.top
+        groups = list(top.group_names)
+        followers = [[top.follower_names[i] for i in range(top.M) if int(top.group_of[i]) == k]
+                     for k in range(len(groups))]
+        return cls.parse(spec, groups, followers)
+
+    def agents_of(self, shard: str) -> list[str]:
+        return [a for a, s in self.owner.items() if s == shard]
+
+
+@dataclass
+class RemoteStates:
+    """What the other shards' agents last shared, for one tick.
+
+    ``shared``: follower index -> :class:`Shared` (z_j, stamp), ``FormationLoop.step(remote=...)``;
+    P, V (M, 3) their vehicles' measured positions and velocities (mission NED, m, m/s) and
+    stamp (M,) their measurement times (formation s); NaN rows where nothing was received."""
+
+    shared: dict
+    P: np.ndarray
+    V: np.ndarray
+    stamp: np.ndarray
+
+
+def _endpoints(what: str, eps: Iterable[str]) -> list[str]:
+    out = []
+    for e in eps:
+        m = _ENDPOINT.match(e)
+        if not m or not 0 < int(m.group(1)) < 65536:
+            raise InputError(f"{what} {e!r}: expected tcp/127.0.0.1:PORT (loopback only: the shared data "
+                             "is neither signed nor authenticated yet)")
+        out.append(e)
+    return out
+
+
+def zenoh_config(listen: Iterable[str] = (), connect: Iterable[str] = ()):
+    """A Zenoh config: peer mode, exactly these endpoints, multicast scouting and gossip off."""
+    import zenoh
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(_endpoints("listen endpoint", listen)))
+    c.insert_json5("connect/endpoints", json.dumps(_endpoints("connect endpoint", connect)))
+    return c
+
+
+# ---------------------------------------------------------------------------------------- the session
+class Share:
+    """One shard's data plane: publish its agents' shared states, receive the others'.
+
+    mission: the mission's name (key expressions); shard: this shard's name; partition: the owner
+    of every follower; names (M,): follower names by index; n: the model's state size; listen,
+    connect: ``tcp/127.0.0.1:PORT`` endpoints; needs: follower names this shard uses (None: every
+    remote one); max_future_s: a measurement time more than this ahead of the receiver's formation
+    clock is refused (it would never go stale); inbox: the bound of the hand-over deque (samples);
+    express: Zenoh publishers that skip batching (benchmarks/bench_share.py measured no gain here).
+    """
+
+    def __init__(self, mission: str, shard: str, partition: Partition, names: Sequence[str], n: int, *,
+                 listen: Iterable[str] = (), connect: Iterable[str] = (), needs: Iterable[str] | None = None,
+                 max_future_s: float = 0.5, inbox: int = 1 << 16, epoch: int | None = None,
+                 express: bool = False):
+        import zenoh
+        self.mission, self.shard = _check_name("mission", mission), _check_name("shard", shard)
+        if shard not in partition.shards:
+            raise InputError(f"--shard {shard}: not one of the shards {', '.join(partition.shards)}")
+        self.partition, self.names, self.n = partition, list(names), int(n)
+        self.index = {a: i for i, a in enumerate(self.names)}
+        self.own = [i for i, a in enumerate(self.names) if partition.owner.get(a) == shard]
+        self.needs = None if needs is None else set(needs)
+        self.max_future_s = float(max_future_s)
+        self.epoch = time.time_ns() if epoch is None else int(epoch)
+        self.seq = 0                  # per tick (agent samples)
+        self.phase_seq = 0            # per phase sample (a separate key, a separate sequence)
+        M = len(self.names)
+        self._last: dict[str, tuple[int, int]] = {}            # agent or shard -> newest (epoch, seq)
+        self._shared: dict[int, Shared] = {}
+        self._P, self._V = np.full((M, 3), np.nan), np.full((M, 3), np.nan)
+        self._stamp = np.full(M, np.nan)
+        self._phases: dict[str, PhaseSample] = {}
+        self.published = 0
+        self.unpublishable = 0
+        self.received = 0
+        self.accepted = 0
+        self.lost = 0
+        self.dropped: collections.Counter = collections.Counter()
+        self._inbox: collections.deque = collections.deque(maxlen=int(inbox))
+        self.session = zenoh.open(zenoh_config(listen, connect))
+        remote = zenoh.Locality.REMOTE
+        # the callback is the deque's own append: the only thing that runs on Zenoh's threads.
+        # With ``needs`` one subscription per needed agent, so Zenoh routes only those to us (a
+        # wildcard would bring every agent of every shard: at 2,000 vehicles that is the whole load)
+        keys = [f"tvgf/{mission}/agent/*"] if self.needs is None else \
+            [key_agent(mission, a) for a in sorted(self.needs) if partition.owner.get(a) not in (None, shard)]
+        self._subs = [self.session.declare_subscriber(k, self._inbox.append, allowed_origin=remote) for k in keys]
+        self._subs.append(self.session.declare_subscriber(f"tvgf/{mission}/shard/*/phase", self._inbox.append,
+                                                          allowed_origin=remote))
+        drop, block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
+        self._pubs = {i: self.session.declare_publisher(key_agent(mission, self.names[i]), congestion_control=drop,
+                                                         express=express)
+                      for i in self.own}
+        self._phase_pub = self.session.declare_publisher(key_phase(mission, shard), congestion_control=block)
+        self._prefix = f"tvgf/{mission}/agent/"
+        self._closed = False
+
+    # ------------------------------------------------------------------ publish
+    def publish(self, shared: dict, P: np.ndarray, V: np.ndarray) -> int:
+        """Publish this shard's agents' states of one tick: ``shared`` (follower index -> Shared,
+        e.g. :meth:`FormationLoop.own_shared`; other shards' entries are skipped), P, V (M, 3) the
+        vehicles' measured positions and velocities (mission NED, m, m/s). One sequence number for
+        the tick. Agents with a non-finite value are not published (counted). Returns how many were."""
+        self.seq += 1
+        sent = 0
+        for i in self.own:
+            s = shared.get(i)
+            if s is None:
+                continue
+            p, v = P[i], V[i]
+            if not (math.isfinite(s.stamp) and np.isfinite(s.z).all() and np.isfinite(p).all() and np.isfinite(v).all()):
+                self.unpublishable += 1
+                continue
+            self._pubs[i].put(encode_agent(self.shard, self.epoch, self.seq, s.stamp, s.z, p, v))
+            sent += 1
+        self.published += sent
+        return sent
+
+    def publish_phase(self, phase: str, seen: Iterable[str] = ()) -> None:
+        """Say that this shard has reached ``phase`` (one of :data:`PHASES`) and has heard ``seen`` there."""
+        if phase not in PHASES:
+            raise ValueError(f"unknown phase {phase!r}")
+        self.phase_seq += 1
+        self._phase_pub.put(encode_phase(self.shard, self.epoch, self.phase_seq, phase, seen))
+
+    # ------------------------------------------------------------------ receive
+    def _newer(self, who: str, epoch: int, seq: int) -> bool:
+        last = self._last.get(who)
+        if last is not None and (epoch, seq) <= last:
+            return False
+        if last is not None and epoch == last[0] and seq > last[1] + 1:
+            self.lost += seq - last[1] - 1     # samples lost on the way, or ticks the sender had none
+        self._last[who] = (epoch, seq)
+        return True
+
+    def _take(self, key: str, payload: bytes, t: float) -> None:
+        try:
+            got = decode(payload, self.n)
+        except Rejected as e:
+            self.dropped[e.reason] += 1
+            return
+        if isinstance(got, PhaseSample):
+            want = key_phase(self.mission, got.sender)
+            if key != want or got.sender not in self.partition.shards or got.sender == self.shard:
+                self.dropped["not owner"] += 1
+            elif not self._newer("shard/" + got.sender, got.epoch, got.seq):
+                self.dropped["old sequence"] += 1
+            else:
+                self._phases[got.sender] = got
+                self.accepted += 1
+            return
+        if not key.startswith(self._prefix):
+            self.dropped["garbage"] += 1
+            return
+        agent = key[len(self._prefix):]
+        i = self.index.get(agent)
+        if i is None:
+            self.dropped["unknown agent"] += 1
+        elif self.partition.owner.get(agent) != got.sender:
+            self.dropped["not owner"] += 1
+        elif got.sender == self.shard:
+            self.dropped["own agent"] += 1
+        elif self.needs is not None and agent not in self.needs:
+            self.dropped["not needed"] += 1
+        elif got.stamp > t + self.max_future_s:
+            self.dropped["future stamp"] += 1
+        elif not self._newer(agent, got.epoch, got.seq):
+            self.dropped["old sequence"] += 1
+        else:
+            self._shared[i] = Shared(got.z, got.stamp)
+            self._P[i], self._V[i], self._stamp[i] = got.p, got.v, got.stamp
+            self.accepted += 1
+
+    def _arrived(self):
+        """The samples that have arrived, oldest first, at most those there when called (a flood
+        cannot keep the tick draining)."""
+        q = self._inbox
+        for _ in range(len(q)):
+            try:
+                yield q.popleft()
+            except IndexError:
+                return
+
+    def drain(self, t: float) -> RemoteStates:
+        """Take every sample that has arrived (call in the tick, on the loop's thread); ``t`` is the
+        receiver's formation time (s). Returns the newest accepted state of every remote agent (the
+        stale rule is the controller's, from the stamps)."""
+        for sample in self._arrived():
+            self.received += 1
+            try:
+                key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            except Exception:                   # a sample we cannot even read: never into the loop
+                self.dropped["garbage"] += 1
+                continue
+            self._take(key, payload, t)
+        return RemoteStates(dict(self._shared), self._P.copy(), self._V.copy(), self._stamp.copy())
+
+    def feed(self, key: str, payload: bytes, t: float) -> None:
+        """Validate one (key, payload) as if it had arrived (tests, and replay of recorded samples)."""
+        self.received += 1
+        self._take(key, payload, t)
+
+    # ------------------------------------------------------------------ phases
+    def phases(self) -> dict[str, str]:
+        """The newest phase heard from every other shard."""
+        return {s: p.phase for s, p in self._phases.items()}
+
+    def barrier_step(self, phase: str, t: float = 0.0) -> bool:
+        """One round of the phase barrier (non-blocking): drain, publish our phase with the shards
+        heard at it (or further on), and say whether every other shard is there and has heard us.
+
+        Correct on Zenoh's reliable, ordered links: when shard s has heard us, our link to s is up,
+        so the sample we publish on leaving (which names s) reaches s too."""
+        self.drain(t)
+        k = PHASES.index(phase)
+        others = [s for s in self.partition.shards if s != self.shard]
+        there = {s for s in others if s in self._phases and PHASES.index(self._phases[s].phase) >= k}
+        self.publish_phase(phase, there)
+        return all(s in there and (self.shard in self._phases[s].seen or PHASES.index(self._phases[s].phase) > k)
+                   for s in others)
+
+    async def barrier(self, phase: str, timeout_s: float, poll_s: float = 0.05, t: float = 0.0) -> float:
+        """Wait (on the asyncio loop) until every shard has reached ``phase``; returns the wait (s).
+        After ``timeout_s`` raises :class:`FlightError` naming the shards missing: the caller aborts
+        safely (its vehicles hold or land), nobody waits forever."""
+        start = time.monotonic()
+        while not self.barrier_step(phase, t):
+            if time.monotonic() - start > timeout_s:
+                missing = [s for s in self.partition.shards if s != self.shard
+                           and (s not in self._phases or PHASES.index(self._phases[s].phase) < PHASES.index(phase))]
+                raise FlightError(f"shard {self.shard}: phase {phase} not reached by "
+                                  f"{', '.join(missing) or 'all (they have not heard us)'} within {timeout_s:g} s")
+            await asyncio.sleep(poll_s)
+        return time.monotonic() - start
+
+    # ------------------------------------------------------------------ the record
+    def counters(self) -> dict:
+        """Figures for the run folder: published, received, accepted, lost (sequence gaps), dropped by reason."""
+        return {"published": self.published, "unpublishable": self.unpublishable, "received": self.received,
+                "accepted": self.accepted, "lost": self.lost, "dropped": dict(self.dropped)}
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.session.close()
+        except Exception:       # closing twice or after Zenoh's own shutdown: nothing left to release
+            pass
+
+    def __enter__(self) -> "Share":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,441 @@
+"""The shard data plane (gcs.bridge.share): the codec, every rejection, the phase barrier, and two
+real processes on 127.0.0.1 flying demo-uav's followers split by groups over Zenoh.
+
+The two-process test (``e2e``) runs this file as a worker script (``python3 tests/test_bridge_share.py
+worker CONFIG``): each worker runs a FormationLoop for its own groups, publishes its agents' shared
+states and steps on the other's, in lockstep per tick; their u_i must equal one FormationLoop for
+all followers. Then one worker is killed and the other's agents must apply the stale rule.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "missions" / "demo-uav.yaml"
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from gcs.bridge import share as sh  # noqa: E402
+from gcs.bridge.share import Partition, Rejected, Share, decode, encode_agent, encode_phase  # noqa: E402
+from gcs.errors import FlightError, InputError  # noqa: E402
+
+NAMES = [f"F{i + 1}" for i in range(10)]
+GROUPS = ["G1", "G2", "G3"]
+FOLLOWERS = [NAMES[0:3], NAMES[3:6], NAMES[6:10]]
+PART = Partition.parse("A=G1,G3;B=G2", GROUPS, FOLLOWERS)
+SPLIT = "A=G1,G3;B=G2"          # both directions cross: G1 -> G2 (F1, F2 -> F4), G2 -> G3 (F5, F6 -> F9)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def recv():
+    """Shard B with no endpoints at all: samples are given to it with feed()."""
+    s = Share("demo-uav", "B", PART, NAMES, 4)
+    yield s
+    s.close()
+
+
+def _key(agent):
+    return sh.key_agent("demo-uav", agent)
+
+
+def _good(sender="A", seq=5, stamp=1.0, z=(0.1, -0.2, 0.3, 0.0), p=(1.0, 2.0, -10.0), v=(0.5, 0.0, 0.0), epoch=7):
+    return encode_agent(sender, epoch, seq, stamp, np.array(z), np.array(p), np.array(v))
+
+
+# ------------------------------------------------------------------------------------------ codec
+finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
+names = st.from_regex(r"\A[A-Za-z0-9_.-]{1,64}\Z")
+
+
+@given(sender=names, epoch=st.integers(0, 2**64 - 1), seq=st.integers(0, 2**64 - 1),
+       stamp=st.floats(-1e6, 1e6, allow_nan=False), n=st.integers(1, 12), data=st.data())
+def test_agent_payload_round_trips(sender, epoch, seq, stamp, n, data):
+    z = np.array(data.draw(st.lists(finite, min_size=n, max_size=n)))
+    p = np.array(data.draw(st.lists(finite, min_size=3, max_size=3)))
+    v = np.array(data.draw(st.lists(st.floats(-199, 199), min_size=3, max_size=3)))
+    got = decode(encode_agent(sender, epoch, seq, stamp, z, p, v), n)
+    assert isinstance(got, sh.AgentSample)
+    assert (got.sender, got.epoch, got.seq, got.stamp) == (sender, epoch, seq, stamp)
+    np.testing.assert_array_equal(got.z, z)
+    np.testing.assert_array_equal(got.p, p)
+    np.testing.assert_array_equal(got.v, v)
+    with pytest.raises(Rejected) as e:            # another state size is refused
+        decode(encode_agent(sender, epoch, seq, stamp, z, p, v), n + 1)
+    assert e.value.reason == "size"
+
+
+@given(phase=st.sampled_from(sh.PHASES), seen=st.lists(names, max_size=5, unique=True))
+def test_phase_payload_round_trips(phase, seen):
+    got = decode(encode_phase("A", 3, 9, phase, seen), 4)
+    assert isinstance(got, sh.PhaseSample)
+    assert (got.sender, got.epoch, got.seq, got.phase, set(got.seen)) == ("A", 3, 9, phase, set(seen))
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(blob=st.binary(max_size=200))
+def test_garbage_is_rejected_never_raised(recv, blob):
+    """Random bytes: decode raises only Rejected; feed() never raises and never accepts them."""
+    try:
+        decode(blob, 4)
+    except Rejected:
+        pass
+    before = recv.accepted
+    recv.feed(_key("F1"), blob, 1.0)
+    assert recv.accepted == before or decode(blob, 4)     # accepted only if it really is a valid sample
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(pos=st.integers(0, 10_000), byte=st.integers(0, 255), cut=st.integers(0, 200))
+def test_mutated_payloads_are_rejected_or_valid(recv, pos, byte, cut):
+    """A valid payload with one byte changed or truncated: either a Rejected or a sample whose values
+    are all finite and in range (nothing else gets into the loop)."""
+    raw = bytearray(_good())
+    raw[pos % len(raw)] = byte
+    raw = bytes(raw[:len(raw) - cut % 8]) if cut % 3 == 0 else bytes(raw)
+    try:
+        got = decode(raw, 4)
+    except Rejected:
+        return
+    if isinstance(got, sh.AgentSample):
+        assert math.isfinite(got.stamp) and np.isfinite(np.r_[got.z, got.p, got.v]).all()
+        assert np.abs(got.p).max() <= sh.BOUND_POSITION_M and np.abs(got.v).max() <= sh.BOUND_SPEED_M_S
+
+
+def _reason(recv, key, payload, t=1.0):
+    before = dict(recv.dropped)
+    acc = recv.accepted
+    recv.feed(key, payload, t)
+    diff = {k: v - before.get(k, 0) for k, v in recv.dropped.items() if v != before.get(k, 0)}
+    assert recv.accepted == acc, "a bad sample was accepted"
+    assert sum(diff.values()) == 1, diff
+    return next(iter(diff))
+
+
+def test_every_rejection_is_dropped_and_counted(recv):
+    head = sh._HEAD
+    good = _good()
+    assert _reason(recv, _key("F1"), b"") == "garbage"
+    assert _reason(recv, _key("F1"), b"XXXX" + good[4:]) == "garbage"                   # magic
+    assert _reason(recv, _key("F1"), good[:4] + bytes([2]) + good[5:]) == "schema"      # schema 2
+    assert _reason(recv, _key("F1"), good[:-1]) == "size"                               # truncated
+    assert _reason(recv, _key("F1"), good + b"\0") in ("size", "garbage")               # longer
+    assert _reason(recv, _key("F1"), _good(z=(0.0, 0.0, 0.0))) == "size"                # n = 3, not 4
+    assert _reason(recv, _key("F1"), good[:5] + bytes([9]) + good[6:]) == "garbage"     # kind 9
+    for bad in (dict(z=(math.nan, 0, 0, 0)), dict(p=(0, math.inf, 0)), dict(v=(0, 0, -math.inf)),
+                dict(stamp=math.nan)):
+        assert _reason(recv, _key("F1"), _good(**bad)) == "non-finite"
+    for bad in (dict(p=(2e5, 0, 0)), dict(v=(0, 250.0, 0)), dict(z=(0, 0, 0, 1e7))):
+        assert _reason(recv, _key("F1"), _good(**bad)) == "range"
+    assert _reason(recv, _key("F11"), good) == "unknown agent"
+    assert _reason(recv, _key("F4"), _good(sender="A")) == "not owner"      # F4 is B's: A cannot speak for it
+    assert _reason(recv, _key("F1"), _good(sender="C")) == "not owner"      # no such shard
+    assert _reason(recv, _key("F4"), _good(sender="B")) == "own agent"      # our own agent, from outside
+    assert _reason(recv, _key("F1"), _good(stamp=1.6), t=1.0) == "future stamp"   # would never go stale
+    assert _reason(recv, "tvgf/other/agent/F1", good) == "garbage"          # not this mission's key
+    # sequence numbers: accepted once, then the same or older is dropped; gaps counted as lost
+    recv.feed(_key("F1"), _good(seq=10), 1.0)
+    assert recv.accepted == 1 and recv.lost == 0
+    assert _reason(recv, _key("F1"), _good(seq=10)) == "old sequence"
+    assert _reason(recv, _key("F1"), _good(seq=3)) == "old sequence"
+    recv.feed(_key("F1"), _good(seq=13, stamp=1.1), 1.2)
+    assert recv.accepted == 2 and recv.lost == 2
+    recv.feed(_key("F1"), _good(seq=0, epoch=8, stamp=1.15), 1.2)          # a restarted sender: new epoch
+    assert recv.accepted == 3
+    # phases: a shard speaks only for itself, on its own key
+    assert _reason(recv, sh.key_phase("demo-uav", "A"), encode_phase("B", 1, 1, "armed", [])) == "not owner"
+    assert _reason(recv, sh.key_phase("demo-uav", "A"), encode_phase("A", 1, 1, "armed", [])[:-3]) == "garbage"
+    bad_phase = head.pack(sh.MAGIC, sh.SCHEMA, sh.KIND_PHASE, 0, 1, 1, 2, math.nan) + b"A" + b'{"phase":"x","seen":[]}'
+    assert _reason(recv, sh.key_phase("demo-uav", "A"), bad_phase) == "garbage"
+    recv.feed(sh.key_phase("demo-uav", "A"), encode_phase("A", 1, 1, "armed", ["B"]), 0.0)
+    assert recv.phases() == {"A": "armed"}
+    # what drain returns: the newest accepted F1 state, stamped with its own measurement time
+    rs = recv.drain(1.2)
+    assert set(rs.shared) == {0} and rs.shared[0].stamp == 1.15
+    np.testing.assert_array_equal(rs.P[0], [1.0, 2.0, -10.0])
+    assert np.isnan(rs.P[1:]).all() and np.isnan(rs.stamp[1:]).all()
+    c = recv.counters()
+    assert c["accepted"] == 4 and c["dropped"]["not owner"] == 3 and c["received"] == sum(c["dropped"].values()) + 4
+
+
+def test_not_needed_agents_are_ignored():
+    with Share("demo-uav", "A", PART, NAMES, 4, needs={"F5", "F6"}) as s:
+        s.feed(_key("F4"), _good(sender="B"), 1.0)
+        s.feed(_key("F5"), _good(sender="B"), 1.0)
+        assert s.accepted == 1 and s.dropped["not needed"] == 1
+
+
+def test_partitions_and_endpoints_are_checked():
+    assert PART.agents_of("B") == ["F4", "F5", "F6"]
+    for bad in ("A=G1;B=G2", "A=G1,G2;B=G2,G3", "A=G1,G2,G3,G4", "A=G1;A=G2,G3", "G1,G2,G3", "A b=G1,G2,G3"):
+        with pytest.raises(InputError):
+            Partition.parse(bad, GROUPS, FOLLOWERS)
+    for ep in ("tcp/0.0.0.0:7447", "udp/127.0.0.1:7447", "tcp/192.168.1.2:7447", "tcp/127.0.0.1:0", "tcp/localhost:1"):
+        with pytest.raises(InputError):
+            sh.zenoh_config(listen=[ep])
+    with pytest.raises(InputError):
+        Share("demo-uav", "C", PART, NAMES, 4)
+
+
+@pytest.mark.parametrize("loop_kind", ["reference", "measured"])
+def test_own_shared_is_what_the_step_shares(demo_K, loop_kind):
+    """FormationLoop.own_shared (what a shard publishes before its step) equals the z_i the step
+    itself shares, for the followers with a measurement, in both loops, across a re-anchoring."""
+    from gcs.bridge.formation_loop import FormationLoop
+    ms, kpath = demo_K
+    loop = FormationLoop(ms, np.load(kpath), ms.x0_leaders, rate_hz=RATE, duration_s=5, stale_after_s=STALE,
+                         altitude_m=10.0, setpoint="pva" if loop_kind == "reference" else "accel",
+                         max_velocity_m_s=5.0, max_acceleration_m_s2=4.0, loop=loop_kind)
+    M, N, n = ms.top.M, ms.top.N, ms.dyn.n
+    for k in range(25):
+        t, X, P, V = _inputs(ms, loop, k)
+        stamp = np.where(np.arange(M) % 3 == 0, np.nan, t - 0.01 * (k % 2))
+        mine = loop.own_shared(t, X, stamp)
+        loop.step(t, X, stamp, np.zeros(N, bool), np.full((N, n), np.nan), np.full(N, np.nan),
+                  np.ones(M, bool), P, V, np.full(M, 1.8))
+        assert set(mine) == set(loop.shared) == set(np.flatnonzero(~np.isnan(stamp)).tolist())
+        for i, s in mine.items():
+            assert s.stamp == loop.shared[i].stamp
+            np.testing.assert_array_equal(s.z, loop.shared[i].z)
+    if loop_kind == "reference":
+        assert loop.anchored[[1, 4]].tolist() == [2, 2]      # counted once per tick, not twice
+
+
+# ------------------------------------------------------------------------------------------ two sessions, one process
+def test_two_sessions_exchange_states_and_pass_a_barrier():
+    """Over tcp/127.0.0.1: B's published states reach A (only A's needs), and the phase barrier lets
+    both through; a barrier with a shard that never comes raises FlightError at its timeout."""
+    port = _free_port()
+    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], needs={"F5", "F6"})
+    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], needs={"F1", "F2"})
+    try:
+        async def both():
+            return await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
+        asyncio.run(both())
+        assert a.phases() == {"B": "connected"} and b.phases() == {"A": "connected"}
+        P = np.arange(30, dtype=float).reshape(10, 3)
+        V = np.full((10, 3), 0.5)
+        shared = {i: sh.Shared(np.full(4, float(i)), 2.0) for i in range(10)}
+        assert b.publish(shared, P, V) == 3              # only its own agents
+        assert a.publish(shared, P, V) == 7
+        got = {}
+        for _ in range(200):
+            got = a.drain(2.0).shared
+            if set(got) == {4, 5}:
+                break
+            time.sleep(0.01)
+        assert set(got) == {4, 5} and got[4].stamp == 2.0
+        np.testing.assert_array_equal(got[5].z, np.full(4, 5.0))
+        assert a.lost == 0 and not a.dropped          # F4 is not routed to A at all: A subscribed to F5, F6
+        assert b.publish({i: sh.Shared(np.full(4, 9.0), 2.05) for i in range(10)}, P, V) == 3
+        for _ in range(200):
+            got = a.drain(2.1).shared
+            if got[4].stamp == 2.05 and got[5].stamp == 2.05:
+                break
+            time.sleep(0.01)
+        assert got[4].stamp == got[5].stamp == 2.05 and 3 not in got and a.lost == 0
+    finally:
+        a.close()
+        b.close()
+    lonely = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{_free_port()}"])
+    try:
+        with pytest.raises(FlightError, match="not reached by B"):
+            asyncio.run(lonely.barrier("armed", 0.5))
+    finally:
+        lonely.close()
+
+
+# ------------------------------------------------------------------------------------------ two processes
+RATE, STALE = 20.0, 1.0
+DT = 1.0 / RATE
+KILL_AFTER = 50          # ticks both shards fly together before B is killed
+TICKS = KILL_AFTER + 40  # A goes on alone for 2 s (the stale rule needs 1 s + a tick)
+
+
+def _loop(ms, K):
+    from gcs.bridge.formation_loop import FormationLoop
+    f = ms.flight
+    return FormationLoop(ms, K, ms.x0_leaders, rate_hz=RATE, duration_s=10, stale_after_s=STALE,
+                         altitude_m=float(f.altitude), setpoint="pva", max_velocity_m_s=float(f.max_velocity),
+                         max_acceleration_m_s2=float(f.max_acceleration), loop="reference")
+
+
+def _inputs(ms, loop, k):
+    """The measured states of tick k, the same in every process: slots + noise, and two followers
+    (F2 of A, F5 of B) 3 m off at tick 20 so that the reference loop re-anchors them."""
+    t = k * DT
+    M, n = ms.top.M, ms.dyn.n
+    X = loop.leader_ref(t)[ms.top.group_of] + ms.formation.h(t) + np.random.default_rng(k).normal(0, 0.3, (M, n))
+    if k == 20:
+        X[[1, 4], 0] += 3.0
+    P = np.zeros((M, 3))
+    P[:, :2] = X[:, list(ms.dyn.position_index)]
+    P[:, 2] = -float(ms.flight.altitude)
+    V = np.zeros((M, 3))
+    V[:, :2] = X[:, list(ms.dyn.velocity_index)]
+    return t, X, P, V
+
+
+def _worker(cfg_path: str) -> None:
+    cfg = json.loads(Path(cfg_path).read_text())
+    from gcs.mission.loader import load_mission
+    ms = load_mission(DEMO)
+    K = np.load(cfg["K"])
+    loop = _loop(ms, K)
+    part = Partition.of_mission(cfg["split"], ms)
+    shard = cfg["shard"]
+    own = np.array([part.owner[a] == shard for a in ms.top.follower_names])
+    needs = {ms.top.follower_names[j] for i in np.flatnonzero(own) for j in ms.top.neighbours(int(i))
+             if not own[j]}
+    need_idx = [ms.top.follower_names.index(a) for a in needs]
+    M, N, n = ms.top.M, ms.top.N, ms.dyn.n
+    with Share(ms.name, shard, part, ms.top.follower_names, n, listen=cfg["listen"], connect=cfg["connect"],
+               needs=needs) as share:
+        asyncio.run(share.barrier("connected", 30.0))
+        lockstep = True
+
+        def wait_for(t):
+            # the other shard's states of this very tick (lockstep), or, once it is gone, whatever is there
+            nonlocal lockstep
+            start = time.monotonic()
+            while True:
+                rs = share.drain(t)
+                fresh = all(rs.stamp[j] >= t - 1e-9 for j in need_idx)
+                if fresh or not lockstep:
+                    return rs, fresh
+                if time.monotonic() - start > cfg["wait_s"]:
+                    lockstep = False          # the other shard is gone: fly on, the stale rule decides
+                    return rs, fresh
+                time.sleep(0.002)
+
+        for k in range(cfg["ticks"]):
+            t, X, P, V = _inputs(ms, loop, k)
+            Xf = np.where(own[:, None], X, np.nan)
+            stamp = np.where(own, t, np.nan)
+            mine = loop.own_shared(t, Xf, stamp)
+            # A publishes first and then waits for B's tick k; B waits for A's tick k and then
+            # publishes: so neither can see the other's tick k + 1 before it has stepped tick k
+            if not cfg["leads"]:
+                rs, fresh = wait_for(t)
+            share.publish(mine, P, V)
+            if cfg["leads"]:
+                rs, fresh = wait_for(t)
+            if not lockstep:
+                time.sleep(DT)
+            res = loop.step(t, Xf, stamp, np.zeros(N, bool), np.full((N, n), np.nan), np.full(N, np.nan),
+                            own, P, V, np.full(M, 1.8), remote=rs.shared)
+            print(json.dumps({"k": k, "t": t, "fresh": bool(fresh),
+                              "U": np.where(own[:, None], res.U, 0.0).tolist(), "flown": res.flown.tolist(),
+                              "dropped": {str(i): list(g) for i, g in loop.dropped.items()},
+                              "remote_stamp": [None if np.isnan(rs.stamp[j]) else float(rs.stamp[j])
+                                               for j in range(M)]}), flush=True)
+        print(json.dumps({"counters": share.counters()}), flush=True)
+
+
+def _reader(proc, lines):
+    for line in proc.stdout:
+        lines.append(json.loads(line))
+
+
+@pytest.fixture(scope="module")
+def demo_K(tmp_path_factory):
+    from gcs.mission.loader import load_mission
+    from gcs.preflight.check import run_check
+    ms = load_mission(DEMO)
+    path = tmp_path_factory.mktemp("share") / "K.npy"
+    np.save(path, run_check(ms).design.K)
+    return ms, path
+
+
+@pytest.mark.e2e
+def test_two_shards_over_zenoh_fly_as_one_loop_and_the_survivor_applies_the_stale_rule(demo_K, tmp_path):
+    ms, kpath = demo_K
+    port = _free_port()
+    procs, out = {}, {}
+    for shard, listen, connect in (("A", [f"tcp/127.0.0.1:{port}"], []), ("B", [], [f"tcp/127.0.0.1:{port}"])):
+        cfg = tmp_path / f"{shard}.json"
+        cfg.write_text(json.dumps({"K": str(kpath), "split": SPLIT, "shard": shard, "listen": listen,
+                                   "connect": connect, "ticks": TICKS, "wait_s": 3.0, "leads": shard == "A"}))
+        procs[shard] = subprocess.Popen([sys.executable, __file__, "worker", str(cfg)], stdout=subprocess.PIPE,
+                                        text=True, cwd=str(ROOT), env={**os.environ, "OMP_NUM_THREADS": "1"})
+        out[shard] = []
+        threading.Thread(target=_reader, args=(procs[shard], out[shard]), daemon=True).start()
+    try:
+        deadline = time.monotonic() + 60
+        while len(out["B"]) < KILL_AFTER and procs["B"].poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert len(out["B"]) >= KILL_AFTER, f"shard B flew {len(out['B'])} ticks"
+        procs["B"].send_signal(signal.SIGKILL)
+        assert procs["A"].wait(timeout=60) == 0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+    A = [r for r in out["A"] if "k" in r]
+    B = [r for r in out["B"] if "k" in r]
+    assert len(A) == TICKS and out["A"][-1]["counters"]["accepted"] > 0
+    dropped_reasons = out["A"][-1]["counters"]["dropped"]
+    assert set(dropped_reasons) <= {"not needed"}, dropped_reasons        # nothing malformed on a clean link
+
+    # one FormationLoop for all ten followers on the same inputs: the same u_i, tick by tick
+    ref_loop = _loop(ms, np.load(kpath))
+    M, N, n = ms.top.M, ms.top.N, ms.dyn.n
+    own_a = np.array([PART.owner[a] == "A" for a in ms.top.follower_names])
+    last_b = max(r["k"] for r in A if r["fresh"])      # the last tick A had B's data of the same tick
+    assert last_b >= KILL_AFTER - 1
+    compared = 0
+    for k in range(last_b + 1):
+        t, X, P, V = _inputs(ms, ref_loop, k)
+        res = ref_loop.step(t, X, np.full(M, t), np.zeros(N, bool), np.full((N, n), np.nan), np.full(N, np.nan),
+                            np.ones(M, bool), P, V, np.full(M, 1.8))
+        assert A[k]["fresh"], f"tick {k}: A stepped without B's data"
+        np.testing.assert_allclose(np.array(A[k]["U"])[own_a], res.U[own_a], rtol=0, atol=1e-9)
+        if k < len(B):
+            assert B[k]["fresh"]
+            np.testing.assert_allclose(np.array(B[k]["U"])[~own_a], res.U[~own_a], rtol=0, atol=1e-9)
+            compared += 1
+    assert compared >= KILL_AFTER
+    # the tick-20 offsets were re-anchored, and back at tick 21 (3 m from the reference again)
+    assert ref_loop.anchored[[1, 4]].tolist() == [2, 2] and ref_loop.anchored.sum() == 4
+
+    # B is dead: F9 (A's, in-neighbours F5, F6 of B) keeps B's last data until it is stale_after old,
+    # then drops the whole zero-sum set of G2 (Assumption 6) and is still flown; nobody waits
+    f9, g2 = 8, 1
+    t_last = A[-1]["remote_stamp"][4]
+    assert t_last is not None and A[-1]["remote_stamp"][5] == t_last
+    after = [r for r in A if r["t"] > t_last + 1e-9]
+    assert after, "A stopped when B died"
+    for r in after:
+        age = r["t"] - t_last
+        dropped = g2 in r["dropped"].get(str(f9), [])
+        assert dropped == (age > STALE + 1e-9), (r["t"], age, r["dropped"])
+        assert r["flown"][f9] and all(r["flown"][i] for i in np.flatnonzero(own_a))
+    first = min(r["t"] for r in after if str(f9) in r["dropped"])
+    assert STALE < first - t_last <= STALE + DT + 1e-9
+    assert all(not r["dropped"] for r in A if r["t"] <= t_last + STALE + 1e-9)
+
+
+if __name__ == "__main__" and len(sys.argv) == 3 and sys.argv[1] == "worker":
+    _worker(sys.argv[2])
