@@ -160,14 +160,17 @@ def test_signed_flight_and_unsigned_telemetry_ignored(tmp_path):
 
 def test_link_cut_failsafes_that_vehicle_and_its_group_while_the_rest_go_on(tmp_path):
     faults = tmp_path / "faults.yaml"
-    faults.write_text("vehicles:\n  - name: F10\n    link_cut: [16, 200]\n")
+    # fleet time: the formation starts 17-20 s after the fleet (vehicles on their slots: no entry
+    # layers), so the cut at 30 s falls inside the 30-s formation even on a loaded machine
+    faults.write_text("vehicles:\n  - name: F10\n    link_cut: [30, 300]\n")
     with running_fleet(faults=str(faults)) as fl:
-        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--duration", "20", "--altitude", "3",
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--duration", "30", "--altitude", "3",
                     "--land-timeout", "15", "--out", str(tmp_path / "r"))
     assert r.returncode == 1, r.stdout[-3000:]                  # the whole formation was not reached
     s = summary(tmp_path / "r")
     reasons = {(f["vehicle"], f["reason"].split(";")[0][:20]) for f in s["failsafes"]}
     assert any(v == "F10" and "telemetry stale" in why for v, why in reasons), s["failsafes"]
+    assert "formation started" in (tmp_path / "r" / "events.jsonl").read_text(), "the cut came before the formation"
     assert "G3" in s["held_groups"] and "G1" not in s["held_groups"] and "G2" not in s["held_groups"]
     assert s["final_error_group"]["G1"] < 1.0 and s["final_error_group"]["G2"] < 1.0
     assert all(s["landed_at_end"][v] for v in s["landed_at_end"] if v != "F10")

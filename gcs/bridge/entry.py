@@ -70,8 +70,15 @@ def plan(f):
 
 
 async def fly_entry(f, p) -> None:
-    """Fly the plan's steps with position holds (the ticker streams them)."""
+    """Fly the plan's steps with position holds (the ticker streams them). When every flying vehicle
+    already hovers within ENTRY_TOL_M of its slot for t = 0 (vehicles placed on their slots), the
+    layers are not flown: climbing 13 vehicles through their layers and back took 38 s for nothing."""
     f.phase = "entry"
+    final = p.waypoints[-1]
+    if all(np.linalg.norm(v.mission_pos_vel()[0] - w) <= ENTRY_TOL_M
+           for v, w in zip(f.vehicles, final) if v.held is None):
+        f.event("info", f"entry: every vehicle is within {ENTRY_TOL_M:g} m of its slot; no layers flown")
+        return
     for step, name in enumerate(("climb", "transit", "descend")):
         wp = p.waypoints[step]
         order = [f.vehicles[r] for r in range(len(f.vehicles))]
