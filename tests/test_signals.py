@@ -5,8 +5,9 @@ For each phase (connect, preflight, arm, takeoff, entry, formation, landing) and
 of missions/sitl-px4.yaml (6 vehicles; its horizon cut to 10 s so that the preflights take a second)
 against its own built-in fleet, at 3 m with 2 s of formation and without the entry except in the entry
 case; the 14 flights run WORKERS at a time. The moment is found from the flight's own output (the line
-that starts the phase, then a short wait well inside it); in the connect case the fleet boots 3 s late
-so that the phase lasts. The flight's events.jsonl names the phase the signal arrived in, and the test
+that starts the phase, then a short wait well inside it); in the connect case the fleet boots 6 s late
+so that the phase lasts, and in the entry case the polygons are turned so that the vehicles are off
+their slots (on them the entry is skipped). The flight's events.jsonl names the phase the signal arrived in, and the test
 checks it is the intended one. Afterwards: exit status 130, the summary line and no traceback,
 summary.json (status interrupted), events.jsonl (one JSON object a line) and ticks.csv (rows as long
 as the header) parse, summary.json says nothing is armed, and the fleet itself, asked over MAVLink,
@@ -45,11 +46,11 @@ WORKERS = 7                      # flights at a time (each: a fleet and a bridge
 
 # phase -> (what in the flight's output starts it, seconds to wait after it, the flight's phase name)
 PHASES = {
-    "connect": ("connecting to ", 0.5, "connect"),
+    "connect": ("connecting to ", 0.3, "connect"),
     "preflight": ("agent    sysid", 0.3, "preflight"),
     "arm": ("arming ...", 0.05, "arm"),         # the arm takes a HEARTBEAT or two (~0.5-1 s)
     "takeoff": ("taking off ...", 1.0, "takeoff"),
-    "entry": ("vehicles in OFFBOARD", 1.0, "entry"),
+    "entry": ("vehicles in OFFBOARD", 0.5, "entry"),
     "formation": ("formation started", 1.0, "formation"),
     "landing": ("landing 6 vehicle(s) (completed)", 1.0, "finish"),
 }
@@ -84,9 +85,9 @@ def armed_vehicles(fleet: FleetProcess, seconds: float = 2.0) -> dict[int, bool]
 def _fly_and_signal(phase: str, sig: signal.Signals, tmp: Path) -> dict:
     marker, wait_s, _ = PHASES[phase]
     out = tmp / f"{phase}-{sig.name}"
-    # the connect case: vehicles boot 3 s late, so that the phase lasts
+    # the connect case: vehicles boot 6 s late (the flight itself starts in 2-3 s), so that the phase lasts
     fleet = FleetProcess(fleet_arguments(MISSION, "px4", 0.0, None, None, []),
-                         boot_delay=3.0 if phase == "connect" else 0.5)
+                         boot_delay=6.0 if phase == "connect" else 0.5)
     fleet.start()
     res = {"phase": phase, "signal": sig.name, "out": out}
     try:
@@ -94,7 +95,7 @@ def _fly_and_signal(phase: str, sig: signal.Signals, tmp: Path) -> dict:
         conn = [a for v in load_mission(MISSION).vehicles for a in ("--connect", f"{v.agent}={urls[v.agent]}")]
         errf = open(tmp / f"{phase}-{sig.name}.stderr", "w+")
         extra = [] if phase == "entry" else ["--no-entry"]      # the entry costs 15-20 s; only its case needs it
-        p = subprocess.Popen([sys.executable, "-u", "-m", "gcs.cli", "fly", str(_short_mission(tmp)), *conn, "--duration", "2",
+        p = subprocess.Popen([sys.executable, "-u", "-m", "gcs.cli", "fly", str(_short_mission(tmp, phase == "entry")), *conn, "--duration", "2",
                               "--altitude", "3", "--out", str(out), "--land-timeout", "40", *extra], cwd=str(ROOT),
                              env=_env(), stdout=subprocess.PIPE, stderr=errf, text=True)
         lines: list[str] = []
@@ -131,13 +132,16 @@ def _fly_and_signal(phase: str, sig: signal.Signals, tmp: Path) -> dict:
     return res
 
 
-def _short_mission(tmp: Path) -> Path:
-    """sitl-px4 with a 10 s horizon: its two preflights take ~1 s instead of ~6 s each (same vehicles)."""
-    path = tmp / "sitl-px4-short.yaml"
+def _short_mission(tmp: Path, turned: bool = False) -> Path:
+    """sitl-px4 with a 10 s horizon: its two preflights take ~1 s instead of ~6 s each (same vehicles).
+    ``turned``: the polygons turned by 0.8 rad, so that the vehicles (placed by the fleet on sitl-px4's
+    slots) are not on their slots and the entry flies its layers (on the slots it is skipped)."""
+    path = tmp / f"sitl-px4-short{'-turned' if turned else ''}.yaml"
     if not path.exists():
         text = Path(MISSION).read_text()
-        assert "\nhorizon: 60 " in text
-        path.write_text(text.replace("\nhorizon: 60 ", "\nhorizon: 10 ", 1))
+        assert "\nhorizon: 60 " in text and text.count("phase: 0.0,") == 2
+        text = text.replace("\nhorizon: 60 ", "\nhorizon: 10 ", 1)
+        path.write_text(text.replace("phase: 0.0,", "phase: 0.8,") if turned else text)
     return path
 
 
