@@ -192,7 +192,12 @@ def _assert_refused(result, path, field, must, command="check"):
     assert seconds < CASE_SECONDS, f"{seconds:.1f} s"
 
 
-@pytest.mark.parametrize("name,mut,field,must", CASES, ids=[c[0] for c in CASES])
+# the 20,000-follower file takes 3 s to parse before its refusal (5.5 s on a loaded machine): not in the fast tier
+_SLOW = {"20,000 followers"}
+
+
+@pytest.mark.parametrize("name,mut,field,must", [pytest.param(*c, marks=pytest.mark.slow) if c[0] in _SLOW else c
+                                                  for c in CASES], ids=[c[0] for c in CASES])
 def test_bad_mission_refused_in_one_line(tmp_path, name, mut, field, must):
     d = copy.deepcopy(BASE)
     mut(d)
