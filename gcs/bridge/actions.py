@@ -139,6 +139,11 @@ async def takeoff(f, v) -> None:
     while f.now() < end:
         if not v.armed:
             raise FlightError(f"vehicle {v.label()}: disarmed during takeoff ({v.last_text()!r})")
+        if any(v.autopilot.is_mode(v.custom_mode, m) for m in ("land", "rtl")):
+            # the autopilot gave up the takeoff (a failsafe of its own): say so now, with its reason
+            raise FlightError(f"vehicle {v.label()}: the autopilot switched to {v.mode_name} during the takeoff "
+                              f"(at {-v.position_local_m[2]:.1f} m local, velocity "
+                              f"{np.round(v.velocity_local_m_s, 2).tolist()} m/s; last text {v.last_text()!r})")
         if takeoff_done(v, local):
             since = since if since is not None else f.now()
             if f.now() - since >= TAKEOFF_SETTLE_S:
