@@ -179,6 +179,17 @@ def test_every_rejection_is_dropped_and_counted(recv):
     assert c["accepted"] == 4 and c["dropped"]["not owner"] == 3 and c["received"] == sum(c["dropped"].values()) + 4
 
 
+def test_a_shard_needs_only_its_agents_cross_shard_in_neighbours():
+    from gcs.mission.loader import load_mission
+    ms = load_mission(DEMO)
+    part = Partition.of_mission(SPLIT, ms)
+    own_a, needs_a = part.plan("A", ms.top)
+    own_b, needs_b = part.plan("B", ms.top)
+    assert own_a.tolist() == [True] * 3 + [False] * 3 + [True] * 4 and (own_a ^ own_b).all()
+    assert needs_a == {"F5", "F6"} and needs_b == {"F1", "F2"}        # the two zero-sum inter-group pairs
+    assert Partition.of_mission("A=G1;B=G2;C=G3", ms).plan("C", ms.top)[1] == {"F5", "F6"}
+
+
 def test_not_needed_agents_are_ignored():
     with Share("demo-uav", "A", PART, NAMES, 4, needs={"F5", "F6"}) as s:
         s.feed(_key("F4"), _good(sender="B"), 1.0)
@@ -305,9 +316,7 @@ def _worker(cfg_path: str) -> None:
     loop = _loop(ms, K)
     part = Partition.of_mission(cfg["split"], ms)
     shard = cfg["shard"]
-    own = np.array([part.owner[a] == shard for a in ms.top.follower_names])
-    needs = {ms.top.follower_names[j] for i in np.flatnonzero(own) for j in ms.top.neighbours(int(i))
-             if not own[j]}
+    own, needs = part.plan(shard, ms.top)
     need_idx = [ms.top.follower_names.index(a) for a in needs]
     M, N, n = ms.top.M, ms.top.N, ms.dyn.n
     with Share(ms.name, shard, part, ms.top.follower_names, n, listen=cfg["listen"], connect=cfg["connect"],

@@ -263,6 +263,15 @@ class Partition:
     def agents_of(self, shard: str) -> list[str]:
         return [a for a, s in self.owner.items() if s == shard]
 
+    def plan(self, shard: str, top) -> tuple[np.ndarray, set]:
+        """What shard ``shard`` flies and needs, from the mission's :class:`gcs.core.topology.Topology`:
+        (own (M,) bool by follower index, the names of the other shards' followers that are
+        in-neighbours of its own: what it subscribes to)."""
+        names = top.follower_names
+        own = np.array([self.owner.get(a) == shard for a in names])
+        needs = {names[j] for i in np.flatnonzero(own) for j in top.neighbours(int(i)) if not own[j]}
+        return own, needs
+
 
 @dataclass
 class RemoteStates:
