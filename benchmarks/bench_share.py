@@ -2,7 +2,8 @@
 
 Two shards A and B, each owning N agents (N = 25, 125, 250), each publishing every agent's shared
 state (schema 1, n = 4: 88-byte payloads + the sender's name) at 20 Hz and receiving the other's,
-on tcp/127.0.0.1 with multicast scouting off. Per N, one pair of processes runs two phases on one
+on tcp/127.0.0.1 with multicast scouting off; once with one key and put per agent
+(``tvgf/<mission>/agent/<name>``), once with one batch per shard and tick (``Share(batch=True)``). Per N, one pair of processes runs two phases on one
 schedule (ticks at the same instants in both):
 
 * latency: between ticks the receiver polls ``Share.drain`` every 0.5 ms; a sample's latency is the
@@ -79,7 +80,7 @@ def zenoh_worker(cfg: dict) -> dict:
     Z = rng.normal(0, 1, (2 * N, N_STATE))
     import asyncio
     with Share("bench", role, part, names, N_STATE, listen=cfg["listen"], connect=cfg["connect"],
-               express=cfg.get("express", False)) as share:
+               express=cfg.get("express", False), batch=cfg.get("batch", False)) as share:
         asyncio.run(share.barrier("connected", 30.0))
         start = cfg["start"]
         k_lat, k_cpu = int(cfg["latency_s"] * RATE), int(cfg["cpu_s"] * RATE)
@@ -213,43 +214,52 @@ def main() -> None:
     for rep in range(a.repeat):              # Zenoh and UDP interleaved, each size once per round
         for N in [int(x) for x in a.sizes.split(",")]:
             rows.setdefault(N, []).append(_one(N, a, rep))
-    print(f"summary, median of {a.repeat} (N/shard | zenoh one-way p50 p99 ms | UDP one-way p50 p99 ms | "
-          "zenoh core/shard, us per vehicle-update | UDP core/process | ratios latency p50, p99, CPU):")
+    print(f"summary, median of {a.repeat} rounds; latency one-way p50/p99 ms, CPU core per shard (process), "
+          "us per vehicle-update; ratios against UDP:")
     for N, rs in rows.items():
         m = np.median(np.array(rs), axis=0)
-        print(f"  {N:4d} | {m[0]:6.2f} {m[1]:6.2f} | {m[2]:6.2f} {m[3]:6.2f} | {m[4]:.3f} "
-              f"{m[4] / (N * RATE) * 1e6:5.1f} | {m[5]:.3f} | {m[0] / m[2]:.1f} x {m[1] / m[3]:.1f} x "
-              f"{m[4] / m[5]:.1f} x")
+        u50, u99, ucpu = m[6], m[7], m[8]
+        print(f"  N={N:4d}  UDP {u50:6.2f}/{u99:6.2f} ms {ucpu:.3f} core ({ucpu / (N * RATE) * 1e6:5.1f} us)")
+        for label, (p50, p99, cpu) in (("per-agent", m[0:3]), ("batch", m[3:6])):
+            print(f"          zenoh {label:9s} {p50:6.2f}/{p99:6.2f} ms {cpu:.3f} core ({cpu / (N * RATE) * 1e6:5.1f} us)"
+                  f"  ratio {p50 / u50:.1f} x / {p99 / u99:.1f} x, CPU {cpu / ucpu:.1f} x")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 
 def _one(N: int, a, rep: int) -> tuple:
-    port = _port()
-    start = time.monotonic() + 12.0        # imports, session, barrier: slow on a loaded machine
-    common = {"n": N, "start": start, "latency_s": a.latency_s, "cpu_s": a.cpu_s, "express": a.express}
-    za, zb = _pair("zenoh", [{**common, "role": "A", "listen": [f"tcp/127.0.0.1:{port}"], "connect": []},
-                             {**common, "role": "B", "listen": [], "connect": [f"tcp/127.0.0.1:{port}"]}])
+    common = {"n": N, "latency_s": a.latency_s, "cpu_s": a.cpu_s, "express": a.express}
+    z = {}
+    for batch in (False, True):             # per-agent keys, then one batch per shard and tick
+        port = _port()
+        common["start"] = time.monotonic() + 8.0     # imports, session, barrier
+        z[batch] = _pair("zenoh", [{**common, "batch": batch, "role": "A", "listen": [f"tcp/127.0.0.1:{port}"],
+                                    "connect": []},
+                                   {**common, "batch": batch, "role": "B", "listen": [],
+                                    "connect": [f"tcp/127.0.0.1:{port}"]}])
     pa, pb = _port(), _port()
     common["start"] = time.monotonic() + 2.0
     ua, ub = _pair("udp", [{**common, "role": "A", "port": pa, "peer": pb},
                            {**common, "role": "B", "port": pb, "peer": pa}])
-    z_p50 = (za["lat_p50_ms"] + zb["lat_p50_ms"]) / 2
-    z_p99 = max(za["lat_p99_ms"], zb["lat_p99_ms"])
-    z_cpu = (za["cpu_core"] + zb["cpu_core"]) / 2
     u_cpu = (ua["cpu_core"] + ub["cpu_core"]) / 2
     u50, u99 = ub["oneway_p50_ms"], ub["oneway_p99_ms"]
-    lost = za["counters"]["lost"] + zb["counters"]["lost"]
-    dropped = {k: za["counters"]["dropped"].get(k, 0) + zb["counters"]["dropped"].get(k, 0)
-               for k in set(za["counters"]["dropped"]) | set(zb["counters"]["dropped"])}
-    print(f"[{rep}] N={N:4d}/shard  zenoh one-way p50 {z_p50:6.2f} ms p99 {z_p99:6.2f} ms "
-          f"(n={za['lat_n'] + zb['lat_n']}) | age at the tick p50 {za['age_p50_ms']:.1f} p99 "
-          f"{max(za['age_p99_ms'], zb['age_p99_ms']):.1f} ms | CPU {z_cpu:.3f} core/shard "
-          f"({z_cpu / (N * RATE) * 1e6:.1f} us per vehicle-update) | lost {lost} dropped {dropped} "
-          f"overruns {za['overruns'] + zb['overruns']}")
-    print(f"                  UDP one-way   p50 {u50:6.2f} ms p99 {u99:6.2f} ms (n={ub['oneway_n']}; round trip p50 "
-          f"{ua['rtt_p50_ms']:.2f} p99 {ua['rtt_p99_ms']:.2f}) | CPU {u_cpu:.3f} core/process "
+    out = []
+    for batch, (za, zb) in z.items():
+        z_p50 = (za["lat_p50_ms"] + zb["lat_p50_ms"]) / 2
+        z_p99 = max(za["lat_p99_ms"], zb["lat_p99_ms"])
+        z_cpu = (za["cpu_core"] + zb["cpu_core"]) / 2
+        lost = za["counters"]["lost"] + zb["counters"]["lost"]
+        dropped = {k: za["counters"]["dropped"].get(k, 0) + zb["counters"]["dropped"].get(k, 0)
+                   for k in set(za["counters"]["dropped"]) | set(zb["counters"]["dropped"])}
+        print(f"[{rep}] N={N:4d}/shard  zenoh {'batch    ' if batch else 'per-agent'} one-way p50 {z_p50:6.2f} ms "
+              f"p99 {z_p99:6.2f} ms (n={za['lat_n'] + zb['lat_n']}) | age at the tick p50 {za['age_p50_ms']:.1f} p99 "
+              f"{max(za['age_p99_ms'], zb['age_p99_ms']):.1f} ms | CPU {z_cpu:.3f} core/shard "
+              f"({z_cpu / (N * RATE) * 1e6:.1f} us per vehicle-update) | lost {lost} dropped {dropped} "
+              f"overruns {za['overruns'] + zb['overruns']}")
+        out += [z_p50, z_p99, z_cpu]
+    print(f"                  UDP one-way             p50 {u50:6.2f} ms p99 {u99:6.2f} ms (n={ub['oneway_n']}; "
+          f"round trip p50 {ua['rtt_p50_ms']:.2f} p99 {ua['rtt_p99_ms']:.2f}) | CPU {u_cpu:.3f} core/process "
           f"({u_cpu / (N * RATE) * 1e6:.1f} us per vehicle-update); load average {os.getloadavg()[0]:.1f}")
-    return (z_p50, z_p99, u50, u99, z_cpu, u_cpu)
+    return tuple(out) + (u50, u99, u_cpu)
 
 
 if __name__ == "__main__":

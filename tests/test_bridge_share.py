@@ -32,7 +32,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from gcs.bridge import share as sh  # noqa: E402
-from gcs.bridge.share import Partition, Rejected, Share, decode, encode_agent, encode_phase  # noqa: E402
+from gcs.bridge.share import Partition, Rejected, Share, decode, encode_agent, encode_batch, encode_phase  # noqa: E402
 from gcs.errors import FlightError, InputError  # noqa: E402
 
 NAMES = [f"F{i + 1}" for i in range(10)]
@@ -121,6 +121,58 @@ def test_mutated_payloads_are_rejected_or_valid(recv, pos, byte, cut):
     if isinstance(got, sh.AgentSample):
         assert math.isfinite(got.stamp) and np.isfinite(np.r_[got.z, got.p, got.v]).all()
         assert np.abs(got.p).max() <= sh.BOUND_POSITION_M and np.abs(got.v).max() <= sh.BOUND_SPEED_M_S
+
+
+record = st.tuples(names, st.floats(-1e6, 1e6, allow_nan=False), st.lists(finite, min_size=4, max_size=4),
+                   st.lists(finite, min_size=3, max_size=3), st.lists(st.floats(-199, 199), min_size=3, max_size=3))
+
+
+@given(records=st.lists(record, max_size=30), seq=st.integers(0, 2**64 - 1))
+def test_batch_payload_round_trips(records, seq):
+    got = decode(encode_batch("B", 2, seq, 4, records), 4)
+    assert isinstance(got, sh.BatchSample) and (got.sender, got.epoch, got.seq) == ("B", 2, seq)
+    assert [a for a, _ in got.records] == [r[0] for r in records]
+    for (a, stamp, z, p, v), (_, rec) in zip(records, got.records):
+        assert rec.stamp == stamp and rec.z.tolist() == z and rec.p.tolist() == p and rec.v.tolist() == v
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(pos=st.integers(0, 10_000), byte=st.integers(0, 255), cut=st.integers(0, 60))
+def test_mutated_batches_are_rejected_or_valid_record_by_record(recv, pos, byte, cut):
+    raw = bytearray(encode_batch("A", 1, 3, 4, [("F1", 1.0, [0, 1, 2, 3], [1, 2, 3], [0, 0, 1]),
+                                                ("F2", 1.0, [0, 0, 0, 0], [4, 5, 6], [1, 0, 0])]))
+    raw[pos % len(raw)] = byte
+    raw = bytes(raw[:len(raw) - cut]) if cut < 20 else bytes(raw)
+    try:
+        got = decode(raw, 4)
+    except Rejected:
+        return
+    for _, rec in getattr(got, "records", []):
+        assert isinstance(rec, Rejected) or (np.isfinite(np.r_[rec.z, rec.p, rec.v]).all() and math.isfinite(rec.stamp))
+    recv.feed(sh.key_batch("demo-uav", "A"), raw, 1.0)         # never raises
+
+
+def test_a_batch_is_checked_record_by_record(recv):
+    """A batch from A: F1 accepted, F2's NaN dropped alone, F4 (B's, i.e. ours) refused; a batch on
+    another shard's key, or broken in its structure, is dropped whole."""
+    recs = [("F1", 1.0, [0.1, 0, 0, 0], [1, 2, 3], [0, 0, 0]), ("F2", 1.0, [math.nan, 0, 0, 0], [1, 2, 3], [0, 0, 0]),
+            ("F4", 1.0, [0, 0, 0, 0], [1, 2, 3], [0, 0, 0]), ("F99", 1.0, [0, 0, 0, 0], [1, 2, 3], [0, 0, 0])]
+    good = encode_batch("A", 1, 4, 4, recs)
+    recv.feed(sh.key_batch("demo-uav", "A"), good, 1.0)
+    assert recv.accepted == 1 and dict(recv.dropped) == {"non-finite": 1, "not owner": 1, "unknown agent": 1}
+    assert set(recv.drain(1.0).shared) == {0}
+    recv.dropped.clear()
+    assert _reason(recv, sh.key_batch("demo-uav", "B"), encode_batch("A", 1, 5, 4, recs[:1])) == "not owner"
+    assert _reason(recv, sh.key_batch("demo-uav", "A"), good[:-1]) == "size"                  # truncated
+    assert _reason(recv, sh.key_batch("demo-uav", "A"), good + b"\0") == "size"              # trailing bytes
+    assert _reason(recv, sh.key_batch("demo-uav", "A"), encode_batch("A", 1, 6, 3, [])) == "size"   # n = 3
+    bad_name = encode_batch("A", 1, 7, 4, [("F\u00e9", 1.0, [0] * 4, [0] * 3, [0] * 3)])
+    assert _reason(recv, sh.key_batch("demo-uav", "A"), bad_name) == "garbage"
+    huge = good[:sh._HEAD.size + 1] + sh._COUNT.pack(60000) + good[sh._HEAD.size + 1 + 2:]
+    assert _reason(recv, sh.key_batch("demo-uav", "A"), huge) == "size"
+    recv.dropped.clear()
+    recv.feed(sh.key_batch("demo-uav", "A"), good, 1.0)                      # the same batch again
+    assert recv.accepted == 1 and recv.dropped["old sequence"] == 1           # F1 at seq 4 once only
 
 
 def _reason(recv, key, payload, t=1.0):
@@ -234,12 +286,14 @@ def test_own_shared_is_what_the_step_shares(demo_K, loop_kind):
 
 
 # ------------------------------------------------------------------------------------------ two sessions, one process
-def test_two_sessions_exchange_states_and_pass_a_barrier():
-    """Over tcp/127.0.0.1: B's published states reach A (only A's needs), and the phase barrier lets
-    both through; a barrier with a shard that never comes raises FlightError at its timeout."""
+@pytest.mark.parametrize("batch", [False, True])
+def test_two_sessions_exchange_states_and_pass_a_barrier(batch):
+    """Over tcp/127.0.0.1: B's published states reach A (per agent: only A's needs are routed; in a
+    batch, F4 comes too and is set aside), and the phase barrier lets both through; a barrier with a
+    shard that never comes raises FlightError at its timeout."""
     port = _free_port()
-    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], needs={"F5", "F6"})
-    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], needs={"F1", "F2"})
+    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], needs={"F5", "F6"}, batch=batch)
+    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], needs={"F1", "F2"}, batch=batch)
     try:
         async def both():
             return await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
@@ -258,7 +312,7 @@ def test_two_sessions_exchange_states_and_pass_a_barrier():
             time.sleep(0.01)
         assert set(got) == {4, 5} and got[4].stamp == 2.0
         np.testing.assert_array_equal(got[5].z, np.full(4, 5.0))
-        assert a.lost == 0 and not a.dropped          # F4 is not routed to A at all: A subscribed to F5, F6
+        assert a.lost == 0 and dict(a.dropped) == ({"not needed": 1} if batch else {})
         assert b.publish({i: sh.Shared(np.full(4, 9.0), 2.05) for i in range(10)}, P, V) == 3
         for _ in range(200):
             got = a.drain(2.1).shared
@@ -266,6 +320,7 @@ def test_two_sessions_exchange_states_and_pass_a_barrier():
                 break
             time.sleep(0.01)
         assert got[4].stamp == got[5].stamp == 2.05 and 3 not in got and a.lost == 0
+        assert b.published == 6
     finally:
         a.close()
         b.close()
@@ -320,7 +375,7 @@ def _worker(cfg_path: str) -> None:
     need_idx = [ms.top.follower_names.index(a) for a in needs]
     M, N, n = ms.top.M, ms.top.N, ms.dyn.n
     with Share(ms.name, shard, part, ms.top.follower_names, n, listen=cfg["listen"], connect=cfg["connect"],
-               needs=needs) as share:
+               needs=needs, batch=cfg["batch"]) as share:
         asyncio.run(share.barrier("connected", 30.0))
         lockstep = True
 
@@ -378,14 +433,16 @@ def demo_K(tmp_path_factory):
 
 
 @pytest.mark.e2e
-def test_two_shards_over_zenoh_fly_as_one_loop_and_the_survivor_applies_the_stale_rule(demo_K, tmp_path):
+@pytest.mark.parametrize("batch", [False, True], ids=["per-agent", "batch"])
+def test_two_shards_over_zenoh_fly_as_one_loop_and_the_survivor_applies_the_stale_rule(demo_K, tmp_path, batch):
     ms, kpath = demo_K
     port = _free_port()
     procs, out = {}, {}
     for shard, listen, connect in (("A", [f"tcp/127.0.0.1:{port}"], []), ("B", [], [f"tcp/127.0.0.1:{port}"])):
         cfg = tmp_path / f"{shard}.json"
         cfg.write_text(json.dumps({"K": str(kpath), "split": SPLIT, "shard": shard, "listen": listen,
-                                   "connect": connect, "ticks": TICKS, "wait_s": 3.0, "leads": shard == "A"}))
+                                   "connect": connect, "ticks": TICKS, "wait_s": 3.0, "leads": shard == "A",
+                                   "batch": batch}))
         procs[shard] = subprocess.Popen([sys.executable, __file__, "worker", str(cfg)], stdout=subprocess.PIPE,
                                         text=True, cwd=str(ROOT), env={**os.environ, "OMP_NUM_THREADS": "1"})
         out[shard] = []
@@ -407,6 +464,7 @@ def test_two_shards_over_zenoh_fly_as_one_loop_and_the_survivor_applies_the_stal
     assert len(A) == TICKS and out["A"][-1]["counters"]["accepted"] > 0
     dropped_reasons = out["A"][-1]["counters"]["dropped"]
     assert set(dropped_reasons) <= {"not needed"}, dropped_reasons        # nothing malformed on a clean link
+    assert out["A"][-1]["counters"]["lost"] == 0
 
     # one FormationLoop for all ten followers on the same inputs: the same u_i, tick by tick
     ref_loop = _loop(ms, np.load(kpath))

@@ -13,10 +13,13 @@ else. Only loopback endpoints are accepted: there is no authentication or signin
 (issue 12 asks for it before a link leaves the machine; docs/sharding.md). A ``connect`` endpoint
 that is not up yet is retried by Zenoh in the background.
 
-Key expressions: ``tvgf/<mission>/agent/<name>`` (one per follower, published by its owner shard)
-and ``tvgf/<mission>/shard/<name>/phase`` (a shard's phase, :meth:`Share.barrier`). Subscriptions
-are to the agents a shard needs (its agents' in-neighbours in other shards; ``tvgf/<mission>/agent/*``
-if not told) and to ``tvgf/<mission>/shard/*/phase``, from remote sessions only.
+Key expressions: ``tvgf/<mission>/agent/<name>`` (one per follower, published by its owner shard),
+``tvgf/<mission>/shard/<name>/agents`` (``batch``: all of a shard's agents of one tick in one sample,
+about 20 times cheaper per agent than a put each, docs/sharding.md) and
+``tvgf/<mission>/shard/<name>/phase`` (a shard's phase, :meth:`Share.barrier`). Subscriptions are to
+the agents a shard needs (its agents' in-neighbours in other shards, :meth:`Partition.plan`;
+``tvgf/<mission>/agent/*`` if not told) or, in batch mode, to the batch keys of the shards that own
+them, and to ``tvgf/<mission>/shard/*/phase``; from remote sessions only.
 
 Payload of an agent sample (little-endian, :func:`encode_agent`): magic ``b"TVGF"``, schema version
 (u8, :data:`SCHEMA`), kind (u8: 1 agent, 2 phase), n (u8, the model's state size), length of the
@@ -25,13 +28,17 @@ shard's sequence numbers are newer), sequence number (u64, per sender, increasin
 time (f64, formation time, s), then z (n f64, mission units: m, m/s), the vehicle's measured
 position p (3 f64, mission NED, m) and velocity v (3 f64, mission NED, m/s), then the sender's name
 (UTF-8). A phase sample has n = 0, no floats after the time, and a small JSON object
-(``{"phase": name, "seen": [shards]}``) after the sender's name.
+(``{"phase": name, "seen": [shards]}``) after the sender's name. A batch (kind 3, time NaN) has the
+sender's name, a u16 count, then per record the agent's name (u8 length + UTF-8), its measurement
+time, z, p and v (:func:`encode_batch`).
 
 Decoding is a validation boundary (as :mod:`gcs.mavlink.validate` is for MAVLink): garbage, a wrong
 magic, schema, kind or size, non-finite or out-of-range values, an unknown agent, a sender that
 does not own the agent (or a sample about one of our own agents), an old (epoch, sequence) or a
 measurement time more than ``max_future_s`` ahead of our formation clock are dropped and counted
-by reason in :attr:`Share.dropped`, never raised into the loop. Gaps in an agent's sequence numbers
+by reason in :attr:`Share.dropped`, never raised into the loop. In a batch each record is checked
+alone (one bad record does not cost the others); a batch whose structure is wrong (truncated,
+trailing bytes, a bad name, on another shard's key) is dropped whole. Gaps in an agent's sequence numbers
 are counted in :attr:`Share.lost` (a sample lost on the way, or a tick its owner had no measurement
 for it). The accepted states go to :meth:`gcs.bridge.formation_loop.FormationLoop.step` as
 ``remote=`` unchanged, and the stale rule of :mod:`gcs.core.protocol` ages them from their own
@@ -67,15 +74,18 @@ from gcs.core.protocol import Shared
 from gcs.errors import FlightError, InputError
 from gcs.mavlink.validate import LIMITS
 
-__all__ = ["SCHEMA", "PHASES", "Partition", "AgentSample", "PhaseSample", "Rejected", "encode_agent",
-           "encode_phase", "decode", "key_agent", "key_phase", "zenoh_config", "Share", "RemoteStates"]
+__all__ = ["SCHEMA", "PHASES", "Partition", "AgentSample", "PhaseSample", "BatchSample", "Rejected", "encode_agent",
+           "encode_phase", "encode_batch", "decode", "key_agent", "key_phase", "key_batch", "zenoh_config", "Share",
+           "RemoteStates"]
 
 SCHEMA = 1
 MAGIC = b"TVGF"
-KIND_AGENT, KIND_PHASE = 1, 2
+KIND_AGENT, KIND_PHASE, KIND_BATCH = 1, 2, 3
 #: the phases every shard passes, in order (issue 12); a shard further on has also reached the earlier ones
 PHASES = ("connected", "armed", "airborne", "entry", "formation", "finish")
 _HEAD = struct.Struct("<4sBBBBQQd")          # magic, schema, kind, n, sender length, epoch, seq, stamp
+_COUNT = struct.Struct("<H")                 # records in a batch
+_MAX_RECORDS = 4096                          # per batch (a shard of a few hundred vehicles)
 _MAX_N = 32                                  # state sizes a mission can have (limits.md keeps them far smaller)
 _MAX_PHASE_JSON = 4096
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -107,6 +117,16 @@ class AgentSample(NamedTuple):
     v: np.ndarray
 
 
+class BatchSample(NamedTuple):
+    """One decoded batch: ``records`` are (agent name, AgentSample | Rejected) in the sender's order
+    (a record with bad values is rejected alone; a batch whose structure is wrong is rejected whole)."""
+
+    sender: str
+    epoch: int
+    seq: int
+    records: list
+
+
 class PhaseSample(NamedTuple):
     """One decoded phase sample: the sender has reached ``phase`` and has seen ``seen`` there."""
 
@@ -129,6 +149,11 @@ def key_agent(mission: str, agent: str) -> str:
     return f"tvgf/{mission}/agent/{agent}"
 
 
+def key_batch(mission: str, shard: str) -> str:
+    """``tvgf/<mission>/shard/<name>/agents``: all of a shard's agents of one tick in one sample."""
+    return f"tvgf/{mission}/shard/{shard}/agents"
+
+
 def key_phase(mission: str, shard: str) -> str:
     """``tvgf/<mission>/shard/<name>/phase``: where a shard publishes the phase it has reached."""
     return f"tvgf/{mission}/shard/{shard}/phase"
@@ -144,6 +169,22 @@ def encode_agent(sender: str, epoch: int, seq: int, stamp: float, z, p, v) -> by
                                    *np.asarray(v, dtype=float).ravel()[:3].tolist()) + s)
 
 
+def encode_batch(sender: str, epoch: int, seq: int, n: int, records: Iterable[tuple]) -> bytes:
+    """The payload of one batch: the header (n, sender, epoch, seq; time NaN), the sender's name, a
+    u16 count, then per record the agent's name (u8 length + UTF-8), its measurement time (f64,
+    formation s), z (n f64), p, v (3 f64 each, mission NED m, m/s). ``records``: (agent, stamp, z, p, v)."""
+    s = sender.encode()
+    f = _floats(n + 1)
+    parts = []
+    for agent, stamp, z, p, v in records:
+        a = agent.encode()
+        parts.append(bytes((len(a),)) + a + f.pack(float(stamp), *np.asarray(z, dtype=float).tolist(),
+                                                    *np.asarray(p, dtype=float).tolist(),
+                                                    *np.asarray(v, dtype=float).tolist()))
+    return (_HEAD.pack(MAGIC, SCHEMA, KIND_BATCH, n, len(s), epoch, seq, math.nan) + s
+            + _COUNT.pack(len(parts)) + b"".join(parts))
+
+
 def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[str]) -> bytes:
     """The payload of one phase sample: the sender has reached ``phase`` and heard ``seen`` there."""
     s = sender.encode()
@@ -155,11 +196,22 @@ _FLOATS: dict[int, struct.Struct] = {}
 
 
 def _floats(n: int) -> struct.Struct:
-    """The n + 6 little-endian doubles of an agent sample (cached per n)."""
+    """The n + 6 little-endian doubles of an agent sample (cached per n; a batch record: n + 1)."""
     f = _FLOATS.get(n)
     if f is None:
         f = _FLOATS[n] = struct.Struct(f"<{n + 6}d")
     return f
+
+
+def _values(n: int, stamp: float, vals: tuple) -> tuple:
+    """(z, p, v) arrays from the n + 6 doubles of one agent, or Rejected (non-finite, range)."""
+    if not math.isfinite(stamp) or not all(map(math.isfinite, vals)):
+        raise Rejected("non-finite")
+    if max(map(abs, vals[:n]), default=0.0) > BOUND_Z or max(map(abs, vals[n:n + 3])) > BOUND_POSITION_M \
+            or max(map(abs, vals[n + 3:])) > BOUND_SPEED_M_S or abs(stamp) > 1e7:
+        raise Rejected("range")
+    a = np.array(vals)
+    return a[:n], a[n:n + 3], a[n + 3:]
 
 
 def _name(raw: bytes) -> str:
@@ -172,9 +224,46 @@ def _name(raw: bytes) -> str:
     return name
 
 
-def decode(payload: bytes, n: int) -> AgentSample | PhaseSample:
+def _decode_batch(payload: bytes, n: int, nz: int, ls: int, epoch: int, seq: int) -> BatchSample:
+    if nz != n:
+        raise Rejected("size", f"state size {nz}, expected {n}")
+    off = _HEAD.size
+    if ls == 0 or len(payload) < off + ls + _COUNT.size:
+        raise Rejected("size", f"batch of {len(payload)} bytes")
+    sender = _name(payload[off:off + ls])
+    off += ls
+    (count,) = _COUNT.unpack_from(payload, off)
+    off += _COUNT.size
+    if count > _MAX_RECORDS:
+        raise Rejected("size", f"{count} records")
+    f = _floats(n + 1)
+    records = []
+    for _ in range(count):
+        if off >= len(payload):
+            raise Rejected("size", "batch truncated")
+        la = payload[off]
+        end = off + 1 + la + f.size
+        if la == 0 or end > len(payload):
+            raise Rejected("size", "batch truncated")
+        try:
+            agent = _name(payload[off + 1:off + 1 + la])
+        except Rejected:
+            raise Rejected("garbage", "agent name in a batch") from None
+        vals = f.unpack_from(payload, off + 1 + la)
+        try:
+            z, p, v = _values(n, vals[0], vals[1:])
+            records.append((agent, AgentSample(sender, epoch, seq, float(vals[0]), z, p, v)))
+        except Rejected as e:
+            records.append((agent, e))
+        off = end
+    if off != len(payload):
+        raise Rejected("size", f"{len(payload) - off} bytes after the last record")
+    return BatchSample(sender, epoch, seq, records)
+
+
+def decode(payload: bytes, n: int) -> AgentSample | PhaseSample | BatchSample:
     """One payload to a sample, or :class:`Rejected` (reasons: garbage, schema, size, non-finite,
-    range). ``n``: the mission's state size; an agent sample of another size is refused."""
+    range). ``n``: the mission's state size; an agent sample or batch of another size is refused."""
     if len(payload) < _HEAD.size:
         raise Rejected("garbage", f"{len(payload)} bytes")
     magic, schema, kind, nz, ls, epoch, seq, stamp = _HEAD.unpack_from(payload)
@@ -191,14 +280,10 @@ def decode(payload: bytes, n: int) -> AgentSample | PhaseSample:
             raise Rejected("size", f"{len(payload)} bytes for n = {n} and a {ls}-byte name")
         vals = _floats(n).unpack_from(payload, _HEAD.size)
         sender = _name(bytes(rest[nb:]))
-        if not math.isfinite(stamp) or not all(map(math.isfinite, vals)):
-            raise Rejected("non-finite")
-        if max(map(abs, vals[:n]), default=0.0) > BOUND_Z or max(map(abs, vals[n:n + 3])) > BOUND_POSITION_M \
-                or max(map(abs, vals[n + 3:])) > BOUND_SPEED_M_S or abs(stamp) > 1e7:
-            raise Rejected("range")
-        a = np.array(vals)
-        z, p, v = a[:n], a[n:n + 3], a[n + 3:]
+        z, p, v = _values(n, stamp, vals)
         return AgentSample(sender, epoch, seq, float(stamp), z, p, v)
+    if kind == KIND_BATCH:
+        return _decode_batch(payload, n, nz, ls, epoch, seq)
     if kind == KIND_PHASE:
         if nz != 0 or ls == 0 or len(rest) < ls or len(rest) - ls > _MAX_PHASE_JSON:
             raise Rejected("size", f"phase sample of {len(payload)} bytes")
@@ -319,13 +404,16 @@ class Share:
     connect: ``tcp/127.0.0.1:PORT`` endpoints; needs: follower names this shard uses (None: every
     remote one); max_future_s: a measurement time more than this ahead of the receiver's formation
     clock is refused (it would never go stale); inbox: the bound of the hand-over deque (samples);
-    express: Zenoh publishers that skip batching (benchmarks/bench_share.py measured no gain here).
+    express: Zenoh publishers that skip batching (benchmarks/bench_share.py measured no gain here);
+    batch: publish one sample per tick with all our agents on ``tvgf/<mission>/shard/<name>/agents``
+    and subscribe to the other shards' (every shard of a flight must use the same mode; the
+    per-agent keys stay for agents that fly alone, e.g. onboard).
     """
 
     def __init__(self, mission: str, shard: str, partition: Partition, names: Sequence[str], n: int, *,
                  listen: Iterable[str] = (), connect: Iterable[str] = (), needs: Iterable[str] | None = None,
                  max_future_s: float = 0.5, inbox: int = 1 << 16, epoch: int | None = None,
-                 express: bool = False):
+                 express: bool = False, batch: bool = False):
         import zenoh
         self.mission, self.shard = _check_name("mission", mission), _check_name("shard", shard)
         if shard not in partition.shards:
@@ -356,15 +444,22 @@ class Share:
         # the callback is the deque's own append: the only thing that runs on Zenoh's threads.
         # With ``needs`` one subscription per needed agent, so Zenoh routes only those to us (a
         # wildcard would bring every agent of every shard: at 2,000 vehicles that is the whole load)
-        keys = [f"tvgf/{mission}/agent/*"] if self.needs is None else \
-            [key_agent(mission, a) for a in sorted(self.needs) if partition.owner.get(a) not in (None, shard)]
+        if batch:       # the batch keys of the shards that own what we need (of all the others if not told)
+            keys = [key_batch(mission, o) for o in partition.shards if o != shard and
+                    (self.needs is None or any(partition.owner.get(a) == o for a in self.needs))]
+        else:
+            keys = [f"tvgf/{mission}/agent/*"] if self.needs is None else \
+                [key_agent(mission, a) for a in sorted(self.needs) if partition.owner.get(a) not in (None, shard)]
         self._subs = [self.session.declare_subscriber(k, self._inbox.append, allowed_origin=remote) for k in keys]
         self._subs.append(self.session.declare_subscriber(f"tvgf/{mission}/shard/*/phase", self._inbox.append,
                                                           allowed_origin=remote))
         drop, block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
-        self._pubs = {i: self.session.declare_publisher(key_agent(mission, self.names[i]), congestion_control=drop,
-                                                         express=express)
-                      for i in self.own}
+        self.batch = bool(batch)
+        self._pubs = {} if batch else {
+            i: self.session.declare_publisher(key_agent(mission, self.names[i]), congestion_control=drop,
+                                              express=express) for i in self.own}
+        self._batch_pub = self.session.declare_publisher(key_batch(mission, shard), congestion_control=drop,
+                                                         express=express) if batch else None
         self._phase_pub = self.session.declare_publisher(key_phase(mission, shard), congestion_control=block)
         self._prefix = f"tvgf/{mission}/agent/"
         self._closed = False
@@ -374,8 +469,10 @@ class Share:
         """Publish this shard's agents' states of one tick: ``shared`` (follower index -> Shared,
         e.g. :meth:`FormationLoop.own_shared`; other shards' entries are skipped), P, V (M, 3) the
         vehicles' measured positions and velocities (mission NED, m, m/s). One sequence number for
-        the tick. Agents with a non-finite value are not published (counted). Returns how many were."""
+        the tick; one put per agent, or one for all of them (``batch``). Agents with a non-finite
+        value are not published (counted). Returns how many agents were."""
         self.seq += 1
+        records = []
         sent = 0
         for i in self.own:
             s = shared.get(i)
@@ -385,8 +482,13 @@ class Share:
             if not (math.isfinite(s.stamp) and np.isfinite(s.z).all() and np.isfinite(p).all() and np.isfinite(v).all()):
                 self.unpublishable += 1
                 continue
-            self._pubs[i].put(encode_agent(self.shard, self.epoch, self.seq, s.stamp, s.z, p, v))
+            if self.batch:
+                records.append((self.names[i], s.stamp, s.z, p, v))
+            else:
+                self._pubs[i].put(encode_agent(self.shard, self.epoch, self.seq, s.stamp, s.z, p, v))
             sent += 1
+        if records:
+            self._batch_pub.put(encode_batch(self.shard, self.epoch, self.seq, self.n, records))
         self.published += sent
         return sent
 
@@ -423,10 +525,24 @@ class Share:
                 self._phases[got.sender] = got
                 self.accepted += 1
             return
+        if isinstance(got, BatchSample):
+            if key != key_batch(self.mission, got.sender) or got.sender not in self.partition.shards \
+                    or got.sender == self.shard:
+                self.dropped["not owner"] += 1
+                return
+            for agent, rec in got.records:
+                if isinstance(rec, Rejected):
+                    self.dropped[rec.reason] += 1
+                else:
+                    self._accept(agent, rec, t)
+            return
         if not key.startswith(self._prefix):
             self.dropped["garbage"] += 1
             return
-        agent = key[len(self._prefix):]
+        self._accept(key[len(self._prefix):], got, t)
+
+    def _accept(self, agent: str, got: AgentSample, t: float) -> None:
+        """One agent's state, if it may be used (the checks after decoding)."""
         i = self.index.get(agent)
         if i is None:
             self.dropped["unknown agent"] += 1
