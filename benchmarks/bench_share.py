@@ -1,10 +1,11 @@
 """Benchmark of the shard data plane (gcs/bridge/share.py, issue 12): Zenoh between two processes.
 
 Two shards A and B, each owning N agents (N = 25, 125, 250), each publishing every agent's shared
-state (schema 1, n = 4: 88-byte payloads + the sender's name) at 20 Hz and receiving the other's,
-on tcp/127.0.0.1 with multicast scouting off; once with one key and put per agent
-(``tvgf/<mission>/agent/<name>``), once with one batch per shard and tick (``Share(batch=True)``). Per N, one pair of processes runs two phases on one
-schedule (ticks at the same instants in both):
+state (schema 1, n = 4: 113-byte payloads, or 92 bytes per record in a batch) at 20 Hz and
+receiving the other's, on tcp/127.0.0.1 with multicast scouting off; once with one key and put per
+agent (``tvgf/<mission>/agent/<name>``), once with one batch per shard and tick
+(``Share(batch=True)``). Per N, one pair of processes runs two phases on one schedule (ticks at the
+same instants in both):
 
 * latency: between ticks the receiver polls ``Share.drain`` every 0.5 ms; a sample's latency is the
   poll time at which it is first seen minus its stamp, ``time.monotonic`` at the start of the
@@ -221,7 +222,8 @@ def main() -> None:
         u50, u99, ucpu = m[6], m[7], m[8]
         print(f"  N={N:4d}  UDP {u50:6.2f}/{u99:6.2f} ms {ucpu:.3f} core ({ucpu / (N * RATE) * 1e6:5.1f} us)")
         for label, (p50, p99, cpu) in (("per-agent", m[0:3]), ("batch", m[3:6])):
-            print(f"          zenoh {label:9s} {p50:6.2f}/{p99:6.2f} ms {cpu:.3f} core ({cpu / (N * RATE) * 1e6:5.1f} us)"
+            us = cpu / (N * RATE) * 1e6
+            print(f"          zenoh {label:9s} {p50:6.2f}/{p99:6.2f} ms {cpu:.3f} core ({us:5.1f} us)"
                   f"  ratio {p50 / u50:.1f} x / {p99 / u99:.1f} x, CPU {cpu / ucpu:.1f} x")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 

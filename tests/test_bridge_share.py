@@ -14,7 +14,6 @@ import math
 import os
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import threading

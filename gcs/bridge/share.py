@@ -14,8 +14,8 @@ else. Only loopback endpoints are accepted: there is no authentication or signin
 that is not up yet is retried by Zenoh in the background.
 
 Key expressions: ``tvgf/<mission>/agent/<name>`` (one per follower, published by its owner shard),
-``tvgf/<mission>/shard/<name>/agents`` (``batch``: all of a shard's agents of one tick in one sample,
-about 20 times cheaper per agent than a put each, docs/sharding.md) and
+``tvgf/<mission>/shard/<name>/agents`` (``batch``: all of a shard's agents of one tick in one sample;
+about a third of the CPU of a put per agent at 125-250 agents, docs/sharding.md) and
 ``tvgf/<mission>/shard/<name>/phase`` (a shard's phase, :meth:`Share.barrier`). Subscriptions are to
 the agents a shard needs (its agents' in-neighbours in other shards, :meth:`Partition.plan`;
 ``tvgf/<mission>/agent/*`` if not told) or, in batch mode, to the batch keys of the shards that own
@@ -479,7 +479,8 @@ class Share:
             if s is None:
                 continue
             p, v = P[i], V[i]
-            if not (math.isfinite(s.stamp) and np.isfinite(s.z).all() and np.isfinite(p).all() and np.isfinite(v).all()):
+            if not (math.isfinite(s.stamp) and np.isfinite(s.z).all() and np.isfinite(p).all()
+                    and np.isfinite(v).all()):
                 self.unpublishable += 1
                 continue
             if self.batch:
