@@ -169,6 +169,9 @@ def test_a_batch_is_checked_record_by_record(recv):
     assert _reason(recv, sh.key_batch("demo-uav", "A"), bad_name) == "garbage"
     huge = good[:sh._HEAD.size + 1] + sh._COUNT.pack(60000) + good[sh._HEAD.size + 1 + 2:]
     assert _reason(recv, sh.key_batch("demo-uav", "A"), huge) == "size"
+    kept = decode(good, 4, keep={"F1"}).records                 # only the records we use are decoded
+    assert [type(r).__name__ for _, r in kept] == ["AgentSample", "Rejected", "Rejected", "Rejected"]
+    assert {r.reason for _, r in kept[1:]} == {"not needed"}
     recv.dropped.clear()
     recv.feed(sh.key_batch("demo-uav", "A"), good, 1.0)                      # the same batch again
     assert recv.accepted == 1 and recv.dropped["old sequence"] == 1           # F1 at seq 4 once only
@@ -329,6 +332,37 @@ def test_two_sessions_exchange_states_and_pass_a_barrier(batch):
             asyncio.run(lonely.barrier("armed", 0.5))
     finally:
         lonely.close()
+
+
+def test_a_full_hand_over_queue_keeps_the_newest_and_counts_the_rest_as_lost():
+    """The deque between Zenoh's threads and the tick is bounded: when the tick does not drain, the
+    oldest samples go, and the sequence gap says how many (Share.lost); the newest state is used."""
+    port = _free_port()
+    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], needs={"F5"}, inbox=4)
+    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], needs={"F1"})
+    try:
+        async def both():
+            return await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
+        asyncio.run(both())
+        P, V = np.zeros((10, 3)), np.zeros((10, 3))
+        b.publish({4: sh.Shared(np.zeros(4), 1.0)}, P, V)
+        for _ in range(500):                       # the first one arrives and is taken
+            if a.drain(1.0).shared:
+                break
+            time.sleep(0.01)
+        assert a.accepted >= 1 and a.lost == 0
+        for k in range(2, 12):                     # ten more while A does not drain
+            b.publish({4: sh.Shared(np.full(4, float(k)), k * 0.05)}, P, V)
+        for _ in range(500):
+            if len(a._inbox) == 4 and decode(a._inbox[-1].payload.to_bytes(), 4).seq == b.seq:
+                break
+            time.sleep(0.01)
+        rs = a.drain(1.0)
+        assert rs.shared[4].stamp == 11 * 0.05 and rs.shared[4].z[0] == 11.0
+        assert a.lost == 6                         # seq 2..7 were pushed out of the 4-sample deque
+    finally:
+        a.close()
+        b.close()
 
 
 # ------------------------------------------------------------------------------------------ two processes

@@ -224,7 +224,7 @@ def _name(raw: bytes) -> str:
     return name
 
 
-def _decode_batch(payload: bytes, n: int, nz: int, ls: int, epoch: int, seq: int) -> BatchSample:
+def _decode_batch(payload: bytes, n: int, nz: int, ls: int, epoch: int, seq: int, keep) -> BatchSample:
     if nz != n:
         raise Rejected("size", f"state size {nz}, expected {n}")
     off = _HEAD.size
@@ -249,6 +249,10 @@ def _decode_batch(payload: bytes, n: int, nz: int, ls: int, epoch: int, seq: int
             agent = _name(payload[off + 1:off + 1 + la])
         except Rejected:
             raise Rejected("garbage", "agent name in a batch") from None
+        if keep is not None and agent not in keep:      # not decoded at all: nobody here uses it
+            records.append((agent, _NOT_NEEDED))
+            off = end
+            continue
         vals = f.unpack_from(payload, off + 1 + la)
         try:
             z, p, v = _values(n, vals[0], vals[1:])
@@ -261,9 +265,13 @@ def _decode_batch(payload: bytes, n: int, nz: int, ls: int, epoch: int, seq: int
     return BatchSample(sender, epoch, seq, records)
 
 
-def decode(payload: bytes, n: int) -> AgentSample | PhaseSample | BatchSample:
+_NOT_NEEDED = Rejected("not needed")
+
+
+def decode(payload: bytes, n: int, keep: set | None = None) -> AgentSample | PhaseSample | BatchSample:
     """One payload to a sample, or :class:`Rejected` (reasons: garbage, schema, size, non-finite,
-    range). ``n``: the mission's state size; an agent sample or batch of another size is refused."""
+    range). ``n``: the mission's state size; an agent sample or batch of another size is refused.
+    ``keep``: the agents whose batch records are decoded (others become "not needed"; None: all)."""
     if len(payload) < _HEAD.size:
         raise Rejected("garbage", f"{len(payload)} bytes")
     magic, schema, kind, nz, ls, epoch, seq, stamp = _HEAD.unpack_from(payload)
@@ -283,7 +291,7 @@ def decode(payload: bytes, n: int) -> AgentSample | PhaseSample | BatchSample:
         z, p, v = _values(n, stamp, vals)
         return AgentSample(sender, epoch, seq, float(stamp), z, p, v)
     if kind == KIND_BATCH:
-        return _decode_batch(payload, n, nz, ls, epoch, seq)
+        return _decode_batch(payload, n, nz, ls, epoch, seq, keep)
     if kind == KIND_PHASE:
         if nz != 0 or ls == 0 or len(rest) < ls or len(rest) - ls > _MAX_PHASE_JSON:
             raise Rejected("size", f"phase sample of {len(payload)} bytes")
@@ -512,7 +520,7 @@ class Share:
 
     def _take(self, key: str, payload: bytes, t: float) -> None:
         try:
-            got = decode(payload, self.n)
+            got = decode(payload, self.n, self.needs)
         except Rejected as e:
             self.dropped[e.reason] += 1
             return
