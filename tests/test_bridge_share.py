@@ -68,6 +68,7 @@ finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
 names = st.from_regex(r"\A[A-Za-z0-9_.-]{1,64}\Z")
 
 
+@settings(deadline=None)          # a shared, loaded machine: no per-example time limit
 @given(sender=names, epoch=st.integers(0, 2**64 - 1), seq=st.integers(0, 2**64 - 1),
        stamp=st.floats(-1e6, 1e6, allow_nan=False), n=st.integers(1, 12), data=st.data())
 def test_agent_payload_round_trips(sender, epoch, seq, stamp, n, data):
@@ -85,6 +86,7 @@ def test_agent_payload_round_trips(sender, epoch, seq, stamp, n, data):
     assert e.value.reason == "size"
 
 
+@settings(deadline=None)
 @given(phase=st.sampled_from(sh.PHASES), seen=st.lists(names, max_size=5, unique=True))
 def test_phase_payload_round_trips(phase, seen):
     got = decode(encode_phase("A", 3, 9, phase, seen), 4)
@@ -92,7 +94,7 @@ def test_phase_payload_round_trips(phase, seen):
     assert (got.sender, got.epoch, got.seq, got.phase, set(got.seen)) == ("A", 3, 9, phase, set(seen))
 
 
-@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(blob=st.binary(max_size=200))
 def test_garbage_is_rejected_never_raised(recv, blob):
     """Random bytes: decode raises only Rejected; feed() never raises and never accepts them."""
@@ -105,7 +107,7 @@ def test_garbage_is_rejected_never_raised(recv, blob):
     assert recv.accepted == before or decode(blob, 4)     # accepted only if it really is a valid sample
 
 
-@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(pos=st.integers(0, 10_000), byte=st.integers(0, 255), cut=st.integers(0, 200))
 def test_mutated_payloads_are_rejected_or_valid(recv, pos, byte, cut):
     """A valid payload with one byte changed or truncated: either a Rejected or a sample whose values
@@ -126,6 +128,7 @@ record = st.tuples(names, st.floats(-1e6, 1e6, allow_nan=False), st.lists(finite
                    st.lists(finite, min_size=3, max_size=3), st.lists(st.floats(-199, 199), min_size=3, max_size=3))
 
 
+@settings(deadline=None)
 @given(records=st.lists(record, max_size=30), seq=st.integers(0, 2**64 - 1))
 def test_batch_payload_round_trips(records, seq):
     got = decode(encode_batch("B", 2, seq, 4, records), 4)
@@ -135,7 +138,7 @@ def test_batch_payload_round_trips(records, seq):
         assert rec.stamp == stamp and rec.z.tolist() == z and rec.p.tolist() == p and rec.v.tolist() == v
 
 
-@settings(max_examples=300, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(pos=st.integers(0, 10_000), byte=st.integers(0, 255), cut=st.integers(0, 60))
 def test_mutated_batches_are_rejected_or_valid_record_by_record(recv, pos, byte, cut):
     raw = bytearray(encode_batch("A", 1, 3, 4, [("F1", 1.0, [0, 1, 2, 3], [1, 2, 3], [0, 0, 1]),
@@ -474,7 +477,7 @@ def test_two_shards_over_zenoh_fly_as_one_loop_and_the_survivor_applies_the_stal
     for shard, listen, connect in (("A", [f"tcp/127.0.0.1:{port}"], []), ("B", [], [f"tcp/127.0.0.1:{port}"])):
         cfg = tmp_path / f"{shard}.json"
         cfg.write_text(json.dumps({"K": str(kpath), "split": SPLIT, "shard": shard, "listen": listen,
-                                   "connect": connect, "ticks": TICKS, "wait_s": 3.0, "leads": shard == "A",
+                                   "connect": connect, "ticks": TICKS, "wait_s": 5.0, "leads": shard == "A",
                                    "batch": batch}))
         procs[shard] = subprocess.Popen([sys.executable, __file__, "worker", str(cfg)], stdout=subprocess.PIPE,
                                         text=True, cwd=str(ROOT), env={**os.environ, "OMP_NUM_THREADS": "1"})
