@@ -145,8 +145,8 @@ def test_signed_flight_and_unsigned_telemetry_ignored(tmp_path):
     s = json.loads(r.stdout)
     assert s["formation_reached"] and s["link"]["signed"]
     assert KEY not in r.stdout + r.stderr
-    for f in (tmp_path / "signed").iterdir():
-        if f.suffix != ".tlog":
+    for f in (tmp_path / "signed").rglob("*"):          # the run folder and its report/ figures
+        if f.is_file() and f.suffix != ".tlog":
             assert KEY not in f.read_text(errors="replace"), f
     # an unsigned fleet: the bridge (requiring signatures) hears nothing and says so
     with running_fleet() as fl:
