@@ -371,7 +371,9 @@ def test_a_full_hand_over_queue_keeps_the_newest_and_counts_the_rest_as_lost():
 # ------------------------------------------------------------------------------------------ two processes
 RATE, STALE = 20.0, 1.0
 DT = 1.0 / RATE
-KILL_AFTER = 50          # ticks both shards fly together before B is killed
+KILL_AFTER = 50          # ticks both shards fly together before B is killed (a lockstep wait gives up after
+#                          wait_s = 15 s, once, after the kill; with 5 s the test failed once in ~15 runs on a
+#                          loaded machine, assertion not caught: a shard stalled > 5 s is the likely cause)
 TICKS = KILL_AFTER + 40  # A goes on alone for 2 s (the stale rule needs 1 s + a tick)
 
 
@@ -477,7 +479,7 @@ def test_two_shards_over_zenoh_fly_as_one_loop_and_the_survivor_applies_the_stal
     for shard, listen, connect in (("A", [f"tcp/127.0.0.1:{port}"], []), ("B", [], [f"tcp/127.0.0.1:{port}"])):
         cfg = tmp_path / f"{shard}.json"
         cfg.write_text(json.dumps({"K": str(kpath), "split": SPLIT, "shard": shard, "listen": listen,
-                                   "connect": connect, "ticks": TICKS, "wait_s": 5.0, "leads": shard == "A",
+                                   "connect": connect, "ticks": TICKS, "wait_s": 15.0, "leads": shard == "A",
                                    "batch": batch}))
         procs[shard] = subprocess.Popen([sys.executable, __file__, "worker", str(cfg)], stdout=subprocess.PIPE,
                                         text=True, cwd=str(ROOT), env={**os.environ, "OMP_NUM_THREADS": "1"})
