@@ -112,10 +112,17 @@ def flight_record(ms, summ: dict, cols: dict, pre: dict | None) -> dict:
             "group_of": top.group_of, "state_names": np.array(dyn.state_names)}
 
 
-def flight_stats(ms, rec: dict) -> dict:
+def flight_stats(ms, rec: dict, window_s: float = 0.0) -> dict:
+    """Final errors (per follower, the mean over the last ``window_s`` s of the record, as the
+    flight's summary.json computes them; 0: the last tick), minimum distances and the duration."""
     en = np.linalg.norm(rec["e"], axis=2)
     ep = np.linalg.norm(rec["e"][..., list(ms.dyn.position_index)], axis=2)
-    out = {"final_error_max": float(np.nanmax(en[-1])), "final_position_error_max": float(np.nanmax(ep[-1])),
+    t = np.asarray(rec["t"], dtype=float)
+    last = t >= t[-1] - window_s - 1e-9 if window_s > 0 else np.arange(len(t)) == len(t) - 1
+    with np.errstate(all="ignore"):
+        fe, fp = np.nanmean(en[last], axis=0), np.nanmean(ep[last], axis=0)
+    out = {"final_error_max": float(np.nanmax(fe)), "final_position_error_max": float(np.nanmax(fp)),
+           "final_window_s": float(window_s),
            "min_distance": {}, "duration": float(rec["t"][-1] - rec["t"][0])}
     for k, g in enumerate(ms.top.group_names):
         sel = [p for p in range(len(rec["pairs"])) if ms.top.group_of[rec["pairs"][p, 0]] == k]

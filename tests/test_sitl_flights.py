@@ -143,8 +143,8 @@ def test_px4_vehicle_lost_mid_formation(px4):
     assert "G1" in s["held_groups"] and "G2" not in s["held_groups"], s["held_groups"]
     g2 = s["min_distance"]["groups"]["G2"]["value"]
     assert g2 > s["r_min"] and s["min_distance"]["between_groups"]["value"] > s["r_min"]
-    # G2 keeps its formation: its mean error over the last 10 s (the measure of issue 13; the summary's
-    # 2-s mean after losing F1 was 0.58-1.10 m on real PX4, whose own position hold wanders 0.5 m)
+    # G2 keeps its formation: its mean error over the last 10 s (the measure of issue 13; a 2-s mean
+    # after losing F1 was 0.58-1.10 m on real PX4, whose own position hold wanders 0.5 m)
     g2_err = formation_errors(out, only=("F4", "F5", "F6"))
     assert g2_err.mean() <= s["tolerance"], (g2_err, s["final_error_group"])
     assert all(s["landed_at_end"][n] for n in s["landed_at_end"] if n != "F1")

@@ -37,7 +37,7 @@ from gcs.core.safety_filter import SafetyFilter
 __all__ = ["Ticker", "SafetyStage", "filter_latency_s", "STREAM_GAP_LIMIT_S", "FINAL_WINDOW_S"]
 
 STREAM_GAP_LIMIT_S = 0.5     # longest allowed pause of the setpoint stream while in offboard
-FINAL_WINDOW_S = 2.0         # the final tracking error is the mean over this last part of the formation
+FINAL_WINDOW_S = 10.0        # s: the final tracking error is the mean over this last part of the formation
 PARTS = ("drain", "control", "safety", "record")
 
 
@@ -56,8 +56,10 @@ class Ticker:
         self.effort = 0.0                 # int sum ||u_i||^2 dt over the formation
         self.last_err = None              # (M,) position tracking errors of the last formation tick
         self.last_err_state = None
-        # the final error is the mean over the last FINAL_WINDOW_S of the formation: one tick's error on
-        # a real vehicle is noise (PX4 SIH's own position hold wanders 0.5 m mean, 1.3 m max)
+        # the final error is the mean over the last FINAL_WINDOW_S of the formation (the whole formation
+        # if shorter), the measure of issue 13: one tick's error on a real vehicle is noise, and so is a
+        # 2-s mean (PX4 SIH's own position hold wanders 0.5 m mean, 1.3 m max, over seconds: a 2-s
+        # window read 1.07 m on real PX4 where the 10-s means were 0.46-0.68 m)
         n = max(1, int(round(FINAL_WINDOW_S * flight.opt.rate_hz)))
         self.err_window = deque(maxlen=n)
         self.err_state_window = deque(maxlen=n)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +54,9 @@ def run(args) -> int:
                              at=tuple(np.linspace(0, fl["t"][-1], 4).round(1))),
              plots.errors(ms, fl, out / "flight-errors.png"),
              plots.distances(ms, fl, out / "flight-distances.png")]
-    result = {"flight": flight_stats(ms, fl)}
+    w = summ.get("final_window_s", 0.0)          # the flight's own statistic (untrusted file: checked)
+    window_s = float(w) if isinstance(w, (int, float)) and math.isfinite(w) and 0 <= w <= 3600 else 0.0
+    result = {"flight": flight_stats(ms, fl, window_s)}
     if not args.no_ideal:
         x_init = np.asarray(pre["measured"]["x_init"]) if pre else None
         xL0 = np.asarray(pre["measured"]["x0_leaders"]) if pre else None
@@ -65,7 +68,7 @@ def run(args) -> int:
                   plots.errors(ms, sim, out / "ideal-errors.png"),
                   plots.distances(ms, sim, out / "ideal-distances.png"),
                   compare_figure(ms, fl, sim, out / "flight-vs-ideal.png")]
-        result["ideal"] = flight_stats(ms, sim)
+        result["ideal"] = flight_stats(ms, sim, window_s)
     result["figures"] = [str(f) for f in files]
     (out / "comparison.json").write_text(json.dumps(result, indent=2) + "\n")
     if args.json:
