@@ -12,7 +12,7 @@ import json
 
 from gcs.errors import EXIT_FAIL, EXIT_OK, InputError
 from gcs.jsonable import json_default
-from gcs.mavlink.modes import ARDUCOPTER_SITL, PX4_SIH, loop_to_certify
+from gcs.mavlink.modes import Autopilot, loop_to_certify
 from gcs.mission.horizon import check_horizon
 from gcs.mission.limits import MAX_HORIZON_S
 from gcs.mission.loader import load_mission
@@ -52,7 +52,7 @@ def run(args) -> int:
     if args.horizon is not None and args.horizon != ms.horizon:
         check_horizon(ms, args.horizon, "--horizon")
     # the loop `tvgf fly` would certify for this mission (gcs.mavlink.modes.loop_to_certify)
-    response = (PX4_SIH if args.autopilot == "px4" else ARDUCOPTER_SITL) if ms.flight_given else None
+    response = Autopilot(args.autopilot).response if ms.flight_given else None
     loop = loop_to_certify(ms.flight.loop, float(ms.flight.rate), response, ms.r_min)
     if args.delay_ticks is not None or args.latency is not None:     # a loop given by hand: no margin
         loop = {"delay_ticks": 1.0 if args.delay_ticks is None else args.delay_ticks,
