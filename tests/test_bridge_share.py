@@ -528,8 +528,13 @@ def test_two_shards_over_zenoh_fly_as_one_loop_and_the_survivor_applies_the_stal
     # B is dead: F9 (A's, in-neighbours F5, F6 of B) keeps B's last data until it is stale_after old,
     # then drops the whole zero-sum set of G2 (Assumption 6) and is still flown; nobody waits
     f9, g2 = 8, 1
-    t_last = A[-1]["remote_stamp"][4]
-    assert t_last is not None and A[-1]["remote_stamp"][5] == t_last
+    s5, s6 = A[-1]["remote_stamp"][4], A[-1]["remote_stamp"][5]
+    assert s5 is not None and s6 is not None
+    if batch:                       # one sample carries both: they die together
+        assert s5 == s6
+    else:                           # two samples: the kill can fall between F5's and F6's of one tick
+        assert abs(s5 - s6) <= DT + 1e-9, (s5, s6)
+    t_last = min(s5, s6)            # the older one goes stale first, and drops G2's whole set
     after = [r for r in A if r["t"] > t_last + 1e-9]
     assert after, "A stopped when B died"
     for r in after:
