@@ -9,8 +9,18 @@ flights one after the other on the same instances:
 2. **formation**: the mission as shipped (polygons rotating at 0.4 rad/s, 1.6 m/s), in the chosen
    setpoint mode.
 
+A third figure comes from the formation flight's own telemetry.tlog: **PX4's own tracking** of the
+position setpoints the bridge sent it (pva mode), i.e. the horizontal distance between each
+LOCAL_POSITION_NED and the SET_POSITION_TARGET_LOCAL_NED position in force at that instant (both
+in the vehicle's local NED frame, metres), over the same last 10 s. It is what PX4 itself does
+with the motion it was asked for, whatever computed it; the formation error (against the
+paper's nominal trajectory h_i + x_0k) can only be that small if protocol (6)'s references have
+converged to the nominal trajectory. The bridge sends each reference ``lead_s`` (0.3 s) ahead
+to make up for PX4's lag, so the reference of instant t is the setpoint sent at t - lead_s. So: formation / hold is issue 13's goal (<= 1.5), formation /
+own tracking says how much of the error is ours rather than PX4's.
+
 Printed: per flight the mean position tracking error over the last 10 s (per follower and
-overall), the largest, and the ratio formation / hold (the goal: <= 1.5). Needs TVGF_PX4_SITL
+overall), the largest, the own-tracking figure and both ratios. Needs TVGF_PX4_SITL
 (tests/sitl.py finds it); 127.0.0.1 only.
 
 Usage: python benchmarks/bench_sitl_accuracy.py [--setpoint pva|accel|velocity] [--duration 25]
@@ -18,6 +28,9 @@ Usage: python benchmarks/bench_sitl_accuracy.py [--setpoint pva|accel|velocity] 
 from __future__ import annotations
 
 import argparse
+import bisect
+import csv
+import math
 import os
 import sys
 import tempfile
@@ -27,7 +40,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+import numpy as np  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+mavlink = mavutil.mavlink
+
 import sitl as S  # noqa: E402
+from gcs.mavlink.modes import PX4_SIH  # noqa: E402
 from test_sitl_flights import PX4_MISSION, fly, formation_errors, off_slot_homes  # noqa: E402
 
 
@@ -35,6 +54,43 @@ def static_variant(src: Path, dst: Path) -> Path:
     text = src.read_text().replace("rate: 0.4", "rate: 0.0")
     dst.write_text(text.replace("name: sitl-px4", "name: sitl-px4-hold"))
     return dst
+
+
+def own_tracking(out: Path, lead_s: float, last_s: float = 10.0) -> np.ndarray:
+    """Per vehicle (sysid order), the mean horizontal distance (m) between the vehicle's reported
+    position (LOCAL_POSITION_NED, received at t) and the reference it was following: the position of
+    the SET_POSITION_TARGET_LOCAL_NED sent at t - ``lead_s`` (the bridge sends each reference
+    ``lead_s`` ahead, :class:`gcs.mavlink.modes.VehicleResponse`; with ``lead_s`` 0 it is the raw
+    setpoint in force), over the last ``last_s`` of the formation, from the run folder's
+    telemetry.tlog (both local NED, m; tlog stamps are wall-clock s)."""
+    rows = [r for r in csv.DictReader(open(out / "ticks.csv")) if r["phase"] == "formation"]
+    t_end = float(rows[-1]["wall"])
+    t_start = t_end - last_s
+    ignore_pos = mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    log = mavutil.mavlink_connection(str(out / "telemetry.tlog"))
+    sent: dict = {}                      # sysid -> ([t], [(x, y)])
+    seen: dict = {}                      # sysid -> [(t, x, y)] reported
+    while True:
+        m = log.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED"])
+        if m is None:
+            break
+        t = getattr(m, "_timestamp", 0.0)
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            if not (m.type_mask & ignore_pos) and math.isfinite(m.x) and math.isfinite(m.y):
+                ts, xy = sent.setdefault(m.target_system, ([], []))
+                ts.append(t)
+                xy.append((m.x, m.y))
+        elif t_start <= t <= t_end:
+            seen.setdefault(m.get_srcSystem(), []).append((t, m.x, m.y))
+    err = {}
+    for sysid, pts in seen.items():
+        if sysid not in sent:
+            continue
+        ts, xy = sent[sysid]
+        e = [math.hypot(x - xy[k][0], y - xy[k][1]) for t, x, y in pts
+             if (k := bisect.bisect_right(ts, t - lead_s) - 1) >= 0]
+        err[sysid] = float(np.mean(e))
+    return np.array([err[k] for k in sorted(err)])
 
 
 def main() -> int:
@@ -55,11 +111,19 @@ def main() -> int:
                     print(f"{name}: exit {code}: {s.get('error')} {err[-400:]}")
                 e = formation_errors(out)
                 res[name] = e
+                if name == "formation" and a.setpoint == "pva":
+                    raw, own = own_tracking(out, 0.0), own_tracking(out, PX4_SIH.lead_s)
+                    res["own"] = own
+                    print(f"PX4's own tracking of its references (setpoints sent {PX4_SIH.lead_s:g} s ahead), same "
+                          f"flight, last 10 s: mean {own.mean():.3f} m (per vehicle "
+                          f"{', '.join(f'{x:.2f}' for x in own)}); of the raw setpoints in force {raw.mean():.3f} m")
                 print(f"{name:>9} ({a.setpoint}): mean error over the last 10 s {e.mean():.3f} m "
                       f"(per follower {', '.join(f'{x:.2f}' for x in e)}), final max "
                       f"{s.get('final_position_error_max')}, loop p99 {1000 * s['loop']['period_p99']:.1f} ms")
         ratio = res["formation"].mean() / res["hold"].mean()
         print(f"formation / PX4's own hold = {ratio:.2f} (goal <= 1.5)")
+        if "own" in res:
+            print(f"formation / PX4's own tracking of its setpoints = {res['formation'].mean() / res['own'].mean():.2f}")
     return 0
 
 
