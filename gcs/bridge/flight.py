@@ -11,6 +11,17 @@
 6. **formation**: protocol (6) per follower for ``duration_s`` (:mod:`.formation_loop`);
 7. **finish** (:mod:`.finish`, on every path): hold, then land (or hold).
 
+Sharded (``opt.shard``, issue 12, docs/sharding.md): the flight connects to and flies only its own
+vehicles (its groups' followers and leader vehicles); the other shards' followers are remote
+agents whose shared z_j = x_j - h_j arrive over Zenoh (:class:`gcs.bridge.share.Share`). Every
+phase ends at a barrier of all shards (connected, armed, airborne, entry, formation, finish;
+:meth:`Share.barrier`): a shard that does not arrive within ``barrier_timeout_s`` aborts this one
+(FlightError naming it: the finish lands our vehicles, exit 1). The formation clock is common: the
+coordinator (the partition's first shard) proposes t0 = its wall clock + ``t0_lead_s`` once every
+shard is at the formation barrier, carried in its phase sample; every shard starts its formation
+time t = 0 at that wall-clock instant (one machine's clock, or clocks kept by NTP/PTP: the skew
+measured from the phase samples is in summary.json ``shard.clock``).
+
 The GCS HEARTBEAT (1 Hz) and the ticker are tasks of the flight; every task it starts is awaited or
 cancelled before :meth:`fly` returns. The transport is injected (:mod:`.transport`). Frames: the
 mission's NED about ``flight.origin``; each vehicle's setpoints in its own local NED
@@ -71,16 +82,46 @@ class Flight:
         self.vehicles: list[Vehicle] = []
         self.followers: dict[int, Vehicle] = {}
         self.leaders: dict[int, Vehicle] = {}
-        for spec in mission.vehicles:
+        self.share = None
+        self.partition = None
+        self.shard_record: dict = {}
+        specs = list(mission.vehicles)
+        top = mission.top
+        own = np.ones(top.M, dtype=bool)
+        if opt.shard is not None:
+            from gcs.bridge.share import Partition
+            if opt.assignment == "auto":
+                raise InputError("--assignment auto: not with --shard (a shard flies the vehicles of its own groups)")
+            self.partition = Partition.of_mission(opt.shard.spec, mission)
+            own, self.needs = self.partition.plan(opt.shard.name, top)
+            groups = {int(top.group_of[i]) for i in np.flatnonzero(own)}
+            specs = [s_ for s_ in specs if (own[s_.index] if s_.role == "follower" else s_.index in groups)]
+        self.own_followers = np.flatnonzero(own)          # follower indices this process flies
+        self.remote_followers = np.flatnonzero(~own)       # flown by other shards (their z_j over Zenoh)
+        for spec in specs:
             v = Vehicle(spec, None, opt.urls[spec.agent], self.mframe)
             v.gcs_sysid = opt.source_system
             v.requests = StreamRequests(min(50.0, max(30.0, opt.rate_hz)))
             v.on_problem = lambda v_, text: self.event("warn", text, v_)
             self.vehicles.append(v)
             (self.followers if spec.role == "follower" else self.leaders)[spec.index] = v
-        missing = [mission.top.follower_names[i] for i in range(mission.top.M) if i not in self.followers]
+        missing = [mission.top.follower_names[i] for i in self.own_followers if i not in self.followers]
         if missing:
             raise InputError(f"followers without a vehicle: {', '.join(missing)} (every follower must be flown)")
+        if opt.shard is not None:
+            from gcs.bridge.share import Share
+            so = opt.shard
+            # every remote agent, not only the in-neighbours: the distance monitor and the safety
+            # filter need the other shards' vehicles too (a subscription by region would scale better)
+            try:
+                self.share = Share(mission.name, so.name, self.partition, top.follower_names, mission.dyn.n,
+                                   listen=so.listen, connect=so.connect, needs=None, batch=so.batch,
+                                   max_future_s=max(0.5, so.t0_lead_s + 0.5))
+            except (InputError, FlightError):
+                raise
+            except Exception as exc:        # noqa: BLE001 - Zenoh could not open (a port taken): nothing flew
+                raise FlightError(f"--shard {so.name}: the Zenoh session did not open "
+                                  f"(listen {', '.join(so.listen) or '-'}): {exc}") from None
         self.position_rate_hz = min(50.0, max(30.0, opt.rate_hz))
         self.x0_leaders = np.asarray(mission.x0_leaders, dtype=float)   # x_0k(0): the leaders' slots
         self.t0_mono = time.monotonic()
@@ -103,6 +144,8 @@ class Flight:
         self.preflight_worker = None
         self.stopping = False
         self.status = None
+        self.barriers: dict = {}             # phase -> s waited at its barrier (sharded flights)
+        self.formation_start_wall = None     # UNIX s of the first formation instant (t = 0)
 
     def _default_transport(self):
         opt = self.opt
@@ -271,8 +314,42 @@ class Flight:
             elif k % 5 == 0:
                 print(self.status_line(), file=out, flush=True)
 
-    async def _formation(self) -> None:
-        self.t_form = self.now()
+    async def _barrier(self, phase: str) -> None:
+        """Sharded flights: wait until every shard has reached ``phase`` (FlightError naming the missing
+        shards after ``barrier_timeout_s``: the finish then lands our vehicles, exit 1)."""
+        if self.share is None:
+            return
+        t = self.t() if self.t_form is not None else 0.0
+        waited = await self.share.barrier(phase, self.opt.shard.barrier_timeout_s, t=t)
+        self.barriers[phase] = round(waited, 3)
+        self.event("info", f"shard {self.opt.shard.name}: every shard at {phase} (waited {waited:.2f} s)")
+
+    async def _agree_t0(self) -> float | None:
+        """Sharded flights: the common formation start t0 as a monotonic instant of this process (the
+        coordinator's wall-clock proposal converted with our own wall clock), after the formation
+        barrier; None unsharded (t0 is now)."""
+        if self.share is None:
+            return None
+        await self._barrier("formation")
+        so = self.opt.shard
+        coord = self.partition.shards[0]
+        if so.name == coord:
+            t0 = time.time() + so.t0_lead_s
+            self.share.propose_t0(t0)
+            source = "proposed"
+        else:
+            t0 = await self.share.wait_t0(coord, so.barrier_timeout_s)
+            source = f"from shard {coord}"
+        wall, mono = time.time(), self.now()
+        self.shard_record.update({"t0_wall": t0, "t0_source": source, "t0_known_ahead_s": round(t0 - wall, 4)})
+        self.event("info", f"shard {so.name}: formation t0 {t0:.3f} (UNIX s, {source}; {t0 - wall:+.3f} s from now)")
+        return mono + (t0 - wall)
+
+    async def _formation(self, t_form: float | None = None) -> None:
+        self.t_form = self.now() if t_form is None else t_form
+        if t_form is not None:              # sharded: the ticker shares our states from now; t < 0 until t0
+            await asyncio.sleep(max(0.0, t_form - self.now()))
+        self.formation_start_wall = time.time()
         self.phase = "formation"
         for v in self.followers.values():
             if v.held is None:              # a vehicle held before the start (e.g. geofence) stays held
@@ -295,6 +372,11 @@ class Flight:
                 print(file=sys.stdout)
         self.formation_end_t = self.t()
         self.phase = "finish"
+        if self.share is not None:          # hold where they are while the other shards finish too
+            for v in self.vehicles:
+                if v.setpoint_kind is not None and v.held is None:
+                    self.supervisor.hold(v, "formation done: waiting for the other shards")
+            await self._barrier("finish")
 
     def landing_confirmed(self) -> bool:
         """Every vehicle disarmed, or (``on_finish: hold`` after a completed flight) in its
@@ -321,6 +403,7 @@ class Flight:
         self.transport.attach(loop)
         tasks.append(loop.create_task(self._heartbeat()))
         await connect(self)
+        await self._barrier("connected")
         self.phase = "preflight"
         tasks.append(loop.create_task(self._watchdog(asyncio.current_task())))
         await run_preflight(self, "ground")
@@ -328,9 +411,11 @@ class Flight:
         self.arm_commanded = True       # the finish then waits for a HEARTBEAT that shows the outcome
         self.log("arming ...")
         await all_or_fail(actions.arm(self, v) for v in self.vehicles)
+        await self._barrier("armed")
         self.log("taking off ...")
         self.phase = "takeoff"
         await all_or_fail(actions.takeoff(self, v) for v in self.vehicles)
+        await self._barrier("airborne")
         plan = entry.plan(self) if self.opt.entry else None
         self.table = TickTable(self.rec, self.vehicles, self.ms.top.group_names, self.ms.dyn.position_index)
         # long-lived objects out of the collector's way: its full pass takes ~0.1 s, so it runs now,
@@ -340,9 +425,10 @@ class Flight:
         if plan is not None:
             await entry.fly_entry(self, plan)
         self.phase = "hover"
+        await self._barrier("entry")
         rep = await run_preflight(self, "hover")        # in a worker thread: the stream goes on
         await asyncio.to_thread(self._setup_formation, rep)   # its tables take ~0.1 s: off the loop too
-        await self._formation()
+        await self._formation(await self._agree_t0())
 
     # ================================================================ main
     async def fly(self) -> int:
@@ -443,6 +529,8 @@ class Flight:
             self.tlog.close()
             self.transport.detach(loop)
             self.transport.close()
+            if self.share is not None:
+                self.share.close()
             if self.preflight_worker is not None:
                 self.preflight_worker.close()
             for sig in (signal.SIGINT, signal.SIGTERM):

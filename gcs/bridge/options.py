@@ -9,7 +9,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
-__all__ = ["SetpointMode", "LoopKind", "RminAction", "StaleAction", "FinishAction", "Backend", "FlyOptions"]
+__all__ = ["SetpointMode", "LoopKind", "RminAction", "StaleAction", "FinishAction", "Backend", "ShardOptions",
+           "FlyOptions"]
 
 
 class SetpointMode(str, enum.Enum):
@@ -52,6 +53,26 @@ class FinishAction(str, enum.Enum):
 class Backend(str, enum.Enum):
     PYMAVLINK = "pymavlink"
     MAVSDK = "mavsdk"
+
+
+@dataclass(frozen=True)
+class ShardOptions:
+    """This process flies one shard of the mission (issue 12, docs/sharding.md).
+
+    ``name``: this shard; ``spec``: the partition by groups, ``"A=G1,G3;B=G2"`` (every group in
+    exactly one shard; :meth:`gcs.bridge.share.Partition.parse`); ``listen``, ``connect``: Zenoh
+    endpoints ``tcp/127.0.0.1:PORT``; ``barrier_timeout_s``: how long a phase barrier waits for the
+    other shards (s) before this shard aborts (its vehicles land, exit 1); ``t0_lead_s``: how far
+    ahead of the formation barrier the coordinator (the first shard of ``spec``) puts the common
+    formation start t0 (s of wall clock)."""
+
+    name: str
+    spec: str
+    listen: tuple = ()
+    connect: tuple = ()
+    barrier_timeout_s: float = 60.0
+    t0_lead_s: float = 0.5
+    batch: bool = False
 
 
 @dataclass
@@ -97,6 +118,7 @@ class FlyOptions:
     filter_latency_s: float | None = None    # its latency margin (s); None: what the flown loop is certified
                                              # with, at least the autopilot's acceleration response delay
     filter_amax_m_s2: float | None = None    # its acceleration limit (m/s^2); None: max_acceleration_m_s2
+    shard: ShardOptions | None = None         # None: this process flies the whole mission (no Zenoh)
     quiet: bool = False
     json_out: bool = False
     extra_summary: dict = field(default_factory=dict)

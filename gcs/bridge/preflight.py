@@ -106,9 +106,11 @@ def slot_initial(f) -> tuple[np.ndarray, np.ndarray]:
 
 
 def measured_initial(f, ground: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(x_init (M, n), x0_leaders (N, n)) from the vehicles' latest telemetry."""
+    """(x_init (M, n), x0_leaders (N, n)) from the vehicles' latest telemetry (a sharded flight's
+    other followers, which have no vehicle here: their slot state for t = 0)."""
     ms = f.ms
-    xi = np.array([_state(f, f.followers[i], ground) for i in range(ms.top.M)])
+    slot = f.x0_leaders[ms.top.group_of] + ms.formation.h(0.0)
+    xi = np.array([_state(f, f.followers[i], ground) if i in f.followers else slot[i] for i in range(ms.top.M)])
     xL = ms.x0_leaders.copy()
     for k, v in f.leaders.items():
         s = _state(f, v, True)

@@ -128,13 +128,22 @@ class BatchSample(NamedTuple):
 
 
 class PhaseSample(NamedTuple):
-    """One decoded phase sample: the sender has reached ``phase`` and has seen ``seen`` there."""
+    """One decoded phase sample: the sender has reached ``phase`` and has seen ``seen`` there.
+
+    Optional (None when absent): ``wall`` the sender's wall clock at sending (UNIX s), ``t0`` the
+    formation start it proposes (UNIX s, the coordinator's, :meth:`Share.propose_t0`), ``off`` the
+    one-way offsets it has measured from the other shards (shard -> s, the smallest receive wall
+    minus send wall: one-way latency + clock skew), for the two-way skew estimate
+    (:meth:`Share.clock`)."""
 
     sender: str
     epoch: int
     seq: int
     phase: str
     seen: tuple[str, ...]
+    wall: float | None = None
+    t0: float | None = None
+    off: dict | None = None
 
 
 # ---------------------------------------------------------------------------------------- keys
@@ -185,10 +194,20 @@ def encode_batch(sender: str, epoch: int, seq: int, n: int, records: Iterable[tu
             + _COUNT.pack(len(parts)) + b"".join(parts))
 
 
-def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[str]) -> bytes:
-    """The payload of one phase sample: the sender has reached ``phase`` and heard ``seen`` there."""
+def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[str], *, wall: float | None = None,
+                 t0: float | None = None, off: dict | None = None) -> bytes:
+    """The payload of one phase sample: the sender has reached ``phase`` and heard ``seen`` there;
+    optionally its wall clock (UNIX s), a proposed formation start t0 (UNIX s) and the one-way
+    offsets it measured (shard -> s); see :class:`PhaseSample`."""
     s = sender.encode()
-    body = json.dumps({"phase": phase, "seen": sorted(seen)}, separators=(",", ":")).encode()
+    obj = {"phase": phase, "seen": sorted(seen)}
+    if wall is not None:
+        obj["wall"] = float(wall)
+    if t0 is not None:
+        obj["t0"] = float(t0)
+    if off:
+        obj["off"] = {k: float(v) for k, v in sorted(off.items())}
+    body = json.dumps(obj, separators=(",", ":")).encode()
     return _HEAD.pack(MAGIC, SCHEMA, KIND_PHASE, 0, len(s), epoch, seq, math.nan) + s + body
 
 
@@ -303,8 +322,32 @@ def decode(payload: bytes, n: int, keep: set | None = None) -> AgentSample | Pha
         if not isinstance(obj, dict) or obj.get("phase") not in PHASES or not isinstance(obj.get("seen"), list) \
                 or not all(isinstance(x, str) and _NAME.match(x) for x in obj["seen"]):
             raise Rejected("garbage", "phase body")
-        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]))
+        wall, t0, off = _clock_value(obj.get("wall")), _clock_value(obj.get("t0")), obj.get("off")
+        if off is not None:
+            if not isinstance(off, dict) or len(off) > 256 or not all(
+                    isinstance(k, str) and _NAME.match(k) and _finite_number(x) and abs(x) < _MAX_OFFSET_S
+                    for k, x in off.items()):
+                raise Rejected("garbage", "phase offsets")
+            off = {k: float(x) for k, x in off.items()}
+        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]), wall, t0, off)
     raise Rejected("garbage", f"kind {kind}")
+
+
+_MAX_OFFSET_S = 3600.0        # a clock offset beyond an hour is a broken clock, not skew
+_WALL_RANGE = (1.0e9, 1.0e10)    # UNIX s: 2001 to 2286
+
+
+def _finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _clock_value(x):
+    """A wall-clock field of a phase sample (UNIX s) or None; anything else is garbage."""
+    if x is None:
+        return None
+    if not _finite_number(x) or not _WALL_RANGE[0] < x < _WALL_RANGE[1]:
+        raise Rejected("garbage", "phase clock")
+    return float(x)
 
 
 # ---------------------------------------------------------------------------------------- partition
@@ -440,6 +483,8 @@ class Share:
         self._P, self._V = np.full((M, 3), np.nan), np.full((M, 3), np.nan)
         self._stamp = np.full(M, np.nan)
         self._phases: dict[str, PhaseSample] = {}
+        self._offsets: dict[str, list] = {}       # shard -> receive wall - send wall of its phase samples (s)
+        self.t0_proposed: float | None = None     # the formation start we propose (UNIX s), in our phase samples
         self.published = 0
         self.unpublishable = 0
         self.received = 0
@@ -459,8 +504,12 @@ class Share:
             keys = [f"tvgf/{mission}/agent/*"] if self.needs is None else \
                 [key_agent(mission, a) for a in sorted(self.needs) if partition.owner.get(a) not in (None, shard)]
         self._subs = [self.session.declare_subscriber(k, self._inbox.append, allowed_origin=remote) for k in keys]
-        self._subs.append(self.session.declare_subscriber(f"tvgf/{mission}/shard/*/phase", self._inbox.append,
-                                                          allowed_origin=remote))
+        # phase samples are stamped with our wall clock on arrival (a few a second: one tuple built on
+        # Zenoh's thread), for the clock offsets (:meth:`clock`); the agent samples are not
+        self._phase_inbox: collections.deque = collections.deque(maxlen=4096)
+        put, wall = self._phase_inbox.append, time.time
+        self._subs.append(self.session.declare_subscriber(f"tvgf/{mission}/shard/*/phase",
+                                                          lambda smp: put((wall(), smp)), allowed_origin=remote))
         drop, block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
         self.batch = bool(batch)
         self._pubs = {} if batch else {
@@ -470,6 +519,7 @@ class Share:
                                                          express=express) if batch else None
         self._phase_pub = self.session.declare_publisher(key_phase(mission, shard), congestion_control=block)
         self._prefix = f"tvgf/{mission}/agent/"
+        self._last_phase: str | None = None
         self._closed = False
 
     # ------------------------------------------------------------------ publish
@@ -506,7 +556,9 @@ class Share:
         if phase not in PHASES:
             raise ValueError(f"unknown phase {phase!r}")
         self.phase_seq += 1
-        self._phase_pub.put(encode_phase(self.shard, self.epoch, self.phase_seq, phase, seen))
+        off = {p: min(v) for p, v in self._offsets.items() if v}
+        self._phase_pub.put(encode_phase(self.shard, self.epoch, self.phase_seq, phase, seen, wall=time.time(),
+                                         t0=self.t0_proposed, off=off))
 
     # ------------------------------------------------------------------ receive
     def _newer(self, who: str, epoch: int, seq: int) -> bool:
@@ -518,7 +570,7 @@ class Share:
         self._last[who] = (epoch, seq)
         return True
 
-    def _take(self, key: str, payload: bytes, t: float) -> None:
+    def _take(self, key: str, payload: bytes, t: float, arrived: float | None = None) -> None:
         try:
             got = decode(payload, self.n, self.needs)
         except Rejected as e:
@@ -533,6 +585,10 @@ class Share:
             else:
                 self._phases[got.sender] = got
                 self.accepted += 1
+                if arrived is not None and got.wall is not None:
+                    off = self._offsets.setdefault(got.sender, [])
+                    if len(off) < 10000:
+                        off.append(arrived - got.wall)
             return
         if isinstance(got, BatchSample):
             if key != key_batch(self.mission, got.sender) or got.sender not in self.partition.shards \
@@ -584,6 +640,19 @@ class Share:
         """Take every sample that has arrived (call in the tick, on the loop's thread); ``t`` is the
         receiver's formation time (s). Returns the newest accepted state of every remote agent (the
         stale rule is the controller's, from the stamps)."""
+        q = self._phase_inbox
+        for _ in range(len(q)):
+            try:
+                arrived, sample = q.popleft()
+            except IndexError:
+                break
+            self.received += 1
+            try:
+                key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            except Exception:                   # a sample we cannot even read: never into the loop
+                self.dropped["garbage"] += 1
+                continue
+            self._take(key, payload, t, arrived)
         for sample in self._arrived():
             self.received += 1
             try:
@@ -611,6 +680,7 @@ class Share:
         Correct on Zenoh's reliable, ordered links: when shard s has heard us, our link to s is up,
         so the sample we publish on leaving (which names s) reaches s too."""
         self.drain(t)
+        self._last_phase = phase
         k = PHASES.index(phase)
         others = [s for s in self.partition.shards if s != self.shard]
         there = {s for s in others if s in self._phases and PHASES.index(self._phases[s].phase) >= k}
@@ -631,6 +701,53 @@ class Share:
                                   f"{', '.join(missing) or 'all (they have not heard us)'} within {timeout_s:g} s")
             await asyncio.sleep(poll_s)
         return time.monotonic() - start
+
+    # ------------------------------------------------------------------ formation start and clocks
+    def propose_t0(self, t0_wall: float) -> None:
+        """Propose the common formation start t0 (UNIX s): carried in every phase sample from now on
+        (one is published at once, at the phase this shard last reached)."""
+        self.t0_proposed = float(t0_wall)
+        last = self._last_phase or PHASES[0]
+        others = [s for s in self.partition.shards if s != self.shard]
+        self.publish_phase(last, [s for s in others if s in self._phases])
+
+    def t0_from(self, shard: str) -> float | None:
+        """The formation start (UNIX s) ``shard`` proposes, if heard."""
+        p = self._phases.get(shard)
+        return None if p is None else p.t0
+
+    async def wait_t0(self, coordinator: str, timeout_s: float, poll_s: float = 0.02, t: float = 0.0) -> float:
+        """Wait (on the asyncio loop) for the coordinator's proposed t0 (UNIX s); FlightError naming it
+        after ``timeout_s``."""
+        start = time.monotonic()
+        while True:
+            self.drain(t)
+            t0 = self.t0_from(coordinator)
+            if t0 is not None:
+                return t0
+            if time.monotonic() - start > timeout_s:
+                raise FlightError(f"shard {self.shard}: no formation start (t0) from shard {coordinator} "
+                                  f"within {timeout_s:g} s")
+            await asyncio.sleep(poll_s)
+
+    def clock(self) -> dict:
+        """Clock offsets per other shard (s), from the phase samples' wall clocks: ``one_way_min`` /
+        ``one_way_p50`` the receive wall minus the send wall here (one-way latency + their clock's
+        lag behind ours), ``n`` samples, and when the peer reported its own direction, the two-way
+        estimates ``skew`` = (ours - theirs) / 2 (our clock minus theirs, s) and ``latency`` =
+        (ours + theirs) / 2 (NTP's rule on the smallest offsets: exact for a symmetric path)."""
+        out = {}
+        for peer, offs in self._offsets.items():
+            if not offs:
+                continue
+            a = np.array(offs)
+            d = {"n": int(a.size), "one_way_min": float(a.min()), "one_way_p50": float(np.median(a))}
+            back = (self._phases.get(peer).off or {}).get(self.shard) if peer in self._phases else None
+            if back is not None:
+                d["skew"] = (d["one_way_min"] - back) / 2.0
+                d["latency"] = (d["one_way_min"] + back) / 2.0
+            out[peer] = d
+        return out
 
     # ------------------------------------------------------------------ the record
     def counters(self) -> dict:

@@ -42,9 +42,12 @@ def build_summary(f, status: str, exit_code: int) -> dict:
     mon_f = sup.monitor_followers if sup is not None else None
     mon_a = sup.monitor_all if sup is not None else None
     below = sup.below_rmin() if sup is not None else False
-    fmax = _nanmax(fe)
+    own = np.asarray(getattr(f, "own_followers", np.arange(M)), dtype=int)   # sharded: ours only
+    if len(own) < M:
+        fe, fx, last = (np.where(np.isin(np.arange(M), own), a, np.nan) for a in (fe, fx, last))
+    fmax = _nanmax(fe[own]) if len(own) else None
     reached = bool(f.formation_started and f.formation_end_t is not None and fmax is not None
-                   and not np.isnan(fe).any() and fmax <= opt.tolerance_m and not below)
+                   and not np.isnan(fe[own]).any() and fmax <= opt.tolerance_m and not below)
     link = f.transport.stats(f.vehicles) if f.transport is not None else {}
     link.update({
         "setpoints_sent": sum(v.setpoints_sent for v in f.vehicles),
@@ -69,11 +72,12 @@ def build_summary(f, status: str, exit_code: int) -> dict:
                      f"distance below r_min; final = mean over the last {FINAL_WINDOW_S:g} s of the formation",
         "final_window_s": FINAL_WINDOW_S,
         "final_position_error_max": fmax,
-        "final_position_error": {ms.top.follower_names[i]: _f(fe[i]) for i in range(M)},
-        "final_error_group": {gnames[k]: _nanmax(fe[ms.top.members(k)]) for k in range(ms.top.N)},
-        "final_position_error_last_tick": {ms.top.follower_names[i]: _f(last[i]) for i in range(M)},
-        "final_error_max": _nanmax(fx),
-        "final_error": {ms.top.follower_names[i]: _f(fx[i]) for i in range(M)},
+        "final_position_error": {ms.top.follower_names[i]: _f(fe[i]) for i in own},
+        "final_error_group": {gnames[k]: _nanmax(fe[ms.top.members(k)]) for k in range(ms.top.N)
+                              if np.isin(ms.top.members(k), own).any()},
+        "final_position_error_last_tick": {ms.top.follower_names[i]: _f(last[i]) for i in own},
+        "final_error_max": _nanmax(fx[own]) if len(own) else None,
+        "final_error": {ms.top.follower_names[i]: _f(fx[i]) for i in own},
         "min_distance": {
             "groups": {gnames[k]: mon_f.min_group[k] for k in range(ms.top.N)} if mon_f else {},
             "between_groups": mon_f.min_between if mon_f else None,
@@ -105,8 +109,48 @@ def build_summary(f, status: str, exit_code: int) -> dict:
         "run_folder": os.path.abspath(f.rec.folder),
     }
     out["safety_filter"] = safety_block(f)
+    if getattr(f, "share", None) is not None:
+        out["shard"] = shard_block(f)
     out.update(opt.extra_summary)
     return out
+
+
+def _q(a, p):
+    a = np.asarray(a, dtype=float)
+    a = a[np.isfinite(a)]
+    return float(np.percentile(a, p)) if a.size else None
+
+
+def shard_block(f) -> dict:
+    """summary.json ``shard`` (sharded flights, :mod:`gcs.bridge.share`): the partition and what this
+    shard flew, the barriers (s waited per phase), the common formation start (``t0_wall`` UNIX s,
+    who proposed it; ``formation_start_wall`` when this shard's t = 0 came), the clock offsets per
+    other shard (s, :meth:`Share.clock`), the age of the needed remote agents' shared states at our
+    ticks (t - stamp, s; ``never`` ticks without one), the stale rule's drops (follower -> groups
+    dropped whole, first/last t, ticks) and the data plane's counters (:meth:`Share.counters`)."""
+    so, sh, tk, ms = f.opt.shard, f.share, f.ticker, f.ms
+    names, gn = ms.top.follower_names, ms.top.group_names
+    ages = np.asarray(tk.remote_age_s, dtype=float)
+    return {
+        "name": so.name,
+        "partition": so.spec,
+        "shards": list(f.partition.shards),
+        "own_followers": [names[i] for i in f.own_followers],
+        "own_vehicles": [v.name for v in f.vehicles],
+        "needs": sorted(f.needs),
+        "listen": list(so.listen), "connect": list(so.connect), "batch": so.batch,
+        "barrier_timeout_s": so.barrier_timeout_s,
+        "barriers_s": dict(f.barriers),
+        **f.shard_record,
+        "formation_start_wall": f.formation_start_wall,
+        "clock": sh.clock(),
+        "remote_age_s": {"p50": _q(ages, 50), "p99": _q(ages, 99), "max": _q(ages, 100), "n": int(ages.size),
+                         "never": int(np.isinf(ages).sum())},
+        "stale_rule": {names[i]: {"groups": [gn[k] for k in sorted(d["groups"])], "first_t": d["first_t"],
+                                  "last_t": d.get("last_t"), "ticks": d["ticks"]}
+                       for i, d in sorted(tk.stale_drops.items())},
+        "counters": sh.counters(),
+    }
 
 
 def safety_block(f) -> dict:

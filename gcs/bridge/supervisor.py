@@ -34,9 +34,14 @@ class Supervisor:
         self.warned_pairs: set = set()
         self.failsafe_tasks: set = set()
         labels = [self.group_of(v) for v in vs]
-        self.monitor_all = DistanceMonitor([v.name for v in vs], labels, ms.top.group_names)
-        self.follower_rows = [j for j, v in enumerate(vs) if v.role == "follower"]
-        self.monitor_followers = DistanceMonitor([vs[j].name for j in self.follower_rows],
+        # sharded flights: the other shards' followers (their shared positions) after our vehicles
+        remote = [int(i) for i in getattr(flight, "remote_followers", ())] if getattr(flight, "share", None) else []
+        names = [v.name for v in vs] + [ms.top.follower_names[i] for i in remote]
+        labels = labels + [int(ms.top.group_of[i]) for i in remote]
+        self.monitor_all = DistanceMonitor(names, labels, ms.top.group_names)
+        self.follower_rows = [j for j, v in enumerate(vs) if v.role == "follower"] + \
+            [len(vs) + r for r in range(len(remote))]
+        self.monitor_followers = DistanceMonitor([names[j] for j in self.follower_rows],
                                                  [labels[j] for j in self.follower_rows], ms.top.group_names)
         self.dmin_followers = None         # (per-group mins (N,), between) of the last formation tick
 
@@ -61,7 +66,8 @@ class Supervisor:
         f = self.f
         f.event("failsafe", f"group {f.ms.top.group_names[k]} holds: {reason}")
         for i in f.ms.top.members(k):
-            self.hold(f.followers[int(i)], f"group hold: {reason}")
+            if int(i) in f.followers:          # (sharded: another shard's group has no vehicle here)
+                self.hold(f.followers[int(i)], f"group hold: {reason}")
         if k in f.leaders:
             self.hold(f.leaders[k], f"group hold: {reason}")
 
@@ -100,19 +106,29 @@ class Supervisor:
             if v.setpoint_kind is not None and v.failsafe is None and v.position_age_s(now) > opt.stale_after_s:
                 self.stale(v, now)
 
-    def check_distances(self, t: float, P: np.ndarray, has: np.ndarray, dt: float, formation: bool) -> None:
-        """Distances and geofence on the tick's positions P (K, 3) (mission NED; ``has`` (K,))."""
+    def check_distances(self, t: float, P: np.ndarray, has: np.ndarray, dt: float, formation: bool,
+                        remote=None) -> None:
+        """Distances and geofence on the tick's positions P (K, 3) (mission NED; ``has`` (K,));
+        ``remote``: (P (R, 3), fresh (R,)) of the other shards' followers (sharded flights)."""
         f, opt = self.f, self.f.opt
         vs = f.vehicles
         P = np.where(has[:, None], P, 0.0)
         valid = has & np.array([v.setpoint_kind is not None and v.failsafe is None for v in vs])
+        K = len(vs)
         r = f.ms.r_min
         if formation:
-            gm, bm, d = self.monitor_all.update(t, P, dt, r, valid)
+            Pa, va = P, valid
+            if remote is not None:
+                Pa = np.concatenate([P, np.where(remote[1][:, None], remote[0], 0.0)])
+                va = np.concatenate([valid, remote[1]])
+            gm, bm, d = self.monitor_all.update(t, Pa, dt, r, va)
             fr = self.follower_rows
-            self.dmin_followers = self.monitor_followers.update(t, P[fr], dt, r, valid[fr])[:2]
+            self.dmin_followers = self.monitor_followers.update(t, Pa[fr], dt, r, va[fr])[:2]
             for a, b, dist in self.monitor_all.pairs_below(d, r + opt.warn_margin_m):
-                self._close_pair(vs[a], vs[b], (a, b), dist)
+                if a < K and b < K:
+                    self._close_pair(vs[a], vs[b], (a, b), dist)
+                elif min(a, b) < K:               # ours and another shard's: we act on ours only
+                    self._close_remote(vs[min(a, b)], self.monitor_all.names[max(a, b)], (a, b), dist)
         out = valid & outside_geofence(P, opt.geofence_radius_m)
         for j in np.flatnonzero(out):
             v = vs[j]
@@ -144,6 +160,29 @@ class Supervisor:
         elif key not in self.warned_pairs:
             self.warned_pairs.add(key)
             f.event("warn", f"{va.name}-{vb.name} {dist:.2f} m < r_min + margin = {r + opt.warn_margin_m:g} m")
+
+    def _close_remote(self, v, other: str, key, dist: float) -> None:
+        """Our vehicle v near another shard's follower ``other``: the r_min policy acts on v (that
+        shard acts on its own)."""
+        f, opt = self.f, self.f.opt
+        r = f.ms.r_min
+        if dist < r:
+            if ("rmin",) + key in self.warned_pairs:
+                return
+            self.warned_pairs.add(("rmin",) + key)
+            kind = "warn" if opt.on_rmin == RminAction.WARN else "failsafe"
+            f.event(kind, f"{v.name}-{other} (another shard's) {dist:.2f} m < r_min {r:g} m: "
+                          f"{opt.on_rmin.value} {v.name}")
+            if opt.on_rmin == RminAction.HOLD:
+                self.hold(v, f"below r_min with {other}")
+            elif opt.on_rmin == RminAction.LAND:
+                v.failsafe = f"below r_min ({dist:.2f} m)"
+                self.hold(v, v.failsafe)
+                self.failsafe_mode(v, "land")
+        elif key not in self.warned_pairs:
+            self.warned_pairs.add(key)
+            f.event("warn", f"{v.name}-{other} (another shard's) {dist:.2f} m < r_min + margin = "
+                            f"{r + opt.warn_margin_m:g} m")
 
     # ------------------------------------------------------------------ figures
     def below_rmin(self) -> bool:

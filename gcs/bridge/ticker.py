@@ -18,6 +18,15 @@ Between control and the setpoints, the runtime safety filter (:class:`SafetyStag
 and velocities of ALL vehicles, and a follower the filter corrects flies the filter's acceleration
 this tick (:meth:`gcs.bridge.formation_loop.FormationLoop.apply_filter`).
 
+Sharded flights (``flight.share``, :mod:`gcs.bridge.share`): the followers of other shards have no
+vehicle here. Their rows of the loop's (M, ...) arrays are NaN and they are not ``active``; each
+formation tick publishes our agents' z_i first (:meth:`FormationLoop.own_shared`, also during the
+lead before the common t0), drains the others' (``Share.drain``) and steps protocol (6) with them
+(``remote=``; the stale rule drops a whole zero-sum set whose remote member is older than
+``stale_after``, Assumption 6: each first drop is an event and in summary.json ``shard.stale_rule``).
+The remote vehicles' positions and velocities (mission NED, m, m/s) go to the distance monitor and
+to the safety filter as obstacles (no share of a constraint: our followers take all of it).
+
 A tick that raises is logged and counted; the stream never stops for it.
 """
 from __future__ import annotations
@@ -69,6 +78,9 @@ class Ticker:
         self.columns_set = False
         self.safety: SafetyStage | None = None     # made at the first formation tick (filter on)
         self._safety_checked = False
+        self.remote = None                 # the last RemoteStates drained (sharded flights)
+        self.remote_age_s: list[float] = []        # t - stamp of the needed remote agents at each formation tick
+        self.stale_drops: dict[int, dict] = {}     # follower -> {groups, first_t, ticks}: the stale rule acted
 
     # ------------------------------------------------------------------ loop
     async def run(self) -> None:
@@ -138,28 +150,83 @@ class Ticker:
         result = None
         if form:
             result = self._formation(t, now, dt, P, V, has, X, tb)
+        elif f.share is not None and f.formation_loop is not None and f.t_form is not None and f.phase == "hover":
+            self._share_before_t0(t, P, V, has, X)     # the lead before the common t0: the others get ours first
         for v in f.vehicles:
             if v.setpoint_kind == SetpointKind.HOLD or (v.setpoint_kind is not None and not form):
                 self._send(v, LocalSetpoint(SetpointType.POSITION, p_m=v.frame.to_local(v.hold_target_m)), now, tb)
                 v.last_accel_m_s2 = np.zeros(3)
         t_c = time.monotonic()
         self.part_s["control"].append(t_c - now)
-        f.supervisor.check_distances(t, P, has, dt, form)
+        if f.share is not None and self.remote is not None:
+            rs, R = self.remote, f.remote_followers
+            Pr = rs.P[R]
+            fresh = np.isfinite(Pr).all(axis=1) & (t - rs.stamp[R] <= f.opt.stale_after_s)
+            f.supervisor.check_distances(t, P, has, dt, form, remote=(Pr, fresh))
+        else:
+            f.supervisor.check_distances(t, P, has, dt, form)
         t_s = time.monotonic()
         self.part_s["safety"].append(t_s - t_c)
         if f.table is not None:
             f.table.row(f, t, dt, P, V, has, now, result)
         self.part_s["record"].append(time.monotonic() - t_s)
 
+    def _follower_arrays(self, P, V, has, X):
+        """(rows_f (M,) vehicle row per follower, -1 for another shard's; Xf (M, n), Pf, Vf (M, 3),
+        stamp_f (M,) formation s): NaN for followers without a position here."""
+        f = self.f
+        M, n = f.ms.top.M, f.ms.dyn.n
+        rows_f = np.full(M, -1)
+        for i, v in f.followers.items():
+            rows_f[i] = self._row[id(v)]
+        mine = rows_f >= 0
+        Xf, Pf, Vf = np.full((M, n), np.nan), np.full((M, 3), np.nan), np.full((M, 3), np.nan)
+        Xf[mine], Pf[mine], Vf[mine] = X[rows_f[mine]], P[rows_f[mine]], V[rows_f[mine]]
+        stamp_f = np.array([(f.followers[i].position_time_s - f.t_form) if mine[i] and has[rows_f[i]] else np.nan
+                            for i in range(M)])
+        return rows_f, Xf, Pf, Vf, stamp_f
+
+    def _share_before_t0(self, t, P, V, has, X) -> None:
+        f = self.f
+        _, Xf, Pf, Vf, stamp_f = self._follower_arrays(P, V, has, X)
+        f.share.publish(f.formation_loop.own_shared(t, Xf, stamp_f), Pf, Vf)
+        self.remote = f.share.drain(t)
+
+    def _share(self, t, Xf, Pf, Vf, stamp_f):
+        """Publish our agents' z_i, take the others' (sharded flights); returns ``remote`` for step."""
+        f = self.f
+        f.share.publish(f.formation_loop.own_shared(t, Xf, stamp_f), Pf, Vf)
+        rs = self.remote = f.share.drain(t)
+        idx = [f.ms.top.follower_names.index(a) for a in f.needs] if f.needs else []
+        if idx:
+            age = t - rs.stamp[idx]
+            self.remote_age_s.extend(np.where(np.isfinite(age), age, np.inf).tolist())
+        return rs.shared
+
+    def _stale_rule(self, t, loop_) -> None:
+        """Record where the stale rule dropped a zero-sum set this tick (loop_.dropped: i -> groups)."""
+        f = self.f
+        for i, groups in (getattr(loop_, "dropped", None) or {}).items():
+            d = self.stale_drops.get(i)
+            if d is None:
+                d = self.stale_drops[i] = {"groups": set(), "first_t": float(t), "ticks": 0}
+            new = set(groups) - d["groups"]
+            d["groups"] |= set(groups)
+            d["ticks"] += 1
+            d["last_t"] = float(t)
+            if new:
+                gn = f.ms.top.group_names
+                f.event("info", f"stale rule: drops the whole set of group(s) {', '.join(gn[k] for k in sorted(new))} "
+                                f"(an in-neighbour's shared state older than {f.opt.stale_after_s:g} s; Assumption 6)",
+                        f.followers.get(int(i)))
+
     def _formation(self, t, now, dt, P, V, has, X, tb):
         f = self.f
         ms, loop_ = f.ms, f.formation_loop
         M, N, n = ms.top.M, ms.top.N, ms.dyn.n
         row = self._row
-        rows_f = np.array([row[id(f.followers[i])] for i in range(M)])
-        Xf = X[rows_f]
-        stamp_f = np.array([(f.followers[i].position_time_s - f.t_form) if has[rows_f[i]] else np.nan
-                            for i in range(M)])
+        rows_f, Xf, Pf, Vf, stamp_f = self._follower_arrays(P, V, has, X)
+        mine = rows_f >= 0
         real = np.array([k in f.leaders for k in range(N)])
         Xl = np.full((N, n), np.nan)
         stamp_l = np.full(N, np.nan)
@@ -167,9 +234,12 @@ class Ticker:
             j = row[id(v)]
             if has[j]:
                 Xl[k], stamp_l[k] = X[j], v.position_time_s - f.t_form
-        active = np.array([f.followers[i].setpoint_kind == SetpointKind.FORMATION for i in range(M)])
-        kv = np.array([f.opt.velocity_gain_per_s or f.followers[i].autopilot.velocity_gain for i in range(M)])
-        res = loop_.step(t, Xf, stamp_f, real, Xl, stamp_l, active, P[rows_f], V[rows_f], kv)
+        active = np.array([mine[i] and f.followers[i].setpoint_kind == SetpointKind.FORMATION for i in range(M)])
+        kv = np.array([f.opt.velocity_gain_per_s or (f.followers[i].autopilot.velocity_gain if mine[i] else 1.0)
+                       for i in range(M)])
+        remote = self._share(t, Xf, Pf, Vf, stamp_f) if f.share is not None else None
+        res = loop_.step(t, Xf, stamp_f, real, Xl, stamp_l, active, Pf, Vf, kv, remote=remote)
+        self._stale_rule(t, loop_)
         for k in res.leader_stale:
             f.supervisor.hold_group(k, f"pinned leader {ms.leader_names[k]} stale (no state within "
                                        f"{f.opt.stale_after_s:g} s)")
@@ -347,11 +417,27 @@ class SafetyStage:
 
     def tick(self, t: float, P: np.ndarray, V: np.ndarray, has: np.ndarray, res, rows_f: np.ndarray,
              kv: np.ndarray) -> None:
+        """rows_f (M,): each follower's vehicle row (-1: flown by another shard, whose vehicle is an
+        obstacle row after ours when its position was received: :attr:`Ticker.remote`)."""
         f, loop_ = self.f, self.f.formation_loop
         M = len(rows_f)
-        A0 = np.zeros((self.K, 3))
-        ctrl = np.zeros(self.K, dtype=bool)
-        form = np.array([f.followers[i].setpoint_kind == SetpointKind.FORMATION for i in range(M)], dtype=bool)
+        rem = f.ticker.remote if getattr(f, "share", None) is not None else None
+        names_extra: list[str] = []
+        if rem is not None and len(f.remote_followers):
+            R = f.remote_followers
+            Pr, Vr = rem.P[R], rem.V[R]
+            hr = np.isfinite(Pr).all(axis=1) & np.isfinite(Vr).all(axis=1)
+            P = np.concatenate([P, np.where(hr[:, None], Pr, np.nan)])
+            V = np.concatenate([V, np.where(hr[:, None], Vr, 0.0)])
+            has = np.concatenate([has, hr])
+            names_extra = [f.ms.top.follower_names[i] for i in R]
+        K = len(P)
+        mine = rows_f >= 0
+        rows_f = np.where(mine, rows_f, 0)        # gathers below are masked by ``ok`` (only our followers)
+        A0 = np.zeros((K, 3))
+        ctrl = np.zeros(K, dtype=bool)
+        form = np.array([mine[i] and f.followers[i].setpoint_kind == SetpointKind.FORMATION for i in range(M)],
+                        dtype=bool)
         ok = res.flown & form & np.isfinite(res.accel).all(axis=1)
         A0[rows_f[ok]] = res.accel[ok]
         ctrl[rows_f[ok]] = True
@@ -378,10 +464,10 @@ class SafetyStage:
                 self.first_t = t
             self.max_correction = np.maximum(self.max_correction, corr)
             names = f.ms.top.follower_names
-            vs = f.vehicles
+            vnames = [v.name for v in f.vehicles] + names_extra
             for i in np.flatnonzero(act):
                 j = int(fr.nearest[rows_f[i]])
-                other = vs[j].name if j >= 0 else None
+                other = vnames[j] if j >= 0 else None
                 self.largest.append((float(corr[i]), t, names[i], other, float(fr.min_distance[rows_f[i]])))
                 if i not in self.first_vehicle:
                     self.first_vehicle.add(int(i))

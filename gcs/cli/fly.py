@@ -5,6 +5,12 @@ vehicle with system id s on ``udpin:127.0.0.1:(14540 + s - 1)``), runs the prefl
 measured states, flies the formation and writes a run folder (see gcs/bridge/records.py).
 Exit status: 0 formation reached (final tracking error <= tolerance, no distance below r_min),
 1 preflight failed / flight aborted / formation not reached, 2 bad input, 130 interrupted.
+
+Sharded (issue 12, docs/sharding.md): ``tvgf fly MISSION --shard A --shards "A=G1,G3;B=G2"
+--share-listen tcp/127.0.0.1:7447`` (and ``--share-connect`` in the other shard) flies only shard
+A's groups and exchanges the agents' shared states and the phases with the other shards over Zenoh.
+A shard that misses a phase barrier for ``--barrier-timeout`` s ends this one: exit 1, its vehicles
+landed, the reason naming the missing shard.
 """
 from __future__ import annotations
 
@@ -18,7 +24,7 @@ import sys
 
 from gcs.bridge.flight import Flight
 from gcs.bridge.link import LinkError, check_url
-from gcs.bridge.options import FlyOptions
+from gcs.bridge.options import FlyOptions, ShardOptions
 from gcs.errors import InputError
 from gcs.mavlink.signing import parse_key
 from gcs.mission.loader import load_mission
@@ -85,6 +91,21 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     f.add_argument("--realtime", action="store_true",
                    help="run at real-time priority (SCHED_RR 10) so other processes cannot delay a tick; needs "
                         "root, CAP_SYS_NICE or an rtprio limit (refused: normal priority, logged)")
+    sh = p.add_argument_group("shards (issue 12: one mission flown by several tvgf fly processes over Zenoh)")
+    sh.add_argument("--shard", metavar="NAME", help="fly only this shard's groups (needs --shards and an endpoint)")
+    sh.add_argument("--shards", metavar="A=G1,G2;B=G3",
+                    help="the partition by groups: every group of the mission in exactly one shard; the first "
+                         "shard named coordinates the common formation start t0. The same in every shard")
+    sh.add_argument("--share-listen", action="append", default=[], metavar="tcp/127.0.0.1:PORT",
+                    help="Zenoh endpoint this shard listens on (repeatable; loopback only: the shared data is "
+                         "not signed yet)")
+    sh.add_argument("--share-connect", action="append", default=[], metavar="tcp/127.0.0.1:PORT",
+                    help="Zenoh endpoint of another shard to connect to (repeatable; loopback only)")
+    sh.add_argument("--barrier-timeout", type=float, default=None, metavar="S",
+                    help="s a phase barrier waits for the other shards before this shard lands its vehicles and "
+                         "exits 1 (default 60)")
+    sh.add_argument("--share-batch", action="store_true",
+                    help="one Zenoh sample per shard and tick with all its agents (every shard must say the same)")
     o = p.add_argument_group("output")
     o.add_argument("--out", metavar="DIR", help="run folder (default runs/MISSION-UTCSTAMP)")
     o.add_argument("--json", action="store_true", help="print summary.json on stdout (progress on stderr)")
@@ -152,8 +173,42 @@ def resolve_urls(mission, connect: list[str], port_base: int) -> dict[str, str]:
     return urls
 
 
+def shard_options(args, mission) -> ShardOptions | None:
+    """The --shard options checked against the mission (InputError, exit 2, naming the option)."""
+    name = getattr(args, "shard", None)
+    spec = getattr(args, "shards", None)
+    listen = list(getattr(args, "share_listen", None) or [])
+    connect = list(getattr(args, "share_connect", None) or [])
+    timeout = getattr(args, "barrier_timeout", None)
+    batch = bool(getattr(args, "share_batch", False))
+    if name is None:
+        given = [o for o, v in (("--shards", spec), ("--share-listen", listen), ("--share-connect", connect),
+                                ("--barrier-timeout", timeout), ("--share-batch", batch)) if v]
+        if given:
+            raise InputError(f"{given[0]}: only with --shard NAME")
+        return None
+    if not spec:
+        raise InputError(f"--shard {name}: needs --shards NAME=GROUP,GROUP;NAME=GROUP (the partition by groups)")
+    from gcs.bridge.share import Partition, _check_name, _endpoints
+    _check_name("--shard", name)
+    part = Partition.of_mission(spec, mission)
+    if name not in part.shards:
+        raise InputError(f"--shard {name}: not one of the shards of --shards ({', '.join(part.shards)})")
+    _endpoints("--share-listen", listen)
+    _endpoints("--share-connect", connect)
+    if len(part.shards) > 1 and not (listen or connect):
+        raise InputError("--shard: needs --share-listen or --share-connect tcp/127.0.0.1:PORT to reach the other "
+                         "shards")
+    _positive("--barrier-timeout", timeout, 3600)
+    if (getattr(args, "assignment", None) or getattr(mission.flight, "assignment", "named")) == "auto":
+        raise InputError("--assignment auto: not with --shard (a shard flies the vehicles of its own groups)")
+    return ShardOptions(name=name, spec=spec, listen=tuple(listen), connect=tuple(connect),
+                        barrier_timeout_s=60.0 if timeout is None else float(timeout), batch=batch)
+
+
 def options_from_args(args, mission) -> FlyOptions:
     fl = mission.flight
+    shard = shard_options(args, mission)
     _positive("--rate", args.rate, 50)
     for nm in ("duration", "altitude", "max_velocity", "max_acceleration", "stale_after", "geofence_radius",
                "tolerance", "velocity_gain", "connect_timeout", "arm_timeout", "takeoff_timeout", "land_timeout"):
@@ -171,7 +226,8 @@ def options_from_args(args, mission) -> FlyOptions:
         raise InputError("--setpoint pva: tracks the agents' reference states; needs --loop reference "
                          "(or flight.loop: reference)")
     urls = resolve_urls(mission, args.connect, args.port_base)
-    out = args.out or os.path.join("runs", f"{mission.name}-{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}")
+    out = args.out or os.path.join("runs", f"{mission.name}-{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}"
+                                   + (f"-{shard.name}" if shard else ""))
     pick = lambda a, b: a if a is not None else b   # noqa: E731
     return FlyOptions(
         urls=urls, out_dir=out, rate_hz=pick(args.rate, fl.rate), duration_s=pick(args.duration, fl.duration),
@@ -190,7 +246,7 @@ def options_from_args(args, mission) -> FlyOptions:
         assignment=pick(getattr(args, "assignment", None), getattr(fl, "assignment", "named")),
         vehicle_drag_per_s=getattr(args, "vehicle_drag", None), setpoint_lead_s=getattr(args, "setpoint_lead", None),
         backend=getattr(args, "backend", "pymavlink"), forward=tuple(getattr(args, "forward", []) or ()),
-        quiet=args.quiet, json_out=args.json, **_filter_options(args))
+        shard=shard, quiet=args.quiet, json_out=args.json, **_filter_options(args))
 
 
 def format_summary(s: dict) -> str:
@@ -229,6 +285,17 @@ def format_summary(s: dict) -> str:
         lines.append(f"  PREFLIGHT OVERRIDDEN with --force: {', '.join(pre)}")
     for fs in s["failsafes"]:
         lines.append(f"  failsafe at t={f(fs['t'], ' s')}: {fs['vehicle'] or ''} {fs['reason']}")
+    sd = s.get("shard")
+    if sd:
+        ck = "; ".join(f"{p} skew {f(c.get('skew'), ' s')} one-way min {f(c.get('one_way_min'), ' s')}"
+                       for p, c in (sd.get("clock") or {}).items())
+        age = sd.get("remote_age_s") or {}
+        lines.append(f"  shard {sd['name']} of {', '.join(sd['shards'])}: t0 {sd.get('t0_wall') or 0:.3f} "
+                     f"({sd.get('t0_source', '-')}); remote data age p50 {f(age.get('p50'), ' s')} "
+                     f"p99 {f(age.get('p99'), ' s')}; {ck or 'no clock samples'}")
+        for nm, d in (sd.get("stale_rule") or {}).items():
+            lines.append(f"  stale rule: {nm} dropped {', '.join(d['groups'])} from t={f(d['first_t'], ' s')} "
+                         f"({d['ticks']} ticks)")
     if s.get("error"):
         lines.append(f"  error: {s['error']}")
     lines.append(f"  run folder: {s['run_folder']}")
