@@ -1,0 +1,330 @@
+"""`tvgf fly --shard` (issue 12): one mission flown by several `tvgf fly` processes over Zenoh.
+
+Fast tier: the shard options and their one-line errors (exit 2), the phase sample's clock fields,
+two in-process sessions agreeing on t0 and measuring their clock offsets, and the barrier abort
+path of a flight whose other shard never comes (exit 1, the missing shard named, nothing armed).
+e2e: one `tvgf fleet` with demo-uav's 13 vehicles flown by two shards A = G1, G3 and B = G2 (F1,
+F2 -> F4 and F5, F6 -> F9 cross between them) on 127.0.0.1; then the same with B killed (SIGKILL)
+mid-formation. Assertions are about behaviour (reached within the mission's tolerance, exit codes,
+agreement within one tick), not exact figures: the fleet's personas may become slower or noisier.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gcs.bridge import share as sh
+from gcs.bridge.share import Partition, Share, decode, encode_phase
+from gcs.cli import fly as cli_fly
+from gcs.errors import FlightError, InputError
+from gcs.mission.loader import load_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = str(ROOT / "missions" / "demo-uav.yaml")
+SPEC = "A=G1,G3;B=G2"
+OWN_A = {"F1", "F2", "F3", "F7", "F8", "F9", "F10", "L1", "L3"}
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _port() -> int:
+    """A free TCP port on 127.0.0.1 for a Zenoh listener (the OS picks it; closed before use)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _args(*argv):
+    p = cli_fly.add_arguments(argparse.ArgumentParser())
+    return p.parse_args([DEMO, *argv])
+
+
+@pytest.fixture(scope="module")
+def demo():
+    return load_mission(DEMO)
+
+
+# ------------------------------------------------------------------------------ options
+def test_shard_options_parse_into_the_flight_options(demo):
+    opt = cli_fly.options_from_args(_args("--shard", "B", "--shards", SPEC, "--share-connect", "tcp/127.0.0.1:7447",
+                                          "--share-connect", "tcp/127.0.0.1:7448", "--barrier-timeout", "12",
+                                          "--out", "/tmp/x"), demo)
+    so = opt.shard
+    assert so.name == "B" and so.spec == SPEC and so.listen == ()
+    assert so.connect == ("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448") and so.barrier_timeout_s == 12.0
+    assert cli_fly.options_from_args(_args("--out", "/tmp/x"), demo).shard is None     # unsharded: as before
+    # the default run folder names the shard, so two shards started the same second do not share one
+    a = _args("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447")
+    assert cli_fly.options_from_args(a, demo).out_dir.endswith("-A")
+
+
+@pytest.mark.parametrize("argv, words", [
+    (("--shards", SPEC), ["--shards", "only with --shard"]),
+    (("--share-listen", "tcp/127.0.0.1:7447"), ["--share-listen", "only with --shard"]),
+    (("--shard", "A"), ["--shard A", "needs --shards"]),
+    (("--shard", "A", "--shards", SPEC), ["--share-listen or --share-connect"]),
+    (("--shard", "C", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447"), ["--shard C", "A, B"]),
+    (("--shard", "A", "--shards", "A=G1,G3;B=G2,G9", "--share-listen", "tcp/127.0.0.1:7447"), ["unknown group 'G9'"]),
+    (("--shard", "A", "--shards", "A=G1,G3;B=G2,G3", "--share-listen", "tcp/127.0.0.1:7447"), ["G3 in both A and B"]),
+    (("--shard", "A", "--shards", "A=G1;B=G2", "--share-listen", "tcp/127.0.0.1:7447"), ["G3 are in no shard"]),
+    (("--shard", "A", "--shards", "A G1", "--share-listen", "tcp/127.0.0.1:7447"), ["expected NAME=GROUP"]),
+    (("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/10.0.0.2:7447"), ["--share-listen", "tcp/127.0.0.1:PORT"]),
+    (("--shard", "A", "--shards", SPEC, "--share-connect", "udp/127.0.0.1:7447"), ["--share-connect", "loopback"]),
+    (("--shard", "A", "--shards", SPEC, "--share-connect", "tcp/127.0.0.1:70000"), ["--share-connect"]),
+    (("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447", "--barrier-timeout", "0"),
+     ["--barrier-timeout", "> 0"]),
+    (("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447", "--assignment", "auto"),
+     ["--assignment auto", "--shard"]),
+    (("--shard", "A/x", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447"), ["--shard", "letters"]),
+])
+def test_bad_shard_options_are_one_line_input_errors(demo, argv, words):
+    with pytest.raises(InputError) as e:
+        cli_fly.options_from_args(_args(*argv, "--out", "/tmp/x"), demo)
+    msg = str(e.value)
+    assert "\n" not in msg and all(w in msg for w in words), msg
+
+
+def test_bad_endpoint_exits_2_with_one_line_and_no_traceback(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", DEMO, "--shard", "A", "--shards", SPEC,
+                        "--share-listen", "tcp/0.0.0.0:7447", "--out", str(tmp_path / "r")], cwd=str(ROOT),
+                       env=_env(), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    err = r.stderr.strip()
+    assert err.count("\n") == 0 and "--share-listen" in err and "tcp/127.0.0.1:PORT" in err, err
+    assert "Traceback" not in err and not (tmp_path / "r").exists()
+
+
+# ------------------------------------------------------------------------------ phase samples and clocks
+def test_phase_sample_carries_wall_clock_t0_and_offsets():
+    raw = encode_phase("A", 3, 9, "formation", ["B"], wall=1.8e9, t0=1.8e9 + 0.5, off={"B": 0.0012})
+    got = decode(raw, 4)
+    assert got.phase == "formation" and got.seen == ("B",)
+    assert got.wall == 1.8e9 and got.t0 == 1.8e9 + 0.5 and got.off == {"B": 0.0012}
+    old = decode(encode_phase("A", 3, 9, "armed", []), 4)          # the fields are optional
+    assert old.wall is None and old.t0 is None and old.off is None
+    for body in (b'{"phase":"armed","seen":[],"wall":NaN}', b'{"phase":"armed","seen":[],"t0":5}',
+                 b'{"phase":"armed","seen":[],"t0":"soon"}', b'{"phase":"armed","seen":[],"off":{"B":1e9}}',
+                 b'{"phase":"armed","seen":[],"off":{"B/x":0.1}}', b'{"phase":"armed","seen":[],"off":[1]}',
+                 b'{"phase":"armed","seen":[],"wall":true}'):
+        head = encode_phase("A", 3, 9, "armed", [])
+        raw = head[:len(head) - len(b'{"phase":"armed","seen":[]}')] + body
+        with pytest.raises(sh.Rejected) as e:
+            decode(raw, 4)
+        assert e.value.reason == "garbage", body
+
+
+def _pair(demo, timeout_s=20.0):
+    part = Partition.of_mission(SPEC, demo)
+    port = _port()
+    names = demo.top.follower_names
+    a = Share("demo-uav", "A", part, names, demo.dyn.n, listen=[f"tcp/127.0.0.1:{port}"])
+    b = Share("demo-uav", "B", part, names, demo.dyn.n, connect=[f"tcp/127.0.0.1:{port}"])
+    return a, b
+
+
+def test_two_sessions_agree_on_t0_and_measure_their_clock_offsets(demo):
+    a, b = _pair(demo)
+    with a, b:
+        async def both():
+            await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
+            await asyncio.gather(a.barrier("formation", 20.0), b.barrier("formation", 20.0))
+            t0 = time.time() + 0.5
+            a.propose_t0(t0)
+            return t0, await b.wait_t0("A", 10.0)
+        t0, got = asyncio.run(both())
+        assert got == t0
+        ca, cb = a.clock(), b.clock()
+        assert ca["B"]["n"] > 0 and cb["A"]["n"] > 0
+        # one machine, one clock: the one-way offsets are latencies (>= 0 up to rounding), the skew ~0
+        for c in (ca["B"], cb["A"]):
+            assert -0.005 < c["one_way_min"] < 0.5
+        assert "skew" in ca["B"] or "skew" in cb["A"]          # the later one heard the other's report
+        for c in (ca["B"], cb["A"]):
+            if "skew" in c:
+                assert abs(c["skew"]) < 0.05 and c["latency"] >= -0.005
+        with pytest.raises(FlightError) as e:                    # nobody proposes: the wait ends, naming A
+            asyncio.run(a.wait_t0("B", 0.3))
+        assert "shard B" in str(e.value) and "t0" in str(e.value)
+
+
+# ------------------------------------------------------------------------------ flights
+def _fleet():
+    from gcs.cli.demo import fleet_arguments
+    from gcs.cli.fleet_process import FleetProcess
+    return FleetProcess(fleet_arguments(DEMO, "px4", 0.0, None, None, []))
+
+
+def _shard(name: str, fleet, out: Path, endpoint: list[str], *extra) -> subprocess.Popen:
+    ms = load_mission(DEMO)
+    urls = fleet.urls_by_name()
+    own = OWN_A if name == "A" else set(urls) - OWN_A
+    con = [a for v in ms.vehicles if v.agent in own for a in ("--connect", f"{v.agent}={urls[v.agent]}")]
+    cmd = [sys.executable, "-m", "gcs.cli", "fly", DEMO, *con, "--shard", name, "--shards", SPEC, *endpoint,
+           "--altitude", "3", "--out", str(out), *extra]
+    return subprocess.Popen(cmd, cwd=str(ROOT), env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _summary(folder: Path) -> dict:
+    return json.loads((folder / "summary.json").read_text())
+
+
+@pytest.mark.e2e
+def test_barrier_timeout_aborts_the_shard_naming_the_missing_one(tmp_path):
+    """Shard A alone (B never starts): the connected barrier gives up after --barrier-timeout, the
+    flight ends through the finish (nothing armed), exit 1, the last stderr line names B."""
+    t_start = time.monotonic()
+    with _fleet() as fleet:
+        p = _shard("A", fleet, tmp_path / "A", ["--share-listen", f"tcp/127.0.0.1:{_port()}"],
+                   "--barrier-timeout", "2")
+        out, err = p.communicate(timeout=90)
+    assert p.returncode == 1, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert "phase connected not reached by B within 2 s" in last, last
+    s = _summary(tmp_path / "A")
+    assert s["status"] == "aborted" and s["armed_at_end"] == [] and "not reached by B" in s["error"]
+    assert s["shard"]["name"] == "A" and "connected" not in s["shard"]["barriers_s"]
+    assert time.monotonic() - t_start < 60
+
+
+def _wait_event(folder: Path, text: str, timeout: float) -> bool:
+    ev = folder / "events.jsonl"
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if ev.exists() and text in ev.read_text():
+            return True
+        time.sleep(0.2)
+    return False
+
+
+@pytest.mark.e2e
+def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
+    t_start = time.monotonic()
+    port = _port()
+    with _fleet() as fleet:
+        a = _shard("A", fleet, tmp_path / "A", ["--share-listen", f"tcp/127.0.0.1:{port}"], "--duration", "15",
+                   "--barrier-timeout", "30")
+        b = _shard("B", fleet, tmp_path / "B", ["--share-connect", f"tcp/127.0.0.1:{port}"], "--duration", "15",
+                   "--barrier-timeout", "30")
+        outs = {n: p.communicate(timeout=150) for n, p in (("A", a), ("B", b))}
+    wall = time.monotonic() - t_start
+    assert a.returncode == 0, outs["A"][1][-3000:] + outs["A"][0][-3000:]
+    assert b.returncode == 0, outs["B"][1][-3000:] + outs["B"][0][-3000:]
+    sa, sb = _summary(tmp_path / "A"), _summary(tmp_path / "B")
+    ms = load_mission(DEMO)
+    # every follower flown by exactly one shard, each within the mission's tolerance
+    own = sa["shard"]["own_followers"] + sb["shard"]["own_followers"]
+    assert sorted(own) == sorted(ms.top.follower_names)
+    errs = {**sa["final_position_error"], **sb["final_position_error"]}
+    assert set(errs) == set(ms.top.follower_names)
+    assert all(e is not None and e <= sa["tolerance"] for e in errs.values()), errs
+    assert sa["formation_reached"] and sb["formation_reached"]
+    assert sa["shard"]["needs"] == ["F5", "F6"] and sb["shard"]["needs"] == ["F1", "F2"]
+    # one t0 for both (the coordinator A's), both formation clocks started within one tick of it
+    period = 1.0 / sa["rate"]
+    assert sa["shard"]["t0_wall"] == sb["shard"]["t0_wall"]
+    assert sa["shard"]["t0_source"] == "proposed" and sb["shard"]["t0_source"] == "from shard A"
+    assert abs(sa["shard"]["formation_start_wall"] - sb["shard"]["formation_start_wall"]) < period
+    assert abs(sa["shard"]["formation_start_wall"] - sa["shard"]["t0_wall"]) < period
+    # the clock offsets are recorded (one machine: the skew is ~0)
+    for s, peer in ((sa, "B"), (sb, "A")):
+        c = s["shard"]["clock"][peer]
+        assert c["n"] > 0 and c["one_way_min"] is not None
+        if "skew" in c:
+            assert abs(c["skew"]) < 0.05
+        assert set(s["shard"]["barriers_s"]) == {"connected", "armed", "airborne", "entry", "formation", "finish"}
+        assert s["link"]["setpoint_gaps_over_100ms"] == 0, s["link"]["setpoint_gap_max"]
+        assert s["shard"]["stale_rule"] == {}
+        assert s["shard"]["remote_age_s"]["never"] == 0 and s["shard"]["remote_age_s"]["p99"] < 1.0
+        cnt = s["shard"]["counters"]
+        assert cnt["published"] > 0 and cnt["accepted"] > 0 and cnt["dropped"] == {}
+        assert s["armed_at_end"] == [] and s["failsafes"] == []
+    # the distance monitor saw the other shard's followers too (pairs across shards)
+    assert sa["min_distance"]["groups"]["G2"]["value"] is not None
+    print(f"\ntwo shards: wall {wall:.1f} s; start skew {1e3 * abs(sa['shard']['formation_start_wall'] - sb['shard']['formation_start_wall']):.2f} ms;"
+          f" clock {sa['shard']['clock']['B']} / {sb['shard']['clock']['A']}; age p99 "
+          f"{sa['shard']['remote_age_s']['p99']:.4f} / {sb['shard']['remote_age_s']['p99']:.4f} s; loop p99 "
+          f"{sa['loop']['period_p99']:.4f} / {sb['loop']['period_p99']:.4f} s; setpoint gap max "
+          f"{sa['link']['setpoint_gap_max']:.3f} / {sb['link']['setpoint_gap_max']:.3f} s")
+    assert wall < 120
+
+
+def _main_mode(url: str, sysid: int, timeout: float) -> int | None:
+    """PX4 main mode of vehicle ``sysid`` from its next HEARTBEAT, heard on a new link of ours."""
+    from pymavlink import mavutil
+    m = mavutil.mavlink_connection(url, source_system=250, source_component=190)
+    try:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m.mav.heartbeat_send(6, 8, 0, 0, 0)        # GCS, invalid autopilot: so the vehicle answers us
+            hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if hb is not None and hb.get_srcSystem() == sysid:
+                return (hb.custom_mode >> 16) & 0xFF
+        return None
+    finally:
+        m.close()
+
+
+@pytest.mark.e2e
+def test_a_killed_shard_leaves_the_other_on_the_stale_rule_and_its_vehicles_to_their_failsafe(tmp_path):
+    t_start = time.monotonic()
+    port = _port()
+    with _fleet() as fleet:
+        a = _shard("A", fleet, tmp_path / "A", ["--share-listen", f"tcp/127.0.0.1:{port}"], "--duration", "16",
+                   "--barrier-timeout", "4", "--land-timeout", "20")
+        b = _shard("B", fleet, tmp_path / "B", ["--share-connect", f"tcp/127.0.0.1:{port}"], "--duration", "16",
+                   "--barrier-timeout", "4")
+        try:
+            assert _wait_event(tmp_path / "B", "formation started", 60), "B never started its formation"
+            time.sleep(4.0)
+            b.send_signal(signal.SIGKILL)
+            t_kill = time.monotonic()
+            b.wait(10)
+            # B's vehicles: nobody streams their setpoints any more; after COM_OF_LOSS_T (1 s) PX4 leaves
+            # OFFBOARD on its own (the offboard-loss failsafe): F4 seen outside OFFBOARD within 10 s
+            v = next(x for x in fleet.vehicles if x["name"] == "F4")
+            mode = None
+            end = time.monotonic() + 10.0
+            while time.monotonic() < end:
+                mode = _main_mode(fleet.url(fleet.vehicles.index(v)), int(v["sysid"]), 2.0)
+                if mode is not None and mode != 6:
+                    break
+                time.sleep(0.5)
+            assert mode is not None and mode != 6, f"F4 still in OFFBOARD (main mode {mode})"
+            out, err = a.communicate(timeout=90)
+        finally:
+            for p in (a, b):
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+    wall = time.monotonic() - t_start
+    assert a.returncode == 1, err[-3000:]
+    last = err.strip().splitlines()[-1]
+    assert "phase finish not reached by B within 4 s" in last, last
+    s = _summary(tmp_path / "A")
+    assert s["status"] == "aborted" and "not reached by B" in s["error"]
+    # the stale rule: F9 (G3) listens to F5, F6 (G2, shard B): it dropped G2's zero-sum set whole
+    rule = s["shard"]["stale_rule"]
+    assert rule.get("F9", {}).get("groups") == ["G2"], rule
+    assert set(rule) == {"F9"}                     # F4 (G2 <- G1) is B's: nobody else here listens to B
+    assert 0 < rule["F9"]["first_t"] < s["duration"]
+    assert s["final_position_error"]["F9"] is not None and s["final_error_group"]["G1"] <= s["tolerance"]
+    assert s["armed_at_end"] == [] and all(s["landed_at_end"].values())
+    ev = (tmp_path / "A" / "events.jsonl").read_text()
+    assert "stale rule: drops the whole set of group(s) G2" in ev
+    print(f"\nshard killed: wall {wall:.1f} s; F9 dropped G2 {rule['F9']['first_t']:.2f} s into the formation, "
+          f"A exited {time.monotonic() - t_kill:.1f} s after the kill")
+    assert wall < 120
