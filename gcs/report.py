@@ -20,6 +20,9 @@ import numpy as np
 from gcs.errors import InputError
 from gcs.mission.loader import load_mission
 
+__all__ = ["load_run", "load_runs", "shard_folders", "flight_figures", "flight_record", "flight_stats",
+           "compare_figure"]
+
 AXIS = {"north": "n", "east": "e", "down": "d"}
 VEL = {"north": "vn", "east": "ve", "down": "vd"}
 
@@ -48,6 +51,90 @@ def load_run(folder: str):
             continue
         cols[name] = np.array([float(r[j]) if r[j] not in ("", "nan") else math.nan for r in rows])
     return ms, summ, cols, pre
+
+
+def shard_folders(paths) -> list[Path]:
+    """The run folders named by ``paths``: one run folder as it is; a folder without summary.json
+    whose subfolders are run folders (the shards of one flight, ``tvgf fly --shard``): those, sorted."""
+    paths = [Path(p) for p in paths]
+    if len(paths) == 1 and paths[0].is_dir() and not (paths[0] / "summary.json").exists():
+        subs = sorted(d for d in paths[0].iterdir() if d.is_dir() and (d / "summary.json").exists())
+        if subs:
+            return subs
+    return paths
+
+
+def load_runs(folders):
+    """:func:`load_run` of one run folder, or of several shard run folders of one sharded flight merged
+    into one record (every vehicle's columns on the first shard's formation times: the shards share
+    the formation clock t, so the others' columns are interpolated linearly onto it). The shards must be of one flight: the same
+    mission, partition and formation start t0 (summary.json ``shard``), each once. The merged
+    summary is the first shard's with ``shards`` (name -> summary); the record spans the formation
+    times every shard recorded (the others' ticks fall up to a tick later or earlier); the hover preflight's measured
+    x_init and x0_leaders take each follower's and leader's row from the shard that flew it."""
+    folders = [Path(f) for f in folders]
+    runs = [load_run(str(f)) for f in folders]
+    if len(runs) == 1:
+        ms, summ, cols, _ = runs[0]
+        missing = [nm for nm in ms.top.follower_names if f"{nm}.n" not in cols]
+        if missing:
+            b = summ.get("shard") if isinstance(summ.get("shard"), dict) else {}
+            raise InputError(f"{folders[0]}: {'shard ' + str(b.get('name')) + ' of a sharded flight' if b else 'a run'}"
+                             f" without {', '.join(missing)}: give every shard's run folder (tvgf report A B, or "
+                             "the folder holding them)")
+        return runs[0]
+    blocks = [r[1].get("shard") for r in runs]
+    bad = [str(f) for f, b in zip(folders, blocks) if not isinstance(b, dict)]
+    if bad:
+        raise InputError(f"{bad[0]}: not a shard's run folder (tvgf fly --shard); several run folders are merged "
+                         "only when they are the shards of one flight")
+    first = blocks[0]
+    for f, b, r in zip(folders, blocks, runs):
+        if r[1].get("mission") != runs[0][1].get("mission") or b.get("partition") != first.get("partition") \
+                or b.get("t0_wall") != first.get("t0_wall"):
+            raise InputError(f"{f}: not a shard of the same flight as {folders[0]} (mission, --shards and t0 differ)")
+    names = [b.get("name") for b in blocks]
+    if len(set(names)) != len(names):
+        raise InputError(f"{folders[0]}: shard {names[0]} given twice")
+    ms, summ, cols, pre = runs[0]
+    lo, hi = max(float(np.nanmin(r[2]["t"])) for r in runs), min(float(np.nanmax(r[2]["t"])) for r in runs)
+    keep = (cols["t"] >= lo - 1e-9) & (cols["t"] <= hi + 1e-9)      # the span every shard recorded
+    if keep.sum() < 2:
+        raise InputError(f"{folders[0]}: the shards' formation records do not overlap in time")
+    merged = {k: v[keep] for k, v in cols.items()}
+    t = merged["t"]
+    for _, _, c, _ in runs[1:]:
+        tc = c["t"]
+        order = np.argsort(tc)
+        for name, col in c.items():
+            if name in merged or name in ("t", "t_run", "wall", "loop_dt") or name.startswith("dmin."):
+                continue
+            y = col[order]
+            ok = np.isfinite(y)
+            merged[name] = np.interp(t, tc[order][ok], y[ok], left=math.nan, right=math.nan) if ok.sum() >= 2 \
+                else np.full(len(t), math.nan)
+    missing = [nm for nm in ms.top.follower_names if f"{nm}.n" not in merged]
+    if missing:
+        raise InputError(f"{folders[0]}: no shard given flew {', '.join(missing)} (give every shard's run folder)")
+    if all(r[3] is not None for r in runs):
+        pre = json.loads(json.dumps(pre))
+        x = np.asarray(pre["measured"]["x_init"], dtype=float)
+        xl = np.asarray(pre["measured"]["x0_leaders"], dtype=float)
+        for (_, sm, _, pr), b in zip(runs, blocks):
+            own = set(b.get("own_followers") or [])
+            vs = set(b.get("own_vehicles") or [])
+            for i, nm in enumerate(ms.top.follower_names):
+                if nm in own:
+                    x[i] = pr["measured"]["x_init"][i]
+            for k, nm in enumerate(ms.leader_names):
+                if nm in vs:
+                    xl[k] = pr["measured"]["x0_leaders"][k]
+        pre["measured"]["x_init"], pre["measured"]["x0_leaders"] = x.tolist(), xl.tolist()
+    else:
+        pre = None
+    summ = dict(summ)
+    summ["shards"] = {b["name"]: r[1] for b, r in zip(blocks, runs)}
+    return ms, summ, merged, pre
 
 
 FLIGHT_FIGURES = ("flight-trajectories.png", "flight-snapshots.png", "flight-errors.png", "flight-distances.png")

@@ -254,7 +254,22 @@ def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
         assert s["armed_at_end"] == [] and s["failsafes"] == []
     # the distance monitor saw the other shard's followers too (pairs across shards)
     assert sa["min_distance"]["groups"]["G2"]["value"] is not None
-    print(f"\ntwo shards: wall {wall:.1f} s; start skew {1e3 * abs(sa['shard']['formation_start_wall'] - sb['shard']['formation_start_wall']):.2f} ms;"
+    # tvgf report: the two shards' run folders (here: the folder holding them) merged, figures over all vehicles
+    t_rep = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "report", str(tmp_path), "--no-ideal", "--json"],
+                       cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = json.loads(r.stdout)
+    assert len(rep["shards"]) == 2 and all(Path(f).stat().st_size > 10_000 for f in rep["figures"])
+    assert (tmp_path / "report" / "flight-trajectories.png").exists()
+    worst = max(sa["final_position_error_max"], sb["final_position_error_max"])
+    assert abs(rep["flight"]["final_position_error_max"] - worst) < 0.1, (rep["flight"], worst)
+    assert set(rep["flight"]["min_distance"]) == {"G1", "G2", "G3", "between_groups"}
+    one = subprocess.run([sys.executable, "-m", "gcs.cli", "report", str(tmp_path / "B"), "--no-ideal"],
+                         cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=120)
+    assert one.returncode == 2 and "give every shard's run folder" in one.stderr
+    rep_s = time.monotonic() - t_rep
+    print(f"\ntwo shards: wall {wall:.1f} s (+ report {rep_s:.1f} s); start skew {1e3 * abs(sa['shard']['formation_start_wall'] - sb['shard']['formation_start_wall']):.2f} ms;"
           f" clock {sa['shard']['clock']['B']} / {sb['shard']['clock']['A']}; age p99 "
           f"{sa['shard']['remote_age_s']['p99']:.4f} / {sb['shard']['remote_age_s']['p99']:.4f} s; loop p99 "
           f"{sa['loop']['period_p99']:.4f} / {sb['loop']['period_p99']:.4f} s; setpoint gap max "

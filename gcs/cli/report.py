@@ -1,24 +1,31 @@
 """``tvgf report RUN``: figures of a recorded flight and the flight against the ideal simulation
-(:mod:`gcs.report`); output in RUN/report/ (or ``--out``)."""
+(:mod:`gcs.report`); output in RUN/report/ (or ``--out``).
+
+A sharded flight (``tvgf fly --shard``) leaves one run folder per shard: ``tvgf report A B`` (the
+shards' run folders) or ``tvgf report PARENT`` (a folder holding them) merges them into one report
+over all vehicles (:func:`gcs.report.load_runs`), in PARENT/report (several folders: their common
+parent's report/)."""
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 
 from gcs.errors import InputError, MissionError
 from gcs.core.design import design
-from gcs.report import compare_figure, flight_record, flight_stats, load_run
+from gcs.report import compare_figure, flight_record, flight_stats, load_runs, shard_folders
 from gcs.simulation import plots
 from gcs.simulation.loop import simulate
 from gcs.simulation.summary import record
 
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    p.add_argument("run", help="run folder written by tvgf fly / tvgf demo")
+    p.add_argument("run", nargs="+", help="run folder written by tvgf fly / tvgf demo; or the run folders of the "
+                                          "shards of one sharded flight (or a folder holding them): merged")
     p.add_argument("--out", metavar="DIR", help="figure folder (default RUN/report)")
     p.add_argument("--no-ideal", action="store_true", help="only the flight's figures, no simulation")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
@@ -42,11 +49,18 @@ def _table(f: dict, i: dict | None) -> str:
 
 
 def run(args) -> int:
+    folders = shard_folders(args.run)
+    label = ", ".join(args.run)
     try:
-        ms, summ, cols, pre = load_run(args.run)
+        ms, summ, cols, pre = load_runs(folders)
     except MissionError as exc:
-        raise InputError(f"{args.run}: mission.yaml: {exc}") from None
-    out = Path(args.out) if args.out else Path(args.run) / "report"
+        raise InputError(f"{label}: mission.yaml: {exc}") from None
+    if args.out:
+        out = Path(args.out)
+    elif len(args.run) == 1:
+        out = Path(args.run[0]) / "report"
+    else:
+        out = Path(os.path.commonpath([os.path.abspath(f) for f in folders])) / "report"
     out.mkdir(parents=True, exist_ok=True)
     fl = flight_record(ms, summ, cols, pre)
     files = [plots.trajectories(ms, fl, out / "flight-trajectories.png", title="flight"),
@@ -70,12 +84,15 @@ def run(args) -> int:
                   compare_figure(ms, fl, sim, out / "flight-vs-ideal.png")]
         result["ideal"] = flight_stats(ms, sim, window_s)
     result["figures"] = [str(f) for f in files]
+    if len(folders) > 1:
+        result["shards"] = [str(f) for f in folders]
     (out / "comparison.json").write_text(json.dumps(result, indent=2) + "\n")
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         f, i = result["flight"], result.get("ideal")
-        print(f"report of {args.run} ({ms.name}, {f['duration']:.1f} s of formation flight)")
+        merged = f", {len(folders)} shards merged" if len(folders) > 1 else ""
+        print(f"report of {label} ({ms.name}, {f['duration']:.1f} s of formation flight{merged})")
         print(_table(f, i))
         print("figures: " + ", ".join(Path(p).name for p in result["figures"]) + f" in {out}")
     return 0
