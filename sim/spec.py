@@ -86,6 +86,10 @@ class FleetOptions:
     signing_key: Optional[bytes] = None
     boot_delay_s: float = 1.5                 # first heartbeat after
     arm_delay_s: float = 3.0                  # arming refused until this long after boot
+    #: s of boot clock until the estimator has a position (ArduCopter: its EKF uses GPS; the origin,
+    #: home and "ArduPilot Ready" come at the same fractions of it as on SITL); None: the
+    #: autopilot's own timeline (ArduCopter 4.5.7 SITL: 41.3 s). The PX4 persona does not read it.
+    ekf_delay_s: Optional[float] = None
     reboot_duration_s: float = 3.0            # silence of an injected or commanded reboot
     seed: int = 0
     faults: Optional[List[FaultSpec]] = None  # one per vehicle

@@ -150,6 +150,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--boot-delay", type=_nonneg, default=1.5, metavar="S", help="first heartbeat after (default 1.5)")
     g.add_argument("--arm-delay", type=_nonneg, default=3.0, metavar="S",
                    help="arming refused until this long after boot (default 3)")
+    g.add_argument("--ekf-delay", type=_nonneg, default=None, metavar="S",
+                   help="ardupilot: the EKF uses GPS (LOCAL_POSITION_NED, GUIDED arming) S s after boot, its "
+                        "origin and 'ArduPilot Ready' at the same fractions of S as on SITL (default: the real "
+                        "timeline, 41.3 s; origin 19.9 s, ready 2.3 s). Tests pass a short one")
     g.add_argument("--reboot-duration", type=_nonneg, default=3.0, metavar="S",
                    help="silence during an injected reboot (default 3)")
     g.add_argument("--duration", type=_positive, default=None, metavar="S", help="exit after S seconds")
@@ -207,6 +211,7 @@ def options_from_args(args) -> Tuple[List[VehicleSpec], FleetOptions]:
         shared_link=args.shared_link, position_rate_hz=args.position_rate, model=DynamicsModel(args.model),
         wind_ned_m_s=wind, gust_m_s=gust, noise_m=args.noise, gps_offset_m=args.gps_offset, signing_key=key,
         boot_delay_s=args.boot_delay, arm_delay_s=args.arm_delay, reboot_duration_s=args.reboot_duration,
+        ekf_delay_s=getattr(args, "ekf_delay", None),
         physics_rate_hz=args.physics_rate, seed=args.seed, faults=faults, default_fault=base,
         autopilot=autopilot, params=params)
     return specs, opt

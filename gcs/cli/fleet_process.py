@@ -48,12 +48,17 @@ class FleetProcess:
     After :meth:`start`: ``vehicles`` (list of dicts with ``name``, ``sysid``, ``api`` and maybe
     ``gcs`` ``{listen_port, send_port}``), ``pid``; after :meth:`stop`: ``stdout``, ``stderr``,
     ``returncode``.
+
+    ``ekf_delay``: s after boot until an ArduCopter vehicle's EKF uses GPS (``--ekf-delay``; None: the
+    persona's own, real timeline, 41.3 s).
     """
 
     def __init__(self, args=(), *, gcs_link: bool = False, boot_delay: float = 0.0, arm_delay: float = 0.5,
-                 own_session: bool = True, shared: bool = False):
+                 ekf_delay: float | None = None, own_session: bool = True, shared: bool = False):
         self.cmd = [sys.executable, "-m", "gcs.cli", "fleet", "--api-port-base", "0", "--listen-port-base", "0",
                     "--boot-delay", f"{boot_delay:g}", "--arm-delay", f"{arm_delay:g}"]
+        if ekf_delay is not None:
+            self.cmd += ["--ekf-delay", f"{ekf_delay:g}"]
         self.cmd += ["--gcs-link", "--gcs-listen-base", "0"] if gcs_link else ["--no-gcs-link"]
         if shared:
             self.cmd.append("--shared-link")

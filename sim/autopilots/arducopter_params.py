@@ -63,6 +63,17 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
     ParamDef("PSC_VELXY_I", 1.0, REAL32, "1/s^2, horizontal velocity I gain"),
     ParamDef("PSC_POSZ_P", 1.0, REAL32, "1/s, vertical position gain"),
     ParamDef("PSC_VELZ_P", 5.0, REAL32, "1/s, vertical velocity gain"),
+    ParamDef("PSC_JERK_XY", 5.0, REAL32, "m/s/s/s, jerk limit of the horizontal kinematic shaping (AC_PosControl)"),
+    ParamDef("PSC_JERK_Z", 5.0, REAL32, "m/s/s/s, jerk limit of the vertical kinematic shaping (AC_PosControl)"),
+    ParamDef("PILOT_ACCEL_Z", 250, INT16, "cm/s/s, pilot vertical acceleration (here: the point mass's vertical "
+                                         "acceleration authority outside the shaped GUIDED modes)"),
+    ParamDef("TKOFF_SLEW_TIME", 2.0, REAL32, "s, takeoff throttle slew time (0 to full)"),
+    ParamDef("MOT_SPOOL_TIME", 0.5, REAL32, "s, motor spool-up time"),
+    ParamDef("INITIAL_MODE", 0, INT8, "flight mode set at the end of the boot ('ArduPilot Ready'): 0 STABILIZE"),
+    ParamDef("BARO1_GND_PRESS", 95598.3, REAL32, "Pa, barometer ground pressure (calibrated at boot, "
+                                                  "re-notified every 10 s while disarmed)"),
+    ParamDef("ATC_ACCEL_R_MAX", 110000.0, REAL32, "cdeg/s/s, max roll acceleration (limits PSC_JERK_XY)"),
+    ParamDef("ATC_ACCEL_P_MAX", 110000.0, REAL32, "cdeg/s/s, max pitch acceleration (limits PSC_JERK_XY)"),
     ParamDef("ATC_ANG_YAW_P", 4.5, REAL32, "1/s, yaw angle gain"),
     ParamDef("ATC_SLEW_YAW", 6000.0, REAL32, "cdeg/s, max yaw slew rate"),
     ParamDef("BATT_CAPACITY", 3300, INT32, "mAh"),
@@ -70,6 +81,7 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
 
 VEL_Z_I = 2.0   # 1/s^2: the point-mass model's vertical velocity integrator (no single ArduPilot parameter)
 CM = 100.0      # ArduPilot's cm, cm/s, cm/s/s, cdeg -> m, m/s, m/s^2, deg
+GRAVITY = 9.80665   # m/s^2 (GRAVITY_MSS)
 
 
 def pilot_speed_dn(p) -> float:
@@ -82,14 +94,26 @@ def land_speed_high(p) -> float:
     return (p["LAND_SPEED_HIGH"] or p["WPNAV_SPEED_DN"]) / CM
 
 
+def jerk_xy(p) -> float:
+    """m/s^3: PSC_JERK_XY, at most what the attitude controller's angular acceleration allows
+    (AC_PosControl::set_max_speed_accel_xy: 0.5 sqrt(WPNAV_ACCEL * snap), snap = ATC_ACCEL_*_MAX g)."""
+    snap = math.radians(min(p["ATC_ACCEL_R_MAX"], p["ATC_ACCEL_P_MAX"]) / CM) * GRAVITY
+    j = p["PSC_JERK_XY"]
+    if snap > 0:
+        j = min(j, 0.5 * math.sqrt(p["WPNAV_ACCEL"] / CM * snap))
+    return max(j, 0.1)
+
+
 def limits(p) -> Dict[str, float]:
     """Field values for :meth:`sim.dynamics.Limits.set_values` (SI units: m/s, m/s^2, rad, 1/s)."""
     return dict(
         xy_vel_max=p["WPNAV_SPEED"] / CM,
         z_vel_up=max(p["WPNAV_SPEED_UP"], p["PILOT_SPEED_UP"]) / CM,
         z_vel_dn=max(p["WPNAV_SPEED_DN"] / CM, pilot_speed_dn(p), land_speed_high(p)),
-        acc_up=max(p["WPNAV_ACCEL_Z"] / CM, 0.1),
-        acc_dn=max(p["WPNAV_ACCEL_Z"] / CM, 0.1),
+        # the shaping of GUIDED (AC_PosControl, in the persona) limits the vertical acceleration of the
+        # path to WPNAV_ACCEL_Z; the point mass may correct faster (PILOT_ACCEL_Z, the larger)
+        acc_up=max(p["WPNAV_ACCEL_Z"], p["PILOT_ACCEL_Z"]) / CM,
+        acc_dn=max(p["WPNAV_ACCEL_Z"], p["PILOT_ACCEL_Z"]) / CM,
         tilt_max=math.radians(p["ANGLE_MAX"] / CM),
         xy_p=p["PSC_POSXY_P"], z_p=p["PSC_POSZ_P"],
         xy_vel_p=p["PSC_VELXY_P"], xy_vel_i=p["PSC_VELXY_I"],
