@@ -28,7 +28,9 @@ shard's sequence numbers are newer), sequence number (u64, per sender, increasin
 time (f64, formation time, s), then z (n f64, mission units: m, m/s), the vehicle's measured
 position p (3 f64, mission NED, m) and velocity v (3 f64, mission NED, m/s), then the sender's name
 (UTF-8). A phase sample has n = 0, no floats after the time, and a small JSON object
-(``{"phase": name, "seen": [shards]}``) after the sender's name. A batch (kind 3, time NaN) has the
+(``{"phase": name, "seen": [shards]}``, optionally ``"wall"`` the sender's wall clock and ``"t0"``
+a proposed formation start, both UNIX s, and ``"off"`` the one-way offsets it measured, shard ->
+s; :class:`PhaseSample`) after the sender's name. A batch (kind 3, time NaN) has the
 sender's name, a u16 count, then per record the agent's name (u8 length + UTF-8), its measurement
 time, z, p and v (:func:`encode_batch`).
 
@@ -55,6 +57,11 @@ deque is full the oldest samples are discarded by the deque itself; they show up
 (:attr:`Share.lost`). Publishing (:meth:`Share.publish`) is a non-blocking ``put`` per agent
 (congestion control DROP: a full Zenoh queue loses a sample instead of stalling the tick); phase
 samples use BLOCK (a few a second, and the barrier counts on them arriving).
+
+Flights (``tvgf fly --shard``, :mod:`gcs.bridge.flight`): the phase barriers, the common formation
+start (:meth:`Share.propose_t0` by the coordinator, :meth:`Share.wait_t0` by the others) and the
+clock offsets (:meth:`Share.clock`: phase samples are stamped with our wall clock on arrival, by
+the phase subscription's callback, one tuple per sample; the agent samples are not).
 """
 from __future__ import annotations
 
