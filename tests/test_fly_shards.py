@@ -161,6 +161,59 @@ def test_two_sessions_agree_on_t0_and_measure_their_clock_offsets(demo):
         assert "shard B" in str(e.value) and "t0" in str(e.value)
 
 
+# ------------------------------------------------------------------------------ the flight's side, in process
+class _NoVehicles:
+    """A transport stand-in: a Flight is built, its phases are not flown (only its barrier is called)."""
+
+    on_event = None
+
+    def close(self):
+        pass
+
+
+def _shard_flight(demo, tmp_path, name="A", timeout_s=0.3):
+    from gcs.bridge.flight import Flight
+    opt = cli_fly.options_from_args(_args("--shard", name, "--shards", SPEC, "--share-listen",
+                                          f"tcp/127.0.0.1:{_port()}", "--barrier-timeout", f"{timeout_s:g}",
+                                          "--out", str(tmp_path / name), "--quiet"), demo)
+    return Flight(demo, opt, transport=_NoVehicles())
+
+
+def test_a_shard_flight_holds_only_its_own_vehicles_and_its_barrier_gives_up(demo, tmp_path):
+    f = _shard_flight(demo, tmp_path)
+    try:
+        assert sorted(v.name for v in f.vehicles) == sorted(OWN_A)
+        assert sorted(f.followers) == [0, 1, 2, 6, 7, 8, 9] and sorted(f.leaders) == [0, 2]
+        assert [demo.top.follower_names[i] for i in f.remote_followers] == ["F4", "F5", "F6"]
+        assert f.needs == {"F5", "F6"}
+        # the distance monitor holds the other shard's followers after our 9 vehicles
+        assert f.supervisor.monitor_all.names[9:] == ["F4", "F5", "F6"]
+        t = time.monotonic()
+        with pytest.raises(FlightError) as e:          # B never comes: the flight's barrier raises, naming it
+            asyncio.run(f._barrier("airborne"))
+        assert time.monotonic() - t < 5
+        assert "shard A: phase airborne not reached by B within 0.3 s" == str(e.value)
+        assert "airborne" not in f.barriers
+    finally:
+        f.share.close()
+        f.rec.close()
+        f.tlog.close()
+
+
+def test_an_unsharded_flight_opens_no_session(demo, tmp_path):
+    from gcs.bridge.flight import Flight
+    opt = cli_fly.options_from_args(_args("--out", str(tmp_path / "r"), "--quiet"), demo)
+    f = Flight(demo, opt, transport=_NoVehicles())
+    try:
+        assert f.share is None and len(f.vehicles) == 13 and len(f.remote_followers) == 0
+        assert len(f.supervisor.monitor_all.names) == 13
+        asyncio.run(f._barrier("connected"))            # a no-op
+        assert asyncio.run(f._agree_t0()) is None       # t0 is "now", as before
+    finally:
+        f.rec.close()
+        f.tlog.close()
+
+
 # ------------------------------------------------------------------------------ flights
 def _fleet():
     from gcs.cli.demo import fleet_arguments
