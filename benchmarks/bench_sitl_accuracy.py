@@ -23,7 +23,7 @@ Printed: per flight the mean position tracking error over the last 10 s (per fol
 overall), the largest, the own-tracking figure and both ratios. Needs TVGF_PX4_SITL
 (tests/sitl.py finds it); 127.0.0.1 only.
 
-Usage: python benchmarks/bench_sitl_accuracy.py [--setpoint pva|accel|velocity] [--duration 25]
+Usage: python benchmarks/bench_sitl_accuracy.py [--setpoint pva|accel|velocity] [--duration 25] [--keep DIR]
 """
 from __future__ import annotations
 
@@ -97,26 +97,37 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--setpoint", default="pva", choices=("pva", "accel", "velocity"))
     ap.add_argument("--duration", type=float, default=25.0)
+    ap.add_argument("--setpoint-lead", type=float, default=None, metavar="S",
+                    help="passed to tvgf fly (default: the autopilot's VehicleResponse.lead_s)")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the run folders in DIR")
     a = ap.parse_args()
     os.environ.setdefault("CI", "")
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+        tmp = a.keep.resolve() if a.keep else Path(tmp)
+        tmp.mkdir(parents=True, exist_ok=True)
         hold_mission = static_variant(PX4_MISSION, tmp / "hold.yaml")
         with S.px4_sitl(6, off_slot_homes(PX4_MISSION, seed=1), run_dir=tmp / "sitl") as run:
             res = {}
             for name, mission in (("hold", hold_mission), ("formation", PX4_MISSION)):
                 out = tmp / name
-                code, s, err = fly(mission, run.urls, out, "--setpoint", a.setpoint, "--duration", f"{a.duration:g}")
+                extra = ["--setpoint-lead", f"{a.setpoint_lead:g}"] if a.setpoint_lead is not None else []
+                code, s, err = fly(mission, run.urls, out, "--setpoint", a.setpoint, "--duration", f"{a.duration:g}", *extra)
                 if code != 0:
                     print(f"{name}: exit {code}: {s.get('error')} {err[-400:]}")
                 e = formation_errors(out)
                 res[name] = e
                 if name == "formation" and a.setpoint == "pva":
-                    raw, own = own_tracking(out, 0.0), own_tracking(out, PX4_SIH.lead_s)
+                    lead = PX4_SIH.lead_s if a.setpoint_lead is None else a.setpoint_lead
+                    raw, own = own_tracking(out, 0.0), own_tracking(out, lead)
                     res["own"] = own
-                    print(f"PX4's own tracking of its references (setpoints sent {PX4_SIH.lead_s:g} s ahead), same "
+                    print(f"PX4's own tracking of its references (setpoints sent {lead:g} s ahead), same "
                           f"flight, last 10 s: mean {own.mean():.3f} m (per vehicle "
                           f"{', '.join(f'{x:.2f}' for x in own)}); of the raw setpoints in force {raw.mean():.3f} m")
+                    shifts = np.arange(0.0, 0.81, 0.05)
+                    scan = [own_tracking(out, float(x)).mean() for x in shifts]
+                    best = int(np.argmin(scan))
+                    print(f"  the same against the setpoint sent s seconds earlier, s = 0..0.8: "
+                          f"{', '.join(f'{x:.2f}' for x in scan)} m; smallest {scan[best]:.3f} m at s = {shifts[best]:.2f}")
                 print(f"{name:>9} ({a.setpoint}): mean error over the last 10 s {e.mean():.3f} m "
                       f"(per follower {', '.join(f'{x:.2f}' for x in e)}), final max "
                       f"{s.get('final_position_error_max')}, loop p99 {1000 * s['loop']['period_p99']:.1f} ms")
