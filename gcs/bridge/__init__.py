@@ -10,6 +10,7 @@
 * :mod:`.finish`           hold, land, disarm, confirmed;
 * :mod:`.ticker`           the fixed-rate tick: drain, states, control, setpoints, safety, record, timing;
 * :mod:`.formation_loop`   protocol (6) for every follower and the leaders' references: arrays in and out;
+* :mod:`.lag`              each vehicle's lag behind its position setpoints, estimated in flight (adaptive lead);
 * :mod:`.setpoints`        setpoint vectors and limits (whole vectors, clipping, the bridge's altitude hold);
 * :mod:`.supervisor`       the safety policies (holds, group holds, stale telemetry, r_min, geofence);
 * :mod:`.safety`           the distance monitor and the geofence test (pure);

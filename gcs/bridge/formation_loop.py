@@ -18,7 +18,10 @@ Two loops (``loop``):
   z_j = x^_j - h_j; each vehicle tracks its own reference through its autopilot: ``pva`` sends
   (p^, v^, a^) ``lead_s`` ahead (the autopilot's own position loop tracks it), ``velocity`` sends
   v^ + k_p (p^ - p), ``accel`` sends a^ + k_p (p^ - p) + k_v (v^ - v) + d v. A vehicle more than
-  ``anchor_m`` from its reference is re-anchored to its measurement (counted). On PX4 (SIH) the
+  ``anchor_m`` from its reference is re-anchored to its measurement (counted). With
+  ``adaptive_lead`` (``pva`` only) each follower's lead is estimated in flight from the setpoints
+  sent and the positions measured (:class:`gcs.bridge.lag.LagEstimator`), starting from
+  ``lead_s``. On PX4 (SIH) the
   measured loop cannot reach its formation: with the paper's gentle consensus gains (slowest mode
   0.17 rad/s) its estimator's wandering velocity (0.25 m/s RMS) and the airframe's drag leave
   1-3 m of error; PX4's own loops reject them at about 1 rad/s (see the README's notes).
@@ -41,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.bridge import setpoints as spt
+from gcs.bridge.lag import LagEstimator
 from gcs.core.certificate import leader_states
 from gcs.core.formation import FormationTable
 from gcs.core.protocol import Shared, controllers_for
@@ -92,7 +96,8 @@ class FormationLoop:
 
     def __init__(self, mission, K: np.ndarray, x0_leaders: np.ndarray, *, rate_hz: float, duration_s: float,
                  stale_after_s: float, altitude_m: float, setpoint: str, max_velocity_m_s: float,
-                 max_acceleration_m_s2: float, loop: str = "measured", response=None, anchor_m: float = 2.0):
+                 max_acceleration_m_s2: float, loop: str = "measured", response=None, anchor_m: float = 2.0,
+                 adaptive_lead: bool = False):
         ms = mission
         self.ms, self.dyn, self.top = ms, ms.dyn, ms.top
         self.K = np.asarray(K, dtype=float)
@@ -113,7 +118,11 @@ class FormationLoop:
         self.anchored = np.zeros(ms.top.M, dtype=int)
         self.filter_anchored = np.zeros(ms.top.M, dtype=int)   # re-anchors after the safety filter flew i
         self._Ad, self._Bd = zoh(ms.dyn.A, ms.dyn.B, self.period_s)
+        self._lead_zoh: dict[float, tuple] = {}
         self._Al, self._Bl = zoh(ms.dyn.A, ms.dyn.B, self.lead_s) if self.lead_s > 0 else (np.eye(ms.dyn.n), np.zeros_like(ms.dyn.B))
+        if adaptive_lead and not (loop == "reference" and setpoint == "pva"):
+            raise ValueError("adaptive_lead estimates the lag of position setpoints: it needs loop reference, setpoint pva")
+        self.lag = LagEstimator(ms.top.M, self.period_s, min(self.lead_s, 1.0)) if adaptive_lead else None
         self.pidx = list(ms.dyn.position_index)
         self.vidx = list(ms.dyn.velocity_index)
         # h_i(t), dh_i/dt of every follower from one table (exact on its grid, cubic Hermite between)
@@ -125,6 +134,14 @@ class FormationLoop:
         self._lt0, self._ldt = times[0], dt_tab
         self._XL = leader_states(ms.dyn.A, self.x0_leaders, times)      # (T, N, n)
         self._XLd = self._XL @ ms.dyn.A.T
+
+    def _zoh_lead(self, lead_s: float):
+        """(A_l, B_l) of x(t + lead_s) = A_l x(t) + B_l u with u held (model (1)); cached per 10 ms."""
+        key = round(float(lead_s), 2)
+        if key not in self._lead_zoh:
+            n = self.dyn.n
+            self._lead_zoh[key] = zoh(self.dyn.A, self.dyn.B, key) if key > 0 else (np.eye(n), np.zeros_like(self.dyn.B))
+        return self._lead_zoh[key]
 
     # ------------------------------------------------------------------ states
     def states_from(self, P: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -219,6 +236,10 @@ class FormationLoop:
         ACC = np.full((M, 3), np.nan)
         if reference:
             ref = self._advance(U, flown)
+            if self.lag is not None:            # what is sent (flown followers) against where they are
+                ok = flown & np.isfinite(Pf[:, :2]).all(axis=1)
+                self.lag.observe(np.where(ok[:, None], ref[0][:, :2], np.nan),
+                                 np.where(ok[:, None], Pf[:, :2], np.nan))
             if flown.any():
                 fi = np.flatnonzero(flown)
                 sp, sp2, clipped = self._tracking(ref, fi, Pf[fi], Vf[fi])
@@ -291,6 +312,8 @@ class FormationLoop:
         fi = np.flatnonzero(np.asarray(override, dtype=bool) & res.flown)
         if not fi.size:
             return fi
+        if self.lag is not None:                # not the reference's position this tick: not a sample
+            self.lag.forget_last(fi)
         Af, P, V = A[fi], Pf[fi], Vf[fi]
         if self.loop == "measured" and self.setpoint == "velocity":
             sp = res.setpoint[fi].copy()
@@ -330,7 +353,15 @@ class FormationLoop:
         mission frame (M, 3) each, ``lead_s`` ahead: the autopilot's own lag, measured on PX4 SIH."""
         Uf = np.where(np.isnan(U), 0.0, U)
         X = self.Xref
-        Xl = X @ self._Al.T + Uf @ self._Bl.T                     # x^(t + lead) with u held
+        if self.lag is None:
+            Xl = X @ self._Al.T + Uf @ self._Bl.T                 # x^(t + lead) with u held
+        else:                                                     # each follower its own estimated lead
+            Xl = np.empty_like(X)
+            leads = np.round(self.lag.lead_s, 2)
+            for lead in np.unique(leads):
+                rows = leads == lead
+                Al, Bl = self._zoh_lead(lead)
+                Xl[rows] = X[rows] @ Al.T + Uf[rows] @ Bl.T
         acc = (Xl @ self.dyn.A.T + Uf @ self.dyn.B.T)[:, self.vidx]
         M = len(X)
         p3, v3, a3 = np.zeros((M, 3)), np.zeros((M, 3)), np.zeros((M, 3))
