@@ -3,6 +3,10 @@
 What is checked is ArduCopter's documented MAVLink behaviour (see sim/autopilots/arducopter.py for the
 sources): HEARTBEAT, mode changes and their acks, arming and takeoff rules, GUIDED targets
 (whole vectors only, GUID_TIMEOUT), DISARM_DELAY and the GCS failsafe.
+
+ArduCopter streams nothing but HEARTBEAT until asked (:func:`request_streams`). Its EKF uses GPS
+~41 s after boot; these tests pass a short ``--ekf-delay`` (:data:`EKF_S`) except
+:func:`test_the_real_boot_timeline`, which goes through the real one (~45 s).
 """
 import math
 import time
@@ -20,6 +24,7 @@ ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 ACM = {name: num for num, name in mavutil.mode_mapping_acm.items()}
 AP = ["--autopilot", "ardupilot"]
 NAN = math.nan
+EKF_S = 1.0          # s: --ekf-delay of these tests (the persona's own, real timeline: 41.3 s)
 
 TM_POS = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE |
           M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE |
@@ -42,6 +47,13 @@ def acm_client(f, i, **kw):
     return client_for(f, i, command_pad=0.0, **kw)
 
 
+def request_streams(c, sysid=1):
+    """SET_MESSAGE_INTERVAL for what these tests read (ArduCopter sends nothing else unasked)."""
+    for mid, hz in ((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 30.0), (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0),
+                    (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0)):
+        assert result(c.command(sysid, M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz, 0)) == M.MAV_RESULT_ACCEPTED
+
+
 def result(ack):
     assert ack is not None, "no COMMAND_ACK"
     return ack.result
@@ -51,14 +63,24 @@ def takeoff(c, sysid, alt):
     return result(c.command(sysid, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, alt))
 
 
-def guided_hover(c, sysid=1, alt=3.0):
-    """GUIDED, arm, take off to ``alt`` m above home, wait until there."""
+def guided_hover(c, sysid=1, alt=3.0, keepalive=None):
+    """GUIDED, arm (once the EKF gives LOCAL_POSITION_NED), take off to ``alt`` m above home, wait
+    until there (2.8 s on the ground, then the shaped climb: ~7 s for 3 m, as ArduCopter SITL);
+    ``keepalive()`` is called every 0.5 s meanwhile (a GCS heartbeat)."""
     assert fresh(c, sysid, "HEARTBEAT")      # a client left unread overflows its socket: empty it first
+    request_streams(c, sysid)
+    assert c.wait(lambda m: m.get_srcSystem() == sysid, 5.0, ("LOCAL_POSITION_NED",)), "no position estimate"
     assert result(c.set_acm_mode(sysid, "GUIDED")) == M.MAV_RESULT_ACCEPTED
     assert result(c.command(sysid, ARM, 1)) == M.MAV_RESULT_ACCEPTED
     assert takeoff(c, sysid, alt) == M.MAV_RESULT_ACCEPTED
-    assert c.wait(lambda m: m.get_srcSystem() == sysid and abs(m.z + alt) < 0.1 and abs(m.vz) < 0.2, 8.0,
-                  ("LOCAL_POSITION_NED",)), "takeoff did not reach its altitude"
+    end = time.monotonic() + 12.0
+    while time.monotonic() < end:
+        if keepalive is not None:
+            keepalive()
+        if c.wait(lambda m: m.get_srcSystem() == sysid and abs(m.z + alt) < 0.1 and abs(m.vz) < 0.2, 0.5,
+                  ("LOCAL_POSITION_NED",)):
+            return
+    raise AssertionError("takeoff did not reach its altitude")
 
 
 def fresh(c, sysid, mtype, timeout=3.0):
@@ -73,7 +95,7 @@ def speed(c, sysid=1):
 
 
 def test_heartbeat_params_modes_arming_and_takeoff_rules():
-    with FleetProcess(["--count", "1", *AP], arm_delay=4.0) as f, acm_client(f, 0) as c:
+    with FleetProcess(["--count", "1", *AP], arm_delay=4.0, ekf_delay=4.0) as f, acm_client(f, 0) as c:
         t_boot = time.monotonic()
         hb = c.heartbeat(1, 5.0)
         assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -95,11 +117,16 @@ def test_heartbeat_params_modes_arming_and_takeoff_rules():
         av = c.wait_type("AUTOPILOT_VERSION", 2.0)
         assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
         assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-        # before the position estimate: GUIDED and arming refused (MAV_RESULT_FAILED + text)
-        assert result(c.set_acm_mode(1, "GUIDED")) == M.MAV_RESULT_FAILED
-        assert c.wait_text(lambda t: t == "Mode change to GUIDED failed: requires position", 1.0)
+        # before the position estimate: GUIDED accepted (disarmed, ArduCopter lets any mode in and its
+        # arming checks guard it), arming there refused; in STABILIZE refused until --arm-delay
+        request_streams(c)
+        assert result(c.set_acm_mode(1, "GUIDED")) == M.MAV_RESULT_ACCEPTED
         assert result(c.command(1, ARM, 1)) == M.MAV_RESULT_FAILED
-        assert c.wait_text(lambda t: t.startswith("PreArm: "), 1.0)
+        assert c.wait_text(lambda t: t == "Arm: Need Position Estimate", 1.0)
+        assert c.wait_type("LOCAL_POSITION_NED", 0.5) is None                       # no estimate: not sent
+        assert result(c.set_acm_mode(1, "STABILIZE")) == M.MAV_RESULT_ACCEPTED
+        assert result(c.command(1, ARM, 1)) == M.MAV_RESULT_FAILED
+        assert c.wait_text(lambda t: t.startswith("Arm: "), 1.0)
         time.sleep(max(0.0, t_boot + 4.2 - time.monotonic()))          # the position estimate is there
         # modes not emulated, and base_mode without CUSTOM_MODE_ENABLED
         assert result(c.set_acm_mode(1, "AUTO")) == M.MAV_RESULT_FAILED
@@ -129,8 +156,8 @@ def test_heartbeat_params_modes_arming_and_takeoff_rules():
         c.wait(lambda m: seen.append(m.landed_state) and False, 0.6, ("EXTENDED_SYS_STATE",))
         assert seen and set(seen) == {M.MAV_LANDED_STATE_ON_GROUND}
         assert takeoff(c, 1, 3.0) == M.MAV_RESULT_ACCEPTED
-        assert c.wait(lambda m: m.landed_state == M.MAV_LANDED_STATE_TAKEOFF, 2.0, ("EXTENDED_SYS_STATE",))
-        lp = c.wait(lambda m: abs(m.z + 3.0) < 0.1 and abs(m.vz) < 0.1, 8.0, ("LOCAL_POSITION_NED",))
+        assert c.wait(lambda m: m.landed_state == M.MAV_LANDED_STATE_TAKEOFF, 4.0, ("EXTENDED_SYS_STATE",))
+        lp = c.wait(lambda m: abs(m.z + 3.0) < 0.1 and abs(m.vz) < 0.1, 12.0, ("LOCAL_POSITION_NED",))
         assert lp is not None, "did not climb to 3 m above home"
         gp = c.wait_type("GLOBAL_POSITION_INT", 2.0)
         assert gp.relative_alt == pytest.approx(3000, abs=150) and gp.alt == pytest.approx(491000, abs=150)
@@ -150,7 +177,7 @@ def test_heartbeat_params_modes_arming_and_takeoff_rules():
 
 
 def test_guided_targets_whole_vectors_and_guid_timeout():
-    with FleetProcess(["--count", "1", *AP], arm_delay=0.0) as f, acm_client(f, 0) as c:
+    with FleetProcess(["--count", "1", *AP], arm_delay=0.0, ekf_delay=EKF_S) as f, acm_client(f, 0) as c:
         assert c.heartbeat(1, 5.0)
         guided_hover(c)
         # no "stream before the switch": a single position target is flown; it never expires
@@ -209,9 +236,12 @@ def test_disarm_delay_and_gcs_failsafe():
     """DISARM_DELAY (armed, never taken off) and the GCS failsafe: only after our GCS (SYSID_MYGCS
     255) was heard, FS_GCS_TIMEOUT s without its HEARTBEAT -> the FS_GCS_ENABLE action."""
     params = ["--param", "DISARM_DELAY=2", "--param", "FS_GCS_ENABLE=1"]
-    with FleetProcess(["--count", "3", *AP + params], arm_delay=0.0) as f, \
+    with FleetProcess(["--count", "3", *AP + params], arm_delay=0.0, ekf_delay=EKF_S) as f, \
             acm_client(f, 0, source_system=255) as c1, acm_client(f, 1, source_system=255) as c2, acm_client(f, 2) as c3:
         assert c1.heartbeat(1, 5.0) and c2.heartbeat(2, 5.0) and c3.heartbeat(3, 5.0)
+        for c, s in ((c1, 1), (c2, 2), (c3, 3)):
+            request_streams(c, s)
+        assert c3.wait(lambda m: m.get_srcSystem() == 3, 5.0, ("LOCAL_POSITION_NED",))   # the EKF's position
         # DISARM_DELAY: armed in GUIDED on the ground, no takeoff -> disarmed after ~2 s
         assert result(c3.set_acm_mode(3, "GUIDED")) == M.MAV_RESULT_ACCEPTED
         assert result(c3.command(3, ARM, 1)) == M.MAV_RESULT_ACCEPTED
@@ -228,7 +258,7 @@ def test_disarm_delay_and_gcs_failsafe():
         guided_hover(c3, 3)
         for c, s in ((c1, 1), (c2, 2)):
             gcs_hb(c)
-            guided_hover(c, s)
+            guided_hover(c, s, keepalive=lambda: (gcs_hb(c1), gcs_hb(c2)))
             gcs_hb(c)
         # heartbeats keep the failsafe away for longer than FS_GCS_TIMEOUT
         end = time.monotonic() + 6.0
@@ -255,3 +285,40 @@ def test_disarm_delay_and_gcs_failsafe():
         gcs_hb(c1)
         assert c1.wait_text(lambda t: t == "GCS Failsafe Cleared", 3.0)
         assert fresh(c1, 1, "HEARTBEAT").custom_mode == ACM["RTL"]
+
+
+def test_the_real_boot_timeline():
+    """The persona's own timing (no --ekf-delay), as ArduCopter 4.5.7 SITL: a mode set before
+    'ArduPilot Ready' (2.28 s) reverts to STABILIZE; only HEARTBEAT, STATUSTEXT, PARAM_VALUE (and
+    answers) unasked; the EKF origin at ~19.9 s (GPS_GLOBAL_ORIGIN and HOME_POSITION once, q NaN),
+    REQUEST_MESSAGE(origin) before it ACCEPTED with nothing sent; LOCAL_POSITION_NED and GUIDED
+    arming only from ~41.3 s ("Arm: Need Position Estimate" before). ~45 s."""
+    with FleetProcess(["--count", "1", *AP]) as f, acm_client(f, 0) as c:
+        c.mav.timesync_send(0, time.monotonic_ns())
+        ts = c.wait(lambda m: m.tc1 != 0, 3.0, ("TIMESYNC",))
+        assert ts is not None
+        offset = time.monotonic() - ts.tc1 / 1e9
+        boot = lambda: time.monotonic() - offset               # s of the vehicle's boot clock (TIMESYNC)
+        t_set = boot()
+        assert t_set < 2.0
+        assert result(c.set_acm_mode(1, "GUIDED")) == M.MAV_RESULT_ACCEPTED
+        reverted = c.wait(lambda m: m.custom_mode == ACM["STABILIZE"], 4.0, ("HEARTBEAT",))
+        assert reverted is not None and 2.0 < boot() < 3.0
+        assert c.wait_text(lambda t: t == "ArduPilot Ready", 1.0)
+        kinds = {m.get_type() for m in c.drain(2.0)}
+        assert kinds <= {"HEARTBEAT", "STATUSTEXT", "PARAM_VALUE", "TIMESYNC", "COMMAND_ACK"}, kinds
+        request_streams(c)
+        assert result(c.set_acm_mode(1, "GUIDED")) == M.MAV_RESULT_ACCEPTED
+        assert result(c.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)) == \
+            M.MAV_RESULT_ACCEPTED
+        assert c.wait_type("GPS_GLOBAL_ORIGIN", 1.0) is None and c.wait_type("HOME_POSITION", 0.1) is None
+        home, origin = [], []
+        c.wait(lambda m: (home if m.get_type() == "HOME_POSITION" else origin).append((boot(), m)) and False
+               if m.get_type() in ("HOME_POSITION", "GPS_GLOBAL_ORIGIN") else False, max(0.0, 22.0 - boot()))
+        assert len(origin) == 1 and 18.9 < origin[0][0] < 20.9, origin
+        assert len(home) == 1 and abs(home[0][0] - origin[0][0]) < 0.5 and all(math.isnan(q) for q in home[0][1].q)
+        assert result(c.command(1, ARM, 1)) == M.MAV_RESULT_FAILED
+        assert c.wait_text(lambda t: t == "Arm: Need Position Estimate", 1.0)
+        assert c.wait_type("LOCAL_POSITION_NED", max(0.0, 40.3 - boot())) is None
+        assert c.wait_type("LOCAL_POSITION_NED", 2.5) is not None and 40.5 < boot() < 42.5
+        assert result(c.command(1, ARM, 1)) == M.MAV_RESULT_ACCEPTED

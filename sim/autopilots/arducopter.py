@@ -267,12 +267,13 @@ class PosControl:
         self.vel_up, self.vel_dn = vel_up, vel_dn
         self.accel_z, self.jerk_z = max(accel_z, 0.01), max(jerk_z, 0.01)
 
-    def init(self, pos, vel) -> None:
-        """init_xy_controller / init_z_controller: at the vehicle's position and velocity, no
-        acceleration."""
+    def init(self, pos, vel, acc=(0.0, 0.0, 0.0)) -> None:
+        """init_xy_controller / init_z_controller: at the vehicle's position, velocity and
+        acceleration (ArduPilot takes the acceleration from the lean angles into the velocity PID's
+        integrator: the vehicle keeps accelerating as it did)."""
         self.pos = np.array(pos, dtype=float)
         self.vel = np.array(vel, dtype=float)
-        self.acc = np.zeros(3)
+        self.acc = np.array(acc, dtype=float)
 
     def _advance(self, dt: float) -> None:
         """update_pos_vel_accel(_xy): the path moves on with its acceleration."""
@@ -676,8 +677,14 @@ class ArduCopterPersona(Persona):
     def _arm_pc(self, now: float) -> None:
         """init_xy_controller / init_z_controller: the path starts where the vehicle is."""
         d, i = self.dyn, self.i
-        self.pc.init(d.pos[i], d.vel[i] if self.armed else np.zeros(3))
-        self.pc_time = now
+        flying = self.armed and not self.land_complete
+        # the acceleration commanded last (ArduPilot: the attitude controller's lean target), the
+        # achieved one when another mode flew
+        live = flying and getattr(self, "pc_live", False)
+        acc = (self.pc.acc.copy() if live else d.acc[i].copy()) if flying else np.zeros(3)
+        self.pc.init(d.pos[i], d.vel[i] if flying else np.zeros(3), acc)
+        if not live or self.pc_time is None:     # a live path keeps its clock (it runs at PSC_DT)
+            self.pc_time = now
 
     def _guided_stop(self, now: float) -> None:
         """ModeGuided::init(true): velocity control with zero targets (a shaped stop, then hold)."""
@@ -799,10 +806,12 @@ class ArduCopterPersona(Persona):
         setpoint is held for one period)."""
         half = 0.5 / max(getattr(getattr(self.fleet, "opt", None), "commander_rate_hz", 20.0), 1.0)
         p, v, a = self.pc.ahead(half)
+        self.pc_live = True
         self.dyn.set_setpoint(self.i, pos=p, vel=v, acc=a, yaw=self.g_yaw, yawrate=self.g_yaw_rate)
 
     def _apply_mode_setpoint(self, now: float) -> None:
         d, i, P = self.dyn, self.i, self.params
+        self.pc_live = False
         if not self.armed or self.land_complete:
             d.clear_setpoint(i)          # disarmed, or landed (the takeoff's ground phase too)
             return
