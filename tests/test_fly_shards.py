@@ -351,9 +351,9 @@ def test_a_killed_shard_leaves_the_other_on_the_stale_rule_and_its_vehicles_to_t
     t_start = time.monotonic()
     port = _port()
     with _fleet() as fleet:
-        a = _shard("A", fleet, tmp_path / "A", ["--share-listen", f"tcp/127.0.0.1:{port}"], "--duration", "16",
+        a = _shard("A", fleet, tmp_path / "A", ["--share-listen", f"tcp/127.0.0.1:{port}"], "--duration", "14",
                    "--barrier-timeout", "4", "--land-timeout", "20")
-        b = _shard("B", fleet, tmp_path / "B", ["--share-connect", f"tcp/127.0.0.1:{port}"], "--duration", "16",
+        b = _shard("B", fleet, tmp_path / "B", ["--share-connect", f"tcp/127.0.0.1:{port}"], "--duration", "14",
                    "--barrier-timeout", "4")
         try:
             assert _wait_event(tmp_path / "B", "formation started", 60), "B never started its formation"
