@@ -41,6 +41,22 @@ Two models, chosen once for the fleet:
 Both models have ground contact (D is clamped to 0, vehicles on the ground do
 not slide), disarmed vehicles get no thrust (they fall at g if in the air),
 and an optional wind disturbance ``a_wind = WIND_DRAG (w - v)``.
+
+Per-vehicle airframe and estimator (``px4`` model only; fields of :class:`Limits`, off by default,
+turned on by the PX4 persona for its own vehicles from its parameters, see
+:func:`sim.autopilots.px4_params.limits`):
+
+* ``drag`` (1/s): linear airframe drag ``a -= drag (v - w)`` in NED, in the air (PX4 SIH's
+  SIH_KDV / SIH_MASS: 1 N/(m/s) on 1 kg). It replaces WIND_DRAG for that vehicle.
+* ``acc_tau`` / ``acc_tau2`` (s): the achieved acceleration follows the command through two
+  first-order lags in series (PX4: the attitude loop, 1 / MC_PITCH_P, then SIH's motor time constant
+  SIH_T_TAU); ``acc_tau2`` = 0 is one lag (``acc_tau`` = PX4_ACC_TAU for everybody else).
+* ``wander_xy`` / ``wander_z`` (m/s), ``wander_tau`` (s): the estimator's velocity error (EKF2
+  on SIH's simulated sensors): a first-order Gauss-Markov process b per axis (standard deviation
+  wander_*, correlation time wander_tau), seeded per vehicle (:meth:`FleetDynamics.seed_vehicle`).
+  In the air the estimate is ``vel_est = vel + b`` (the position estimate is the true position);
+  the velocity loop damps with it and it is what the vehicle reports (LOCAL_POSITION_NED vx..vz),
+  so a position hold sits ~|b| / MPC_XY_P off its target, as real PX4 SIH does.
 """
 
 from __future__ import annotations
@@ -101,14 +117,34 @@ class Limits:
     z_vel_i: np.ndarray  # MPC_Z_VEL_I_ACC, 1/s^2
     yaw_p: np.ndarray  # MC_YAW_P, 1/s
     yawrate_max: np.ndarray  # MPC_YAWRAUTO_MAX, rad/s
+    # ---- airframe and estimator (px4 model; the neutral values of NEUTRAL leave a vehicle as before)
+    drag: np.ndarray  # 1/s, linear airframe drag (SIH_KDV / SIH_MASS); 0: none (WIND_DRAG in wind)
+    acc_tau: np.ndarray  # s, first lag of the achieved acceleration (1 / MC_PITCH_P); PX4_ACC_TAU
+    acc_tau2: np.ndarray  # s, second lag in series (SIH_T_TAU); 0: none
+    wander_xy: np.ndarray  # m/s, std of the velocity estimate's error, per horizontal axis; 0: none
+    wander_z: np.ndarray  # m/s, the same, vertical
+    wander_tau: np.ndarray  # s, its correlation time
+    tilt_err: np.ndarray  # m/s^2, std of the thrust direction's error (the attitude estimate's tilt
+    #                       error times g), per horizontal axis; 0: none
+    tilt_tau: np.ndarray  # s, its correlation time
+    int_sep: np.ndarray  # m/s, the velocity integrator only integrates smaller errors (INT_SEPARATION;
+    #                      PX4's PositionControl has none: inf)
+
+    #: the airframe/estimator fields and their values for a vehicle without them (as before)
+    NEUTRAL = {"drag": 0.0, "acc_tau": PX4_ACC_TAU, "acc_tau2": 0.0, "wander_xy": 0.0, "wander_z": 0.0,
+               "wander_tau": 1.0, "tilt_err": 0.0, "tilt_tau": 1.0, "int_sep": INT_SEPARATION}
 
     @classmethod
     def defaults(cls, n: int) -> "Limits":
-        """``n`` vehicles with the PX4 persona's default limits (each persona sets its own at boot)."""
+        """``n`` vehicles with the PX4 persona's default gains and limits and no airframe drag,
+        second lag or estimator error (:data:`NEUTRAL`; each persona sets its own at boot)."""
         from sim.autopilots import px4_params       # (the personas import this module's users)
 
-        lim = cls(*[np.zeros(n) for _ in range(14)])
+        lim = cls(*[np.zeros(n) for _ in range(14 + len(cls.NEUTRAL))])
         for name, value in px4_params.limits({d.name: d.default for d in px4_params.PARAM_DEFS}).items():
+            if name not in cls.NEUTRAL:
+                getattr(lim, name)[:] = value
+        for name, value in cls.NEUTRAL.items():
             getattr(lim, name)[:] = value
         return lim
 
@@ -145,6 +181,13 @@ class FleetDynamics:
         self.yaw = np.zeros(n)
         self.yawrate = np.zeros(n)
         self.vel_int = np.zeros((n, 3))  # velocity-error integral, m
+        self.acc1 = np.zeros((n, 3))  # m/s^2, output of the first acceleration lag (acc_tau)
+        self.bias = np.zeros((n, 3))  # m/s NED, the velocity estimate's error (Limits.wander_*)
+        self.acc_err = np.zeros((n, 3))  # m/s^2 NED, the thrust direction's error (Limits.tilt_*)
+        self.vel_est = np.zeros((n, 3))  # m/s NED, the estimated (reported) velocity
+        self._rngs = [np.random.default_rng([0, i]) for i in range(n)]  # per vehicle (seed_vehicle)
+        self._noise = np.zeros((0, n, 6))  # a block of standard normals per vehicle, drawn ahead
+        self._noise_k = 0
         self.sp_pos = np.full((n, 3), np.nan)
         self.sp_vel = np.full((n, 3), np.nan)
         self.sp_acc = np.full((n, 3), np.nan)
@@ -158,6 +201,40 @@ class FleetDynamics:
         self.gust = np.zeros((n, 3))
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.wind_enabled = wind is not None or gust > 0.0
+
+    def seed_vehicle(self, i: int, seed) -> None:
+        """Seed vehicle ``i``'s own random stream (its estimator error): the same seed gives the
+        same error whatever the rest of the fleet is."""
+        self._rngs[i] = np.random.default_rng(seed)
+        self._noise = np.zeros((0, self.n, 6))       # redraw the block ahead
+        self._noise_k = 0
+
+    NOISE_BLOCK = 256  # physics steps of noise drawn ahead per vehicle
+
+    def _wander_step(self, dt: float) -> None:
+        """Advance the estimator's errors, for the vehicles that have them: the velocity error b
+        and the thrust direction's error (first-order Gauss-Markov per axis, x' = -x / tau + white
+        noise, stationary std Limits.wander_* / tilt_err)."""
+        L = self.limits
+        on = (L.wander_xy > 0.0) | (L.wander_z > 0.0) | (L.tilt_err > 0.0)
+        if not on.any():
+            self.vel_est = self.vel
+            return
+        if self._noise_k >= len(self._noise):
+            block = np.zeros((self.NOISE_BLOCK, self.n, 6))
+            for i in np.flatnonzero(on):
+                block[:, i, :] = self._rngs[i].standard_normal((self.NOISE_BLOCK, 6))
+            self._noise, self._noise_k = block, 0
+        w = self._noise[self._noise_k]
+        self._noise_k += 1
+        a = np.exp(-dt / np.maximum(L.wander_tau, 1e-3))
+        sig = np.stack([L.wander_xy, L.wander_xy, L.wander_z], axis=1)
+        self.bias = a[:, None] * self.bias + sig * np.sqrt(1.0 - a * a)[:, None] * w[:, :3]
+        a = np.exp(-dt / np.maximum(L.tilt_tau, 1e-3))
+        self.acc_err[:, :2] = a[:, None] * self.acc_err[:, :2] + \
+            (L.tilt_err * np.sqrt(1.0 - a * a))[:, None] * w[:, 3:5]
+        air = (~self.on_ground)[:, None]
+        self.vel_est = self.vel + np.where(air, self.bias, 0.0)
 
     # ------------------------------------------------------------------ setpoints
     def clear_setpoint(self, i: int) -> None:
@@ -183,6 +260,7 @@ class FleetDynamics:
         self.vel[i] = 0.0
         self.acc[i] = 0.0
         self.vel_int[i] = 0.0
+        self.acc1[i] = 0.0
         self.yaw[i] = yaw
         self.yawrate[i] = 0.0
         self.armed[i] = False
@@ -198,17 +276,28 @@ class FleetDynamics:
             self._step_px4(dt)
         self._yaw_step(dt)
         self._ground_contact()
+        if self.model == "ideal":
+            self.vel_est = self.vel
+        else:
+            self._wander_step(dt)
 
-    def _disturbance(self, dt: float) -> np.ndarray:
-        if not self.wind_enabled:
+    def _disturbance(self, dt: float, drag=None) -> np.ndarray:
+        """m/s^2 NED (n, 3): the air's drag ``k (w - v)`` in the air, k = the vehicle's airframe
+        ``drag`` where it has one (always on), else WIND_DRAG (only with wind)."""
+        has_drag = drag is not None and bool((drag > 0.0).any())
+        if not self.wind_enabled and not has_drag:
             return 0.0
-        if self.gust_sigma > 0.0:
+        if self.wind_enabled and self.gust_sigma > 0.0:
             tau = 2.0
             a = math.exp(-dt / tau)
             self.gust = a * self.gust + self.gust_sigma * math.sqrt(1.0 - a * a) * \
                 self.rng.standard_normal(self.gust.shape)
-        air = (self.wind + self.gust) - self.vel
-        return WIND_DRAG * air * (~self.on_ground)[:, None]
+        air = ((self.wind + self.gust) if self.wind_enabled else 0.0) - self.vel
+        if has_drag:
+            k = np.where(drag > 0.0, drag, WIND_DRAG if self.wind_enabled else 0.0)[:, None]
+        else:
+            k = WIND_DRAG
+        return k * air * (~self.on_ground)[:, None]
 
     def _velocity_command(self, kp_xy, kp_z):
         """v_cmd (n, 3) = K_p (p_sp - p) + v_ff where a position is set, else
@@ -243,10 +332,10 @@ class FleetDynamics:
         # velocity PI + acceleration feed-forward
         kv = np.stack([L.xy_vel_p, L.xy_vel_p, L.z_vel_p], axis=1)
         ki = np.stack([L.xy_vel_i, L.xy_vel_i, L.z_vel_i], axis=1)
-        err = np.where(vcmd_ok, v_cmd - self.vel, 0.0)
+        err = np.where(vcmd_ok, v_cmd - self.vel_est, 0.0)   # the estimate is what PX4 damps with
         flying = (self.armed & ~self.on_ground)[:, None]
         # integral separation (anti-windup): integrate small errors only
-        integrate = vcmd_ok & flying & (np.abs(err) < INT_SEPARATION)
+        integrate = vcmd_ok & flying & (np.abs(err) < L.int_sep[:, None])
         self.vel_int = np.where(vcmd_ok & flying, self.vel_int + np.where(integrate, err * dt, 0.0), 0.0)
         i_term = np.clip(ki * self.vel_int, -INT_LIMIT, INT_LIMIT)
         self.vel_int = np.where(ki > 0, i_term / np.where(ki > 0, ki, 1.0), 0.0)
@@ -261,9 +350,14 @@ class FleetDynamics:
         a_cmd[:, 1] *= s
         # no thrust when disarmed: free fall (the ground holds it)
         a_cmd = np.where(self.armed[:, None], a_cmd, np.array([0.0, 0.0, GRAVITY]))
-        alpha = 1.0 - math.exp(-dt / PX4_ACC_TAU)
-        self.acc += (a_cmd - self.acc) * alpha
-        a = self.acc + self._disturbance(dt)
+        # the achieved acceleration: two first-order lags in series (acc_tau2 = 0: one)
+        alpha1 = (1.0 - np.exp(-dt / np.maximum(L.acc_tau, 1e-6)))[:, None]
+        alpha2 = np.where(L.acc_tau2 > 0.0, 1.0 - np.exp(-dt / np.maximum(L.acc_tau2, 1e-6)), 1.0)[:, None]
+        self.acc1 += (a_cmd - self.acc1) * alpha1
+        self.acc += (self.acc1 - self.acc) * alpha2
+        a = self.acc + self._disturbance(dt, L.drag)
+        if self.armed.any() and (L.tilt_err > 0.0).any():    # the thrust points off by the tilt error
+            a = a + self.acc_err * (self.armed & ~self.on_ground)[:, None]
         self.pos += self.vel * dt + 0.5 * a * dt * dt
         self.vel += a * dt
 
@@ -316,6 +410,7 @@ class FleetDynamics:
                                             self.pos[contact, 2])
             self.vel[contact] = 0.0
             self.acc[contact] = np.minimum(self.acc[contact], 0.0) * np.array([0.0, 0.0, 1.0])
+            self.acc1[contact] = np.minimum(self.acc1[contact], 0.0) * np.array([0.0, 0.0, 1.0])
             self.vel_int[contact] = 0.0
         self.on_ground = below & ~(self.vel[:, 2] < -1e-6)
 

@@ -165,7 +165,7 @@ class Fleet:
                 v.in_gates.append(FaultGate(v.faults, self.elapsed, random.Random(pyrng.random())))
                 enc = make_encoder(v.sysid, v.compid, key, link_id=k)
                 v.links.append(VehicleLink(name, ep, enc, out_gate, self.schedule, self.now))
-                v.stream_hz.append(messages.default_stream_rates(opt.position_rate_hz, name == "gcs"))
+                v.stream_hz.append(v.stream_rates(name == "gcs"))
 
     # ------------------------------------------------------------------ clock
     def now(self) -> float:
@@ -281,13 +281,13 @@ class Fleet:
         if self.noise_m > 0.0:
             pos = pos + self.rng.normal(0.0, self.noise_m, pos.shape)
         P = pos.tolist()
-        V = self.dyn.vel.tolist()
+        V = self.dyn.vel_est.tolist()       # the estimate, as the autopilot reports it
         now = self._now
         vehicles = self.vehicles
         pack = framing.pack_local_position
         for i in tuple(members):
             v = vehicles[i]
-            if not v.booted:
+            if not v.streaming:
                 continue
             link = v.links[k]
             t_ms = int((now - v.boot_time) * 1000.0) & 0xFFFFFFFF

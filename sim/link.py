@@ -262,6 +262,7 @@ class VehicleLink:
         self._schedule = schedule
         self._now = now
         self.tx = 0
+        self.heard: set = set()  # (sysid, compid) of every sender heard on this link (MAVLink routing)
         self.fast = not encoder.signing.sign_outgoing  # unsigned: hot messages packed by gcs.mavlink.framing
 
     def send(self, msg) -> None:

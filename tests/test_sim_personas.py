@@ -85,7 +85,11 @@ def test_timesync_reply(px4):
     assert len(px4.of("TIMESYNC")) == 1
 
 
-def test_px4_offboard_non_finite_setpoint_keeps_the_previous_one(px4):
+def test_px4_offboard_non_finite_field_is_not_set_and_an_empty_target_is_invalid(px4):
+    """As PX4's mavlink_receiver (measured on PX4 SIH by the calibration probe): a non-finite value in
+    a used field is that field not set (NaN), silently, and the target is flown and counts as the
+    stream; a target with no finite position, velocity or acceleration is refused with
+    'SET_POSITION_TARGET_LOCAL_NED invalid' every time and does not count."""
     v = px4.v
     assert px4.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     vel = lambda vx, vy: M.MAVLink_set_position_target_local_ned_message(
@@ -96,15 +100,21 @@ def test_px4_offboard_non_finite_setpoint_keeps_the_previous_one(px4):
     for _ in range(10):
         px4(vel(0.0, 2.0))
         px4.fly(0.1)
-    px4(vel(INF, 2.0))
-    px4(M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY ^ 0b1,
-                                                        NAN, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))   # used x = NaN
-    px4.fly(0.5)
+    px4(vel(INF, 2.0))                                     # vx not set: north uncontrolled (damped)
     d = px4.fleet.dyn
+    assert math.isnan(d.sp_vel[0, 0]) and d.sp_vel[0, 1] == 2.0
+    t_valid = v.last_sp_time
+    px4(M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY,
+                                                        0, 0, 0, NAN, INF, NAN, 0, 0, 0, 0, 0))   # nothing finite
+    px4(M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY,
+                                                        0, 0, 0, NAN, NAN, NAN, 0, 0, 0, 0, 0))
+    px4.fly(0.5)
     assert np.isfinite(d.pos).all() and np.isfinite(d.vel).all()
-    np.testing.assert_allclose(d.sp_vel[0], [0.0, 2.0, -1.0])       # the previous setpoint, still flown
-    assert v.mode == pm.OFFBOARD and d.vel[0, 1] == pytest.approx(2.0, abs=0.2)
-    assert len([m for m in px4.of("STATUSTEXT") if "NaN/inf" in m.text]) == 1     # told once
+    assert math.isnan(d.sp_vel[0, 0]) and d.sp_vel[0, 1] == 2.0      # the last valid target, still flown
+    assert v.mode == pm.OFFBOARD and 1.0 < d.vel[0, 1] < 2.3     # 1.5 s into the step, against SIH drag
+    assert v.last_sp_time == t_valid                                 # the invalid ones are no stream
+    invalid = [m for m in px4.of("STATUSTEXT") if m.text == "SET_POSITION_TARGET_LOCAL_NED invalid"]
+    assert len(invalid) == 2 and not [m for m in px4.of("STATUSTEXT") if "NaN" in m.text]
     assert px4.fleet.refused_inputs == 2
 
 

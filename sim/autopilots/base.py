@@ -97,6 +97,12 @@ class Persona:
     DISARM_REFUSED: ClassVar[Tuple[int, Optional[str]]]
     #: how SET_POSITION_TARGET_* are read (type mask, frames)
     TARGET_RULES: ClassVar[TargetRules]
+    #: the rules the persona reads its targets with (None: TARGET_RULES)
+    TARGET_READ_RULES: ClassVar[Optional[TargetRules]] = None
+    #: streams whose rate SET_MESSAGE_INTERVAL cannot change (answered MAV_RESULT_FAILED)
+    FIXED_RATE_STREAMS: ClassVar[Tuple[int, ...]] = ()
+    #: MAV_CMD -> how many COMMAND_ACKs one command gets (default 1)
+    ACK_COPIES: ClassVar[Dict[int, int]] = {}
 
     MESSAGE_HANDLERS: ClassVar[Dict[str, str]] = {
         "COMMAND_LONG": "_on_command_long",
@@ -173,6 +179,7 @@ class Persona:
         self.warned: set = set()
         self.rebooting_until = -1.0
         self.booted = False                      # True from the first heartbeat on
+        self.streaming = False                   # telemetry streams running (with the heartbeat here)
         self._hold_here()
 
     def _apply_limits(self) -> None:
@@ -201,7 +208,7 @@ class Persona:
             if self.rebooting_until >= 0.0 and now < self.rebooting_until:
                 return False
             if now - self.boot_time >= self.boot_delay_s:
-                self.booted = True
+                self.booted = self.streaming = True
                 self.rebooting_until = -1.0
                 self.fleet.start_streams(self, now)
             return False
@@ -224,20 +231,30 @@ class Persona:
         self.boot(now)
         self.boot_delay_s = 0.0
         for k, link in enumerate(self.links):  # message intervals back to defaults, as after a real reboot
-            self.stream_hz[k] = messages.default_stream_rates(self.position_rate_hz, link.name == "gcs")
+            self.stream_hz[k] = self.stream_rates(link.name == "gcs")
         self.rebooting_until = now + self.fleet.reboot_duration_s
         self.boot_time = self.rebooting_until
         self.fleet.stop_streams(self)
 
+    def stream_rates(self, gcs: bool) -> Dict[int, float]:
+        """This persona's default stream rates (message id -> Hz, 0 = off) on the API link or
+        (``gcs``) the GCS link."""
+        return messages.default_stream_rates(self.position_rate_hz, gcs)
+
     # ================================================================== output
     def send(self, msg) -> None:
-        if not self.booted:
+        if not self.streaming:
             return
         for link in self.links:
             link.send(msg)
 
     def statustext(self, severity: int, text: str) -> None:
         self.send(messages.statustext(severity, text))
+
+    def event_text(self, severity: int, text: str) -> None:
+        """A STATUSTEXT of the autopilot's event reporting (arming checks, mode and flight events);
+        PX4 marks these (:meth:`sim.autopilots.px4.Px4Persona.event_text`)."""
+        self.statustext(severity, text)
 
     def ack(self, command: int, result: int, msg) -> None:
         self.send(messages.command_ack(command, result, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -265,7 +282,7 @@ class Persona:
 
     def emit(self, k: int, msgid: int) -> None:
         """Send stream (or one-shot message) ``msgid`` once on link ``k``."""
-        if not self.booted:
+        if not self.streaming:
             return
         link = self.links[k]
         if msgid == LPN_ID and link.fast:       # hot path: packed without a pymavlink object
@@ -278,9 +295,10 @@ class Persona:
             link.send(build(self))
 
     def reported_local(self):
-        """Reported (pos (3,) m, vel (3,) m/s) NED, positions with the fleet's white noise."""
+        """Reported (pos (3,) m, vel (3,) m/s) NED: the estimate (the velocity with the estimator's
+        error, :attr:`sim.dynamics.FleetDynamics.vel_est`), positions with the fleet's white noise."""
         p = self.dyn.pos[self.i]
-        v = self.dyn.vel[self.i]
+        v = self.dyn.vel_est[self.i]
         if self.fleet.noise_m > 0.0:
             p = p + self.fleet.rng.normal(0.0, self.fleet.noise_m, 3)
         return p, v
@@ -290,6 +308,7 @@ class Persona:
         """Process one incoming message (already routed to this vehicle)."""
         if not self.booted:
             return
+        link.heard.add((msg.get_srcSystem(), msg.get_srcComponent()))
         h = self._handlers.get(msg.get_type())
         if h is not None:
             h(msg, link)
@@ -343,7 +362,8 @@ class Persona:
             result, after = handler(p, self.fleet.now())
         except (ValueError, ArithmeticError):   # a valid command whose execution failed
             result, after = mavlink.MAV_RESULT_FAILED, None
-        self.ack(cmd, result, msg)
+        for _ in range(self.ACK_COPIES.get(cmd, 1)):
+            self.ack(cmd, result, msg)
         if after is not None:
             after()
 
@@ -369,7 +389,7 @@ class Persona:
         refusal = self._arm_refusal(now)
         if refusal is not None:
             result, text = refusal
-            self.statustext(mavlink.MAV_SEVERITY_CRITICAL, text)
+            self.event_text(mavlink.MAV_SEVERITY_CRITICAL, text)
             return result
         self.armed = True
         self.dyn.armed[self.i] = True
@@ -383,7 +403,7 @@ class Persona:
         self.armed = False
         self.dyn.armed[self.i] = False
         self.arm_time = -1.0
-        self.statustext(mavlink.MAV_SEVERITY_INFO, f"Disarmed ({why})")
+        self.event_text(mavlink.MAV_SEVERITY_INFO, f"Disarmed ({why})")
         self._on_disarmed()
         self._hold_here()
         self._apply_mode_setpoint(self.fleet.now())
@@ -424,10 +444,12 @@ class Persona:
         msgid = int(p[0]) if math.isfinite(p[0]) else -1
         if msgid not in messages.STREAMS:
             return mavlink.MAV_RESULT_UNSUPPORTED, None
+        if msgid in self.FIXED_RATE_STREAMS:
+            return mavlink.MAV_RESULT_FAILED, None
         interval_us = p[1]
         for k, link in enumerate(self.links):
             if interval_us == 0 or not math.isfinite(interval_us):    # 0: the default rate
-                hz = messages.default_stream_rates(self.position_rate_hz, link.name == "gcs").get(msgid, 0.0)
+                hz = self.stream_rates(link.name == "gcs").get(msgid, 0.0)
             elif interval_us < 0:                                     # -1: off
                 hz = 0.0
             else:
@@ -496,7 +518,7 @@ class Persona:
     def _on_set_position_target_local_ned(self, msg, link) -> None:
         if not self._targets_me(msg) or not self._takes_targets():
             return
-        target, problem = targets.local_target(msg, self.TARGET_RULES, self._pose)
+        target, problem = targets.local_target(msg, (self.TARGET_READ_RULES or self.TARGET_RULES), self._pose)
         if problem is None:
             self._accept_target(target, self.fleet.now(), False)
         else:
@@ -505,7 +527,7 @@ class Persona:
     def _on_set_position_target_global_int(self, msg, link) -> None:
         if not self._targets_me(msg) or not self._takes_targets():
             return
-        target, problem = targets.global_target(msg, self.TARGET_RULES, self.home[2],
+        target, problem = targets.global_target(msg, (self.TARGET_READ_RULES or self.TARGET_RULES), self.home[2],
                                                 lambda lat, lon, alt: self.fleet.ned_of(self.i, lat, lon, alt))
         if problem is None:
             self._accept_target(target, self.fleet.now(), True)

@@ -83,9 +83,27 @@ def _mm(m: float) -> int:
 
 
 # ------------------------------------------------------------------- replies and events
-def statustext(severity: int, text: str):
+def statustext(severity: int, text: str, text_id: int = 0, chunk_seq: int = 0):
+    """STATUSTEXT (one chunk of at most 50 characters; MAVLink 2 ``id`` and ``chunk_seq`` for the
+    chunks of a longer text, :func:`statustext_chunks`)."""
     return build(mavlink.MAVLink_statustext_message, severity=severity,
-                 text=text.encode("ascii", "replace")[:50])
+                 text=text.encode("ascii", "replace")[:STATUSTEXT_LEN], id=text_id, chunk_seq=chunk_seq)
+
+
+STATUSTEXT_LEN = 50     # characters in STATUSTEXT.text
+
+
+def statustext_chunks(severity: int, text: str, text_id: int):
+    """The STATUSTEXTs of one text as PX4 sends a long one (mavlink_messages STATUSTEXT stream): a
+    text of at most 50 characters is one message with id 0; a longer one is split into 50-character
+    chunks sharing ``text_id`` (nonzero), chunk_seq 0, 1, ... (the last chunk is shorter than 50
+    characters, or empty)."""
+    if len(text) < STATUSTEXT_LEN:
+        return [statustext(severity, text)]
+    parts = [text[k:k + STATUSTEXT_LEN] for k in range(0, len(text), STATUSTEXT_LEN)]
+    if len(parts[-1]) == STATUSTEXT_LEN:
+        parts.append("")
+    return [statustext(severity, p, text_id, n) for n, p in enumerate(parts)]
 
 
 def command_ack(command: int, result: int, target_system: int, target_component: int):
@@ -105,6 +123,12 @@ def timesync(tc1_ns: int, ts1_ns: int, target_system: int, target_component: int
     if "target_system" in mavlink.MAVLink_timesync_message.fieldnames:
         fields.update(target_system=target_system, target_component=target_component)
     return build(mavlink.MAVLink_timesync_message, **fields)
+
+
+def timesync_request(v):
+    """TIMESYNC request (tc1 = 0, ts1 = the vehicle's clock in ns), as PX4 streams it (10 Hz)."""
+    ts1 = int((v.fleet.now() - v.boot_time) * 1e9)
+    return build(mavlink.MAVLink_timesync_message, tc1=0, ts1=ts1)
 
 
 def message_interval(msgid: int, interval_us: int):
@@ -132,7 +156,7 @@ def local_position(v):
 
 def global_position_int(v):
     lat, lon, alt = v.fleet.geodetic(v.i)
-    vel = v.dyn.vel[v.i]
+    vel = v.dyn.vel_est[v.i]
     hdg = int(round(math.degrees(float(v.dyn.yaw[v.i])) * 100.0)) % 36000
     return build(mavlink.MAVLink_global_position_int_message, time_boot_ms=v.t_boot_ms(), lat=_e7(lat),
                  lon=_e7(lon), alt=_mm(alt), relative_alt=_mm(-v.dyn.pos[v.i, 2]), vx=_i16(vel[0] * 100),
@@ -184,7 +208,7 @@ def battery_status(v):
 
 def gps_raw_int(v):
     lat, lon, alt = v.fleet.geodetic(v.i)
-    vel = v.dyn.vel[v.i]
+    vel = v.dyn.vel_est[v.i]
     gs = math.hypot(vel[0], vel[1])
     cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) * 100.0)) % 36000 if gs > GS_FOR_COG else COG_UNKNOWN
     return build(mavlink.MAVLink_gps_raw_int_message, time_usec=int(time.time() * 1e6),
@@ -227,7 +251,7 @@ def position_target_local_ned(v):
 
 
 def vfr_hud(v):
-    vel = v.dyn.vel[v.i]
+    vel = v.dyn.vel_est[v.i]
     gs = math.hypot(vel[0], vel[1])
     return build(mavlink.MAVLink_vfr_hud_message, airspeed=gs, groundspeed=gs,
                  heading=int(math.degrees(float(v.dyn.yaw[v.i]))) % 360,
@@ -256,11 +280,48 @@ STREAMS: Dict[int, Callable] = {
     mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: gps_global_origin,
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: position_target_local_ned,
     mavlink.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
+    mavlink.MAVLINK_MSG_ID_TIMESYNC: timesync_request,
 }
 #: sent on request only (MAV_CMD_REQUEST_MESSAGE), never streamed
 ONESHOT: Dict[int, Callable] = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version}
 
 GCS_POSITION_RATE_MAX_HZ = 5.0
+
+
+def px4_stream_rates(position_rate_hz: float, gcs: bool) -> Dict[int, float]:
+    """PX4's default stream rates in Hz (0 = off), as measured on PX4 SIH (mavlink_main.cpp's
+    configure_streams): the API link is PX4's 'onboard' mode (LOCAL_POSITION_NED at the fleet's
+    position rate, 30 Hz by default), the GCS link its 'normal' mode. GPS_GLOBAL_ORIGIN is not
+    streamed: PX4 sends it once, when the origin is set, and on request."""
+    if gcs:
+        return {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: min(position_rate_hz, GCS_POSITION_RATE_MAX_HZ),
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+            mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+            mavlink.MAVLINK_MSG_ID_TIMESYNC: 10.0,
+        }
+    return {
+        mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: position_rate_hz,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+        mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+        mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 8.0,
+        mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
+        mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+        mavlink.MAVLINK_MSG_ID_TIMESYNC: 10.0,
+    }
 
 
 def default_stream_rates(position_rate_hz: float, gcs: bool) -> Dict[int, float]:

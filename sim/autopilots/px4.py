@@ -24,9 +24,41 @@
   LAND: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, then MPC_LAND_SPEED.
 * MAV_CMD_DO_REPOSITION: go to lat/lon/alt (AMSL) in Hold.
 * Parameters: :mod:`sim.autopilots.px4_params` (bytewise integers, out-of-range values refused).
+
+Calibrated against PX4 SIH (tests/test_persona_calibration.py, tests/fixtures/px4_sitl_probe.json):
+
+* Boot timeline, in the vehicle's boot clock (time_boot_ms), for a first heartbeat ``boot_delay_s``
+  after power-on (scaled down for a boot delay under :data:`HEARTBEAT_BOOT_S`, so a fleet started
+  with ``--boot-delay 0`` is ready at once): telemetry streams from :data:`STREAMS_BOOT_S` (no
+  HEARTBEAT yet, commands not read), the first HEARTBEAT at :data:`HEARTBEAT_BOOT_S` with
+  GPS_GLOBAL_ORIGIN sent once, HOME_POSITION from :data:`HOME_BOOT_S`, STATUSTEXT held back
+  (queued, uORB mavlink_log's queue of :data:`TEXT_QUEUE_LEN`) until :data:`TEXT_BOOT_S`,
+  GLOBAL_POSITION_INT from :data:`GLOBAL_BOOT_S`; arming ("Arming denied: Resolve system health
+  failures first") refused until ``arm_delay_s`` after the first heartbeat.
+* Streams at PX4's 'onboard' (API link) and 'normal' (GCS link) rates
+  (:func:`sim.autopilots.messages.px4_stream_rates`), TIMESYNC requests at 10 Hz; the HEARTBEAT
+  rate cannot be set (MAV_RESULT_FAILED).
+* STATUSTEXT: texts longer than 50 characters in MAVLink 2 chunks sharing one id; the texts of
+  PX4's events interface (arming checks, flight events) end in a tab, as PX4 marks them.
+* MAVLink routing: a COMMAND_ACK goes out only on the links where its addressee (sysid, compid) was
+  heard; HEARTBEATs heard on one link are forwarded to the others (PX4's ``mavlink -f``);
+  DO_SET_MODE is acknowledged twice.
+* Takeoff (navigator/FlightTaskAuto's TakeoffHandling): motors spool up for COM_SPOOLUP_TIME after
+  arming, the takeoff starts :data:`TAKEOFF_READY_S` later ("Takeoff detected", landed_state
+  TAKEOFF), the climb-rate setpoint ramps over MPC_TKO_RAMP_T from the zero-thrust value
+  g / MPC_Z_VEL_P_ACC (down) to MPC_TKO_SPEED, then slows with MPC_Z_P near the altitude; done
+  (Hold, IN_AIR) within NAV_MC_ALT_RAD.
+* Setpoints as PX4's mavlink_receiver reads them: a non-finite field is that field not set; a
+  target with no finite position, velocity or acceleration is "SET_POSITION_TARGET_LOCAL_NED
+  invalid" (every message) and does not count as a stream.
+* Dynamics (:mod:`sim.dynamics`, :func:`sim.autopilots.px4_params.limits`): SIH's linear drag
+  SIH_KDV / SIH_MASS, the acceleration lags 1 / MC_PITCH_P and SIH_T_TAU, no integral separation,
+  and EKF2's wandering velocity estimate and thrust-direction error, seeded per vehicle
+  (fleet seed, sysid).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Dict, Optional, Tuple
 
@@ -34,8 +66,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink import px4 as pm
-from sim.autopilots import px4_params as pp
-from sim.autopilots.base import TAKEOFF_DONE_TOL_M, Persona, RtlPhase
+from sim.autopilots import messages, px4_params as pp
+from sim.autopilots.base import Persona, RtlPhase
 from sim.autopilots.targets import FORCE, FRAME, NAN3, NON_FINITE, VECTOR_BITS, Target, TargetRules
 from sim.autopilots.params import RangePolicy
 from sim.spec import AutopilotKind
@@ -43,6 +75,17 @@ from sim.spec import AutopilotKind
 __all__ = ["Px4Persona"]
 
 STREAM_ACTIVE_MAX_AGE_S = 0.5     # setpoints count as "streaming" (> 2 Hz) if the last is younger
+# the boot timeline, s of boot clock (measured on PX4 SIH: tests/fixtures/px4_sitl_probe.json)
+STREAMS_BOOT_S = 0.4              # telemetry starts (before the first heartbeat)
+HEARTBEAT_BOOT_S = 1.2            # first HEARTBEAT (and GPS_GLOBAL_ORIGIN, once)
+HOME_BOOT_S = 2.2                 # HOME_POSITION set
+TEXT_BOOT_S = 2.5                 # STATUSTEXT held back until
+GLOBAL_BOOT_S = 3.0               # GLOBAL_POSITION_INT from
+TEXT_QUEUE_LEN = 8                # texts held back at most (uORB mavlink_log ORB_QUEUE_LENGTH)
+TAKEOFF_READY_S = 0.8             # s from spool-up done to the takeoff ramp (navigator + land detector; measured)
+EVENT_MARK = "\t"                 # PX4 ends the texts of its events interface in a tab
+GRAVITY = 9.80665
+HEARTBEAT_ID = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 CLIMB_COMMANDED_D_M = -0.1        # an offboard position above this (NED) counts as a takeoff
 FW_MAJOR, FW_MINOR, FW_PATCH = 1, 14, 0
 
@@ -70,17 +113,116 @@ class Px4Persona(Persona):
     PARAM_ANSWER_NON_FINITE = True
     SET_MODE_ACK_COMMAND = mavlink.MAV_CMD_DO_SET_MODE
     DISARM_REFUSED = (mavlink.MAV_RESULT_DENIED, "Disarming denied: not landed")
+    BOOT_MODE, LAND_MODE, RTL_MODE = pm.HOLD, pm.LAND, pm.RTL
+    COMMAND_HANDLERS = {**Persona.COMMAND_HANDLERS, mavlink.MAV_CMD_DO_REPOSITION: "_cmd_reposition"}
+    FIXED_RATE_STREAMS = (HEARTBEAT_ID,)
+    ACK_COPIES = {mavlink.MAV_CMD_DO_SET_MODE: 2}
     TARGET_RULES = TargetRules(
         whole_vectors=False,
         position_offset_frames=(mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED),
         position_rotated_frames=(mavlink.MAV_FRAME_BODY_OFFSET_NED,))
-    BOOT_MODE, LAND_MODE, RTL_MODE = pm.HOLD, pm.LAND, pm.RTL
-    COMMAND_HANDLERS = {**Persona.COMMAND_HANDLERS, mavlink.MAV_CMD_DO_REPOSITION: "_cmd_reposition"}
+    #: how the persona reads a target: as mavlink_receiver, a non-finite field is not set
+    TARGET_READ_RULES = dataclasses.replace(TARGET_RULES, non_finite_unset=True)
 
     def boot(self, now: float) -> None:
         self.landed_since: Optional[float] = now
         self.offboard_sp = (NAN3, NAN3, NAN3, math.nan, math.nan)   # (pos, vel, acc, yaw, yaw_rate)
+        self.text_queue = []                     # STATUSTEXTs held back during the boot
+        self.text_id = 0                         # the id of the last chunked STATUSTEXT
+        self.tko_ready_at = math.inf             # s, when the takeoff ramp starts
+        self.tko_ramp_start: Optional[float] = None
+        self.home_sent = False
         super().boot(now)
+        # the boot clock starts HEARTBEAT_BOOT_S (scaled) before the first heartbeat
+        self.timeline_scale = min(1.0, max(self.boot_delay_s, 0.0) / HEARTBEAT_BOOT_S)
+        hb = now + self.boot_delay_s
+        self.boot_delay_s = HEARTBEAT_BOOT_S * self.timeline_scale
+        self.boot_time = hb - self.boot_delay_s
+        opt = getattr(self.fleet, "opt", None)
+        self.dyn.seed_vehicle(self.i, [int(getattr(opt, "seed", 0) or 0), int(self.sysid)])
+
+    # ================================================================ boot timeline and output
+    def boot_clock(self, now: float) -> float:
+        """s since the boot clock's origin (time_boot_ms / 1000)."""
+        return now - self.boot_time
+
+    def _after(self, now: float, boot_s: float) -> bool:
+        return self.boot_clock(now) >= boot_s * self.timeline_scale
+
+    def healthy(self, now: float) -> bool:
+        """Preflight checks pass arm_delay_s after the first heartbeat."""
+        return now - (self.boot_time + self.boot_delay_s) >= self.arm_delay_s
+
+    def stream_rates(self, gcs: bool) -> Dict[int, float]:
+        return messages.px4_stream_rates(self.position_rate_hz, gcs)
+
+    def update(self, now: float) -> None:
+        was_booted = self.booted
+        if not self.booted and not self.streaming and (self.rebooting_until < 0.0 or now >= self.rebooting_until) \
+                and self._after(now, STREAMS_BOOT_S):
+            self.streaming = True                # telemetry before the first heartbeat
+            self.fleet.start_streams(self, now)
+        super().update(now)
+        if self.booted and not was_booted:       # the first heartbeat: the origin comes with it, once
+            self.emit_to_all(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        if self.booted and not self.home_sent and self._after(now, HOME_BOOT_S):
+            self.home_sent = True                # home is set: told at once, then streamed
+            self.emit_to_all(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        if self.text_queue and self._after(now, TEXT_BOOT_S):
+            queued, self.text_queue = self.text_queue, []
+            for severity, text in queued:
+                self._send_text(severity, text)
+
+    def emit(self, k: int, msgid: int) -> None:
+        if msgid == HEARTBEAT_ID and not self.booted:
+            return
+        now = self.fleet.now()
+        if msgid == mavlink.MAVLINK_MSG_ID_HOME_POSITION and not self._after(now, HOME_BOOT_S):
+            return
+        if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT and not self._after(now, GLOBAL_BOOT_S):
+            return
+        super().emit(k, msgid)
+
+    def statustext(self, severity: int, text: str) -> None:
+        if not self.streaming:
+            return
+        if not self._after(self.fleet.now(), TEXT_BOOT_S):
+            if len(self.text_queue) < TEXT_QUEUE_LEN:
+                self.text_queue.append((severity, text))
+            return
+        self._send_text(severity, text)
+
+    def _send_text(self, severity: int, text: str) -> None:
+        if len(text) >= messages.STATUSTEXT_LEN:
+            self.text_id = self.text_id % 0xFFFF + 1
+        for m in messages.statustext_chunks(severity, text, self.text_id):
+            self.send(m)
+
+    def event_text(self, severity: int, text: str) -> None:
+        self.statustext(severity, text + EVENT_MARK)
+
+    def ack(self, command: int, result: int, msg) -> None:
+        """COMMAND_ACK on the links where its addressee was heard (all links if on none)."""
+        if not self.streaming:
+            return
+        m = messages.command_ack(command, result, msg.get_srcSystem(), msg.get_srcComponent())
+        dest = (msg.get_srcSystem(), msg.get_srcComponent())
+        links = [ln for ln in self.links if dest in ln.heard]
+        if not links or len(links) == len(self.links):
+            self.send(m)
+        else:
+            for link in links:
+                link.send(m)
+
+    def handle(self, msg, link) -> None:
+        super().handle(msg, link)
+        # forwarding (PX4 starts its SITL links with -f): a heartbeat heard here goes out the others
+        if self.booted and len(self.links) > 1 and msg.get_msgId() == HEARTBEAT_ID and \
+                msg.get_srcSystem() != self.sysid:
+            buf = bytes(msg.get_msgbuf())
+            for other in self.links:
+                if other is not link:
+                    other.send_bytes(buf)
 
     def _limits(self) -> Dict[str, float]:
         return pp.limits(self.params)
@@ -91,7 +233,7 @@ class Px4Persona(Persona):
         if self.faults.refuse_arm:
             return later, "Arming denied: fault injected (refuse_arm)"
         if not self.healthy(now):
-            return later, "Arming denied: system not ready, preflight checks pending"
+            return later, "Arming denied: Resolve system health failures first"
         if self.mode == pm.OFFBOARD and not self.offboard_available(now):
             return later, "Arming denied: no offboard setpoints"
         if self.mode in (pm.LAND, pm.RTL) and self.dyn.on_ground[self.i]:
@@ -99,7 +241,10 @@ class Px4Persona(Persona):
         return None
 
     def _on_armed(self, now: float) -> None:
-        self.statustext(mavlink.MAV_SEVERITY_INFO, "Armed by external command")
+        self.event_text(mavlink.MAV_SEVERITY_INFO, "Armed by external command")
+        if self.mode == pm.TAKEOFF:
+            self.tko_ramp_start = None
+            self._start_takeoff(now)
 
     def _on_disarmed(self) -> None:
         if self.mode in (pm.LAND, pm.RTL, pm.TAKEOFF):
@@ -125,8 +270,37 @@ class Px4Persona(Persona):
                 np.allclose(self.takeoff_target, target, atol=0.01):
             return mavlink.MAV_RESULT_ACCEPTED, None  # duplicate: nothing changes
         self.takeoff_target = target
+        self._start_takeoff(now)
         self._set_mode(pm.TAKEOFF, now)
         return mavlink.MAV_RESULT_ACCEPTED, None
+
+    def _start_takeoff(self, now: float) -> None:
+        """TakeoffHandling: on the ground, the ramp starts once spooled up (COM_SPOOLUP_TIME after
+        arming) and TAKEOFF_READY_S later; in the air at once."""
+        if self.tko_ramp_start is not None and self.mode == pm.TAKEOFF:
+            return
+        self.tko_ramp_start = None
+        if self.dyn.on_ground[self.i]:
+            spooled = (self.arm_time if self.armed else now) + self.params["COM_SPOOLUP_TIME"]
+            self.tko_ready_at = max(now, spooled) + TAKEOFF_READY_S
+        else:
+            self.tko_ready_at = now
+            self.tko_ramp_start = now - self.params["MPC_TKO_RAMP_T"]
+
+    def _takeoff_setpoint(self, now: float) -> None:
+        """The takeoff's climb: xy held, the climb rate min(MPC_TKO_SPEED, MPC_Z_P * distance)
+        bounded by the ramp (NED: vz >= ramp(t), from g / MPC_Z_VEL_P_ACC down to -MPC_TKO_SPEED)."""
+        d, i, P, target = self.dyn, self.i, self.params, self.takeoff_target
+        tko = P["MPC_TKO_SPEED"]
+        v0 = GRAVITY / max(P["MPC_Z_VEL_P_ACC"], 0.01)
+        if self.tko_ramp_start is None:
+            ramp = v0
+        else:
+            T = P["MPC_TKO_RAMP_T"]
+            f = 1.0 if T <= 0.0 else min(1.0, (now - self.tko_ramp_start) / T)
+            ramp = v0 + (-tko - v0) * f
+        vz = max(-tko, min(tko, P["MPC_Z_P"] * (target[2] - d.pos[i, 2])))
+        d.set_setpoint(i, pos=(target[0], target[1], math.nan), vel=(0.0, 0.0, max(vz, ramp)))
 
     def _cmd_reposition(self, p, now):
         """MAV_CMD_DO_REPOSITION: go to lat/lon (param5/6 deg) and alt (param7 m AMSL) in Hold."""
@@ -176,6 +350,7 @@ class Px4Persona(Persona):
         if target == pm.TAKEOFF and (self.mode != pm.TAKEOFF or self.takeoff_target is None):
             pos = self.dyn.pos[self.i]
             self.takeoff_target = np.array([pos[0], pos[1], -self.params["MIS_TAKEOFF_ALT"]])
+            self._start_takeoff(now)
         if target != self.mode:
             self._set_mode(target, now)
         return mavlink.MAV_RESULT_ACCEPTED
@@ -192,14 +367,16 @@ class Px4Persona(Persona):
             return  # no position, velocity or acceleration: not a setpoint
         self.last_sp_time = now
         self.offboard_sp = (target.pos, target.vel, target.acc, target.yaw, target.yaw_rate)
+        if all(math.isnan(x) for x in target.pos + target.vel + target.acc):
+            return  # (not reached: such a target is refused as "invalid")
         if self.mode == pm.OFFBOARD and self.armed:
             self.dyn.set_setpoint(self.i, *self.offboard_sp)
 
     def _refuse_target(self, problem, now: float) -> None:
         if problem == FORCE:
             self._warn_once(FORCE, "Offboard: force setpoints not supported, ignored")
-        elif problem == NON_FINITE:
-            self._refused("setpoint", "Offboard: setpoint with NaN/inf ignored", once=True)
+        elif problem == NON_FINITE:   # mavlink_receiver: no finite position, velocity or acceleration
+            self._refused("setpoint", "SET_POSITION_TARGET_LOCAL_NED invalid", mavlink.MAV_SEVERITY_CRITICAL)
         elif isinstance(problem, tuple) and problem[0] == FRAME:
             self._warn_once(problem, f"Offboard: frame {problem[1]} not supported, ignored")
         else:
@@ -221,7 +398,7 @@ class Px4Persona(Persona):
         elif self.mode in _HOLDING:
             d.set_setpoint(i, pos=self.hold_target)
         elif self.mode == pm.TAKEOFF:
-            self._climb_to(self.takeoff_target)
+            self._takeoff_setpoint(now)
         elif self.mode == pm.LAND:
             d.set_setpoint(i, pos=(self.hold_target[0], self.hold_target[1], math.nan),
                            vel=(0.0, 0.0, self._descent_rate_m_s()))
@@ -241,10 +418,16 @@ class Px4Persona(Persona):
             return
         # ---- mode progress
         if self.mode == pm.TAKEOFF:
-            if abs(d.pos[i, 2] - self.takeoff_target[2]) < TAKEOFF_DONE_TOL_M:
+            if self.tko_ramp_start is None and now >= self.tko_ready_at:
+                self.tko_ramp_start = now
+                if on_ground:
+                    self.event_text(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
+            if self.tko_ramp_start is not None and \
+                    abs(d.pos[i, 2] - self.takeoff_target[2]) < P["NAV_MC_ALT_RAD"]:
                 self.hold_target = self.takeoff_target.copy()
                 self.mode = pm.HOLD
-                self.statustext(mavlink.MAV_SEVERITY_INFO, "Takeoff complete, holding")
+                self.tko_ramp_start = None
+                self.event_text(mavlink.MAV_SEVERITY_INFO, "Takeoff complete, holding")
             self._apply_mode_setpoint(now)
         elif self.mode == pm.LAND:
             self._apply_mode_setpoint(now)
@@ -326,7 +509,8 @@ class Px4Persona(Persona):
         return base, self.mode.custom_mode, status
 
     def landed_state(self) -> int:
-        if self.dyn.on_ground[self.i] and not (self.armed and self.mode == pm.TAKEOFF):
+        taking_off = self.armed and self.mode == pm.TAKEOFF and self.tko_ramp_start is not None
+        if self.dyn.on_ground[self.i] and not taking_off:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if self.mode == pm.TAKEOFF:
             return mavlink.MAV_LANDED_STATE_TAKEOFF

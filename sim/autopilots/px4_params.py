@@ -67,6 +67,15 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
     ParamDef("MPC_Z_VEL_P_ACC", 4.0, REAL32, "1/s, vertical velocity P gain", 2.0, 15.0),
     ParamDef("MPC_Z_VEL_I_ACC", 2.0, REAL32, "1/s^2, vertical velocity I gain", 0.2, 3.0),
     ParamDef("MPC_YAWRAUTO_MAX", 45.0, REAL32, "deg/s, max yaw rate", 5.0, 360.0),
+    ParamDef("MPC_TKO_RAMP_T", 3.0, REAL32, "s, takeoff ramp: the climb-rate setpoint rises from the "
+             "zero-thrust value to MPC_TKO_SPEED in this time", 0.0, 10.0),
+    ParamDef("COM_SPOOLUP_TIME", 1.0, REAL32, "s, motor spool-up after arming before a takeoff can start", 0.0, 5.0),
+    ParamDef("NAV_MC_ALT_RAD", 0.8, REAL32, "m, altitude acceptance radius (takeoff complete this close)", 0.05, 200.0),
+    ParamDef("MC_PITCH_P", 6.5, REAL32, "1/s, attitude angle gain (its time constant lags the acceleration)",
+             0.0, 12.0),
+    ParamDef("SIH_MASS", 1.0, REAL32, "kg, SIH airframe mass", 0.0, None),
+    ParamDef("SIH_KDV", 1.0, REAL32, "N/(m/s), SIH first-order (linear) drag coefficient", 0.0, None),
+    ParamDef("SIH_T_TAU", 0.05, REAL32, "s, SIH motor (thrust) time constant", 0.0, None),
     ParamDef("MC_YAW_P", 2.8, REAL32, "1/s, yaw angle gain"),
     ParamDef("MIS_TAKEOFF_ALT", 2.5, REAL32, "m, default takeoff altitude above home"),
     ParamDef("RTL_RETURN_ALT", 60.0, REAL32, "m, RTL return altitude above home"),
@@ -79,10 +88,33 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
 )
 
 
+#: The estimator's velocity error (EKF2 on SIH's simulated sensors; PX4 has no parameter for it),
+#: measured through MAVLink on PX4 SIH (tests/fixtures/px4_sitl_probe.json and the lab runs): the
+#: reported horizontal velocity wanders ~0.2-0.3 m/s RMS per axis (vertical ~0.09) with a period of
+#: ~10 s, and PX4's position hold sits |b| / MPC_XY_P off its target (0.32-0.57 m mean), the
+#: reference loop 0.22 m. Std per axis (m/s) and correlation time (s) of the Gauss-Markov model
+#: (sim.dynamics, Limits.wander_*):
+EST_VEL_WANDER_XY_M_S = 0.18
+EST_VEL_WANDER_Z_M_S = 0.05
+EST_VEL_WANDER_TAU_S = 5.0
+#: ... and the thrust direction's error (the attitude estimate's tilt error times g): PX4's velocity
+#: integrator (MPC_XY_VEL_I_ACC) takes it out of its own position and velocity loops, but an
+#: acceleration-only setpoint has no integrator behind it, so the vehicle drifts: measured on SIH as
+#: the acceleration pulse's drift (-0.9 m in 5 s after a +1 m/s^2 pulse) and the measured loop's
+#: 1.5-5.9 m (k2/k1 = 10 s over a 0.04 1/s^2 loop: ~25 m per m/s^2). Std per axis (m/s^2), correlation time (s):
+EST_TILT_ACC_M_S2 = 0.25
+EST_TILT_TAU_S = 20.0
+
+
 def limits(p) -> Dict[str, float]:
-    """Field values for :meth:`sim.dynamics.Limits.set_values` (SI units: m/s, m/s^2, rad, 1/s)
-    from a store of the parameters above."""
+    """Field values for :meth:`sim.dynamics.Limits.set_values` (SI units: m/s, m/s^2, rad, 1/s, s)
+    from a store of the parameters above, including PX4 SIH's airframe (drag SIH_KDV / SIH_MASS,
+    the acceleration lags 1 / MC_PITCH_P and SIH_T_TAU) and EKF2's velocity error."""
+    mass = max(p["SIH_MASS"], 1e-3)
     return dict(
+        drag=p["SIH_KDV"] / mass, int_sep=math.inf, acc_tau=1.0 / max(p["MC_PITCH_P"], 0.1), acc_tau2=p["SIH_T_TAU"],
+        wander_xy=EST_VEL_WANDER_XY_M_S, wander_z=EST_VEL_WANDER_Z_M_S, wander_tau=EST_VEL_WANDER_TAU_S,
+        tilt_err=EST_TILT_ACC_M_S2, tilt_tau=EST_TILT_TAU_S,
         xy_vel_max=p["MPC_XY_VEL_MAX"], z_vel_up=p["MPC_Z_VEL_MAX_UP"], z_vel_dn=p["MPC_Z_VEL_MAX_DN"],
         acc_up=p["MPC_ACC_UP_MAX"], acc_dn=p["MPC_ACC_DOWN_MAX"], tilt_max=math.radians(p["MPC_TILTMAX_AIR"]),
         xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"], xy_vel_p=p["MPC_XY_VEL_P_ACC"], xy_vel_i=p["MPC_XY_VEL_I_ACC"],

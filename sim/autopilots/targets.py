@@ -70,11 +70,31 @@ class TargetRules:
     """How an autopilot reads a target. ``whole_vectors``: one ignore bit ignores the whole vector
     (ArduCopter) instead of one axis (PX4); ``position_offset_frames``: frames whose position is an
     offset from the current position; ``position_rotated_frames``: frames whose position is
-    rotated by the heading (velocity and acceleration are rotated in the BODY frames always)."""
+    rotated by the heading (velocity and acceleration are rotated in the BODY frames always);
+    ``non_finite_unset``: a non-finite value in a used field is that field not set (NaN), and the
+    target is :data:`NON_FINITE` only when no position, velocity or acceleration field is left
+    finite (PX4's mavlink_receiver: it copies the fields as sent, NaN meaning "not controlled", and
+    answers "SET_POSITION_TARGET_LOCAL_NED invalid" when offboard_control_mode would have neither
+    position, velocity nor acceleration); otherwise one non-finite used field makes the whole
+    target :data:`NON_FINITE`."""
 
     whole_vectors: bool
     position_offset_frames: Tuple[int, ...]
     position_rotated_frames: Tuple[int, ...]
+    non_finite_unset: bool = False
+
+
+def _finite_or_nan(v):
+    return tuple(x if math.isfinite(x) else math.nan for x in v)
+
+
+def _unset_non_finite(pos, vel, acc, yaw, yaw_rate):
+    """(pos, vel, acc, yaw, yaw_rate) with non-finite values as NaN, and whether no vector field
+    is left (PX4: "invalid")."""
+    pos, vel, acc = _finite_or_nan(pos), _finite_or_nan(vel), _finite_or_nan(acc)
+    empty = all(math.isnan(x) for x in pos + vel + acc)
+    return pos, vel, acc, (yaw if math.isfinite(yaw) else math.nan), \
+        (yaw_rate if math.isfinite(yaw_rate) else math.nan), empty
 
 
 @functools.lru_cache(maxsize=None)
@@ -113,6 +133,8 @@ def local_target(msg, rules: TargetRules, pose: Callable[[], Tuple[Sequence[floa
     if frame not in LOCAL_FRAMES:
         return None, (FRAME, frame)
     pos, vel, acc, yaw, yaw_rate, non_finite = _vectors(msg, mask, rules.whole_vectors)
+    if non_finite and rules.non_finite_unset:
+        pos, vel, acc, yaw, yaw_rate, non_finite = _unset_non_finite(pos, vel, acc, yaw, yaw_rate)
     if non_finite:
         return None, NON_FINITE
     if frame != mavlink.MAV_FRAME_LOCAL_NED:
@@ -150,12 +172,21 @@ def global_target(msg, rules: TargetRules, home_alt_m: float,
             alt = msg.alt + home_alt_m
         else:   # terrain frames need terrain data (none here), anything else is invalid
             return None, (FRAME, frame)
+        if rules.non_finite_unset and not math.isfinite(alt):
+            alt, pos_used = 0.0, [pos_used[0], pos_used[1], False]
+        if non_finite and rules.non_finite_unset:
+            _, vel, acc, yaw, yaw_rate, _ = _unset_non_finite(NAN3, vel, acc, yaw, yaw_rate)
+            non_finite = False
         if non_finite or not math.isfinite(alt):
             return None, NON_FINITE
         lat, lon = msg.lat_int / DEG_E7, msg.lon_int / DEG_E7
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             return None, OUT_OF_RANGE
         pos = tuple(x if used else math.nan for x, used in zip(ned_of(lat, lon, alt), pos_used))
+    elif non_finite and rules.non_finite_unset:
+        _, vel, acc, yaw, yaw_rate, empty = _unset_non_finite(NAN3, vel, acc, yaw, yaw_rate)
+        if empty:
+            return None, NON_FINITE
     elif non_finite:
         return None, NON_FINITE
     return Target(pos, vel, acc, yaw, yaw_rate, mask), None
