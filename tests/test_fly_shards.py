@@ -300,7 +300,7 @@ def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
             assert abs(c["skew"]) < 0.05
         assert set(s["shard"]["barriers_s"]) == {"connected", "armed", "airborne", "entry", "formation", "finish"}
         assert s["link"]["setpoint_gaps_over_100ms"] == 0, s["link"]["setpoint_gap_max"]
-        assert s["shard"]["stale_rule"] == {}
+        assert s["shard"]["stale_rule"] == {} and s["shard"]["silent_peers_t"] == {}
         assert s["shard"]["remote_age_s"]["never"] == 0 and s["shard"]["remote_age_s"]["p99"] < 1.0
         cnt = s["shard"]["counters"]
         assert cnt["published"] > 0 and cnt["accepted"] > 0 and cnt["dropped"] == {}
@@ -393,6 +393,8 @@ def test_a_killed_shard_leaves_the_other_on_the_stale_rule_and_its_vehicles_to_t
     assert s["armed_at_end"] == [] and all(s["landed_at_end"].values())
     ev = (tmp_path / "A" / "events.jsonl").read_text()
     assert "stale rule: drops the whole set of group(s) G2" in ev
+    assert "shard B: nothing received for" in ev                      # the run folder says what happened
+    assert 0 < s["shard"]["silent_peers_t"]["B"] < s["duration"] and s["shard"]["last_heard_s_ago"]["B"] > 4
     print(f"\nshard killed: wall {wall:.1f} s; F9 dropped G2 {rule['F9']['first_t']:.2f} s into the formation, "
           f"A exited {time.monotonic() - t_kill:.1f} s after the kill")
     assert wall < 120

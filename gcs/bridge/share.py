@@ -491,6 +491,7 @@ class Share:
         self._stamp = np.full(M, np.nan)
         self._phases: dict[str, PhaseSample] = {}
         self._offsets: dict[str, list] = {}       # shard -> receive wall - send wall of its phase samples (s)
+        self._heard: dict[str, float] = {}        # shard -> monotonic s of its last accepted sample
         self.t0_proposed: float | None = None     # the formation start we propose (UNIX s), in our phase samples
         self.published = 0
         self.unpublishable = 0
@@ -592,6 +593,7 @@ class Share:
             else:
                 self._phases[got.sender] = got
                 self.accepted += 1
+                self._heard[got.sender] = time.monotonic()
                 if arrived is not None and got.wall is not None:
                     off = self._offsets.setdefault(got.sender, [])
                     if len(off) < 10000:
@@ -632,6 +634,7 @@ class Share:
             self._shared[i] = Shared(got.z, got.stamp)
             self._P[i], self._V[i], self._stamp[i] = got.p, got.v, got.stamp
             self.accepted += 1
+            self._heard[got.sender] = time.monotonic()
 
     def _arrived(self):
         """The samples that have arrived, oldest first, at most those there when called (a flood
@@ -755,6 +758,12 @@ class Share:
                 d["latency"] = (d["one_way_min"] + back) / 2.0
             out[peer] = d
         return out
+
+    def silence(self) -> dict[str, float | None]:
+        """Per other shard: s since its last accepted sample (agent or phase; None: never heard)."""
+        now = time.monotonic()
+        return {s: (None if s not in self._heard else now - self._heard[s])
+                for s in self.partition.shards if s != self.shard}
 
     # ------------------------------------------------------------------ the record
     def counters(self) -> dict:

@@ -127,7 +127,9 @@ def shard_block(f) -> dict:
     who proposed it; ``formation_start_wall`` when this shard's t = 0 came), the clock offsets per
     other shard (s, :meth:`Share.clock`), the age of the needed remote agents' shared states at our
     ticks (t - stamp, s; ``never`` ticks without one), the stale rule's drops (follower -> groups
-    dropped whole, first/last t, ticks) and the data plane's counters (:meth:`Share.counters`)."""
+    dropped whole, first/last t, ticks), the formation t at which a shard was found silent
+    (nothing for ``stale_after``), how long ago each was last heard when the summary was written
+    (s) and the data plane's counters (:meth:`Share.counters`)."""
     so, sh, tk, ms = f.opt.shard, f.share, f.ticker, f.ms
     names, gn = ms.top.follower_names, ms.top.group_names
     ages = np.asarray(tk.remote_age_s, dtype=float)
@@ -149,6 +151,8 @@ def shard_block(f) -> dict:
         "stale_rule": {names[i]: {"groups": [gn[k] for k in sorted(d["groups"])], "first_t": d["first_t"],
                                   "last_t": d.get("last_t"), "ticks": d["ticks"]}
                        for i, d in sorted(tk.stale_drops.items())},
+        "silent_peers_t": dict(tk.silent_peers),
+        "last_heard_s_ago": {k: (None if v is None else round(v, 3)) for k, v in sh.silence().items()},
         "counters": sh.counters(),
     }
 

@@ -81,6 +81,7 @@ class Ticker:
         self.remote = None                 # the last RemoteStates drained (sharded flights)
         self.remote_age_s: list[float] = []        # t - stamp of the needed remote agents at each formation tick
         self.stale_drops: dict[int, dict] = {}     # follower -> {groups, first_t, ticks}: the stale rule acted
+        self.silent_peers: dict[str, float] = {}   # shard -> formation t when it was found silent
 
     # ------------------------------------------------------------------ loop
     async def run(self) -> None:
@@ -197,6 +198,11 @@ class Ticker:
         f = self.f
         f.share.publish(f.formation_loop.own_shared(t, Xf, stamp_f), Pf, Vf)
         rs = self.remote = f.share.drain(t)
+        for peer, quiet in f.share.silence().items():     # a shard that went silent: said once, in the run folder
+            if quiet is not None and quiet > f.opt.stale_after_s and peer not in self.silent_peers:
+                self.silent_peers[peer] = float(t)
+                f.event("warn", f"shard {peer}: nothing received for {quiet:.1f} s (> stale_after "
+                                f"{f.opt.stale_after_s:g} s); its agents go stale, the stale rule applies")
         idx = [f.ms.top.follower_names.index(a) for a in f.needs] if f.needs else []
         if idx:
             age = t - rs.stamp[idx]
