@@ -1,6 +1,8 @@
 """``tvgf check MISSION``: the preflight certificate of a mission (report or ``--json``); exit 0 when
 every gating check passes, 1 when one fails, 2 for an unusable file. ``--rate``, ``--delay-ticks`` and
-``--latency`` describe the loop that flies; by default it is the one `tvgf fly`'s preflight certifies
+``--latency`` describe the loop that flies; ``--shards A=G1,G3;B=G2`` (the partition of ``tvgf fly
+--shards``, parsed by :class:`gcs.bridge.share.Partition`) with ``--share-latency-ms`` certifies it with the
+neighbour terms across shards using shared data up to latency + one period old; by default it is the one `tvgf fly`'s preflight certifies
 (:func:`gcs.mavlink.modes.loop_to_certify`: the mission's flight.loop and flight.rate with the
 ``--autopilot``'s measured response; a mission without a flight section: one tick of delay). The
 report starts with the verdict; ``--verbose`` adds the design block and the column legend. A
@@ -34,6 +36,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "`tvgf fly` flies the mission's flight.loop: measured 1, reference 0)")
     p.add_argument("--latency", type=float, default=None,
                    help="extra latency in s (default: the autopilot's response delay for the measured loop)")
+    p.add_argument("--shards", metavar="A=G1,G2;B=G3", default=None,
+                   help="certify the loop of a sharded flight (`tvgf fly --shards`, the same partition by groups): "
+                        "the neighbour terms across shards use shared data up to --share-latency-ms + one period old")
+    p.add_argument("--share-latency-ms", metavar="MS", default=None,
+                   help="worst-case transport latency of the shared states between shards, ms (default 0: "
+                        "data one period old); only with --shards")
     p.add_argument("--verbose", "-v", action="store_true",
                    help="also print the design (P, K, gamma, D of Algorithm 1) and the group columns' legend")
 
@@ -48,15 +56,23 @@ def run(args) -> int:
     for name, v in (("--delay-ticks", args.delay_ticks), ("--latency", args.latency)):
         if v is not None and not 0 <= v <= 1000:
             raise InputError(f"{name}: expected a non-negative number (at most 1000)")
+    share_latency_s = _share_latency(args)
     ms = load_mission(args.mission)
     if args.horizon is not None and args.horizon != ms.horizon:
         check_horizon(ms, args.horizon, "--horizon")
     # the loop `tvgf fly` would certify for this mission (gcs.mavlink.modes.loop_to_certify)
     response = Autopilot(args.autopilot).response if ms.flight_given else None
-    loop = loop_to_certify(ms.flight.loop, float(ms.flight.rate), response, ms.r_min)
+    shard_of = None
+    if args.shards is not None:      # the partition parser of `tvgf fly --shards` (gcs.bridge.share.Partition)
+        from gcs.bridge.share import Partition
+        part = Partition.of_mission(args.shards, ms)
+        shard_of = [part.owner[a] for a in ms.top.follower_names]
+    loop = loop_to_certify(ms.flight.loop, float(ms.flight.rate), response, ms.r_min, shard_of=shard_of,
+                           share_latency_s=share_latency_s)
     if args.delay_ticks is not None or args.latency is not None:     # a loop given by hand: no margin
-        loop = {"delay_ticks": 1.0 if args.delay_ticks is None else args.delay_ticks,
-                "latency_s": 0.0 if args.latency is None else args.latency}
+        loop = {k: v for k, v in loop.items() if k in ("shard_of", "share_latency_s")} | {
+            "delay_ticks": 1.0 if args.delay_ticks is None else args.delay_ticks,
+            "latency_s": 0.0 if args.latency is None else args.latency}
     loop.pop("rate_hz", None)
     rep = run_check(ms, horizon=args.horizon, rate_hz=args.rate, **loop)
     if args.json:
@@ -64,3 +80,19 @@ def run(args) -> int:
     else:
         print(format_report(rep, verbose=args.verbose))
     return EXIT_OK if rep.ok else EXIT_FAIL
+
+
+def _share_latency(args) -> float:
+    """--share-latency-ms as seconds (0 when not given); InputError naming the option."""
+    raw = args.share_latency_ms
+    if raw is None:
+        return 0.0
+    if args.shards is None:
+        raise InputError("--share-latency-ms: only with --shards NAME=GROUP,GROUP;NAME=GROUP")
+    try:
+        ms = float(raw)
+    except ValueError:
+        raise InputError(f"--share-latency-ms {raw!r}: expected a number of milliseconds") from None
+    if not 0 <= ms <= 60_000:
+        raise InputError(f"--share-latency-ms {raw!r}: expected a latency in ms in [0, 60000]")
+    return ms / 1e3

@@ -147,7 +147,8 @@ PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, accel_lead_s=0.2, track_kp
 ARDUCOPTER_SITL = VehicleResponse(drag_per_s=0.0, lead_s=0.05, velocity_gain_per_s=2.0, tracking_error_m=0.3)
 
 
-def loop_to_certify(loop: str, rate_hz: float, response: VehicleResponse | None, r_min_m: float) -> dict:
+def loop_to_certify(loop: str, rate_hz: float, response: VehicleResponse | None, r_min_m: float,
+                    shard_of=None, share_latency_s: float = 0.0) -> dict:
     """The loop that flies, as ``run_check``'s keywords (``rate_hz``, ``delay_ticks``, ``latency_s``,
     ``margin_m``), for `tvgf check` and `tvgf fly`'s preflight alike.
 
@@ -156,12 +157,22 @@ def loop_to_certify(loop: str, rate_hz: float, response: VehicleResponse | None,
     * ``reference`` (reference states integrated exactly at the rate, each vehicle tracking its own):
       no delay, and the predicted distances must clear r_min by twice the autopilot's tracking
       error plus 10 % of r_min (m).
+
+    A sharded flight (issue 12): ``shard_of`` (M,) the shard of each follower, by follower index
+    (e.g. ``[partition.owner[a] for a in mission.top.follower_names]``), ``share_latency_s`` the
+    worst-case transport latency of shared states between shards (s). They are added as run_check's
+    ``shard_of`` and ``share_latency_s``: the neighbour terms across shards then use z_j up to
+    share_latency_s + one period old (docs/check.md). Without ``shard_of`` the dict is unchanged.
     """
     if loop == "reference":
-        return {"rate_hz": rate_hz, "delay_ticks": 0.0, "latency_s": 0.0,
-                "margin_m": 2.0 * (response.tracking_error_m if response is not None else 0.0) + 0.1 * r_min_m}
-    lead = 0.0 if response is None else (response.accel_lead_s if response.accel_lead_s is not None else response.lead_s)
-    return {"rate_hz": rate_hz, "delay_ticks": 1.0, "latency_s": float(lead)}
+        out = {"rate_hz": rate_hz, "delay_ticks": 0.0, "latency_s": 0.0,
+               "margin_m": 2.0 * (response.tracking_error_m if response is not None else 0.0) + 0.1 * r_min_m}
+    else:
+        lead = 0.0 if response is None else (response.accel_lead_s if response.accel_lead_s is not None else response.lead_s)
+        out = {"rate_hz": rate_hz, "delay_ticks": 1.0, "latency_s": float(lead)}
+    if shard_of is not None:
+        out |= {"shard_of": list(shard_of), "share_latency_s": float(share_latency_s)}
+    return out
 
 
 def autopilot_of(heartbeat_autopilot: int) -> Autopilot | None:

@@ -32,13 +32,14 @@ import numpy as np
 from gcs.core.certificate import (CertifiedPrediction, GroupBound, MinDistance, PairCertificate, Prediction,
                                   certified_prediction, exact_norm_certificates, formation_track, level_set_certificates,
                                   paper_bound, predict, reference_track, rigorous_bound)
-from gcs.core.sampled import (SampledLoop, delayed_radius, laplacian_eigenvalues, largest_stable_period,
-                              sampled_track, sampled_trajectory)
+from gcs.core.sampled import (SampledLoop, cross_shard_edges, delayed_radius, laplacian_eigenvalues,
+                              largest_stable_period, sampled_track, sampled_trajectory, sharded_radius)
 from gcs.core.separation import CertifiedMin, certified_min_between, certified_min_within
 from gcs.core.design import DENSE_MAX, Design, design
 from gcs.core.dynamics import input_transform, leader_states, uncontrollable_unstable_modes
 from gcs.core.formation import residual_7
 from gcs.core.topology import Check, check_A4, check_A5, check_A6, check_pinning, lemma3_residual
+from gcs.errors import InputError
 from gcs.mission.model import Mission
 
 __all__ = ["Report", "run_check", "check_times"]
@@ -116,6 +117,8 @@ class _Context:
     loop: SampledLoop
     loop_gates: bool
     margin_m: float
+    shard_of: tuple | None = None    # (M,) the shard of each follower (None: one process)
+    cross: np.ndarray | None = None  # (M, M) bool, the cross-shard edges j -> i
     checks: list[Check] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     gamma_k: list[float] = field(default_factory=list)          # certified lower bounds (A2)
@@ -136,7 +139,8 @@ class _Context:
 
 def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np.ndarray | None = None,
               horizon: float | None = None, rate_hz: float | None = None, delay_ticks: float = BRIDGE_DELAY_TICKS,
-              latency_s: float = 0.0, margin_m: float | None = None) -> Report:
+              latency_s: float = 0.0, margin_m: float | None = None, shard_of=None,
+              share_latency_s: float = 0.0) -> Report:
     """Run the whole preflight on ``mission`` (optionally with measured initial states).
 
     x_init (M, n) follower states and x0_leaders (N, n) leader states at t = 0 override the mission's;
@@ -146,17 +150,31 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
     ``rate_hz`` is given. ``margin_m``: the model-error margin the predicted distances must clear
     above r_min (default MODEL_MARGIN_FRACTION of r_min; ``tvgf fly`` passes twice the autopilot's
     tracking error when the vehicles track reference states).
+
+    ``shard_of`` (M,): the shard flying each follower (by follower index; None, the default: one
+    process, nothing else changes). Then the neighbour terms of protocol (6) across shards use z_j
+    ceil((share_latency_s + period) / period) ticks old (``share_latency_s``: the worst-case transport
+    latency of shared states, s), :func:`gcs.core.sampled.sharded_lifted_matrix`; the sampled_loop check
+    states that age and certifies the loop with it.
     """
     ms = mission
     H_s = ms.horizon if horizon is None else float(horizon)
     times = check_times(H_s)
     rate = float(ms.flight.rate if rate_hz is None else rate_hz)
+    if shard_of is not None:
+        shard_of = tuple(str(s) for s in shard_of)
+        if len(shard_of) != ms.top.M:
+            raise InputError(f"shards: {len(shard_of)} followers given a shard, the mission has {ms.top.M}")
+        if not (np.isfinite(share_latency_s) and share_latency_s >= 0):
+            raise InputError(f"share latency: expected a non-negative number of seconds, got {share_latency_s!r}")
     ctx = _Context(ms=ms, x_init=ms.x_init if x_init is None else np.asarray(x_init, dtype=float),
                    x0_leaders=ms.x0_leaders if x0_leaders is None else np.asarray(x0_leaders, dtype=float),
                    horizon_s=H_s, times=times, H=ms.formation.h(times), Hd=ms.formation.hdot(times),
-                   loop=SampledLoop(1.0 / rate, delay_ticks, latency_s),
+                   loop=SampledLoop(1.0 / rate, delay_ticks, latency_s,
+                                   None if shard_of is None else float(share_latency_s)),
                    loop_gates=bool(ms.flight_given or rate_hz is not None),
                    margin_m=MODEL_MARGIN_FRACTION * ms.r_min if margin_m is None else float(margin_m),
+                   shard_of=shard_of, cross=None if shard_of is None else cross_shard_edges(ms.top.W, shard_of),
                    notes=list(ms.notes))
     _structure_checks(ctx)
     _time_checks(ctx)
@@ -297,15 +315,44 @@ def _skip_design(ctx: _Context, groups: list[dict]) -> None:
 # ----------------------------------------------------------------------------- the loop that flies
 def _sampled_certificate(ctx: _Context, loop: SampledLoop) -> dict:
     """Spectral radius of the delayed sampled loop and, when stable, the certified minimum distances of
-    its exact trajectory over the horizon (inside each group and between groups)."""
+    its exact trajectory over the horizon (inside each group and between groups).
+
+    With shards, a cross-shard z_j can be any whole number of ticks old from 0 to the worst case
+    q = loop.share_ticks, and the distances do not vary monotonically with the age (a slower neighbour
+    term can pass through a closer point). So every constant age q, q-1, ..., 0 is certified on its own
+    (stopping at the first unsafe one). The result is the worst of them, with one summary per age in
+    ``ages``."""
+    if ctx.cross is None or not ctx.cross.any():
+        return _one_certificate(ctx, loop)
+    ages, worst = [], None
+    for q in range(loop.share_ticks, -1, -1):
+        c = _one_certificate(ctx, loop.with_share_ticks(q))
+        low = min([d["value"] for d in (c["intra"] or []) if d["value"] is not None]
+                  + ([c["inter"]["value"]] if c["inter"] else []) + [np.inf])
+        ages.append({"ticks": q, "age_ms": 1e3 * q * loop.period_s, "spectral_radius": c["spectral_radius"],
+                     "stable": c["stable"], "safe": c["safe"], "min_distance": low if np.isfinite(low) else None})
+        if worst is None or (not c["safe"] and worst["safe"]) or (c["safe"] == worst["safe"] and low < worst["_low"]):
+            worst = c | {"_low": low, "age_ticks": q}
+        if not c["safe"]:
+            break
+    worst.pop("_low")
+    worst["spectral_radius"] = max(a["spectral_radius"] for a in ages)
+    worst["stable"] = all(a["stable"] for a in ages)
+    worst["safe"] = all(a["safe"] for a in ages)
+    worst["ages"] = ages
+    return worst
+
+
+def _one_certificate(ctx: _Context, loop: SampledLoop) -> dict:
+    """:func:`_sampled_certificate` for one loop (with shards: one constant age of the shared data)."""
     ms, top, des = ctx.ms, ctx.ms.top, ctx.design
-    lams = laplacian_eigenvalues(top)
-    rho = delayed_radius(ms.dyn.A, ms.dyn.B, lams, des.K, loop)
+    rho = _radius(ctx, loop)
     out = {"period_s": loop.period_s, "rate_hz": 1.0 / loop.period_s, "delay_s": loop.delay_s,
            "spectral_radius": rho, "stable": bool(rho < 1.0), "intra": None, "inter": None, "safe": False}
     if not rho < 1.0 or not ctx.ok("feasibility_7"):
         return out
-    traj = sampled_trajectory(ms.dyn, top, des.K, ms.formation, ctx.x_init, ctx.x0_leaders, loop, ctx.horizon_s)
+    traj = sampled_trajectory(ms.dyn, top, des.K, ms.formation, ctx.x_init, ctx.x0_leaders, loop, ctx.horizon_s,
+                              cross=ctx.cross)
     tr = sampled_track(traj, ms.dyn, ms.dist_index)
     intra = certified_min_within(tr, [top.members(k) for k in range(top.N)])
     inter = certified_min_between(tr, top.group_of) if top.N > 1 else None
@@ -315,6 +362,34 @@ def _sampled_certificate(ctx: _Context, loop: SampledLoop) -> dict:
     out["safe"] = bool(all(c.lower > need for c in intra if c.i >= 0) and (inter is None or inter.lower > need))
     out["final_error"] = float(np.linalg.norm(traj.X[-1] - _ref_at(ctx, traj.ticks[-1]), axis=1).max())
     return out
+
+
+def _radius(ctx: _Context, loop: SampledLoop) -> float:
+    """Spectral radius of the flown loop: :func:`delayed_radius` over L1's eigenvalues in one process,
+    :func:`sharded_radius` (the per-edge delayed recursion, group block by group block) with shards."""
+    ms, top = ctx.ms, ctx.ms.top
+    if ctx.cross is None:
+        return delayed_radius(ms.dyn.A, ms.dyn.B, laplacian_eigenvalues(top), ctx.design.K, loop)
+    blocks = [top.members(k) for k in range(top.N)]
+    split = bool((ctx.cross & (top.group_of[:, None] == top.group_of[None, :])).any())
+    # a partition by groups: the radius does not depend on the age (sharded_radius); a group split between
+    # shards (not from --shards): every age from 0 to the worst case
+    ages = [loop] if not split or loop.share_age_ticks is not None else \
+        [loop.with_share_ticks(q) for q in range(loop.share_ticks + 1)]
+    return max(sharded_radius(ms.dyn.A, ms.dyn.B, top.L1, ctx.design.K, lp, ctx.cross, blocks) for lp in ages)
+
+
+def _shared_data(ctx: _Context) -> dict | None:
+    """What the sampled_loop check assumes of the shared data across shards (None in one process)."""
+    if ctx.cross is None:
+        return None
+    top, loop = ctx.ms.top, ctx.loop
+    names = top.follower_names
+    edges = [[names[j], names[i]] for i, j in zip(*np.nonzero(ctx.cross))]
+    inside = [e for e, (i, j) in zip(edges, zip(*np.nonzero(ctx.cross))) if top.group_of[i] == top.group_of[j]]
+    return {"shards": sorted(set(ctx.shard_of)), "shard_of": dict(zip(names, ctx.shard_of)),
+            "share_latency_ms": 1e3 * loop.share_latency_s, "age_ms": 1e3 * loop.share_age_s,
+            "age_ticks": loop.share_ticks, "cross_edges": edges, "edges_inside_groups": inside}
 
 
 def _ref_at(ctx: _Context, t: float) -> np.ndarray:
@@ -344,10 +419,22 @@ def _sampled_loop(ctx: _Context) -> None:
     ms, des = ctx.ms, ctx.design
     loop = ctx.loop
     cert = _sampled_certificate(ctx, loop)
-    cert["largest_stable_period_s"] = largest_stable_period(ms.dyn.A, ms.dyn.B, laplacian_eigenvalues(ms.top), des.K, loop)
+    cert["largest_stable_period_s"] = largest_stable_period(ms.dyn.A, ms.dyn.B, laplacian_eigenvalues(ms.top), des.K, loop,
+                                                            radius=lambda lp: _radius(ctx, lp))
     cert["gating"] = ctx.loop_gates
+    shared = _shared_data(ctx)
+    if shared is not None:
+        cert["shared_data"] = shared
     head = (f"{cert['rate_hz']:g} Hz (period {loop.period_s:.4g} s) with the input applied {loop.delay_s:.4g} s after "
-            f"its measurement: spectral radius {cert['spectral_radius']:.4g}")
+            f"its measurement")
+    if shared is not None:
+        ne = len(shared["cross_edges"])
+        head += (f", shared data across shards ({ne} edge{'s' if ne != 1 else ''}"
+                 + (": " + ", ".join(f"{a}->{b}" for a, b in shared["cross_edges"][:6])
+                    + (f" +{ne - 6} more" if ne > 6 else "") if ne else "")
+                 + f") at most {shared['age_ms']:.4g} ms old (latency {shared['share_latency_ms']:.4g} ms + one period, "
+                 f"used {shared['age_ticks']} tick{'s' if shared['age_ticks'] != 1 else ''} old)")
+    head += f": spectral radius {cert['spectral_radius']:.4g}"
     if not ctx.ok("feasibility_7"):
         ok, txt = cert["stable"], head + "; distances not certified: (7) fails"
     elif not cert["stable"]:
@@ -356,15 +443,23 @@ def _sampled_loop(ctx: _Context) -> None:
         intra = ", ".join(f"{ms.top.group_names[k]} {_fmt(d['value'])}" for k, d in enumerate(cert["intra"]))
         inter = "" if cert["inter"] is None else f"; between groups {_fmt(cert['inter']['value'])}"
         ok = cert["safe"]
-        txt = (head + f" < 1; certified min distance in group {intra}{inter}"
+        ages = ""
+        if "ages" in cert:
+            qs = [a["ticks"] for a in cert["ages"]]
+            ages = (f" (the worst of the constant ages {min(qs)}-{max(qs)} ticks, at {cert['age_ticks']})" if ok else
+                    f" (with the shared data {cert['age_ticks']} ticks old)")
+        txt = (head + f" < 1; certified min distance in group {intra}{inter}{ages}"
                + ("" if ok else f": below r_min + margin = {ms.r_min + ctx.margin_m:g}"))
     # the search for the largest safe period simulates the loop a dozen times: only when it gates
+    sharded = ctx.cross is not None and ctx.cross.any()
     cert["largest_safe_period_s"] = (loop.period_s if ok else None if not (ctx.ok("feasibility_7") and ctx.loop_gates)
-                                     else _largest_safe_period(ctx, cert["largest_stable_period_s"]))
+                                     or sharded else _largest_safe_period(ctx, cert["largest_stable_period_s"]))
     txt += f"; largest stable period {cert['largest_stable_period_s']:.4g} s"
     if not ok and cert["largest_safe_period_s"] is not None:
         ls = cert["largest_safe_period_s"]
         txt += (f"; largest safe period {ls:.4g} s ({1 / ls:.3g} Hz)" if ls > 0 else "; no safe period found")
+    elif not ok and sharded and cert["stable"]:
+        txt += "; largest safe period not searched with shards"
     if not ctx.loop_gates:
         txt += " (reported only: the mission has no flight section)"
     ctx.sampled = cert
