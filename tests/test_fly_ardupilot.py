@@ -25,9 +25,15 @@ ARDUCOPTER_MASKS = {0x0DF8, 0x0DC7, 0x0C3F, 0x0DC0, 0x0C00}
 FS_ON = ["--param", "FS_GCS_ENABLE=1", "--param", "FS_GCS_TIMEOUT=2"]
 
 
+#: s: --ekf-delay of these flights (the persona's own timeline, ArduCopter SITL's, has its EKF use
+#: GPS 41.3 s after boot: tests/test_fleet_ardupilot.py::test_the_real_boot_timeline goes through it)
+EKF_S = 1.0
+
+
 class ardupilot_fleet:
     def __init__(self, mission=DEMO, extra=()):
-        self.fleet = FleetProcess(fleet_arguments(mission, "px4", 0.0, None, None, list(extra), autopilot="ardupilot"))
+        self.fleet = FleetProcess(fleet_arguments(mission, "px4", 0.0, None, None, list(extra), autopilot="ardupilot"),
+                                  ekf_delay=EKF_S)
 
     def __enter__(self) -> FleetProcess:
         self.fleet.start()
@@ -98,3 +104,6 @@ def test_fly_demo_on_ardupilot_in_guided_velocity(tmp_path):
     s = json.loads(r.stdout)
     masks = check_flight(s, out)
     assert 0x0DC7 in masks                           # followers: "Use Velocity", all three axes
+    print(f"ardupilot velocity: final position error max {s['final_position_error_max']:.3f} m, min distance "
+          f"groups {min(m['value'] for m in s['min_distance']['groups'].values()):.2f} m, between "
+          f"{s['min_distance']['between_groups']['value']:.2f} m")
