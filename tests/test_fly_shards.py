@@ -200,6 +200,77 @@ def test_a_shard_flight_holds_only_its_own_vehicles_and_its_barrier_gives_up(dem
         f.tlog.close()
 
 
+def _remote(demo, p4, v4=(0.0, 0.0, 0.0)):
+    """RemoteStates with the other shard's F4 at p4 (mission NED, m) moving at v4 (m/s), now."""
+    import numpy as np
+    M = demo.top.M
+    P, V, st = np.full((M, 3), np.nan), np.full((M, 3), np.nan), np.full(M, np.nan)
+    P[3], V[3], st[3] = p4, v4, 0.0
+    return sh.RemoteStates({}, P, V, st)
+
+
+def test_the_other_shards_vehicles_are_seen_by_the_distance_monitor_and_the_safety_filter(demo, tmp_path):
+    """Shard A's F1 flies north at 2 m/s towards B's F4 1.6 m ahead (r_min 1.5 m): with F4's shared
+    position the safety filter corrects F1 and the supervisor's r_min policy holds F1 once they are
+    closer than r_min; without it, neither sees anything."""
+    import numpy as np
+    from gcs.bridge.formation_loop import FormationLoop, TickResult
+    from gcs.bridge.ticker import SafetyStage
+    from gcs.bridge.vehicle import SetpointKind
+    from gcs.core.design import design
+    from gcs.core.safety_filter import SafetyFilter
+    f = _shard_flight(demo, tmp_path)
+    try:
+        M = demo.top.M
+        des = design(demo.dyn.A, demo.dyn.B, demo.top, demo.Q, demo.R)
+        f.formation_loop = FormationLoop(demo, des.K, demo.x0_leaders, rate_hz=20, duration_s=5, stale_after_s=1.0,
+                                         altitude_m=3.0, setpoint="accel", max_velocity_m_s=5.0,
+                                         max_acceleration_m_s2=4.0)
+        K = len(f.vehicles)
+        P = np.array([[100.0 * (j + 1), 0.0, -3.0] for j in range(K)])
+        V = np.zeros((K, 3))
+        rows_f = np.full(M, -1)
+        for i, v in f.followers.items():
+            rows_f[i] = f.vehicles.index(v)
+            v.setpoint_kind = SetpointKind.FORMATION
+        j1 = rows_f[0]
+        P[j1], V[j1] = [0.0, 0.0, -3.0], [2.0, 0.0, 0.0]
+        has = np.ones(K, dtype=bool)
+
+        def result():
+            acc = np.full((M, 3), np.nan)
+            flown = np.zeros(M, dtype=bool)
+            for i in f.followers:
+                acc[i], flown[i] = [0.0, 0.0, 0.0], True
+            acc[0] = [2.0, 0.0, 0.0]                  # F1 speeds up towards F4
+            return TickResult(np.zeros((M, 2)), acc.copy(), acc[:, :2].copy(), np.zeros(M), np.zeros(M),
+                              np.zeros(M, dtype=bool), flown, {}, f.formation_loop.leader_ref(0.0), None, acc,
+                              np.zeros(M, dtype=bool))
+        stage = SafetyStage(f, SafetyFilter(demo.r_min, 4.0, 0.05, 0.2), True)
+        f.ticker.remote = None
+        res = result()
+        stage.tick(0.0, P, V, has, res, rows_f, np.ones(M))
+        assert not res.filtered.any()                    # alone, F1 has nobody near it
+        f.ticker.remote = _remote(demo, [1.6, 0.0, -3.0])
+        res = result()
+        stage.tick(0.05, P, V, has, res, rows_f, np.ones(M))
+        assert res.filtered[0] and res.setpoint[0, 0] < 2.0, res.setpoint[0]   # braked for B's F4
+        assert stage.largest and stage.largest[0][3] == "F4"
+        # the distance monitor: F1 1.2 m from B's F4 is below r_min: our F1 holds, the event names both
+        rs = f.ticker.remote = _remote(demo, [1.2, 0.0, -3.0])
+        R = f.remote_followers
+        fresh = np.isfinite(rs.P[R]).all(axis=1)
+        f.supervisor.check_distances(0.1, P, has, 0.05, True, remote=(rs.P[R], fresh))
+        assert f.followers[0].held == "below r_min with F4"
+        assert f.supervisor.monitor_all.min_between["value"] == pytest.approx(1.2)
+        assert {f.supervisor.monitor_all.min_between["a"], f.supervisor.monitor_all.min_between["b"]} == {"F1", "F4"}
+        assert any("F1-F4 (another shard's) 1.20 m < r_min" in e["text"] for e in f.rec.events)
+    finally:
+        f.share.close()
+        f.rec.close()
+        f.tlog.close()
+
+
 def test_an_unsharded_flight_opens_no_session(demo, tmp_path):
     from gcs.bridge.flight import Flight
     opt = cli_fly.options_from_args(_args("--out", str(tmp_path / "r"), "--quiet"), demo)
