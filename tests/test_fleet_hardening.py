@@ -3,7 +3,8 @@
 Each test fails on the fleet before the fix: an infinite setpoint turned a PX4 vehicle's state NaN
 for good, TIMESYNC crashed the handler (constructor arity of the installed pymavlink), PARAM_SET
 stored COM_OF_LOSS_T = -1e30, and the ArduCopter persona accepted commands with NaN where real
-ArduCopter computes with them (SITL traps floating-point exceptions and dies).
+ArduCopter computes with them (SITL traps floating-point exceptions and dies; a non-finite GUIDED
+position kills it, and the persona aborts as it does).
 """
 import math
 import time
@@ -108,9 +109,13 @@ def test_px4_param_set_out_of_range_or_non_finite_is_refused():
 
 
 def test_arducopter_refuses_nan_where_arducopter_computes_with_it():
-    with FleetProcess(["--count", "1", "--autopilot", "ardupilot"], arm_delay=0.0) as f, \
+    with FleetProcess(["--count", "1", "--autopilot", "ardupilot"], arm_delay=0.0, ekf_delay=1.0) as f, \
             client_for(f, 0, command_pad=0.0) as c:
         assert c.heartbeat(1, 5.0)
+        # ArduCopter streams nothing unasked; its EKF gives a position after --ekf-delay
+        assert result(c.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50000, 0)) \
+            == M.MAV_RESULT_ACCEPTED
+        assert c.wait_type("LOCAL_POSITION_NED", 5.0)
         assert result(c.set_acm_mode(1, "GUIDED")) == M.MAV_RESULT_ACCEPTED
         t0 = time.monotonic()
         assert result(c.command(1, ARM, 1, NAN)) == M.MAV_RESULT_DENIED        # is_equal(param2, magic)
@@ -124,19 +129,23 @@ def test_arducopter_refuses_nan_where_arducopter_computes_with_it():
         hb = c.heartbeat(1, 2.5)                                                 # nothing changed
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == ACM["GUIDED"]
         assert result(c.command(1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 3.0)) == M.MAV_RESULT_ACCEPTED
-        assert c.wait(lambda m: abs(m.z + 3.0) < 0.15, 8.0, ("LOCAL_POSITION_NED",))
-        # a GUIDED target with NaN/inf in a used field: the vehicle stops, its state stays finite
+        assert c.wait(lambda m: abs(m.z + 3.0) < 0.15, 12.0, ("LOCAL_POSITION_NED",))   # 2.8 s on the ground first
+        # NaN in a used velocity: ArduCopter survives (its shaping gives no correction: it holds)
+        nan_vel = lambda: c.velocity_setpoint(1, NAN, 0.0, 0.0)
+        lps = []
+        c.stream_for(1.5, nan_vel, on_msg=lambda m: lps.append(m) if m.get_type() == "LOCAL_POSITION_NED" else None)
+        assert lps and all(finite(m) for m in lps) and math.hypot(lps[-1].vx, lps[-1].vy) < 0.2
         c.stream_for(1.5, lambda: c.velocity_setpoint(1, 2.0, 0.0, 0.0))
         assert c.last[(1, "LOCAL_POSITION_NED")].vx > 1.5
+        # a non-finite position in a GUIDED target: ArduCopter SITL dies (Floating point exception);
+        # the persona says so on stderr and goes silent
         bad = lambda: c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, ONLY_POSITION,
                                                                10.0, INF, -3.0, 0, 0, 0, 0, 0, 0, 0, 0)
-        lps = []
-        c.stream_for(2.0, bad, on_msg=lambda m: lps.append(m) if m.get_type() == "LOCAL_POSITION_NED" else None)
-        assert lps and all(finite(m) for m in lps)
-        # stopped well before GUID_TIMEOUT (3 s) would have stopped it
-        assert math.hypot(lps[-1].vx, lps[-1].vy) < 0.3, "a non-finite GUIDED target must make it stop"
-        assert c.wait_text(lambda t: "NaN/inf" in t, 1.0)
+        c.stream_for(0.5, bad)
+        c.drain(0.3)
+        assert c.wait_type("HEARTBEAT", 2.5) is None and c.wait_type("LOCAL_POSITION_NED", 0.1) is None
     assert "refused a command param" in f.stderr and "internal error" not in f.stderr
+    assert "ABORTED: Floating point exception" in f.stderr
 
 
 def test_arducopter_param_set_clamps_integers_and_drops_non_finite():
