@@ -23,7 +23,7 @@ class Gcs:
 
     def __init__(self, autopilot=AutopilotKind.PX4):
         opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay_s=0.0, arm_delay_s=0.0,
-                           autopilot=autopilot)
+                           ekf_delay_s=0.0, autopilot=autopilot)     # ArduCopter: its EKF at once
         self.fleet = Fleet(grid_specs(1), opt)
         self.v = self.fleet.vehicles[0]
         self.v.update(self.fleet.now())                   # booted

@@ -639,7 +639,7 @@ class ArduCopterPersona(Persona):
             return failed, "Arm: Need Position Estimate"
         if checks and self.faults.refuse_arm:
             return failed, "Arm: fault injected (refuse_arm)"
-        if checks and not (self.healthy(now) and self.ready):
+        if checks and not (self.healthy(now) and (self.ready or now - self.boot_time >= self.timeline()[0])):
             return failed, "Arm: AHRS not healthy"
         return None
 
