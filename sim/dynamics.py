@@ -127,12 +127,13 @@ class Limits:
     tilt_err: np.ndarray  # m/s^2, std of the thrust direction's error (the attitude estimate's tilt
     #                       error times g), per horizontal axis; 0: none
     tilt_tau: np.ndarray  # s, its correlation time
+    tilt_bias: np.ndarray  # m/s^2, a constant part of it (direction drawn per vehicle at seeding); 0: none
     int_sep: np.ndarray  # m/s, the velocity integrator only integrates smaller errors (INT_SEPARATION;
     #                      PX4's PositionControl has none: inf)
 
     #: the airframe/estimator fields and their values for a vehicle without them (as before)
     NEUTRAL = {"drag": 0.0, "acc_tau": PX4_ACC_TAU, "acc_tau2": 0.0, "wander_xy": 0.0, "wander_z": 0.0,
-               "wander_tau": 1.0, "tilt_err": 0.0, "tilt_tau": 1.0, "int_sep": INT_SEPARATION}
+               "wander_tau": 1.0, "tilt_err": 0.0, "tilt_tau": 1.0, "tilt_bias": 0.0, "int_sep": INT_SEPARATION}
 
     @classmethod
     def defaults(cls, n: int) -> "Limits":
@@ -184,6 +185,8 @@ class FleetDynamics:
         self.acc1 = np.zeros((n, 3))  # m/s^2, output of the first acceleration lag (acc_tau)
         self.bias = np.zeros((n, 3))  # m/s NED, the velocity estimate's error (Limits.wander_*)
         self.acc_err = np.zeros((n, 3))  # m/s^2 NED, the thrust direction's error (Limits.tilt_*)
+        self.tilt_dir = np.zeros((n, 2))  # unit (N, E) direction of each vehicle's constant tilt error
+        self._tilt_gm = np.zeros((n, 2))  # m/s^2, the wandering part of the thrust direction's error
         self.vel_est = np.zeros((n, 3))  # m/s NED, the estimated (reported) velocity
         self._rngs = [np.random.default_rng([0, i]) for i in range(n)]  # per vehicle (seed_vehicle)
         self._noise = np.zeros((0, n, 6))  # a block of standard normals per vehicle, drawn ahead
@@ -206,6 +209,8 @@ class FleetDynamics:
         """Seed vehicle ``i``'s own random stream (its estimator error): the same seed gives the
         same error whatever the rest of the fleet is."""
         self._rngs[i] = np.random.default_rng(seed)
+        th = self._rngs[i].uniform(0.0, 2.0 * math.pi)
+        self.tilt_dir[i] = (math.cos(th), math.sin(th))
         self._noise = np.zeros((0, self.n, 6))       # redraw the block ahead
         self._noise_k = 0
 
@@ -216,7 +221,7 @@ class FleetDynamics:
         and the thrust direction's error (first-order Gauss-Markov per axis, x' = -x / tau + white
         noise, stationary std Limits.wander_* / tilt_err)."""
         L = self.limits
-        on = (L.wander_xy > 0.0) | (L.wander_z > 0.0) | (L.tilt_err > 0.0)
+        on = (L.wander_xy > 0.0) | (L.wander_z > 0.0) | (L.tilt_err > 0.0) | (L.tilt_bias > 0.0)
         if not on.any():
             self.vel_est = self.vel
             return
@@ -231,8 +236,8 @@ class FleetDynamics:
         sig = np.stack([L.wander_xy, L.wander_xy, L.wander_z], axis=1)
         self.bias = a[:, None] * self.bias + sig * np.sqrt(1.0 - a * a)[:, None] * w[:, :3]
         a = np.exp(-dt / np.maximum(L.tilt_tau, 1e-3))
-        self.acc_err[:, :2] = a[:, None] * self.acc_err[:, :2] + \
-            (L.tilt_err * np.sqrt(1.0 - a * a))[:, None] * w[:, 3:5]
+        self._tilt_gm = a[:, None] * self._tilt_gm + (L.tilt_err * np.sqrt(1.0 - a * a))[:, None] * w[:, 3:5]
+        self.acc_err[:, :2] = L.tilt_bias[:, None] * self.tilt_dir + self._tilt_gm
         air = (~self.on_ground)[:, None]
         self.vel_est = self.vel + np.where(air, self.bias, 0.0)
 
@@ -356,7 +361,7 @@ class FleetDynamics:
         self.acc1 += (a_cmd - self.acc1) * alpha1
         self.acc += (self.acc1 - self.acc) * alpha2
         a = self.acc + self._disturbance(dt, L.drag)
-        if self.armed.any() and (L.tilt_err > 0.0).any():    # the thrust points off by the tilt error
+        if self.armed.any() and ((L.tilt_err > 0.0) | (L.tilt_bias > 0.0)).any():    # the thrust points off by the tilt error
             a = a + self.acc_err * (self.armed & ~self.on_ground)[:, None]
         self.pos += self.vel * dt + 0.5 * a * dt * dt
         self.vel += a * dt

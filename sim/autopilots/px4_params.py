@@ -94,16 +94,17 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
 #: ~10 s, and PX4's position hold sits |b| / MPC_XY_P off its target (0.32-0.57 m mean), the
 #: reference loop 0.22 m. Std per axis (m/s) and correlation time (s) of the Gauss-Markov model
 #: (sim.dynamics, Limits.wander_*):
-EST_VEL_WANDER_XY_M_S = 0.18
+EST_VEL_WANDER_XY_M_S = 0.15
 EST_VEL_WANDER_Z_M_S = 0.05
-EST_VEL_WANDER_TAU_S = 5.0
+EST_VEL_WANDER_TAU_S = 3.0
 #: ... and the thrust direction's error (the attitude estimate's tilt error times g): PX4's velocity
 #: integrator (MPC_XY_VEL_I_ACC) takes it out of its own position and velocity loops, but an
 #: acceleration-only setpoint has no integrator behind it, so the vehicle drifts: measured on SIH as
 #: the acceleration pulse's drift (-0.9 m in 5 s after a +1 m/s^2 pulse) and the measured loop's
 #: 1.5-5.9 m (k2/k1 = 10 s over a 0.04 1/s^2 loop: ~25 m per m/s^2). Std per axis (m/s^2), correlation time (s):
-EST_TILT_ACC_M_S2 = 0.25
+EST_TILT_ACC_M_S2 = 0.1
 EST_TILT_TAU_S = 20.0
+EST_TILT_BIAS_M_S2 = 0.2       # m/s^2, its constant part (direction per vehicle)
 
 
 def limits(p) -> Dict[str, float]:
@@ -114,7 +115,7 @@ def limits(p) -> Dict[str, float]:
     return dict(
         drag=p["SIH_KDV"] / mass, int_sep=math.inf, acc_tau=1.0 / max(p["MC_PITCH_P"], 0.1), acc_tau2=p["SIH_T_TAU"],
         wander_xy=EST_VEL_WANDER_XY_M_S, wander_z=EST_VEL_WANDER_Z_M_S, wander_tau=EST_VEL_WANDER_TAU_S,
-        tilt_err=EST_TILT_ACC_M_S2, tilt_tau=EST_TILT_TAU_S,
+        tilt_err=EST_TILT_ACC_M_S2, tilt_tau=EST_TILT_TAU_S, tilt_bias=EST_TILT_BIAS_M_S2,
         xy_vel_max=p["MPC_XY_VEL_MAX"], z_vel_up=p["MPC_Z_VEL_MAX_UP"], z_vel_dn=p["MPC_Z_VEL_MAX_DN"],
         acc_up=p["MPC_ACC_UP_MAX"], acc_dn=p["MPC_ACC_DOWN_MAX"], tilt_max=math.radians(p["MPC_TILTMAX_AIR"]),
         xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"], xy_vel_p=p["MPC_XY_VEL_P_ACC"], xy_vel_i=p["MPC_XY_VEL_I_ACC"],
