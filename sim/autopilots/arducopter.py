@@ -1,47 +1,78 @@
-"""The ArduCopter persona: what ArduCopter 4.x shows over MAVLink, on the fleet's point-mass dynamics.
+"""The ArduCopter persona: what ArduCopter 4.5 shows over MAVLink, on the fleet's point-mass dynamics.
 
 An emulation on the same dynamics and links as the PX4 persona (both derive from
-:class:`sim.autopilots.base.Persona`); it is not ArduPilot SITL and has never been compared against
-it. What it follows, and where from:
+:class:`sim.autopilots.base.Persona`), calibrated against ArduCopter 4.5.7 SITL by
+tests/test_persona_calibration.py (the recording: tests/fixtures/ardupilot_sitl_probe.json); where
+the two disagree, SITL is right. Units: local NED m, m/s, m/s^2 from the vehicle's home; times s of
+the fleet's monotonic clock ("boot clock": s since the vehicle's boot); ArduPilot's parameters in
+their own units (cm, cm/s, cm/s/s, cdeg, ms). What it follows, and where from:
 
+* Boot (:meth:`ArduCopterPersona.timeline`, measured on SITL): HEARTBEAT from ``--boot-delay``;
+  "ArduPilot Ready" at 2.28 s, where init_ardupilot's set_mode(INITIAL_MODE) reverts a mode set
+  during the boot to STABILIZE; the EKF's origin at 19.87 s (GPS_GLOBAL_ORIGIN and HOME_POSITION,
+  each once and unrequested, HOME_POSITION with q = NaN x 4 as 4.5.7 sends it; before it a
+  REQUEST_MESSAGE for either is ACCEPTED and nothing is sent); "EKF3 IMU0 is using GPS" at 41.27 s:
+  from then LOCAL_POSITION_NED (if asked for) and arming in the position modes. ``--ekf-delay S``
+  (FleetOptions.ekf_delay_s) scales the three so that the EKF uses GPS at S, for tests.
+* Streams (the SRn_ rates default to 0): only HEARTBEAT at 1 Hz unless SET_MESSAGE_INTERVAL asks
+  (accepted before the EKF too; 0 = the default, off); unrequested besides: STATUSTEXT, TIMESYNC
+  answers, and PARAM_VALUE of BARO1_GND_PRESS (AP_Baro::update_calibration notifies it at most every
+  10 s while disarmed). LOCAL_POSITION_NED is timed by the persona itself (not the fleet's batch)
+  because it reports the EKF's velocity: the true one plus a constant offset
+  (:data:`EKF_VEL_OFFSET_NED`, measured on SITL: the reported velocity minus the position's derivative).
 * HEARTBEAT: MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode = the ArduCopter mode
   number, base_mode and system_status as ``GCS_MAVLINK_Copter::base_mode()`` /
   ``vehicle_system_status()`` (ArduCopter/GCS_Mavlink.cpp): CRITICAL in a failsafe, STANDBY
-  while landed, else ACTIVE.  Boots in STABILIZE (INITIAL_MODE 0).
+  while landed, else ACTIVE; sent at once on a mode change (Copter::set_mode).
 * Modes STABILIZE, GUIDED, LOITER, BRAKE, LAND, RTL (:mod:`gcs.mavlink.ardupilot`) by
   MAV_CMD_DO_SET_MODE (param2 = mode number) and SET_MODE, which ArduPilot acknowledges with a
   COMMAND_ACK whose ``command`` is MAVLINK_MSG_ID_SET_MODE (GCS_Common.cpp handle_set_mode);
-  a refused change is MAV_RESULT_FAILED, base_mode without CUSTOM_MODE_ENABLED DENIED.  There is
-  no RC: the throttle stick reads as minimum, so STABILIZE/LOITER on the ground stay there and in
-  the air descend at the pilot's max descent rate (LOITER holding its position).
-* Arming (AP_Arming / AP_Arming_Copter): refused with MAV_RESULT_FAILED and a "PreArm: ..." or
-  "Arm: Mode not armable" STATUSTEXT; allowed in STABILIZE, LOITER and GUIDED (position needed);
-  disarm only when landed (or forced with 21196).  Auto disarm (Copter::auto_disarm_check):
-  landed for DISARM_DELAY s (armed and never taken off included); LAND and RTL disarm at
-  touchdown (land detector: 1 s on the ground, LAND_DETECTOR_TRIGGER_SEC).
-* MAV_CMD_NAV_TAKEOFF (``Mode::do_user_takeoff``): accepted only armed, landed, in a mode with a
-  user takeoff (GUIDED here, see :data:`USER_TAKEOFF`) and with param7 above the current
-  altitude; param7 is the altitude ABOVE HOME; otherwise MAV_RESULT_FAILED.  Climbs at
-  WPNAV_SPEED_UP, then holds there.
+  a refused change is MAV_RESULT_FAILED, base_mode without CUSTOM_MODE_ENABLED DENIED. Disarmed,
+  every emulated mode is accepted (``ignore_checks = !motors->armed()``); armed, the position
+  modes need the EKF's position. There is no RC: the throttle stick reads as minimum, so
+  STABILIZE/LOITER on the ground stay there and in the air descend at the pilot's max descent rate.
+* Arming (AP_Arming / AP_Arming_Copter, refusals as an arming command reports them, "Arm: ..."):
+  "Arm: Mode not armable" in BRAKE/LAND/RTL, "Arm: Need Position Estimate" in a position mode
+  before the EKF uses GPS, "Arm: AHRS not healthy" (the persona's wording) before ``--arm-delay``;
+  disarm only when landed (or forced with 21196). Auto disarm (Copter::auto_disarm_check): landed
+  for DISARM_DELAY s (armed and never taken off included); LAND and RTL disarm at touchdown (land
+  detector: 1 s on the ground, LAND_DETECTOR_TRIGGER_SEC).
+* MAV_CMD_NAV_TAKEOFF (``Mode::do_user_takeoff``): accepted only armed, landed, in GUIDED
+  (:data:`USER_TAKEOFF`) and with param7 (m ABOVE HOME) above the current altitude, otherwise
+  MAV_RESULT_FAILED. AutoTakeoff: ON_GROUND while the motors spool up and the throttle ramps
+  (:data:`TAKEOFF_GROUND_S`, measured), then TAKEOFF along the vertical shaping (WPNAV_SPEED_UP,
+  WPNAV_ACCEL_Z, PSC_JERK_Z) until the path is within the stopping distance of 10 % of
+  WPNAV_SPEED_UP of the altitude, then IN_AIR, holding there.
+* GUIDED (ModeGuided, AC_PosControl): every target drives AC_PosControl's kinematic path
+  (:class:`PosControl`, ported from libraries/AP_Math/control.cpp: sqrt_controller, shape_accel,
+  shape_vel_accel(_xy), shape_pos_vel_accel(_xy)) with GUIDED's limits: WPNAV_SPEED, WPNAV_ACCEL,
+  PSC_JERK_XY (at most 0.5 sqrt(WPNAV_ACCEL ATC_ACCEL_R/P_MAX g)) horizontally, WPNAV_SPEED_UP/_DN,
+  WPNAV_ACCEL_Z, PSC_JERK_Z vertically, advanced every :data:`PSC_DT`; the point mass (PSC_POSXY_P,
+  PSC_VELXY_P/_I as its cascade's gains) is handed the path's position, velocity and acceleration
+  and tracks it, as ArduCopter's position and velocity PIDs do. So a velocity target is answered
+  as an S-curve (jerk and acceleration limited), an acceleration target is integrated (the
+  velocity stays when the acceleration goes back to 0) and a position target is flown to with
+  the speed limits along the line. Targets older than GUID_TIMEOUT s have their velocity and
+  acceleration zeroed (a shaped stop; positions do not expire). "When providing Pos, Vel and/or
+  Accel all 3 axis must be provided": a vector is used only if none of its three ignore bits is
+  set; accepted combinations position, velocity (+acceleration), acceleration,
+  position+velocity(+acceleration); any other combination, an unsupported frame or a force
+  setpoint re-initialises GUIDED (ModeGuided::init: zero velocity, a shaped stop). Frames
+  LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED; GLOBAL(_INT) (AMSL) and
+  GLOBAL_RELATIVE_ALT(_INT) (above home). Targets are ignored outside GUIDED and do not lift a
+  landed vehicle.
+* Non-finite targets, as SITL (built with floating-point exceptions trapped) does: a NaN in a used
+  velocity survives and holds (the vector sqrt_controller gives no correction for an error whose
+  length is not positive); a non-finite used position (or GLOBAL_INT altitude) kills SITL
+  ("Floating point exception"): the persona prints "ABORTED" on stderr and goes silent for good
+  (:meth:`ArduCopterPersona._abort`); a non-finite acceleration (not measured) stops it with a
+  STATUSTEXT.
 * Non-finite command parameters (:data:`ArduCopterPersona.COMMAND_PARAMS_READ`): ArduCopter
   computes with some parameters of a command even when unused (NAV_TAKEOFF param3 goes through
   ``is_zero()``, ARM_DISARM param2 through ``is_equal()``, DO_SET_MODE params 1-2 are cast to
-  integers); with NaN there, SITL (built with floating-point exceptions enabled) dies. The persona
-  refuses such a command with MAV_RESULT_DENIED, a CRITICAL STATUSTEXT and a line on stderr, so a
-  ground station that pads commands with NaN is caught in our tests.
-* GUIDED targets (``handle_message_set_position_target_local_ned`` / ``_global_int`` and
-  https://ardupilot.org/dev/docs/copter-commands-in-guided-mode.html): ignored outside GUIDED;
-  "When providing Pos, Vel and/or Accel all 3 axis must be provided": pos_ignore / vel_ignore /
-  acc_ignore are true if ANY of the three bits is set; accepted combinations position, velocity
-  (+acceleration), acceleration, position+velocity(+acceleration); any other combination, an
-  unsupported frame, a non-finite value in a used field or a force setpoint re-initialises GUIDED:
-  the vehicle stops.  Frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED (body frames
-  rotate by the heading, BODY_* and LOCAL_OFFSET positions are offsets from the current position,
-  as the current GCS_Mavlink.cpp does); GLOBAL_INT frames GLOBAL(_INT) (AMSL) and
-  GLOBAL_RELATIVE_ALT(_INT) (above home).  No PX4-like "stream before the switch" rule.  On the
-  ground (landed) targets do not lift the vehicle: take off first (``is_disarmed_or_landed()`` in
-  mode_guided.cpp).  GUID_TIMEOUT: velocity/acceleration targets older than GUID_TIMEOUT s are
-  zeroed and the vehicle stops (``velaccel_control_run``; position targets do not expire).
+  integers); with NaN there, SITL dies. The persona refuses such a command with MAV_RESULT_DENIED,
+  a CRITICAL STATUSTEXT and a line on stderr, so a ground station that pads commands with NaN is
+  caught in our tests.
 * GCS failsafe (``Copter::failsafe_gcs_check`` / ``failsafe_gcs_on_event``, events.cpp): only
   with FS_GCS_ENABLE != 0 and after a HEARTBEAT from SYSID_MYGCS has been heard once; no such
   HEARTBEAT for FS_GCS_TIMEOUT s -> disarmed: announce only; landed: disarm; else the
@@ -49,16 +80,17 @@ it. What it follows, and where from:
   fall back as ArduCopter does when they are unavailable); "GCS Failsafe Cleared" on recovery.
 * LAND: descends at LAND_SPEED_HIGH (0 = WPNAV_SPEED_DN) above LAND_ALT_LOW, then LAND_SPEED.
   RTL: climbs to RTL_ALT (or stays higher), returns at RTL_SPEED (0 = WPNAV_SPEED), loiters
-  RTL_LOIT_TIME, lands.  BRAKE: stops at BRAKE_DECEL and holds.
+  RTL_LOIT_TIME, lands. BRAKE: stops at BRAKE_DECEL and holds. (These fly the point-mass cascade
+  directly, without AC_PosControl's shaping.)
 * Parameters (:mod:`sim.autopilots.arducopter_params`) over the parameter protocol, float-cast
   encoding; a non-finite PARAM_SET is dropped without an answer and integers are clamped to their
   type, as ``GCS_MAVLINK::handle_param_set`` / ``AP_Param::set_float`` do.
 
 Not emulated: RC and its failsafe, EKF/GPS failsafes, fence, battery failsafe, FS_OPTIONS,
-GUID_OPTIONS (acceleration targets are applied as feed-forward without ArduCopter's
-"stabilise to the integrated trajectory"), the jerk-limited kinematic shaping of AC_PosControl /
-AC_WPNav (the point-mass cascade of :mod:`sim.dynamics` with ArduPilot's gains and limits stands
-in), missions and AUTO, SmartRTL, terrain frames, SET_ATTITUDE_TARGET, DO_REPOSITION.
+GUID_OPTIONS (the default: position and velocity stabilised), the attitude controller (the point
+mass's acceleration lag stands in; SITL answers a velocity step ~0.05-0.2 s later than the persona),
+the SITL motor model (the takeoff's ground phase is a measured time), missions and AUTO, SmartRTL,
+terrain frames, SET_ATTITUDE_TARGET, DO_REPOSITION.
 """
 from __future__ import annotations
 
