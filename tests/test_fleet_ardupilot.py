@@ -293,7 +293,7 @@ def test_the_real_boot_timeline():
     answers) unasked; the EKF origin at ~19.9 s (GPS_GLOBAL_ORIGIN and HOME_POSITION once, q NaN),
     REQUEST_MESSAGE(origin) before it ACCEPTED with nothing sent; LOCAL_POSITION_NED and GUIDED
     arming only from ~41.3 s ("Arm: Need Position Estimate" before). ~45 s."""
-    with FleetProcess(["--count", "1", *AP]) as f, acm_client(f, 0) as c:
+    with FleetProcess(["--count", "1", *AP], ekf_delay=None) as f, acm_client(f, 0) as c:
         c.mav.timesync_send(0, time.monotonic_ns())
         ts = c.wait(lambda m: m.tc1 != 0, 3.0, ("TIMESYNC",))
         assert ts is not None

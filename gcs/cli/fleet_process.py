@@ -49,12 +49,13 @@ class FleetProcess:
     ``gcs`` ``{listen_port, send_port}``), ``pid``; after :meth:`stop`: ``stdout``, ``stderr``,
     ``returncode``.
 
-    ``ekf_delay``: s after boot until an ArduCopter vehicle's EKF uses GPS (``--ekf-delay``; None: the
-    persona's own, real timeline, 41.3 s).
+    ``ekf_delay``: s after boot until an ArduCopter vehicle's EKF uses GPS (``--ekf-delay``), short by
+    default like ``boot_delay`` and ``arm_delay`` (``tvgf demo`` connects within 15 s); None: the
+    persona's own, real timeline (41.3 s), as ``tvgf fleet`` without the option.
     """
 
     def __init__(self, args=(), *, gcs_link: bool = False, boot_delay: float = 0.0, arm_delay: float = 0.5,
-                 ekf_delay: float | None = None, own_session: bool = True, shared: bool = False):
+                 ekf_delay: float | None = 1.0, own_session: bool = True, shared: bool = False):
         self.cmd = [sys.executable, "-m", "gcs.cli", "fleet", "--api-port-base", "0", "--listen-port-base", "0",
                     "--boot-delay", f"{boot_delay:g}", "--arm-delay", f"{arm_delay:g}"]
         if ekf_delay is not None:
