@@ -56,7 +56,16 @@ turned on by the PX4 persona for its own vehicles from its parameters, see
   wander_*, correlation time wander_tau), seeded per vehicle (:meth:`FleetDynamics.seed_vehicle`).
   In the air the estimate is ``vel_est = vel + b`` (the position estimate is the true position);
   the velocity loop damps with it and it is what the vehicle reports (LOCAL_POSITION_NED vx..vz),
-  so a position hold sits ~|b| / MPC_XY_P off its target, as real PX4 SIH does.
+  so a position hold sits ~|b| / MPC_XY_P off its target, as real PX4 SIH does. The horizontal std
+  is ``wander_xy + wander_xy0 exp(-t_air / wander_settle)`` (larger just after lift-off, settling
+  in flight; t_air = s since the last lift-off).
+* ``tilt_bias`` / ``tilt_err`` (m/s^2), ``tilt_tau`` (s): the thrust direction's error (the
+  attitude estimate's tilt error times g), a constant vector of magnitude tilt_bias (direction drawn
+  per vehicle at seeding) plus a Gauss-Markov wander, added to the achieved horizontal
+  acceleration in the air. The velocity PI's integrator (MPC_XY_VEL_I_ACC) takes it out of position
+  and velocity control; an acceleration-only setpoint has no integrator behind it, so it drifts.
+* ``int_sep`` (m/s): the velocity integrator integrates only errors below it (INT_SEPARATION; PX4's
+  PositionControl has no separation: inf).
 """
 
 from __future__ import annotations
@@ -124,6 +133,8 @@ class Limits:
     wander_xy: np.ndarray  # m/s, std of the velocity estimate's error, per horizontal axis; 0: none
     wander_z: np.ndarray  # m/s, the same, vertical
     wander_tau: np.ndarray  # s, its correlation time
+    wander_xy0: np.ndarray  # m/s, extra horizontal std at lift-off, settling in flight; 0: none
+    wander_settle: np.ndarray  # s, the time constant of that settling (time in the air)
     tilt_err: np.ndarray  # m/s^2, std of the thrust direction's error (the attitude estimate's tilt
     #                       error times g), per horizontal axis; 0: none
     tilt_tau: np.ndarray  # s, its correlation time
@@ -133,7 +144,7 @@ class Limits:
 
     #: the airframe/estimator fields and their values for a vehicle without them (as before)
     NEUTRAL = {"drag": 0.0, "acc_tau": PX4_ACC_TAU, "acc_tau2": 0.0, "wander_xy": 0.0, "wander_z": 0.0,
-               "wander_tau": 1.0, "tilt_err": 0.0, "tilt_tau": 1.0, "tilt_bias": 0.0, "int_sep": INT_SEPARATION}
+               "wander_tau": 1.0, "wander_xy0": 0.0, "wander_settle": 1.0, "tilt_err": 0.0, "tilt_tau": 1.0, "tilt_bias": 0.0, "int_sep": INT_SEPARATION}
 
     @classmethod
     def defaults(cls, n: int) -> "Limits":
@@ -187,6 +198,7 @@ class FleetDynamics:
         self.acc_err = np.zeros((n, 3))  # m/s^2 NED, the thrust direction's error (Limits.tilt_*)
         self.tilt_dir = np.zeros((n, 2))  # unit (N, E) direction of each vehicle's constant tilt error
         self._tilt_gm = np.zeros((n, 2))  # m/s^2, the wandering part of the thrust direction's error
+        self.air_time = np.zeros(n)  # s since the last lift-off (0 on the ground)
         self.vel_est = np.zeros((n, 3))  # m/s NED, the estimated (reported) velocity
         self._rngs = [np.random.default_rng([0, i]) for i in range(n)]  # per vehicle (seed_vehicle)
         self._noise = np.zeros((0, n, 6))  # a block of standard normals per vehicle, drawn ahead
@@ -233,7 +245,9 @@ class FleetDynamics:
         w = self._noise[self._noise_k]
         self._noise_k += 1
         a = np.exp(-dt / np.maximum(L.wander_tau, 1e-3))
-        sig = np.stack([L.wander_xy, L.wander_xy, L.wander_z], axis=1)
+        self.air_time = np.where(self.on_ground, 0.0, self.air_time + dt)
+        sxy = L.wander_xy + L.wander_xy0 * np.exp(-self.air_time / np.maximum(L.wander_settle, 1e-3))
+        sig = np.stack([sxy, sxy, L.wander_z], axis=1)
         self.bias = a[:, None] * self.bias + sig * np.sqrt(1.0 - a * a)[:, None] * w[:, :3]
         a = np.exp(-dt / np.maximum(L.tilt_tau, 1e-3))
         self._tilt_gm = a[:, None] * self._tilt_gm + (L.tilt_err * np.sqrt(1.0 - a * a))[:, None] * w[:, 3:5]

@@ -873,8 +873,9 @@ PX4_CHECKS = [
     ("non_finite.one_field_mode", "eq", None, "... still OFFBOARD"),
     ("non_finite.all_nan_failsafe_s", "abs", 0.35, "all positions NaN: rejected, failsafe ~1.1 s after the last valid"),
     ("non_finite.all_nan_mode", "eq", None, "... AUTO.RTL"),
-    ("loops.reference.err_mean_m", "abs", 0.35, "the reference loop (pva, lead 0.3 s): PX4's own position loop "
-     "with its estimator's wander; the bridge reached 0.4-0.7 m on real PX4"),
+    ("loops.reference.err_mean_m", "abs", 0.15, "the reference loop (pva, lead 0.3 s): PX4's own position loop "
+     "with its estimator's wander (real 0.22 m); a wander twice as large (0.42 m) made the 13-vehicle demo miss "
+     "its 1 m tolerance; the bridge reached 0.4-0.7 m on real PX4"),
     ("loops.measured.err_mean_m", "rel", 2.0, "the measured loop (acceleration + drag cancelled) strays by "
      "k2/k1 = 10 s times the ~0.28 m/s wandering velocity bias: 1.5-3.8 m on real PX4; random, hence x2"),
     ("loops.measured_worse_than_reference", "eq", None, "the ordering the bridge's choice of loop on PX4 rests on"),

@@ -97,6 +97,12 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
 EST_VEL_WANDER_XY_M_S = 0.15
 EST_VEL_WANDER_Z_M_S = 0.05
 EST_VEL_WANDER_TAU_S = 3.0
+#: ... larger right after lift-off, settling in flight (EKF2 converging in the air): real PX4 SIH
+#: held position worse early in the flight (0.32-0.57 m mean, 13-23 s after lift-off) than it
+#: tracked the reference loop later (0.22 m, ~50 s after lift-off). Extra std at lift-off (m/s) and
+#: its time constant (s of flight):
+EST_VEL_WANDER_XY0_M_S = 0.6
+EST_VEL_WANDER_SETTLE_S = 8.0
 #: ... and the thrust direction's error (the attitude estimate's tilt error times g): PX4's velocity
 #: integrator (MPC_XY_VEL_I_ACC) takes it out of its own position and velocity loops, but an
 #: acceleration-only setpoint has no integrator behind it, so the vehicle drifts: measured on SIH as
@@ -115,6 +121,7 @@ def limits(p) -> Dict[str, float]:
     return dict(
         drag=p["SIH_KDV"] / mass, int_sep=math.inf, acc_tau=1.0 / max(p["MC_PITCH_P"], 0.1), acc_tau2=p["SIH_T_TAU"],
         wander_xy=EST_VEL_WANDER_XY_M_S, wander_z=EST_VEL_WANDER_Z_M_S, wander_tau=EST_VEL_WANDER_TAU_S,
+        wander_xy0=EST_VEL_WANDER_XY0_M_S, wander_settle=EST_VEL_WANDER_SETTLE_S,
         tilt_err=EST_TILT_ACC_M_S2, tilt_tau=EST_TILT_TAU_S, tilt_bias=EST_TILT_BIAS_M_S2,
         xy_vel_max=p["MPC_XY_VEL_MAX"], z_vel_up=p["MPC_Z_VEL_MAX_UP"], z_vel_dn=p["MPC_Z_VEL_MAX_DN"],
         acc_up=p["MPC_ACC_UP_MAX"], acc_dn=p["MPC_ACC_DOWN_MAX"], tilt_max=math.radians(p["MPC_TILTMAX_AIR"]),
