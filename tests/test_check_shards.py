@@ -212,7 +212,7 @@ def _failing_mission(tmp: Path) -> Path:
 def test_more_latency_never_certifies_more(tmp_path):
     """Ages 0..q are each certified, so a larger latency (more ages) never passes what a smaller one fails,
     and the largest stable period never grows. On the strong-coupling mission the distances are not
-    monotone in one age (1 s: G3 2.30 m; 2 s: G2 1.52 m; a 3 s age alone: 1.78 m), the sweep is."""
+    monotone in one age (21 ticks old: G3 2.30 m; 41: G2 1.52 m; 61 alone: 1.78 m), the sweep is."""
     ms = load_mission(_failing_mission(tmp_path))
     sh = _shard_of(ms)
     lat = [0.0, 0.02, 1.0, 2.0, 3.0]

@@ -19,7 +19,9 @@ bound, :mod:`gcs.core.separation`):
 * ``sampled_loop``: the loop that flies, at ``flight.rate`` with the zero-order hold and the measured
   one-tick delay: spectral radius < 1 and its certified minimum distances above r_min plus the margin;
   it names the largest stable and the largest safe period. It gates missions that give a ``flight``
-  section (or a rate); for the others it is reported.
+  section (or a rate); for the others it is reported. With ``shard_of`` (a sharded flight, issue 12)
+  the neighbour terms across shards use z_j up to share_latency_s + one period old, and every constant
+  age 0..q ticks is certified (docs/check.md, "Shared data across shards").
 Reported only (``gating`` False): ``collision_paper`` (Theorem 1's (10) as printed; Theorem 1 is false,
 see missions/theorem1-counterexample.yaml) and ``collision_rigorous`` (the earlier Lyapunov bound).
 """
