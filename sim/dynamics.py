@@ -146,6 +146,8 @@ class Limits:
     NEUTRAL = {"drag": 0.0, "acc_tau": PX4_ACC_TAU, "acc_tau2": 0.0, "wander_xy": 0.0, "wander_z": 0.0,
                "wander_tau": 1.0, "wander_xy0": 0.0, "wander_settle": 1.0, "tilt_err": 0.0, "tilt_tau": 1.0, "tilt_bias": 0.0, "int_sep": INT_SEPARATION}
 
+    changed: int = 0  # counts set_values calls (FleetDynamics caches what it derives from the limits)
+
     @classmethod
     def defaults(cls, n: int) -> "Limits":
         """``n`` vehicles with the PX4 persona's default gains and limits and no airframe drag,
@@ -166,6 +168,7 @@ class Limits:
         :func:`sim.autopilots.arducopter_params.limits`)."""
         for name, value in values.items():
             getattr(self, name)[i] = value
+        self.changed += 1
 
 
 
@@ -228,30 +231,58 @@ class FleetDynamics:
 
     NOISE_BLOCK = 256  # physics steps of noise drawn ahead per vehicle
 
+    def _derived(self, dt: float) -> dict:
+        """Per-step constants derived from the limits and ``dt`` (cached until the limits change)."""
+        L = self.limits
+        key = (dt, L.changed, id(L))
+        c = getattr(self, "_derived_cache", None)
+        if c is not None and c["key"] == key:
+            return c
+        a_w = np.exp(-dt / np.maximum(L.wander_tau, 1e-3))
+        a_t = np.exp(-dt / np.maximum(L.tilt_tau, 1e-3))
+        c = {"key": key,
+             "alpha1": (1.0 - np.exp(-dt / np.maximum(L.acc_tau, 1e-6)))[:, None],
+             "alpha2": np.where(L.acc_tau2 > 0.0, 1.0 - np.exp(-dt / np.maximum(L.acc_tau2, 1e-6)), 1.0)[:, None],
+             "wander_on": bool(((L.wander_xy > 0.0) | (L.wander_z > 0.0) | (L.tilt_err > 0.0) |
+                                (L.tilt_bias > 0.0)).any()),
+             "wander_rows": np.flatnonzero((L.wander_xy > 0.0) | (L.wander_z > 0.0) | (L.tilt_err > 0.0) |
+                                           (L.tilt_bias > 0.0) | (L.wander_xy0 > 0.0)),
+             "tilt_on": bool(((L.tilt_err > 0.0) | (L.tilt_bias > 0.0)).any()),
+             "drag_on": bool((L.drag > 0.0).any()),
+             "settle_on": bool((L.wander_xy0 > 0.0).any()),
+             "a_w": a_w[:, None], "k_w": np.sqrt(1.0 - a_w * a_w)[:, None],
+             "a_t": a_t[:, None], "k_t": (L.tilt_err * np.sqrt(1.0 - a_t * a_t))[:, None],
+             "sig": np.stack([L.wander_xy, L.wander_xy, L.wander_z], axis=1)}
+        self._derived_cache = c
+        return c
+
     def _wander_step(self, dt: float) -> None:
         """Advance the estimator's errors, for the vehicles that have them: the velocity error b
         and the thrust direction's error (first-order Gauss-Markov per axis, x' = -x / tau + white
         noise, stationary std Limits.wander_* / tilt_err)."""
         L = self.limits
-        on = (L.wander_xy > 0.0) | (L.wander_z > 0.0) | (L.tilt_err > 0.0) | (L.tilt_bias > 0.0)
-        if not on.any():
+        c = self._derived(dt)
+        if not c["wander_on"]:
             self.vel_est = self.vel
             return
         if self._noise_k >= len(self._noise):
             block = np.zeros((self.NOISE_BLOCK, self.n, 6))
-            for i in np.flatnonzero(on):
+            for i in c["wander_rows"]:
                 block[:, i, :] = self._rngs[i].standard_normal((self.NOISE_BLOCK, 6))
             self._noise, self._noise_k = block, 0
         w = self._noise[self._noise_k]
         self._noise_k += 1
-        a = np.exp(-dt / np.maximum(L.wander_tau, 1e-3))
-        self.air_time = np.where(self.on_ground, 0.0, self.air_time + dt)
-        sxy = L.wander_xy + L.wander_xy0 * np.exp(-self.air_time / np.maximum(L.wander_settle, 1e-3))
-        sig = np.stack([sxy, sxy, L.wander_z], axis=1)
-        self.bias = a[:, None] * self.bias + sig * np.sqrt(1.0 - a * a)[:, None] * w[:, :3]
-        a = np.exp(-dt / np.maximum(L.tilt_tau, 1e-3))
-        self._tilt_gm = a[:, None] * self._tilt_gm + (L.tilt_err * np.sqrt(1.0 - a * a))[:, None] * w[:, 3:5]
-        self.acc_err[:, :2] = L.tilt_bias[:, None] * self.tilt_dir + self._tilt_gm
+        sig = c["sig"]
+        if c["settle_on"]:
+            self.air_time = np.where(self.on_ground, 0.0, self.air_time + dt)
+            sxy = L.wander_xy + L.wander_xy0 * np.exp(-self.air_time / np.maximum(L.wander_settle, 1e-3))
+            sig = sig.copy()
+            sig[:, 0] = sxy
+            sig[:, 1] = sxy
+        self.bias = c["a_w"] * self.bias + sig * c["k_w"] * w[:, :3]
+        if c["tilt_on"]:
+            self._tilt_gm = c["a_t"] * self._tilt_gm + c["k_t"] * w[:, 3:5]
+            self.acc_err[:, :2] = L.tilt_bias[:, None] * self.tilt_dir + self._tilt_gm
         air = (~self.on_ground)[:, None]
         self.vel_est = self.vel + np.where(air, self.bias, 0.0)
 
@@ -303,7 +334,7 @@ class FleetDynamics:
     def _disturbance(self, dt: float, drag=None) -> np.ndarray:
         """m/s^2 NED (n, 3): the air's drag ``k (w - v)`` in the air, k = the vehicle's airframe
         ``drag`` where it has one (always on), else WIND_DRAG (only with wind)."""
-        has_drag = drag is not None and bool((drag > 0.0).any())
+        has_drag = drag is not None
         if not self.wind_enabled and not has_drag:
             return 0.0
         if self.wind_enabled and self.gust_sigma > 0.0:
@@ -313,7 +344,11 @@ class FleetDynamics:
                 self.rng.standard_normal(self.gust.shape)
         air = ((self.wind + self.gust) if self.wind_enabled else 0.0) - self.vel
         if has_drag:
-            k = np.where(drag > 0.0, drag, WIND_DRAG if self.wind_enabled else 0.0)[:, None]
+            k = self._derived_cache.get("k_drag") if getattr(self, "_derived_cache", None) else None
+            if k is None:
+                k = np.where(drag > 0.0, drag, WIND_DRAG if self.wind_enabled else 0.0)[:, None]
+                if getattr(self, "_derived_cache", None):
+                    self._derived_cache["k_drag"] = k
         else:
             k = WIND_DRAG
         return k * air * (~self.on_ground)[:, None]
@@ -370,12 +405,11 @@ class FleetDynamics:
         # no thrust when disarmed: free fall (the ground holds it)
         a_cmd = np.where(self.armed[:, None], a_cmd, np.array([0.0, 0.0, GRAVITY]))
         # the achieved acceleration: two first-order lags in series (acc_tau2 = 0: one)
-        alpha1 = (1.0 - np.exp(-dt / np.maximum(L.acc_tau, 1e-6)))[:, None]
-        alpha2 = np.where(L.acc_tau2 > 0.0, 1.0 - np.exp(-dt / np.maximum(L.acc_tau2, 1e-6)), 1.0)[:, None]
-        self.acc1 += (a_cmd - self.acc1) * alpha1
-        self.acc += (self.acc1 - self.acc) * alpha2
-        a = self.acc + self._disturbance(dt, L.drag)
-        if self.armed.any() and ((L.tilt_err > 0.0) | (L.tilt_bias > 0.0)).any():    # the thrust points off by the tilt error
+        c = self._derived(dt)
+        self.acc1 += (a_cmd - self.acc1) * c["alpha1"]
+        self.acc += (self.acc1 - self.acc) * c["alpha2"]
+        a = self.acc + self._disturbance(dt, L.drag if c["drag_on"] else None)
+        if c["tilt_on"]:    # the thrust points off by the tilt error
             a = a + self.acc_err * (self.armed & ~self.on_ground)[:, None]
         self.pos += self.vel * dt + 0.5 * a * dt * dt
         self.vel += a * dt
