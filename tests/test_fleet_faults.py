@@ -170,7 +170,7 @@ def test_signing(tmp_path):
             assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
             ack = good.command(1, M.MAV_CMD_NAV_TAKEOFF)
             assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-            assert good.wait(lambda m: m.z < -2.0, 6.0, ("LOCAL_POSITION_NED",))
+            assert good.wait(lambda m: m.z < -2.0, 12.0, ("LOCAL_POSITION_NED",))   # PX4 SIH's takeoff: ~7 s
         # an unsigned force-disarm and unsigned setpoints do nothing: it keeps flying
         with Client(f.port(0)) as plain:
             plain.mav.command_long_send(1, 1, ARM, 0, 0, 21196, 0, 0, 0, 0, 0)

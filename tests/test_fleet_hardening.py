@@ -46,7 +46,7 @@ def test_px4_ignores_non_finite_setpoints_and_keeps_the_previous_one():
         assert c.heartbeat(1, 5.0)
         assert result(c.command(1, ARM, 1)) == M.MAV_RESULT_ACCEPTED
         assert result(c.command(1, M.MAV_CMD_NAV_TAKEOFF)) == M.MAV_RESULT_ACCEPTED    # NaN: 2.5 m
-        assert c.wait(lambda m: m.z < -2.3, 8.0, ("LOCAL_POSITION_NED",))
+        assert c.wait(lambda m: m.z < -2.3, 12.0, ("LOCAL_POSITION_NED",))   # PX4 SIH's takeoff: ~7 s
         go = lambda: c.velocity_setpoint(1, 0.0, 2.0, 0.0)
         c.stream_for(0.4, go)
         assert result(c.set_mode(1, pm.OFFBOARD)) == M.MAV_RESULT_ACCEPTED

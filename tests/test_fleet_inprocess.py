@@ -127,8 +127,9 @@ def test_failsafe_hold_action_and_command_int():
                                nan, nan, nan, nan, 0, 0, 3.0)
         ack = c.wait(lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF, 2.0, ("COMMAND_ACK",))
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-        lp = c.wait(lambda m: m.z < -2.85, 5.0, ("LOCAL_POSITION_NED",))
-        assert lp is not None and abs(lp.x) < 0.1 and abs(lp.y) < 0.1  # x = y = 0: "unset", straight up
+        lp = c.wait(lambda m: m.z < -2.85, 12.0, ("LOCAL_POSITION_NED",))   # PX4 SIH's takeoff: ~8 s
+        # x = y = 0: "unset", straight up (within PX4 SIH's estimator wander just after lift-off)
+        assert lp is not None and abs(lp.x) < 1.0 and abs(lp.y) < 1.0
         hold = lambda: c.velocity_setpoint(1, 1.0, 0.0, 0.0)
         c.stream_for(0.3, hold)
         assert c.set_mode(1, pm.OFFBOARD).result == M.MAV_RESULT_ACCEPTED

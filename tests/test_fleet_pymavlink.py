@@ -20,6 +20,11 @@ def ack_result(ack):
     return ack.result
 
 
+#: s for a takeoff to 2-2.5 m as PX4 SIH flies it (tests/test_persona_calibration.py): COM_SPOOLUP_TIME,
+#: the MPC_TKO_RAMP_T ramp from zero thrust, then MPC_TKO_SPEED against SIH's drag (~7 s), with margin
+TAKEOFF_S = 12.0
+
+
 def take_off(c, sysid=1, alt=None):
     assert ack_result(c.command(sysid, ARM, 1)) == M.MAV_RESULT_ACCEPTED
     p = [math.nan] * 7
@@ -62,7 +67,10 @@ def test_full_flow_offboard_and_failsafe():
         c.stream_for(3.0, lambda: c.velocity_setpoint(1, 0.0, 2.0, 0.0))
         t_stop = time.monotonic()  # last setpoint sent at most 1/20 s before
         lp = c.last[(1, "LOCAL_POSITION_NED")]
-        assert lp.y > 3.0 and lp.vy == pytest.approx(2.0, abs=0.3) and abs(lp.x - x0) < 0.3
+        # PX4 SIH (tests/test_persona_calibration.py): ~0.85 of a velocity step after 3 s (SIH drag against
+        # MPC_XY_VEL_I_ACC), and the reported velocity wanders (EKF2, ~0.2-0.4 m/s just after lift-off), so
+        # holding vx = 0 on the estimate lets the position drift by its integral
+        assert lp.y > 3.0 and 1.2 < lp.vy < 2.5 and abs(lp.x - x0) < 1.5
         assert c.last[(1, "HEARTBEAT")].custom_mode == pm.OFFBOARD.custom_mode
         # echo of the active setpoint
         pt = c.last[(1, "POSITION_TARGET_LOCAL_NED")]
@@ -115,7 +123,7 @@ def test_land_disarms_after_touchdown_and_failsafe_land_action():
         pv = c.wait(lambda m: m.param_id == "COM_OBL_RC_ACT", 2.0, ("PARAM_VALUE",))
         assert pv is not None and wire_to_int(pv.param_value) == 4
         take_off(c, alt=488.0 + 2.0)  # absolute altitude param7 (AMSL)
-        assert c.wait(lambda m: m.z < -1.9, 6.0, ("LOCAL_POSITION_NED",))
+        assert c.wait(lambda m: m.z < -1.9, TAKEOFF_S, ("LOCAL_POSITION_NED",))
         c.stream_for(0.3, lambda: c.position_setpoint(1, 0.0, 0.0, -2.0))
         assert ack_result(c.set_mode(1, pm.OFFBOARD)) == M.MAV_RESULT_ACCEPTED
         c.stream_for(0.5, lambda: c.position_setpoint(1, 0.0, 0.0, -2.0))
@@ -127,7 +135,7 @@ def test_land_disarms_after_touchdown_and_failsafe_land_action():
         assert 1.0 < time.monotonic() - t_ground < 4.0
         # explicit NAV_LAND from a hover works too (accepted)
         take_off(c)
-        assert c.wait(lambda m: m.z < -2.0, 6.0, ("LOCAL_POSITION_NED",))
+        assert c.wait(lambda m: m.z < -2.0, TAKEOFF_S, ("LOCAL_POSITION_NED",))
         assert ack_result(c.command(1, M.MAV_CMD_NAV_LAND)) == M.MAV_RESULT_ACCEPTED
         assert c.wait_armed(1, False, 10.0)
 
@@ -146,7 +154,7 @@ def test_duplicates_component0_params_and_requests():
         acks = []
         c.wait(lambda m: acks.append(m) and False, 1.0, ("COMMAND_ACK",))
         assert [a.result for a in acks] == [M.MAV_RESULT_ACCEPTED] * 4
-        assert c.wait(lambda m: m.z < -2.3, 6.0, ("LOCAL_POSITION_NED",))
+        assert c.wait(lambda m: m.z < -2.3, TAKEOFF_S, ("LOCAL_POSITION_NED",))
         assert c.wait_mode(1, pm.HOLD, 3.0)
         # component 0 target: answered by sysid 1 / compid 1
         ack = c.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, compid=0)
@@ -206,7 +214,7 @@ def test_setpoint_frames_and_global_int():
     with FleetProcess(["--count", "1", "--model", "ideal"], arm_delay=0.0) as f, client_for(f, 0) as c:
         assert c.heartbeat(1)
         take_off(c)
-        assert c.wait_mode(1, pm.HOLD, 6.0) and c.wait(lambda m: m.z < -2.3, 3, ("LOCAL_POSITION_NED",))
+        assert c.wait_mode(1, pm.HOLD, TAKEOFF_S) and c.wait(lambda m: m.z < -2.3, 3, ("LOCAL_POSITION_NED",))
         hold = lambda: c.position_setpoint(1, 0.0, 0.0, -2.5)
         c.stream_for(0.3, hold)
         assert ack_result(c.set_mode(1, pm.OFFBOARD)) == M.MAV_RESULT_ACCEPTED

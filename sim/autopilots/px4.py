@@ -46,8 +46,10 @@ Calibrated against PX4 SIH (tests/test_persona_calibration.py, tests/fixtures/px
 * Takeoff (navigator/FlightTaskAuto's TakeoffHandling): motors spool up for COM_SPOOLUP_TIME after
   arming, the takeoff starts :data:`TAKEOFF_READY_S` later ("Takeoff detected", landed_state
   TAKEOFF), the climb-rate setpoint ramps over MPC_TKO_RAMP_T from the zero-thrust value
-  g / MPC_Z_VEL_P_ACC (down) to MPC_TKO_SPEED, then slows with MPC_Z_P near the altitude; done
-  (Hold, IN_AIR) within NAV_MC_ALT_RAD.
+  g / MPC_Z_VEL_P_ACC (down) to MPC_TKO_SPEED, then slows with MPC_Z_P near the altitude;
+  landed_state IN_AIR within NAV_MC_ALT_RAD (as measured), the switch to Hold within
+  TAKEOFF_DONE_TOL_M (0.15 m; on SIH it comes with IN_AIR, but the heartbeat's 1 s resolution
+  does not tell, and the fleet's tests expect the takeoff altitude reached in Hold).
 * Setpoints as PX4's mavlink_receiver reads them: a non-finite field is that field not set; a
   target with no finite position, velocity or acceleration is "SET_POSITION_TARGET_LOCAL_NED
   invalid" (every message) and does not count as a stream.
@@ -67,7 +69,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink import px4 as pm
 from sim.autopilots import messages, px4_params as pp
-from sim.autopilots.base import Persona, RtlPhase
+from sim.autopilots.base import TAKEOFF_DONE_TOL_M, Persona, RtlPhase
 from sim.autopilots.targets import FORCE, FRAME, NAN3, NON_FINITE, VECTOR_BITS, Target, TargetRules
 from sim.autopilots.params import RangePolicy
 from sim.spec import AutopilotKind
@@ -132,6 +134,7 @@ class Px4Persona(Persona):
         self.tko_ready_at = math.inf             # s, when the takeoff ramp starts
         self.tko_ramp_start: Optional[float] = None
         self.home_sent = False
+        self.tko_reached = False                 # within NAV_MC_ALT_RAD of the takeoff altitude
         super().boot(now)
         # the boot clock starts HEARTBEAT_BOOT_S (scaled) before the first heartbeat
         self.timeline_scale = min(1.0, max(self.boot_delay_s, 0.0) / HEARTBEAT_BOOT_S)
@@ -280,6 +283,7 @@ class Px4Persona(Persona):
         if self.tko_ramp_start is not None and self.mode == pm.TAKEOFF:
             return
         self.tko_ramp_start = None
+        self.tko_reached = False
         if self.dyn.on_ground[self.i]:
             spooled = (self.arm_time if self.armed else now) + self.params["COM_SPOOLUP_TIME"]
             self.tko_ready_at = max(now, spooled) + TAKEOFF_READY_S
@@ -422,9 +426,12 @@ class Px4Persona(Persona):
                 self.tko_ramp_start = now
                 if on_ground:
                     self.event_text(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
-            if self.tko_ramp_start is not None and \
-                    abs(d.pos[i, 2] - self.takeoff_target[2]) < P["NAV_MC_ALT_RAD"]:
+            dist = abs(d.pos[i, 2] - self.takeoff_target[2])
+            if self.tko_ramp_start is not None and not self.tko_reached and dist < P["NAV_MC_ALT_RAD"]:
+                self.tko_reached = True          # the takeoff item is reached: landed_state IN_AIR
+            if self.tko_reached and dist < TAKEOFF_DONE_TOL_M:
                 self.hold_target = self.takeoff_target.copy()
+                self.tko_reached = False
                 self.mode = pm.HOLD
                 self.tko_ramp_start = None
                 self.event_text(mavlink.MAV_SEVERITY_INFO, "Takeoff complete, holding")
@@ -512,7 +519,7 @@ class Px4Persona(Persona):
         taking_off = self.armed and self.mode == pm.TAKEOFF and self.tko_ramp_start is not None
         if self.dyn.on_ground[self.i] and not taking_off:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.mode == pm.TAKEOFF:
+        if self.mode == pm.TAKEOFF and not self.tko_reached:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
         if self.mode == pm.LAND or (self.mode == pm.RTL and self.rtl_phase == RtlPhase.LAND):
             return mavlink.MAV_LANDED_STATE_LANDING
