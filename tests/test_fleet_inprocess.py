@@ -111,7 +111,7 @@ def test_failsafe_hold_action_and_command_int():
                        arm_delay_s=0.0, model=DynamicsModel.IDEAL)
     fleet = Fleet(grid_specs(1), opt)
     c = Client(fleet.ports()[0]["api"]["listen_port"])
-    t = start(fleet, 8.0)
+    t = start(fleet, 16.0)           # PX4's takeoff to 3 m alone takes ~8 s
     try:
         assert c.heartbeat(1, 2.0)
         c.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", 5.0, M.MAV_PARAM_TYPE_REAL32)  # 5 = Hold
