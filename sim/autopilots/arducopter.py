@@ -718,8 +718,16 @@ class ArduCopterPersona(Persona):
         if not live or self.pc_time is None:     # a live path keeps its clock (it runs at PSC_DT)
             self.pc_time = now
 
+    def _catch_up(self, now: float) -> None:
+        """Advance a live GUIDED path to ``now`` with the target it had, before a new target
+        replaces it (a target takes effect when it arrives, not at the last commander tick)."""
+        if self.mode == am.GUIDED and self.armed and not self.land_complete and getattr(self, "pc_live", False) \
+                and self.guided != Guided.TAKEOFF:
+            self._guided_step(now)
+
     def _guided_stop(self, now: float) -> None:
         """ModeGuided::init(true): velocity control with zero targets (a shaped stop, then hold)."""
+        self._catch_up(now)
         self.guided = Guided.STOP
         self.g_pos[:] = math.nan
         self.g_vel[:] = 0.0
@@ -783,6 +791,7 @@ class ArduCopterPersona(Persona):
         targets with position and velocity ignore the acceleration (set_pos_vel). A new sub-mode
         starts its controller from the current path (pos_control_start & co. keep the path; the
         path is re-initialised only by GUIDED's init)."""
+        self._catch_up(now)
         pos_ig, vel_ig, acc_ig = (math.isnan(target.pos[0]), math.isnan(target.vel[0]), math.isnan(target.acc[0]))
         pos, vel, acc = np.array(target.pos, float), np.array(target.vel, float), np.array(target.acc, float)
         nan_vel = getattr(self, "_vel_nan", None)
