@@ -271,6 +271,35 @@ def test_the_other_shards_vehicles_are_seen_by_the_distance_monitor_and_the_safe
         f.tlog.close()
 
 
+def test_a_barrier_gives_up_early_on_a_shard_gone_silent(demo):
+    """B was heard (it passed `connected` with A) and then says nothing (killed): A's next barrier ends
+    after silent_s, long before its timeout, naming B; a live B that only keeps its keepalives going
+    does not trip it."""
+    a, b = _pair(demo)
+    with a, b:
+        async def connected():
+            await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
+        asyncio.run(connected())
+
+        async def slow_b():             # B alive but slow: keepalives at 10 Hz for 1 s, then it arrives
+            for _ in range(10):
+                b.keepalive()
+                await asyncio.sleep(0.1)
+            await b.barrier("armed", 10.0)
+
+        async def both():
+            return await asyncio.gather(a.barrier("armed", 10.0, silent_s=0.5), slow_b())
+        waited, _ = asyncio.run(both())
+        assert waited > 0.9                              # it waited for B: slow is not gone
+        b.close()                                        # B gone
+        t = time.monotonic()
+        with pytest.raises(FlightError) as e:
+            asyncio.run(a.barrier("airborne", 30.0, silent_s=0.5))
+        assert time.monotonic() - t < 5
+        msg = str(e.value)
+        assert msg.startswith("shard A: phase airborne not reached by B: B silent for") and "gone" in msg, msg
+
+
 def test_an_unsharded_flight_opens_no_session(demo, tmp_path):
     from gcs.bridge.flight import Flight
     opt = cli_fly.options_from_args(_args("--out", str(tmp_path / "r"), "--quiet"), demo)
@@ -363,6 +392,7 @@ def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
     assert sa["shard"]["t0_source"] == "proposed" and sb["shard"]["t0_source"] == "from shard A"
     assert abs(sa["shard"]["formation_start_wall"] - sb["shard"]["formation_start_wall"]) < period
     assert abs(sa["shard"]["formation_start_wall"] - sa["shard"]["t0_wall"]) < period
+    assert sa["shard"]["t0_skew_correction_s"] == 0.0 and abs(sb["shard"]["t0_skew_correction_s"]) < 0.05
     # the clock offsets are recorded (one machine: the skew is ~0)
     for s, peer in ((sa, "B"), (sb, "A")):
         c = s["shard"]["clock"][peer]
@@ -423,11 +453,11 @@ def test_a_killed_shard_leaves_the_other_on_the_stale_rule_and_its_vehicles_to_t
     port = _port()
     with _fleet() as fleet:
         a = _shard("A", fleet, tmp_path / "A", ["--share-listen", f"tcp/127.0.0.1:{port}"], "--duration", "14",
-                   "--barrier-timeout", "4", "--land-timeout", "20")
+                   "--barrier-timeout", "40", "--land-timeout", "20")
         b = _shard("B", fleet, tmp_path / "B", ["--share-connect", f"tcp/127.0.0.1:{port}"], "--duration", "14",
-                   "--barrier-timeout", "4")
+                   "--barrier-timeout", "40")
         try:
-            assert _wait_event(tmp_path / "B", "formation started", 60), "B never started its formation"
+            assert _wait_event(tmp_path / "B", "formation started", 90), "B never started its formation"
             time.sleep(4.0)
             b.send_signal(signal.SIGKILL)
             t_kill = time.monotonic()
@@ -452,7 +482,9 @@ def test_a_killed_shard_leaves_the_other_on_the_stale_rule_and_its_vehicles_to_t
     wall = time.monotonic() - t_start
     assert a.returncode == 1, err[-3000:]
     last = err.strip().splitlines()[-1]
-    assert "phase finish not reached by B within 4 s" in last, last
+    # the finish barrier does not wait its 40 s: B has been silent since the kill (> 3 s), it is gone
+    assert "phase finish not reached by B: B silent for" in last and "its process gone?" in last, last
+    assert time.monotonic() - t_kill < 40
     s = _summary(tmp_path / "A")
     assert s["status"] == "aborted" and "not reached by B" in s["error"]
     # the stale rule: F9 (G3) listens to F5, F6 (G2, shard B): it dropped G2's zero-sum set whole

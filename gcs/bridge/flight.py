@@ -15,12 +15,14 @@ Sharded (``opt.shard``, issue 12, docs/sharding.md): the flight connects to and 
 vehicles (its groups' followers and leader vehicles); the other shards' followers are remote
 agents whose shared z_j = x_j - h_j arrive over Zenoh (:class:`gcs.bridge.share.Share`). Every
 phase ends at a barrier of all shards (connected, armed, airborne, entry, formation, finish;
-:meth:`Share.barrier`): a shard that does not arrive within ``barrier_timeout_s`` aborts this one
-(FlightError naming it: the finish lands our vehicles, exit 1). The formation clock is common: the
+:meth:`Share.barrier`): a shard that does not arrive within ``barrier_timeout_s``, or that has sent
+nothing for ``SHARD_SILENT_S`` (shards re-publish their phase at 1 Hz, :meth:`Share.keepalive`),
+aborts this one (FlightError naming it: the finish lands our vehicles, exit 1). The formation clock is common: the
 coordinator (the partition's first shard) proposes t0 = its wall clock + ``t0_lead_s`` once every
 shard is at the formation barrier, carried in its phase sample; every shard starts its formation
-time t = 0 at that wall-clock instant (one machine's clock, or clocks kept by NTP/PTP: the skew
-measured from the phase samples is in summary.json ``shard.clock``).
+time t = 0 at that instant, read on its own wall clock corrected by the skew measured against the
+coordinator from the phase samples (:meth:`Share.clock`; summary.json ``shard.clock`` and
+``t0_skew_correction_s``).
 
 The GCS HEARTBEAT (1 Hz) and the ticker are tasks of the flight; every task it starts is awaited or
 cancelled before :meth:`fly` returns. The transport is injected (:mod:`.transport`). Frames: the
@@ -59,6 +61,7 @@ __all__ = ["Flight", "all_or_fail"]
 
 HEARTBEAT_PERIOD_S = 1.0        # autopilots send HEARTBEAT at 1 Hz
 HEARTBEATS_MISSED = 3           # heartbeat periods without one before a link counts as lost
+SHARD_SILENT_S = 3.0            # sharded: a shard silent this long (3 of its 1-Hz keepalives) is gone
 
 
 class Flight:
@@ -196,6 +199,8 @@ class Flight:
         while True:
             self.transport.heartbeat()
             self.transport.flush()
+            if self.share is not None:
+                self.share.keepalive()      # the other shards' barriers tell us alive from gone
             now = self.now()
             for v in self.vehicles:
                 if v.heartbeat_time_s is not None:
@@ -320,7 +325,7 @@ class Flight:
         if self.share is None:
             return
         t = self.t() if self.t_form is not None else 0.0
-        waited = await self.share.barrier(phase, self.opt.shard.barrier_timeout_s, t=t)
+        waited = await self.share.barrier(phase, self.opt.shard.barrier_timeout_s, t=t, silent_s=SHARD_SILENT_S)
         self.barriers[phase] = round(waited, 3)
         self.event("info", f"shard {self.opt.shard.name}: every shard at {phase} (waited {waited:.2f} s)")
 
@@ -338,12 +343,18 @@ class Flight:
             self.share.propose_t0(t0)
             source = "proposed"
         else:
-            t0 = await self.share.wait_t0(coord, so.barrier_timeout_s)
+            t0 = await self.share.wait_t0(coord, so.barrier_timeout_s, silent_s=SHARD_SILENT_S)
             source = f"from shard {coord}"
+        # t0 is on the coordinator's clock: on ours it reads t0 + skew (skew = ours - theirs, the
+        # two-way estimate from the phase samples when there is one; 0 on the coordinator)
+        corr = float(self.share.clock().get(coord, {}).get("skew", 0.0)) if so.name != coord else 0.0
         wall, mono = time.time(), self.now()
-        self.shard_record.update({"t0_wall": t0, "t0_source": source, "t0_known_ahead_s": round(t0 - wall, 4)})
-        self.event("info", f"shard {so.name}: formation t0 {t0:.3f} (UNIX s, {source}; {t0 - wall:+.3f} s from now)")
-        return mono + (t0 - wall)
+        ahead = t0 + corr - wall
+        self.shard_record.update({"t0_wall": t0, "t0_source": source, "t0_skew_correction_s": corr,
+                                  "t0_known_ahead_s": round(ahead, 4)})
+        self.event("info", f"shard {so.name}: formation t0 {t0:.3f} (UNIX s, {source}; {ahead:+.3f} s from now"
+                           f"{f', {corr * 1e3:+.3f} ms for the skew' if corr else ''})")
+        return mono + ahead
 
     async def _formation(self, t_form: float | None = None) -> None:
         self.t_form = self.now() if t_form is None else t_form

@@ -698,12 +698,35 @@ class Share:
         return all(s in there and (self.shard in self._phases[s].seen or PHASES.index(self._phases[s].phase) > k)
                    for s in others)
 
-    async def barrier(self, phase: str, timeout_s: float, poll_s: float = 0.05, t: float = 0.0) -> float:
+    def keepalive(self) -> None:
+        """Re-publish the phase this shard last reached (with the shards heard there): a sign of life
+        between barriers (the flight calls it at 1 Hz), so that a barrier can tell a shard that is
+        slow from one that is gone (:meth:`barrier` ``silent_s``). Nothing before the first barrier."""
+        phase = self._last_phase
+        if phase is None:
+            return
+        k = PHASES.index(phase)
+        there = {s for s in self.partition.shards if s != self.shard and s in self._phases
+                 and PHASES.index(self._phases[s].phase) >= k}
+        self.publish_phase(phase, there)
+
+    async def barrier(self, phase: str, timeout_s: float, poll_s: float = 0.05, t: float = 0.0,
+                      silent_s: float | None = None) -> float:
         """Wait (on the asyncio loop) until every shard has reached ``phase``; returns the wait (s).
         After ``timeout_s`` raises :class:`FlightError` naming the shards missing: the caller aborts
-        safely (its vehicles hold or land), nobody waits forever."""
+        safely (its vehicles hold or land), nobody waits forever. ``silent_s``: give up at once when
+        a shard that was heard before has sent nothing for that long (its process is gone; shards
+        send :meth:`keepalive` samples between barriers)."""
         start = time.monotonic()
         while not self.barrier_step(phase, t):
+            if silent_s is not None:
+                gone = {s: q for s, q in self.silence().items() if q is not None and q > silent_s
+                        and (s not in self._phases or PHASES.index(self._phases[s].phase) < PHASES.index(phase)
+                             or self.shard not in self._phases[s].seen)}
+                if gone:
+                    raise FlightError(f"shard {self.shard}: phase {phase} not reached by {', '.join(sorted(gone))}: "
+                                      + ", ".join(f"{s} silent for {q:.1f} s" for s, q in sorted(gone.items()))
+                                      + f" (> {silent_s:g} s; its process gone?)")
             if time.monotonic() - start > timeout_s:
                 missing = [s for s in self.partition.shards if s != self.shard
                            and (s not in self._phases or PHASES.index(self._phases[s].phase) < PHASES.index(phase))]
@@ -726,15 +749,20 @@ class Share:
         p = self._phases.get(shard)
         return None if p is None else p.t0
 
-    async def wait_t0(self, coordinator: str, timeout_s: float, poll_s: float = 0.02, t: float = 0.0) -> float:
+    async def wait_t0(self, coordinator: str, timeout_s: float, poll_s: float = 0.02, t: float = 0.0,
+                      silent_s: float | None = None) -> float:
         """Wait (on the asyncio loop) for the coordinator's proposed t0 (UNIX s); FlightError naming it
-        after ``timeout_s``."""
+        after ``timeout_s``, or once it has been silent for ``silent_s``."""
         start = time.monotonic()
         while True:
             self.drain(t)
             t0 = self.t0_from(coordinator)
             if t0 is not None:
                 return t0
+            quiet = self.silence().get(coordinator)
+            if silent_s is not None and quiet is not None and quiet > silent_s:
+                raise FlightError(f"shard {self.shard}: no formation start (t0) from shard {coordinator}: "
+                                  f"{coordinator} silent for {quiet:.1f} s (> {silent_s:g} s; its process gone?)")
             if time.monotonic() - start > timeout_s:
                 raise FlightError(f"shard {self.shard}: no formation start (t0) from shard {coordinator} "
                                   f"within {timeout_s:g} s")
