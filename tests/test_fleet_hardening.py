@@ -42,6 +42,10 @@ def finite(m) -> bool:
 
 
 def test_px4_ignores_non_finite_setpoints_and_keeps_the_previous_one():
+    """As PX4's mavlink_receiver (measured on PX4 SIH, tests/test_persona_calibration.py): a non-finite
+    field is that field not set, so a target with other finite fields is flown (silently); a target with
+    nothing finite is 'SET_POSITION_TARGET_LOCAL_NED invalid', every time, and no stream: the previous
+    setpoint is flown until the offboard-loss failsafe."""
     with FleetProcess(["--count", "1"], arm_delay=0.0) as f, client_for(f, 0) as c:
         assert c.heartbeat(1, 5.0)
         assert result(c.command(1, ARM, 1)) == M.MAV_RESULT_ACCEPTED
@@ -61,16 +65,18 @@ def test_px4_ignores_non_finite_setpoints_and_keeps_the_previous_one():
             go()
         lps = []
         c.stream_for(1.5, hostile, on_msg=lambda m: lps.append(m) if m.get_type() == "LOCAL_POSITION_NED" else None)
-        # nothing but bad targets for less than COM_OF_LOSS_T: the previous setpoint (vy 2 m/s) is flown
+        # nothing finite, for less than COM_OF_LOSS_T: the previous setpoint (vy 2 m/s) is flown
         bad_only = lambda: c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, ONLY_POSITION,
-                                                                    INF, NAN, -3.0, 0, 0, 0, 0, 0, 0, 0, 0)
+                                                                    INF, NAN, NAN, 0, 0, 0, 0, 0, 0, 0, 0)
         c.stream_for(0.6, bad_only, on_msg=lambda m: lps.append(m) if m.get_type() == "LOCAL_POSITION_NED" else None)
         assert len(lps) > 30 and all(finite(m) for m in lps), "a non-finite setpoint reached the state"
         last = c.last[(1, "LOCAL_POSITION_NED")]
-        assert last.vy == pytest.approx(2.0, abs=0.3) and abs(last.vx) < 0.3 and last.z == pytest.approx(-2.5, abs=0.3)
+        # vy: 0.85 of the step against SIH's drag, with the estimate's wander; z: PX4 SIH's hold
+        assert 1.0 < last.vy < 2.6 and abs(last.vx) < 1.0 and last.z == pytest.approx(-2.5, abs=0.6)
         assert c.last[(1, "HEARTBEAT")].custom_mode == pm.OFFBOARD.custom_mode
-        assert c.wait_text(lambda t: "NaN/inf" in t, 1.0, since=t_bad)
-        # ...and the refused targets did not count as a stream: the offboard-loss failsafe comes
+        assert c.wait_text(lambda t: t == "SET_POSITION_TARGET_LOCAL_NED invalid", 1.0, since=t_bad)
+        assert not c.wait_text(lambda t: "NaN" in t, 0.1, since=t_bad)          # the partial ones: silently
+        # ...and the invalid targets did not count as a stream: the offboard-loss failsafe comes
         fs = c.wait_text(lambda t: t == "Failsafe activated", 3.0, since=t_bad)
         assert fs is not None
         gp = c.wait_type("GLOBAL_POSITION_INT", 2.0)          # telemetry that converts to integers still works
