@@ -181,7 +181,9 @@ def test_signing(tmp_path):
             lp = plain.last[(1, "LOCAL_POSITION_NED")]
             assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
             assert hb.custom_mode == pm.HOLD.custom_mode
-            assert abs(lp.vx) < 0.2 and lp.z < -2.0
+            # not flying the 5 m/s: Hold's reported velocity is only PX4 SIH's estimator wander (up to
+            # ~0.4 m/s RMS per axis in the first seconds after lift-off)
+            assert abs(lp.vx) < 1.5 and lp.z < -2.0
 
 
 def test_unsigned_accepted_without_key():
