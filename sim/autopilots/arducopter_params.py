@@ -67,8 +67,6 @@ PARAM_DEFS: Tuple[ParamDef, ...] = (
     ParamDef("PSC_JERK_Z", 5.0, REAL32, "m/s/s/s, jerk limit of the vertical kinematic shaping (AC_PosControl)"),
     ParamDef("PILOT_ACCEL_Z", 250, INT16, "cm/s/s, pilot vertical acceleration (here: the point mass's vertical "
                                          "acceleration authority outside the shaped GUIDED modes)"),
-    ParamDef("TKOFF_SLEW_TIME", 2.0, REAL32, "s, takeoff throttle slew time (0 to full)"),
-    ParamDef("MOT_SPOOL_TIME", 0.5, REAL32, "s, motor spool-up time"),
     ParamDef("INITIAL_MODE", 0, INT8, "flight mode set at the end of the boot ('ArduPilot Ready'): 0 STABILIZE"),
     ParamDef("BARO1_GND_PRESS", 95598.3, REAL32, "Pa, barometer ground pressure (calibrated at boot, "
                                                   "re-notified every 10 s while disarmed)"),
