@@ -894,7 +894,7 @@ ARDUPILOT_CHECKS = [
     ("boot.first_lpn_s", "abs", 1.2, "LOCAL_POSITION_NED only once the EKF uses GPS (~41.3 s)"),
     ("boot.guided_arm_refusal", "eq", None, "'Arm: Need Position Estimate' in GUIDED before that"),
     ("boot.guided_arm_accepted_s", "abs", 1.6, "GUIDED arming from ~41.3 s (attempts every 1 s)"),
-    ("takeoff_5m.landed_takeoff_s", "abs", 0.35, "3.4 s on the ground after NAV_TAKEOFF"),
+    ("takeoff_5m.landed_takeoff_s", "abs", 0.35, "2.8 s on the ground after NAV_TAKEOFF"),
     ("takeoff_5m.liftoff_s", "abs", 0.5, "lift-off ~4 s"),
     ("takeoff_5m.t90_s", "abs", 0.8, "climb to WPNAV_SPEED_UP"),
     ("takeoff_5m.in_air_s", "abs", 1.0, "IN_AIR once settled"),
@@ -907,7 +907,7 @@ ARDUPILOT_CHECKS = [
     ("velocity_step.v_3_to_4_s", "abs", 0.08, "steady state ~1.0"),
     ("accel_pulse.v_at_1s_m_s", "abs", 0.15, "0.83-0.89 after the 1 s pulse"),
     ("accel_pulse.v_2_to_4_s_m_s", "abs", 0.15, "acceleration 0 keeps the velocity (~1 m/s)"),
-    ("accel_pulse.stopped_after_last_s", "abs", 0.7, "until GUID_TIMEOUT stops it: ~4.15 s after the last target"),
+    ("accel_pulse.stopped_after_last_s", "abs", 0.7, "until GUID_TIMEOUT stops it: ~4.2 s after the last target"),
     ("loops.measured.err_mean_m", "abs", 0.1, "the measured loop with acceleration targets (GUIDED integrates "
      "them): pushed off by k2/k1 = 10 s times the constant ~0.026 m/s offset of the reported velocity "
      "(real 0.162 m in both runs, the persona 0.15-0.20; without the offset 0.03); the bridge's stiffer "
@@ -1097,12 +1097,10 @@ def ardupilot_runs(request, tmp_path_factory) -> dict:
     return runs("ardupilot", tmp_path_factory.mktemp("ardupilot-sitl"), _live_selected(request, "ardupilot"))
 
 
-#: The personas on this branch fail the comparison (36 of 50 PX4 checks, 22 of 32 ArduCopter: no drag, no
-#: estimator error, an instant boot, ...). The calibrated personas that pass it are on git branch
-#: persona-calibration; they are held back because the 13-vehicle demo flights of tests/test_fly_e2e.py
-#: then miss their 1 m formation tolerance. strict: once the personas match, this marker must go.
+#: The PX4 persona is being calibrated (it failed 36 of 50 checks: no drag, no estimator error, an instant
+#: boot, ...). strict: once it matches, this marker must go. (The ArduCopter persona passes all 32.)
 NOT_YET_CALIBRATED = pytest.mark.xfail(strict=True, raises=AssertionError,
-                                       reason="the personas are not calibrated yet (branch persona-calibration)")
+                                       reason="the PX4 persona is not calibrated yet")
 
 
 def _report(name: str, result: dict) -> None:
@@ -1117,7 +1115,6 @@ def test_px4_persona_matches_the_recorded_px4_sitl(px4_runs):
     assert not bad, "\n".join(bad)
 
 
-@NOT_YET_CALIBRATED
 @pytest.mark.e2e
 def test_ardupilot_persona_matches_the_recorded_arducopter_sitl(ardupilot_runs):
     _report("ardupilot persona", ardupilot_runs["persona"])
@@ -1143,7 +1140,6 @@ def test_px4_persona_matches_live_px4_sitl(px4_runs):
     _live("px4", px4_runs, PX4_CHECKS)
 
 
-@NOT_YET_CALIBRATED
 @pytest.mark.e2e
 @pytest.mark.sitl
 def test_ardupilot_persona_matches_live_arducopter_sitl(ardupilot_runs):
