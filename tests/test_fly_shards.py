@@ -66,6 +66,7 @@ def test_shard_options_parse_into_the_flight_options(demo):
     so = opt.shard
     assert so.name == "B" and so.spec == SPEC and so.listen == ()
     assert so.connect == ("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448") and so.barrier_timeout_s == 12.0
+    assert so.share_latency_s == 0.05
     assert cli_fly.options_from_args(_args("--out", "/tmp/x"), demo).shard is None     # unsharded: as before
     # the default run folder names the shard, so two shards started the same second do not share one
     a = _args("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447")
@@ -90,6 +91,9 @@ def test_shard_options_parse_into_the_flight_options(demo):
     (("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447", "--assignment", "auto"),
      ["--assignment auto", "--shard"]),
     (("--shard", "A/x", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447"), ["--shard", "letters"]),
+    (("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447", "--share-latency-ms", "-1"),
+     ["--share-latency-ms", "[0, 10000]"]),
+    (("--share-latency-ms", "20"), ["--share-latency-ms", "only with --shard"]),
 ])
 def test_bad_shard_options_are_one_line_input_errors(demo, argv, words):
     with pytest.raises(InputError) as e:
@@ -182,6 +186,9 @@ def _shard_flight(demo, tmp_path, name="A", timeout_s=0.3):
 def test_a_shard_flight_holds_only_its_own_vehicles_and_its_barrier_gives_up(demo, tmp_path):
     f = _shard_flight(demo, tmp_path)
     try:
+        from gcs.bridge.preflight import certified_loop
+        cl = certified_loop(f)                 # the preflight certifies the loop with the shared data's age
+        assert cl["shard_of"] == ["A"] * 3 + ["B"] * 3 + ["A"] * 4 and cl["share_latency_s"] == 0.05
         assert sorted(v.name for v in f.vehicles) == sorted(OWN_A)
         assert sorted(f.followers) == [0, 1, 2, 6, 7, 8, 9] and sorted(f.leaders) == [0, 2]
         assert [demo.top.follower_names[i] for i in f.remote_followers] == ["F4", "F5", "F6"]
@@ -306,6 +313,8 @@ def test_an_unsharded_flight_opens_no_session(demo, tmp_path):
     f = Flight(demo, opt, transport=_NoVehicles())
     try:
         assert f.share is None and len(f.vehicles) == 13 and len(f.remote_followers) == 0
+        from gcs.bridge.preflight import certified_loop
+        assert "shard_of" not in certified_loop(f)
         assert len(f.supervisor.monitor_all.names) == 13
         asyncio.run(f._barrier("connected"))            # a no-op
         assert asyncio.run(f._agree_t0()) is None       # t0 is "now", as before
@@ -406,6 +415,7 @@ def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
         cnt = s["shard"]["counters"]
         assert cnt["published"] > 0 and cnt["accepted"] > 0 and cnt["dropped"] == {}
         assert s["armed_at_end"] == [] and s["failsafes"] == []
+        assert s["preflight"]["hover"]["ok"] and s["shard"]["share_latency_certified_s"] == 0.05
     # the distance monitor saw the other shard's followers too (pairs across shards)
     assert sa["min_distance"]["groups"]["G2"]["value"] is not None
     # tvgf report: the two shards' run folders (here: the folder holding them) merged, figures over all vehicles

@@ -64,7 +64,9 @@ class ShardOptions:
     endpoints ``tcp/127.0.0.1:PORT``; ``barrier_timeout_s``: how long a phase barrier waits for the
     other shards (s) before this shard aborts (its vehicles land, exit 1); ``t0_lead_s``: how far
     ahead of the formation barrier the coordinator (the first shard of ``spec``) puts the common
-    formation start t0 (s of wall clock)."""
+    formation start t0 (s of wall clock); ``share_latency_s``: the worst-case transport latency of
+    shared states the preflight certifies the loop with (cross-shard z_j up to that + one period
+    old; docs/check.md)."""
 
     name: str
     spec: str
@@ -73,6 +75,7 @@ class ShardOptions:
     barrier_timeout_s: float = 60.0
     t0_lead_s: float = 0.5
     batch: bool = False
+    share_latency_s: float = 0.05
 
 
 @dataclass

@@ -149,8 +149,15 @@ async def run_preflight(f, which: str) -> Verdict:
 
 def certified_loop(f) -> dict:
     """What the check certifies for this flight (run_check's keywords): the flight's loop and rate
-    with its autopilots' response (:func:`gcs.mavlink.modes.loop_to_certify`, the same as `tvgf check`)."""
-    return loop_to_certify(f.opt.loop.value, f.opt.rate_hz, f.response(), f.ms.r_min)
+    with its autopilots' response (:func:`gcs.mavlink.modes.loop_to_certify`, the same as `tvgf check`);
+    a sharded flight also with its partition and the assumed worst-case latency of shared states
+    (``ShardOptions.share_latency_s``): cross-shard z_j up to that + one period old."""
+    so, part = getattr(f.opt, "shard", None), getattr(f, "partition", None)
+    if so is None or part is None:
+        return loop_to_certify(f.opt.loop.value, f.opt.rate_hz, f.response(), f.ms.r_min)
+    return loop_to_certify(f.opt.loop.value, f.opt.rate_hz, f.response(), f.ms.r_min,
+                           shard_of=[part.owner[a] for a in f.ms.top.follower_names],
+                           share_latency_s=so.share_latency_s)
 
 
 def _ground_separation(f) -> None:

@@ -142,6 +142,7 @@ def shard_block(f) -> dict:
         "needs": sorted(f.needs),
         "listen": list(so.listen), "connect": list(so.connect), "batch": so.batch,
         "barrier_timeout_s": so.barrier_timeout_s,
+        "share_latency_certified_s": so.share_latency_s,
         "barriers_s": dict(f.barriers),
         **f.shard_record,
         "formation_start_wall": f.formation_start_wall,

@@ -104,6 +104,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     sh.add_argument("--barrier-timeout", type=float, default=None, metavar="S",
                     help="s a phase barrier waits for the other shards before this shard lands its vehicles and "
                          "exits 1 (default 60)")
+    sh.add_argument("--share-latency-ms", type=float, default=None, metavar="MS",
+                    help="worst-case latency of shared states the preflight certifies the loop with (cross-shard "
+                         "z_j up to this + one period old; default 50, as tvgf check --share-latency-ms)")
     sh.add_argument("--share-batch", action="store_true",
                     help="one Zenoh sample per shard and tick with all its agents (every shard must say the same)")
     o = p.add_argument_group("output")
@@ -181,9 +184,11 @@ def shard_options(args, mission) -> ShardOptions | None:
     connect = list(getattr(args, "share_connect", None) or [])
     timeout = getattr(args, "barrier_timeout", None)
     batch = bool(getattr(args, "share_batch", False))
+    latency_ms = getattr(args, "share_latency_ms", None)
     if name is None:
         given = [o for o, v in (("--shards", spec), ("--share-listen", listen), ("--share-connect", connect),
-                                ("--barrier-timeout", timeout), ("--share-batch", batch)) if v]
+                                ("--barrier-timeout", timeout), ("--share-batch", batch),
+                                ("--share-latency-ms", latency_ms is not None)) if v]
         if given:
             raise InputError(f"{given[0]}: only with --shard NAME")
         return None
@@ -200,10 +205,13 @@ def shard_options(args, mission) -> ShardOptions | None:
         raise InputError("--shard: needs --share-listen or --share-connect tcp/127.0.0.1:PORT to reach the other "
                          "shards")
     _positive("--barrier-timeout", timeout, 3600)
+    if latency_ms is not None and not (0 <= latency_ms <= 10000):
+        raise InputError(f"--share-latency-ms: expected a number of ms in [0, 10000], got {latency_ms}")
     if (getattr(args, "assignment", None) or getattr(mission.flight, "assignment", "named")) == "auto":
         raise InputError("--assignment auto: not with --shard (a shard flies the vehicles of its own groups)")
     return ShardOptions(name=name, spec=spec, listen=tuple(listen), connect=tuple(connect),
-                        barrier_timeout_s=60.0 if timeout is None else float(timeout), batch=batch)
+                        barrier_timeout_s=60.0 if timeout is None else float(timeout), batch=batch,
+                        share_latency_s=0.05 if latency_ms is None else float(latency_ms) / 1000.0)
 
 
 def options_from_args(args, mission) -> FlyOptions:
