@@ -160,9 +160,10 @@ def test_signed_flight_and_unsigned_telemetry_ignored(tmp_path):
 
 def test_link_cut_failsafes_that_vehicle_and_its_group_while_the_rest_go_on(tmp_path):
     faults = tmp_path / "faults.yaml"
-    # fleet time: the formation starts 17-20 s after the fleet (vehicles on their slots: no entry
-    # layers), so the cut at 30 s falls inside the 30-s formation even on a loaded machine
-    faults.write_text("vehicles:\n  - name: F10\n    link_cut: [30, 300]\n")
+    # fleet time: with PX4 SIH's takeoff (~9 s) the formation starts ~29 s after the fleet (vehicles
+    # on their slots: no entry layers), up to ~45 s when the entry layers are flown (a vehicle > 0.8 m
+    # off its slot after lift-off), so the cut at 50 s falls inside the 30-s formation
+    faults.write_text("vehicles:\n  - name: F10\n    link_cut: [50, 300]\n")
     with running_fleet(faults=str(faults)) as fl:
         r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--duration", "30", "--altitude", "3",
                     "--land-timeout", "15", "--out", str(tmp_path / "r"))
@@ -184,7 +185,9 @@ def test_sigint_lands_everything(tmp_path):
         p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", DEMO, *connect_args(DEMO, fl), "--duration", "60",
                               "--altitude", "3", "--out", str(out)], cwd=str(ROOT), env=_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        if not formation_started(out, 60):
+        # PX4 SIH's takeoff (~9 s) and, when the wander after lift-off leaves a vehicle > 0.8 m off its
+        # slot, the entry layers: ~40 s in all
+        if not formation_started(out, 120):
             p.kill()
             pytest.fail("formation never started")
         time.sleep(2.0)
