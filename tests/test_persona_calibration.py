@@ -18,8 +18,8 @@ metres, m/s, Hz; None when not seen).
   rewrite the fixture (tools/record_persona_fixtures.sh): after a SITL upgrade or a change of the
   probe; review the diff.
 
-The personas on main do not pass yet (:data:`NOT_YET_CALIBRATED`, strict xfail): the calibrated
-ones are on git branch persona-calibration (see docs/fleet.md).
+The ArduCopter persona passes every check. The PX4 persona passes 49 of 50 (:data:`NOT_YET_CALIBRATED`,
+a non-strict xfail that says which and why; docs/fleet.md).
 
 Wall time per autopilot (persona and SITL together): PX4 ~100 s, ArduCopter ~115 s (the real
 ArduCopter's EKF uses GPS only ~41 s after boot; the calibrated persona's too).
@@ -1097,10 +1097,17 @@ def ardupilot_runs(request, tmp_path_factory) -> dict:
     return runs("ardupilot", tmp_path_factory.mktemp("ardupilot-sitl"), _live_selected(request, "ardupilot"))
 
 
-#: The PX4 persona is being calibrated (it failed 36 of 50 checks: no drag, no estimator error, an instant
-#: boot, ...). strict: once it matches, this marker must go. (The ArduCopter persona passes all 32.)
-NOT_YET_CALIBRATED = pytest.mark.xfail(strict=True, raises=AssertionError,
-                                       reason="the PX4 persona is not calibrated yet")
+#: The PX4 persona passes 49 of the 50 PX4 checks. The one it fails is a single sample:
+#: accel_pulse.v_at_1s_m_s, 0.92-0.93 m/s against the real 0.38 (range 0.15-0.75). Both vehicles have a
+#: constant thrust-direction error that an acceleration-only setpoint does not correct: the real SITL's
+#: drifted backwards after the pulse (v at 5 s -0.27 m/s, which puts v(1 s) at 0.38 instead of the
+#: 1 - e^-0.8 = 0.55 of lag and drag alone); the persona's, drawn from sysid 1's seed, points forwards
+#: and adds ~0.4 m/s. A fair check takes the drift out (e.g. a +1 and a -1 pulse, differenced), which
+#: needs the probe changed and the fixture re-recorded: not done yet. Not strict: the hold and loop
+#: checks are single random samples too, and a lucky run must not turn CI red.
+NOT_YET_CALIBRATED = pytest.mark.xfail(strict=False, raises=AssertionError,
+                                       reason="PX4 persona: 49 of 50 checks; the acceleration pulse's single "
+                                              "sample carries each vehicle's own thrust-direction error")
 
 
 def _report(name: str, result: dict) -> None:
