@@ -97,8 +97,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--setpoint", default="pva", choices=("pva", "accel", "velocity"))
     ap.add_argument("--duration", type=float, default=25.0)
-    ap.add_argument("--setpoint-lead", type=float, default=None, metavar="S",
-                    help="passed to tvgf fly (default: the autopilot's VehicleResponse.lead_s)")
+    ap.add_argument("--setpoint-lead", default=None, metavar="S|auto",
+                    help="passed to tvgf fly (default: the autopilot's VehicleResponse.lead_s; auto: estimated "
+                         "in flight, gcs.bridge.lag)")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the run folders in DIR")
     a = ap.parse_args()
     os.environ.setdefault("CI", "")
@@ -110,14 +111,20 @@ def main() -> int:
             res = {}
             for name, mission in (("hold", hold_mission), ("formation", PX4_MISSION)):
                 out = tmp / name
-                extra = ["--setpoint-lead", f"{a.setpoint_lead:g}"] if a.setpoint_lead is not None else []
+                extra = ["--setpoint-lead", a.setpoint_lead] if a.setpoint_lead is not None else []
                 code, s, err = fly(mission, run.urls, out, "--setpoint", a.setpoint, "--duration", f"{a.duration:g}", *extra)
                 if code != 0:
                     print(f"{name}: exit {code}: {s.get('error')} {err[-400:]}")
                 e = formation_errors(out)
                 res[name] = e
                 if name == "formation" and a.setpoint == "pva":
-                    lead = PX4_SIH.lead_s if a.setpoint_lead is None else a.setpoint_lead
+                    adaptive = (s.get("setpoint_lead") or {}).get("lead_s")
+                    if adaptive:
+                        print(f"  adaptive leads at the end (s): {', '.join(f'{x:.2f}' for x in adaptive)}; last "
+                              f"estimates {s['setpoint_lead']['estimate_s']}")
+                    lead = PX4_SIH.lead_s if a.setpoint_lead in (None, "auto") else float(a.setpoint_lead)
+                    if adaptive:
+                        lead = float(np.mean(adaptive))
                     raw, own = own_tracking(out, 0.0), own_tracking(out, lead)
                     res["own"] = own
                     print(f"PX4's own tracking of its references (setpoints sent {lead:g} s ahead), same "

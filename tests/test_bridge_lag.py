@@ -129,3 +129,30 @@ def test_the_adaptive_lead_removes_the_error_a_wrong_fixed_lead_leaves():
         FormationLoop(ms, np.zeros((2, 4)), ms.x0_leaders, rate_hz=20, duration_s=5, stale_after_s=1.0,
                       altitude_m=10.0, setpoint="accel", max_velocity_m_s=5.0, max_acceleration_m_s2=4.0,
                       loop="reference", adaptive_lead=True)
+
+
+def test_the_cli_option_auto_and_its_errors():
+    """`--setpoint-lead S|auto`: auto (the default with pva) turns the estimator on (pva only: otherwise a
+    one-line InputError);
+    seconds outside [0, 1] or not a number are refused by the parser (exit 2)."""
+    import argparse
+    from gcs.cli import fly as cli_fly
+    from gcs.errors import InputError
+    from gcs.mission.loader import load_mission
+    ms = load_mission(ROOT / "missions" / "sitl-px4.yaml")
+    p = cli_fly.add_arguments(argparse.ArgumentParser())
+    base = [str(ms.path), "--port-base", "24540"] if "--port-base" in p.format_help() else [str(ms.path)]
+    opt = cli_fly.options_from_args(p.parse_args(base + ["--setpoint-lead", "auto"]), ms)
+    assert opt.adaptive_lead and opt.setpoint_lead_s is None
+    opt = cli_fly.options_from_args(p.parse_args(base), ms)            # sitl-px4 flies pva: auto by default
+    assert opt.adaptive_lead and opt.setpoint_lead_s is None
+    opt = cli_fly.options_from_args(p.parse_args(base + ["--setpoint", "velocity"]), ms)   # fixed otherwise
+    assert not opt.adaptive_lead
+    opt = cli_fly.options_from_args(p.parse_args(base + ["--setpoint-lead", "0.4"]), ms)
+    assert not opt.adaptive_lead and opt.setpoint_lead_s == 0.4
+    with pytest.raises(InputError, match="--setpoint-lead auto.*needs --setpoint pva"):
+        cli_fly.options_from_args(p.parse_args(base + ["--setpoint-lead", "auto", "--setpoint", "accel"]), ms)
+    for bad in ("nan", "-0.1", "1.5", "soon"):
+        with pytest.raises(SystemExit) as e:
+            p.parse_args(base + ["--setpoint-lead", bad])
+        assert e.value.code == 2

@@ -257,7 +257,7 @@ class Flight:
             self.ms, rep.K, xL, rate_hz=opt.rate_hz, duration_s=opt.duration_s, stale_after_s=opt.stale_after_s,
             altitude_m=opt.altitude_m, setpoint=opt.setpoint.value, max_velocity_m_s=opt.max_velocity_m_s,
             max_acceleration_m_s2=opt.max_acceleration_m_s2, loop=opt.loop.value,
-            response=self.response())
+            response=self.response(), adaptive_lead=opt.adaptive_lead)
 
     def response(self):
         """The vehicles' response to setpoints: the autopilot family's measured defaults

@@ -112,6 +112,8 @@ class FlyOptions:
     assignment: str = "named"                # named: the mission's vehicle per agent; auto: nearest slot
     vehicle_drag_per_s: float | None = None  # override the autopilot's measured drag (accel mode, cancelled)
     setpoint_lead_s: float | None = None     # override how far ahead the reference is sent (reference loop)
+    adaptive_lead: bool = False              # pva: each follower's lead estimated in flight (gcs.bridge.lag),
+                                             # starting from setpoint_lead_s or the autopilot's lead_s
     forward: tuple = ()                      # URLs every vehicle's traffic is relayed to (QGroundControl)
     source_system: int = 255                 # our MAVLink system id (ArduPilot's default SYSID_MYGCS)
     realtime: bool = False                   # ask for SCHED_RR (gcs.bridge.realtime.realtime_priority)

@@ -109,6 +109,9 @@ def build_summary(f, status: str, exit_code: int) -> dict:
         "run_folder": os.path.abspath(f.rec.folder),
     }
     out["safety_filter"] = safety_block(f)
+    lag = getattr(getattr(f, "formation_loop", None), "lag", None)
+    if lag is not None:                 # --setpoint-lead auto: the leads flown and estimated per follower
+        out["setpoint_lead"] = {"adaptive": True, **lag.summary()}
     if getattr(f, "share", None) is not None:
         out["shard"] = shard_block(f)
     out.update(opt.extra_summary)

@@ -32,6 +32,19 @@ from gcs.mission.loader import load_mission
 DEFAULT_PORT_BASE = 14540
 
 
+
+def _lead(text: str):
+    """--setpoint-lead: "auto" or seconds in [0, 1] (finite)."""
+    if text == "auto":
+        return "auto"
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds in [0, 1] or auto, got {text!r}") from None
+    if not (0.0 <= x <= 1.0):
+        raise argparse.ArgumentTypeError(f"expected seconds in [0, 1] or auto, got {text!r}")
+    return x
+
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("mission", help="mission YAML file")
     g = p.add_argument_group("connection")
@@ -75,9 +88,11 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     f.add_argument("--vehicle-drag", type=float, default=None, metavar="1/S",
                    help="accel mode: the vehicle's own linear drag d (v' = a_sp - d v), cancelled by the bridge "
                         "(default: measured per autopilot, PX4 SIH 1, ArduCopter 0)")
-    f.add_argument("--setpoint-lead", type=float, default=None, metavar="S",
-                   help="reference loop: send the reference this far ahead (default: measured per autopilot, "
-                        "PX4 0.3, ArduCopter 0.05)")
+    f.add_argument("--setpoint-lead", type=_lead, default=None, metavar="S|auto",
+                   help="reference loop: send the reference this far ahead. auto (the default with pva): start "
+                        "from the autopilot's measured lead (PX4 0.3, ArduCopter 0.05) and estimate each vehicle's "
+                        "lag in flight from the setpoints sent and the positions measured; S: a fixed lead "
+                        "(the default of the accel and velocity setpoints: the autopilot's)")
     f.add_argument("--stale-after", type=float, metavar="S", help="telemetry/neighbour age limit")
     f.add_argument("--on-rmin", choices=("hold", "warn", "land"))
     f.add_argument("--on-stale", choices=("land", "hold"), default="land",
@@ -233,6 +248,10 @@ def options_from_args(args, mission) -> FlyOptions:
     if setpoint == "pva" and loop != "reference":
         raise InputError("--setpoint pva: tracks the agents' reference states; needs --loop reference "
                          "(or flight.loop: reference)")
+    lead = getattr(args, "setpoint_lead", None)
+    if lead == "auto" and setpoint != "pva":
+        raise InputError(f"--setpoint-lead auto: estimates the lag of position setpoints; needs --setpoint pva "
+                         f"(this flight: {setpoint})")
     urls = resolve_urls(mission, args.connect, args.port_base)
     out = args.out or os.path.join("runs", f"{mission.name}-{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}"
                                    + (f"-{shard.name}" if shard else ""))
@@ -252,7 +271,9 @@ def options_from_args(args, mission) -> FlyOptions:
         loop=pick(getattr(args, "loop", None), getattr(fl, "loop", "measured")),
         entry=pick(getattr(args, "entry", None), getattr(fl, "entry", True)),
         assignment=pick(getattr(args, "assignment", None), getattr(fl, "assignment", "named")),
-        vehicle_drag_per_s=getattr(args, "vehicle_drag", None), setpoint_lead_s=getattr(args, "setpoint_lead", None),
+        vehicle_drag_per_s=getattr(args, "vehicle_drag", None),
+        setpoint_lead_s=None if lead in (None, "auto") else lead,
+        adaptive_lead=lead == "auto" or (lead is None and setpoint == "pva"),
         backend=getattr(args, "backend", "pymavlink"), forward=tuple(getattr(args, "forward", []) or ()),
         shard=shard, quiet=args.quiet, json_out=args.json, **_filter_options(args))
 
