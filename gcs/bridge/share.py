@@ -646,6 +646,17 @@ class Share:
             except IndexError:
                 return
 
+    def _take_sample(self, sample, t: float, *arrived) -> None:
+        """Count one Zenoh sample and hand its key and bytes to :meth:`_take`; a sample that cannot
+        even be read is counted as garbage and never reaches the loop."""
+        self.received += 1
+        try:
+            key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        except Exception:
+            self.dropped["garbage"] += 1
+            return
+        self._take(key, payload, t, *arrived)
+
     def drain(self, t: float) -> RemoteStates:
         """Take every sample that has arrived (call in the tick, on the loop's thread); ``t`` is the
         receiver's formation time (s). Returns the newest accepted state of every remote agent (the
@@ -656,21 +667,9 @@ class Share:
                 arrived, sample = q.popleft()
             except IndexError:
                 break
-            self.received += 1
-            try:
-                key, payload = str(sample.key_expr), sample.payload.to_bytes()
-            except Exception:                   # a sample we cannot even read: never into the loop
-                self.dropped["garbage"] += 1
-                continue
-            self._take(key, payload, t, arrived)
+            self._take_sample(sample, t, arrived)
         for sample in self._arrived():
-            self.received += 1
-            try:
-                key, payload = str(sample.key_expr), sample.payload.to_bytes()
-            except Exception:                   # a sample we cannot even read: never into the loop
-                self.dropped["garbage"] += 1
-                continue
-            self._take(key, payload, t)
+            self._take_sample(sample, t)
         return RemoteStates(dict(self._shared), self._P.copy(), self._V.copy(), self._stamp.copy())
 
     def feed(self, key: str, payload: bytes, t: float) -> None:

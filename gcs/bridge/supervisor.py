@@ -150,16 +150,21 @@ class Supervisor:
             kind = "warn" if opt.on_rmin == RminAction.WARN else "failsafe"
             f.event(kind, f"{va.name}-{vb.name} {dist:.2f} m < r_min {r:g} m: {act}")
             for vv in (va, vb):
-                other = vb if vv is va else va
-                if opt.on_rmin == RminAction.HOLD:
-                    self.hold(vv, f"below r_min with {other.name}")
-                elif opt.on_rmin == RminAction.LAND:
-                    vv.failsafe = f"below r_min ({dist:.2f} m)"
-                    self.hold(vv, vv.failsafe)
-                    self.failsafe_mode(vv, "land")
+                self._rmin_action(vv, (vb if vv is va else va).name, dist)
         elif key not in self.warned_pairs:
             self.warned_pairs.add(key)
             f.event("warn", f"{va.name}-{vb.name} {dist:.2f} m < r_min + margin = {r + opt.warn_margin_m:g} m")
+
+    def _rmin_action(self, v, other: str, dist: float) -> None:
+        """The on_rmin policy for our vehicle v, closer than r_min (``dist`` m) to ``other``: hold it,
+        or land it (a failsafe); warn does nothing more than the event."""
+        on = self.f.opt.on_rmin
+        if on == RminAction.HOLD:
+            self.hold(v, f"below r_min with {other}")
+        elif on == RminAction.LAND:
+            v.failsafe = f"below r_min ({dist:.2f} m)"
+            self.hold(v, v.failsafe)
+            self.failsafe_mode(v, "land")
 
     def _close_remote(self, v, other: str, key, dist: float) -> None:
         """Our vehicle v near another shard's follower ``other``: the r_min policy acts on v (that
@@ -173,12 +178,7 @@ class Supervisor:
             kind = "warn" if opt.on_rmin == RminAction.WARN else "failsafe"
             f.event(kind, f"{v.name}-{other} (another shard's) {dist:.2f} m < r_min {r:g} m: "
                           f"{opt.on_rmin.value} {v.name}")
-            if opt.on_rmin == RminAction.HOLD:
-                self.hold(v, f"below r_min with {other}")
-            elif opt.on_rmin == RminAction.LAND:
-                v.failsafe = f"below r_min ({dist:.2f} m)"
-                self.hold(v, v.failsafe)
-                self.failsafe_mode(v, "land")
+            self._rmin_action(v, other, dist)
         elif key not in self.warned_pairs:
             self.warned_pairs.add(key)
             f.event("warn", f"{v.name}-{other} (another shard's) {dist:.2f} m < r_min + margin = "
