@@ -46,9 +46,12 @@ def test_pair_below_r_min_is_held_and_the_override_is_recorded(tmp_path):
     s = summary(tmp_path / "r")
     assert s["forced"], "the override must be recorded"
     held = [f["reason"] for f in s["failsafes"] if "< r_min 7 m: holding both" in f["reason"]]
-    # a G1 side (6.93 m apart on the slots): which one comes below 7 m first varies with PX4's estimator
-    # wander (~0.2-0.4 m per vehicle, tests/test_persona_calibration.py)
-    assert any(r.startswith(p) for p in ("F1-F2 ", "F1-F3 ", "F2-F3 ") for r in held), s["failsafes"]
-    assert any(r.startswith("F4-F5 ") or r.startswith("F5-F6 ") or r.startswith("F4-F6 ") for r in held)
+    # in G1 and in G2 some pair comes below 7 m and is held: a polygon side (6.93 m on the slots) or a
+    # follower and its leader (4 m). Which pair is first varies with PX4's estimator wander (~0.2-0.4 m
+    # per vehicle, tests/test_persona_calibration.py); a vehicle held with its leader holds where it is,
+    # so its sides may then stay just above 7 m
+    pairs = [tuple(r.split(" ", 1)[0].split("-")) for r in held]
+    for group in ({"F1", "F2", "F3", "L1"}, {"F4", "F5", "F6", "L2"}):
+        assert any(set(p) <= group for p in pairs), (group, s["failsafes"])
     assert all(s["landed_at_end"].values()), s["landed_at_end"]
     assert r.returncode == 1
