@@ -86,6 +86,7 @@ def test_bad_port_is_input_error():
         s.close()
 
 
+@pytest.mark.slow
 def test_reboot_command_when_disarmed():
     opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay_s=0.0,
                        arm_delay_s=0.0, reboot_duration_s=0.8)
@@ -106,6 +107,7 @@ def test_reboot_command_when_disarmed():
         fleet.close()
 
 
+@pytest.mark.slow
 def test_failsafe_hold_action_and_command_int():
     opt = FleetOptions(api_port_base=0, listen_port_base=0, gcs_link=False, boot_delay_s=0.0,
                        arm_delay_s=0.0, model=DynamicsModel.IDEAL)

@@ -102,6 +102,7 @@ def test_bad_shard_options_are_one_line_input_errors(demo, argv, words):
     assert "\n" not in msg and all(w in msg for w in words), msg
 
 
+@pytest.mark.e2e
 def test_bad_endpoint_exits_2_with_one_line_and_no_traceback(tmp_path):
     r = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", DEMO, "--shard", "A", "--shards", SPEC,
                         "--share-listen", "tcp/0.0.0.0:7447", "--out", str(tmp_path / "r")], cwd=str(ROOT),
