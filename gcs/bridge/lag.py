@@ -88,9 +88,10 @@ class LagEstimator:
         for k in range(self.K + 1):                          # setpoint sent k ticks before each measurement
             d = meas - sent[self.K - k:n - k]
             J[k] = np.mean(np.sum(d * d, axis=2), axis=0)    # NaN if any sample is missing
-        span = np.nanmax(sent[self.K:], axis=0) - np.nanmin(sent[self.K:], axis=0)   # (M, 2)
-        moving = np.hypot(span[:, 0], span[:, 1]) >= self.min_motion_m
-        ok = np.isfinite(J).all(axis=0) & moving
+        ok = np.isfinite(J).all(axis=0)                      # every sample of the window present
+        win = np.where(ok[None, :, None], sent[self.K:], 0.0)
+        span = win.max(axis=0) - win.min(axis=0)             # (M, 2) m (no all-NaN warnings for the absent)
+        ok &= np.hypot(span[:, 0], span[:, 1]) >= self.min_motion_m
         k = np.argmin(np.where(np.isfinite(J), J, np.inf), axis=0)
         ok &= (k > 0) & (k < self.K)                         # an edge minimum: the shift is outside the range
         for i in np.flatnonzero(ok):
