@@ -24,6 +24,7 @@ overall), the largest, the own-tracking figure and both ratios. Needs TVGF_PX4_S
 (tests/sitl.py finds it); 127.0.0.1 only.
 
 Usage: python benchmarks/bench_sitl_accuracy.py [--setpoint pva|accel|velocity] [--duration 25] [--keep DIR]
+       [--setpoint-lead S|auto] [--vehicle-drag 1/S]
 """
 from __future__ import annotations
 
@@ -101,6 +102,9 @@ def main() -> int:
                     help="passed to tvgf fly (default: the autopilot's VehicleResponse.lead_s; auto: estimated "
                          "in flight, gcs.bridge.lag)")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the run folders in DIR")
+    ap.add_argument("--vehicle-drag", type=float, default=None, metavar="1/S",
+                    help="passed to tvgf fly: the drag the pva/accel setpoints cancel (default the autopilot's, "
+                         "PX4 SIH 1; 0 sends the reference's own acceleration as pva feed-forward)")
     a = ap.parse_args()
     os.environ.setdefault("CI", "")
     with tempfile.TemporaryDirectory() as tmp:
@@ -112,6 +116,8 @@ def main() -> int:
             for name, mission in (("hold", hold_mission), ("formation", PX4_MISSION)):
                 out = tmp / name
                 extra = ["--setpoint-lead", a.setpoint_lead] if a.setpoint_lead is not None else []
+                if a.vehicle_drag is not None:
+                    extra += ["--vehicle-drag", f"{a.vehicle_drag:g}"]
                 code, s, err = fly(mission, run.urls, out, "--setpoint", a.setpoint, "--duration", f"{a.duration:g}", *extra)
                 if code != 0:
                     print(f"{name}: exit {code}: {s.get('error')} {err[-400:]}")

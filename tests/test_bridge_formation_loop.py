@@ -109,3 +109,26 @@ def test_expected_acceleration_is_what_the_vehicle_flies_under_each_setpoint():
             np.testing.assert_allclose(res.accel[:, :2], spt.clip_accel(a[:, :2], V[:, :2], 4.0, 5.0)[0])
             assert np.all(np.hypot(res.accel[:, 0], res.accel[:, 1]) <= 4.0 + 1e-9)
         np.testing.assert_allclose(res.accel[:, 2], spt.altitude_accel(-3.0, P[:, 2], V[:, 2]))
+
+
+def test_pva_feedforward_adds_the_vehicles_drag_along_the_reference_velocity():
+    """pva: the acceleration feed-forward is a^ + d v^ horizontally (d the vehicle's drag: PX4 SIH
+    1/s, ArduCopter 0), built from the reference's velocity only (never the measured one), the
+    vertical axis untouched; the filter's nominal (what the vehicle flies) stays the kinematic a^."""
+    from gcs.bridge.formation_loop import FormationLoop
+    from gcs.mavlink.modes import ARDUCOPTER_SITL, PX4_SIH
+    from gcs.preflight.check import run_check
+    ms = load_mission(DEMO)
+    K = run_check(ms).design.K
+    kw = dict(rate_hz=20, duration_s=10, stale_after_s=1.0, altitude_m=3.0, setpoint="pva", max_velocity_m_s=5.0,
+              max_acceleration_m_s2=4.0, loop="reference")
+    px4 = FormationLoop(ms, K, ms.x0_leaders, response=PX4_SIH, **kw)
+    ap = FormationLoop(ms, K, ms.x0_leaders, response=ARDUCOPTER_SITL, **kw)
+    acc, vel = np.array([0.3, -0.2, 0.1]), np.array([1.6, -0.5, 0.4])
+    np.testing.assert_allclose(px4.pva_feedforward(acc, vel), [0.3 + 1.6, -0.2 - 0.5, 0.1])
+    np.testing.assert_allclose(ap.pva_feedforward(acc, vel), acc)
+    A, Vr = np.random.default_rng(2).normal(size=(2, 5, 3))
+    ff = px4.pva_feedforward(A, Vr)
+    np.testing.assert_allclose(ff[:, :2], A[:, :2] + Vr[:, :2])
+    np.testing.assert_allclose(ff[:, 2], A[:, 2])
+    assert ff is not A and np.isfinite(ff).all()

@@ -417,6 +417,20 @@ class FormationLoop:
             vsp[:, 2] = spt.altitude_velocity(-self.altitude_m, P[:, 2])
         return vsp, vh, clipped
 
+    def pva_feedforward(self, acc: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """The acceleration feed-forward (3,) or (F, 3) (mission NED, m/s^2) of a pva setpoint whose
+        reference has velocity ``vel`` and acceleration ``acc``: acc + d vel horizontally, d the
+        vehicle's own linear drag (:attr:`VehicleResponse.drag_per_s`, PX4 SIH SIH_KDV/SIH_MASS =
+        1/s; ArduCopter 0). PX4 adds the feed-forward to its velocity PID's output; without the d vel
+        term that PID's integrator has to supply the drag along a moving reference, a bias that
+        turns with the velocity (1.6 m/s^2 on sitl-px4's polygons) and that the integrator follows
+        late: the vehicle lags its setpoint. The term uses the reference's velocity, never the
+        measured one (pure feed-forward: no velocity feedback, whatever the true drag)."""
+        a = np.array(acc, dtype=float, copy=True)
+        if self.drag_per_s:
+            a[..., :2] += self.drag_per_s * np.asarray(vel, dtype=float)[..., :2]
+        return a
+
     def leader_vectors(self, xref: np.ndarray):
         """Mission-frame (p, v, a) (3,) each along x_0k(t) = xref (n,); a = (A x_0k)_v."""
         p = np.array([0.0, 0.0, -self.altitude_m])

@@ -273,7 +273,8 @@ class Ticker:
             elif mode == "pva":
                 p, vel, acc = (x[i] for x in res.ref)
                 v.last_accel_m_s2 = acc.copy()
-                lsp = LocalSetpoint(SetpointType.PVA, p_m=v.frame.to_local(p), v_m_s=R.T @ sp, a_m_s2=R.T @ acc)
+                lsp = LocalSetpoint(SetpointType.PVA, p_m=v.frame.to_local(p), v_m_s=R.T @ sp,
+                                    a_m_s2=R.T @ loop_.pva_feedforward(acc, sp))
             elif accel:
                 v.last_accel_m_s2 = sp.copy()
                 lsp = LocalSetpoint(SetpointType.ACCEL, a_m_s2=R.T @ sp)
@@ -293,7 +294,7 @@ class Ticker:
                 v.last_accel_m_s2 = acc.copy()
                 fr = v.frame
                 self._send(v, LocalSetpoint(SetpointType.PVA, p_m=fr.to_local(p), v_m_s=fr.vec_to_local(vel),
-                                            a_m_s2=fr.vec_to_local(acc)), now, tb)
+                                            a_m_s2=fr.vec_to_local(loop_.pva_feedforward(acc, vel))), now, tb)
         self.last_err, self.last_err_state = res.err_m, res.err_state
         self.err_window.append(res.err_m)
         self.err_state_window.append(res.err_state)
