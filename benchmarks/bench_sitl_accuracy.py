@@ -1,13 +1,15 @@
 """Formation accuracy on real PX4 SITL against PX4's own position hold, measured in the same run.
 
-On 6 PX4 SIH instances (missions/sitl-px4.yaml's groups, booted 1-3 m off their slots), two
+On 6 PX4 SIH instances (missions/sitl-px4.yaml's groups, booted 1-3 m off their slots), three
 flights one after the other on the same instances:
 
 1. **hold**: the same mission with the polygons not rotating (rate 0): every vehicle is told to
    hold a fixed point (pva setpoints with zero velocity and acceleration, i.e. PX4's own position
    hold of a fixed setpoint) - the baseline: PX4's position-hold error in this run;
 2. **formation**: the mission as shipped (polygons rotating at 0.4 rad/s, 1.6 m/s), in the chosen
-   setpoint mode.
+   setpoint mode;
+3. **hold again**: the hold once more. PX4 SIH's hold error wanders from run to run (0.20-0.46 m
+   on 2026-12-22), so the ratio is taken against the mean of the two holds (and printed against each).
 
 A third figure comes from the formation flight's own telemetry.tlog: **PX4's own tracking** of the
 position setpoints the bridge sent it (pva mode), i.e. the horizontal distance between each
@@ -15,7 +17,7 @@ LOCAL_POSITION_NED and the SET_POSITION_TARGET_LOCAL_NED position in force at th
 in the vehicle's local NED frame, metres), over the same last 10 s. It is what PX4 itself does
 with the motion it was asked for, whatever computed it; the formation error (against the
 paper's nominal trajectory h_i + x_0k) can only be that small if protocol (6)'s references have
-converged to the nominal trajectory. The bridge sends each reference ``lead_s`` (0.3 s) ahead
+converged to the nominal trajectory. The bridge sends each reference its lead ahead (pva with the drag fed forward: 0 s, then adapted)
 to make up for PX4's lag, so the reference of instant t is the setpoint sent at t - lead_s. So: formation / hold is issue 13's goal (<= 1.5), formation /
 own tracking says how much of the error is ours rather than PX4's.
 
@@ -113,8 +115,10 @@ def main() -> int:
         hold_mission = static_variant(PX4_MISSION, tmp / "hold.yaml")
         with S.px4_sitl(6, off_slot_homes(PX4_MISSION, seed=1), run_dir=tmp / "sitl") as run:
             res = {}
-            for name, mission in (("hold", hold_mission), ("formation", PX4_MISSION)):
-                out = tmp / name
+            # the hold is flown before and after the formation: PX4 SIH's hold error wanders from run to
+            # run (0.20-0.46 m on 2026-12-22), so the baseline is the mean of the two
+            for name, mission in (("hold", hold_mission), ("formation", PX4_MISSION), ("hold again", hold_mission)):
+                out = tmp / name.replace(" ", "-")
                 extra = ["--setpoint-lead", a.setpoint_lead] if a.setpoint_lead is not None else []
                 if a.vehicle_drag is not None:
                     extra += ["--vehicle-drag", f"{a.vehicle_drag:g}"]
@@ -128,7 +132,8 @@ def main() -> int:
                     if adaptive:
                         print(f"  adaptive leads at the end (s): {', '.join(f'{x:.2f}' for x in adaptive)}; last "
                               f"estimates {s['setpoint_lead']['estimate_s']}")
-                    lead = PX4_SIH.lead_s if a.setpoint_lead in (None, "auto") else float(a.setpoint_lead)
+                    lead = (PX4_SIH.pva_lead_s if (a.vehicle_drag is None or a.vehicle_drag > 0) else PX4_SIH.lead_s) \
+                        if a.setpoint_lead in (None, "auto") else float(a.setpoint_lead)
                     if adaptive:
                         lead = float(np.mean(adaptive))
                     raw, own = own_tracking(out, 0.0), own_tracking(out, lead)
@@ -144,8 +149,11 @@ def main() -> int:
                 print(f"{name:>9} ({a.setpoint}): mean error over the last 10 s {e.mean():.3f} m "
                       f"(per follower {', '.join(f'{x:.2f}' for x in e)}), final max "
                       f"{s.get('final_position_error_max')}, loop p99 {1000 * s['loop']['period_p99']:.1f} ms")
-        ratio = res["formation"].mean() / res["hold"].mean()
-        print(f"formation / PX4's own hold = {ratio:.2f} (goal <= 1.5)")
+        hold = 0.5 * (res["hold"].mean() + res["hold again"].mean())
+        ratio = res["formation"].mean() / hold
+        print(f"formation / PX4's own hold (mean of the two holds, {hold:.3f} m) = {ratio:.2f} (goal <= 1.5); "
+              f"against each: {res['formation'].mean() / res['hold'].mean():.2f}, "
+              f"{res['formation'].mean() / res['hold again'].mean():.2f}")
         if "own" in res:
             print(f"formation / PX4's own tracking of its setpoints = {res['formation'].mean() / res['own'].mean():.2f}")
     return 0

@@ -132,3 +132,20 @@ def test_pva_feedforward_adds_the_vehicles_drag_along_the_reference_velocity():
     np.testing.assert_allclose(ff[:, :2], A[:, :2] + Vr[:, :2])
     np.testing.assert_allclose(ff[:, 2], A[:, 2])
     assert ff is not A and np.isfinite(ff).all()
+
+
+def test_pva_lead_is_the_one_measured_with_the_drag_fed_forward():
+    """PX4 SIH's pva lead is 0 s while the drag is fed forward (its best tracking shift then), the
+    0.3 s measured without it when the drag is 0 (--vehicle-drag 0); accel keeps its own 0.2 s."""
+    import dataclasses
+    from gcs.bridge.formation_loop import FormationLoop
+    from gcs.mavlink.modes import PX4_SIH
+    from gcs.preflight.check import run_check
+    ms = load_mission(DEMO)
+    K = run_check(ms).design.K
+    kw = dict(rate_hz=20, duration_s=10, stale_after_s=1.0, altitude_m=3.0, max_velocity_m_s=5.0,
+              max_acceleration_m_s2=4.0, loop="reference")
+    assert FormationLoop(ms, K, ms.x0_leaders, setpoint="pva", response=PX4_SIH, **kw).lead_s == 0.0
+    nodrag = dataclasses.replace(PX4_SIH, drag_per_s=0.0)
+    assert FormationLoop(ms, K, ms.x0_leaders, setpoint="pva", response=nodrag, **kw).lead_s == 0.3
+    assert FormationLoop(ms, K, ms.x0_leaders, setpoint="accel", response=PX4_SIH, **kw).lead_s == 0.2

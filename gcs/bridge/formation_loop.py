@@ -111,8 +111,13 @@ class FormationLoop:
         self.response = response if response is not None else VehicleResponse(drag_per_s=0.0, lead_s=0.0)
         self.drag_per_s = self.response.drag_per_s
         self.period_s = 1.0 / rate_hz
-        lead = self.response.accel_lead_s if setpoint == "accel" and self.response.accel_lead_s is not None \
-            else self.response.lead_s
+        r = self.response
+        if setpoint == "accel" and r.accel_lead_s is not None:
+            lead = r.accel_lead_s
+        elif setpoint == "pva" and r.pva_lead_s is not None and r.drag_per_s > 0:
+            lead = r.pva_lead_s                  # the drag fed forward (pva_feedforward): PX4 SIH 0 s
+        else:
+            lead = r.lead_s
         self.lead_s, self.anchor_m = float(lead), float(anchor_m)
         self.Xref: np.ndarray | None = None
         self.anchored = np.zeros(ms.top.M, dtype=int)

@@ -115,7 +115,9 @@ class VehicleResponse:
       velocity damping, the airframe's drag remains); the bridge adds d v to cancel it.
     * ``lead_s``: a position+velocity+acceleration (or velocity) setpoint is followed about this late;
       the bridge sends the reference this far ahead; ``accel_lead_s`` the same for acceleration
-      setpoints (their response is faster: PX4 SIH 0.18 s).
+      setpoints (their response is faster: PX4 SIH 0.18 s); ``pva_lead_s`` the same for pva setpoints
+      whose acceleration feed-forward carries the drag (a^ + d v^, used while ``drag_per_s`` > 0):
+      the drag was most of PX4 SIH's 0.3 s lag, its best tracking shift is then 0.0 s.
     * ``track_kp_per_s2``, ``track_kv_per_s`` (accel mode) and ``track_kp_per_s`` (velocity mode): the
       bridge's own tracking gains around an agent's reference state, where the autopilot gets no
       position (PX4's own MPC_XY_P 0.95 and MPC_XY_VEL_P_ACC 1.8 as a guide); ``velocity_gain_per_s``
@@ -127,6 +129,7 @@ class VehicleResponse:
     drag_per_s: float
     lead_s: float
     accel_lead_s: float | None = None     # the lead for acceleration setpoints (None: lead_s)
+    pva_lead_s: float | None = None       # the lead of pva setpoints whose feed-forward cancels the drag (None: lead_s)
     track_kp_per_s2: float = 1.0
     track_kv_per_s: float = 1.8
     track_kp_per_s: float = 1.0
@@ -140,8 +143,10 @@ class VehicleResponse:
 #: loop, 25 s; mean error over the last 10 s): accel kp/kv 1.0/1.8 -> 0.70 m, 1.5/2.5 -> 0.50 m,
 #: 2.0/3.0 -> 0.40-0.50 m, 2.5/3.5 -> 0.40 m (lead 0.2 s; 0.3 s: 0.62 m); velocity kp 1.0 -> 0.69 m,
 #: 1.5 -> 0.46 m, 2.0 -> 0.40 m (lead 0.3 s). PX4's own position hold on the same SITL: 0.50-0.57 m.
-PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, accel_lead_s=0.2, track_kp_per_s2=2.0, track_kv_per_s=3.0,
-                          track_kp_per_s=2.0, velocity_gain_per_s=1.8, tracking_error_m=1.5)
+#: 2026-12-22, pva with the drag fed forward (a^ + d v^), adaptive lead, bench_sitl_accuracy: PX4's
+#: tracking of the setpoints sent is best at a 0.00 s shift (0.50 s without the drag term).
+PX4_SIH = VehicleResponse(drag_per_s=1.0, lead_s=0.3, accel_lead_s=0.2, pva_lead_s=0.0, track_kp_per_s2=2.0,
+                          track_kv_per_s=3.0, track_kp_per_s=2.0, velocity_gain_per_s=1.8, tracking_error_m=1.5)
 #: ArduCopter 4.5.7 SITL, measured: GUIDED integrates acceleration targets into its own position
 #: controller (accel 0 does not stop it), so no drag to cancel; circle tracking lag 55 ms, error 0.14 m
 ARDUCOPTER_SITL = VehicleResponse(drag_per_s=0.0, lead_s=0.05, velocity_gain_per_s=2.0, tracking_error_m=0.3)
