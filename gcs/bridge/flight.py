@@ -88,6 +88,7 @@ class Flight:
         self.share = None
         self.partition = None
         self.shard_record: dict = {}
+        self.onboard = False                 # this process is an onboard agent (tvgf agent)
         specs = list(mission.vehicles)
         top = mission.top
         own = np.ones(top.M, dtype=bool)
@@ -97,8 +98,26 @@ class Flight:
                 raise InputError("--assignment auto: not with --shard (a shard flies the vehicles of its own groups)")
             self.partition = Partition.of_mission(opt.shard.spec, mission)
             own, self.needs = self.partition.plan(opt.shard.name, top)
-            groups = {int(top.group_of[i]) for i in np.flatnonzero(own)}
+            self.onboard = opt.shard.name in self.partition.onboard
+            # a shard flies its groups' leader vehicles (also of a group whose followers all fly onboard);
+            # an onboard agent flies its one follower, and no leader
+            gi = {g: k for k, g in enumerate(top.group_names)}
+            groups = {gi[g] for g in self.partition.groups.get(opt.shard.name, ())}
+            if self.onboard:
+                real = {s_.index: s_.agent for s_ in specs if s_.role != "follower"}
+                for i in np.flatnonzero(own):
+                    pinned = [real[k] for k in top.pins(int(i)) if k in real]
+                    if pinned:
+                        raise InputError(
+                            f"--agent {top.follower_names[i]}: pinned to the leader vehicle {', '.join(pinned)}, "
+                            f"flown by shard {self.partition.shard_of_group(top.group_names[top.group_of[i]])}: "
+                            "an onboard agent follows a virtual leader only (a real leader's state is not shared "
+                            "between processes yet; docs/agent.md)")
             specs = [s_ for s_ in specs if (own[s_.index] if s_.role == "follower" else s_.index in groups)]
+            # summary.json shard (the partition's canonical form and digest, who flies onboard)
+            self.shard_record.update({"partition_digest": self.partition.digest,
+                                      "partition_canonical": self.partition.canonical,
+                                      "onboard": sorted(self.partition.onboard), "agent": self.onboard})
         self.own_followers = np.flatnonzero(own)          # follower indices this process flies
         self.remote_followers = np.flatnonzero(~own)       # flown by other shards (their z_j over Zenoh)
         for spec in specs:
@@ -123,7 +142,7 @@ class Flight:
             except (InputError, FlightError):
                 raise
             except Exception as exc:        # noqa: BLE001 - Zenoh could not open (a port taken): nothing flew
-                raise FlightError(f"--shard {so.name}: the Zenoh session did not open "
+                raise FlightError(f"{'--agent' if self.onboard else '--shard'} {so.name}: the Zenoh session did not open "
                                   f"(listen {', '.join(so.listen) or '-'}): {exc}") from None
         self.position_rate_hz = min(50.0, max(30.0, opt.rate_hz))
         self.x0_leaders = np.asarray(mission.x0_leaders, dtype=float)   # x_0k(0): the leaders' slots
@@ -273,7 +292,7 @@ class Flight:
         over = {k: getattr(opt, f) for k, f in (("drag_per_s", "vehicle_drag_per_s"), ("lead_s", "setpoint_lead_s"))
                 if getattr(opt, f) is not None}
         if opt.setpoint_lead_s is not None:
-            over["accel_lead_s"] = opt.setpoint_lead_s
+            over["accel_lead_s"] = over["pva_lead_s"] = opt.setpoint_lead_s
         if opt.loop == LoopKind.MEASURED and opt.vehicle_drag_per_s is None:
             over["drag_per_s"] = 0.0
         return dataclasses.replace(base, **over)
@@ -327,7 +346,7 @@ class Flight:
         t = self.t() if self.t_form is not None else 0.0
         waited = await self.share.barrier(phase, self.opt.shard.barrier_timeout_s, t=t, silent_s=SHARD_SILENT_S)
         self.barriers[phase] = round(waited, 3)
-        self.event("info", f"shard {self.opt.shard.name}: every shard at {phase} (waited {waited:.2f} s)")
+        self.event("info", f"{self.share.label}: every process at {phase} (waited {waited:.2f} s)")
 
     async def _agree_t0(self) -> float | None:
         """Sharded flights: the common formation start t0 as a monotonic instant of this process (the
@@ -352,7 +371,7 @@ class Flight:
         ahead = t0 + corr - wall
         self.shard_record.update({"t0_wall": t0, "t0_source": source, "t0_skew_correction_s": corr,
                                   "t0_known_ahead_s": round(ahead, 4)})
-        self.event("info", f"shard {so.name}: formation t0 {t0:.3f} (UNIX s, {source}; {ahead:+.3f} s from now"
+        self.event("info", f"{self.share.label}: formation t0 {t0:.3f} (UNIX s, {source}; {ahead:+.3f} s from now"
                            f"{f', {corr * 1e3:+.3f} ms for the skew' if corr else ''})")
         return mono + ahead
 
@@ -524,6 +543,9 @@ class Flight:
                 await asyncio.gather(*pending, return_exceptions=True)
             if self.interrupted and code != 130:       # a Ctrl-C during the landing is still an interrupt
                 status, code = "interrupted", 130
+            if self.share is not None:      # group holds across processes (Share.hold / Share.holds)
+                self.shard_record.update({"groups_held_announced": sorted(self.share.held_groups),
+                                          "groups_held_heard": {k: list(v) for k, v in self.share.holds().items()}})
             summ = build_summary(self, status, code)
             confirmed = self.landing_confirmed()
             summ["landing_confirmed"] = confirmed
