@@ -90,7 +90,9 @@ def load_runs(folders):
                          "only when they are the shards of one flight")
     first = blocks[0]
     for f, b, r in zip(folders, blocks, runs):
-        if r[1].get("mission") != runs[0][1].get("mission") or b.get("partition") != first.get("partition") \
+        same_part = (b.get("partition_digest", b.get("partition"))
+                     == first.get("partition_digest", first.get("partition")))
+        if r[1].get("mission") != runs[0][1].get("mission") or not same_part \
                 or b.get("t0_wall") != first.get("t0_wall"):
             raise InputError(f"{f}: not a shard of the same flight as {folders[0]} (mission, --shards and t0 differ)")
     names = [b.get("name") for b in blocks]

@@ -58,6 +58,14 @@ deque is full the oldest samples are discarded by the deque itself; they show up
 (congestion control DROP: a full Zenoh queue loses a sample instead of stalling the tick); phase
 samples use BLOCK (a few a second, and the barrier counts on them arriving).
 
+Onboard agents (``tvgf agent``, docs/agent.md): a partition part ``F6=@onboard`` makes follower F6
+a process of its own (a "shard" named F6 that owns F6 alone and no group); it publishes on its agent
+key ``tvgf/<mission>/agent/F6`` in both modes (in batch mode the others subscribe to the onboard
+agents' keys as well as to the shards' batches). Every phase sample carries the digest of the
+sender's partition (:attr:`Partition.digest`; a process given another one is refused at the next
+barrier, :meth:`Share.check_partition`) and the groups it holds (:meth:`Share.hold`), so a group
+hold reaches the group's members in other processes.
+
 Flights (``tvgf fly --shard``, :mod:`gcs.bridge.flight`): the phase barriers, the common formation
 start (:meth:`Share.propose_t0` by the coordinator, :meth:`Share.wait_t0` by the others) and the
 clock offsets (:meth:`Share.clock`: phase samples are stamped with our wall clock on arrival, by
@@ -72,7 +80,7 @@ import math
 import re
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
@@ -96,6 +104,8 @@ _MAX_RECORDS = 4096                          # per batch (a shard of a few hundr
 _MAX_N = 32                                  # state sizes a mission can have (limits.md keeps them far smaller)
 _MAX_PHASE_JSON = 4096
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_DIGEST = re.compile(r"^[0-9a-f]{16}$")
+ONBOARD = "@onboard"                         # NAME=@onboard in a partition: follower NAME flies its own process
 _ENDPOINT = re.compile(r"^tcp/127\.0\.0\.1:(\d{1,5})$")
 #: generous physical bounds, the same as the MAVLink boundary's (gcs.mavlink.validate.LIMITS)
 BOUND_POSITION_M = LIMITS["local_m"]
@@ -141,7 +151,9 @@ class PhaseSample(NamedTuple):
     formation start it proposes (UNIX s, the coordinator's, :meth:`Share.propose_t0`), ``off`` the
     one-way offsets it has measured from the other shards (shard -> s, the smallest receive wall
     minus send wall: one-way latency + clock skew), for the two-way skew estimate
-    (:meth:`Share.clock`)."""
+    (:meth:`Share.clock`); ``part`` the digest of the sender's partition (:attr:`Partition.digest`:
+    every process of a flight must be given the same one); ``held`` the groups the sender holds
+    (a group hold, :meth:`Share.hold`, for the members of that group flown by other processes)."""
 
     sender: str
     epoch: int
@@ -151,6 +163,8 @@ class PhaseSample(NamedTuple):
     wall: float | None = None
     t0: float | None = None
     off: dict | None = None
+    part: str | None = None
+    held: tuple[str, ...] | None = None
 
 
 # ---------------------------------------------------------------------------------------- keys
@@ -202,7 +216,8 @@ def encode_batch(sender: str, epoch: int, seq: int, n: int, records: Iterable[tu
 
 
 def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[str], *, wall: float | None = None,
-                 t0: float | None = None, off: dict | None = None) -> bytes:
+                 t0: float | None = None, off: dict | None = None, part: str | None = None,
+                 held: Iterable[str] | None = None) -> bytes:
     """The payload of one phase sample: the sender has reached ``phase`` and heard ``seen`` there;
     optionally its wall clock (UNIX s), a proposed formation start t0 (UNIX s) and the one-way
     offsets it measured (shard -> s); see :class:`PhaseSample`."""
@@ -214,6 +229,10 @@ def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[s
         obj["t0"] = float(t0)
     if off:
         obj["off"] = {k: float(v) for k, v in sorted(off.items())}
+    if part is not None:
+        obj["part"] = str(part)
+    if held:
+        obj["held"] = sorted(held)
     body = json.dumps(obj, separators=(",", ":")).encode()
     return _HEAD.pack(MAGIC, SCHEMA, KIND_PHASE, 0, len(s), epoch, seq, math.nan) + s + body
 
@@ -336,7 +355,15 @@ def decode(payload: bytes, n: int, keep: set | None = None) -> AgentSample | Pha
                     for k, x in off.items()):
                 raise Rejected("garbage", "phase offsets")
             off = {k: float(x) for k, x in off.items()}
-        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]), wall, t0, off)
+        part, held = obj.get("part"), obj.get("held")
+        if part is not None and not (isinstance(part, str) and _DIGEST.match(part)):
+            raise Rejected("garbage", "phase partition digest")
+        if held is not None:
+            if not isinstance(held, list) or len(held) > 256 or not all(isinstance(x, str) and _NAME.match(x)
+                                                                       for x in held):
+                raise Rejected("garbage", "phase held groups")
+            held = tuple(held)
+        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]), wall, t0, off, part, held)
     raise Rejected("garbage", f"kind {kind}")
 
 
@@ -360,27 +387,51 @@ def _clock_value(x):
 # ---------------------------------------------------------------------------------------- partition
 @dataclass(frozen=True)
 class Partition:
-    """Which shard flies which followers: ``owner[name]`` is the shard of follower ``name``."""
+    """Which process flies which followers: ``owner[name]`` is the shard of follower ``name``.
+
+    ``onboard``: the shards that are one onboard agent each (``tvgf agent``; ``F6=@onboard`` in the
+    spec: a process named after follower F6 that flies F6 alone, next to its autopilot); the shard
+    that owns F6's group flies the group's other followers and its leader vehicle, and still counts
+    F6 as a member of the group (distance monitor, safety filter, group hold). ``groups``: shard ->
+    the names of the groups it owns (an onboard agent: none)."""
 
     shards: tuple[str, ...]
     owner: dict
+    onboard: frozenset = frozenset()
+    groups: dict = field(default_factory=dict)
 
     @classmethod
     def parse(cls, spec: str, group_names: Sequence[str], followers_of: Sequence[Sequence[str]]) -> "Partition":
-        """``"A=G1,G2;B=G3"``: every group in exactly one shard. ``group_names`` (K,) and
-        ``followers_of`` (K lists of follower names) from the mission. Bad specs: :class:`InputError`."""
+        """``"A=G1,G2;B=G3"``: every group in exactly one shard; ``"A=G1;B=G2,G3;F6=@onboard"``: the same
+        with follower F6 flown by its own onboard agent (a group's shard flies the group's other
+        followers). ``group_names`` (K,) and ``followers_of`` (K lists of follower names) from the
+        mission. Bad specs: :class:`InputError`."""
         index = {g: k for k, g in enumerate(group_names)}
+        group_of = {f: g for g, fs in zip(group_names, followers_of) for f in fs}
         owner: dict[str, str] = {}
         taken: dict[str, str] = {}
         shards = []
+        onboard = []
+        owned: dict[str, tuple] = {}
         for part in [s for s in spec.split(";") if s.strip()]:
             if "=" not in part:
-                raise InputError(f"--shards {spec!r}: expected NAME=GROUP,GROUP;NAME=GROUP")
+                raise InputError(f"--shards {spec!r}: expected NAME=GROUP,GROUP;NAME=GROUP (or FOLLOWER={ONBOARD})")
             name, groups = (x.strip() for x in part.split("=", 1))
             _check_name("shard", name)
             if name in shards:
                 raise InputError(f"--shards: shard {name} named twice")
             shards.append(name)
+            if groups == ONBOARD:
+                if name not in group_of:
+                    raise InputError(f"--shards: {name}={ONBOARD}: {name} is not a follower of the mission "
+                                     f"(an onboard agent is named after the follower it flies)")
+                onboard.append(name)
+                owned[name] = ()
+                continue
+            if ONBOARD in groups:
+                raise InputError(f"--shards: {name}={groups}: {ONBOARD} stands alone (one part per onboard agent, "
+                                 f"e.g. F6={ONBOARD})")
+            owned[name] = tuple(sorted({g.strip() for g in groups.split(",") if g.strip()}))
             for g in [g.strip() for g in groups.split(",") if g.strip()]:
                 if g not in index:
                     raise InputError(f"--shards: unknown group {g!r} (groups: {', '.join(group_names)})")
@@ -392,7 +443,29 @@ class Partition:
         missing = [g for g in group_names if g not in taken]
         if missing:
             raise InputError(f"--shards: groups {', '.join(missing)} are in no shard")
-        return cls(tuple(shards), owner)
+        if onboard and len(onboard) == len(shards):
+            raise InputError("--shards: only onboard agents; a shard must own the groups (their leaders)")
+        for a in onboard:                   # its group stays with its shard; the follower flies alone
+            owner[a] = a
+        return cls(tuple(shards), owner, frozenset(onboard), owned)
+
+    @property
+    def canonical(self) -> str:
+        """The partition as one spec string: shards in their order (the first coordinates t0), each
+        shard's groups sorted."""
+        return ";".join(f"{s}={ONBOARD if s in self.onboard else ','.join(self.groups.get(s, ()))}"
+                        for s in self.shards)
+
+    @property
+    def digest(self) -> str:
+        """16 hex digits of SHA-256 of :attr:`canonical`: carried in every phase sample, so that a
+        process given another partition is found at the first barrier."""
+        import hashlib
+        return hashlib.sha256(self.canonical.encode()).hexdigest()[:16]
+
+    def shard_of_group(self, group: str) -> str | None:
+        """The shard that owns group ``group`` (its leader vehicle and its followers not onboard)."""
+        return next((s for s, gs in self.groups.items() if group in gs), None)
 
     @classmethod
     def of_mission(cls, spec: str, mission) -> "Partition":
@@ -477,6 +550,10 @@ class Share:
         if shard not in partition.shards:
             raise InputError(f"--shard {shard}: not one of the shards {', '.join(partition.shards)}")
         self.partition, self.names, self.n = partition, list(names), int(n)
+        #: how this process is named in messages: an onboard agent (tvgf agent) or a shard
+        self.label = f"{'agent' if shard in partition.onboard else 'shard'} {shard}"
+        self.held_groups: set[str] = set()        # the groups we hold (announced in our phase samples)
+        self.mismatched: dict[str, str] = {}      # process -> the partition digest it was given (not ours)
         self.index = {a: i for i, a in enumerate(self.names)}
         self.own = [i for i, a in enumerate(self.names) if partition.owner.get(a) == shard]
         self.needs = None if needs is None else set(needs)
@@ -505,9 +582,12 @@ class Share:
         # the callback is the deque's own append: the only thing that runs on Zenoh's threads.
         # With ``needs`` one subscription per needed agent, so Zenoh routes only those to us (a
         # wildcard would bring every agent of every shard: at 2,000 vehicles that is the whole load)
-        if batch:       # the batch keys of the shards that own what we need (of all the others if not told)
-            keys = [key_batch(mission, o) for o in partition.shards if o != shard and
-                    (self.needs is None or any(partition.owner.get(a) == o for a in self.needs))]
+        if batch:       # the batch keys of the shards that own what we need (of all the others if not told);
+            # onboard agents publish per agent in every mode (one agent each): their agent keys
+            keys = [key_batch(mission, o) for o in partition.shards if o != shard and o not in partition.onboard
+                    and (self.needs is None or any(partition.owner.get(a) == o for a in self.needs))]
+            keys += [key_agent(mission, a) for a in sorted(partition.onboard) if a != shard
+                     and (self.needs is None or a in self.needs)]
         else:
             keys = [f"tvgf/{mission}/agent/*"] if self.needs is None else \
                 [key_agent(mission, a) for a in sorted(self.needs) if partition.owner.get(a) not in (None, shard)]
@@ -520,11 +600,12 @@ class Share:
                                                           lambda smp: put((wall(), smp)), allowed_origin=remote))
         drop, block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
         self.batch = bool(batch)
-        self._pubs = {} if batch else {
+        per_agent = not batch or shard in partition.onboard
+        self._pubs = {} if not per_agent else {
             i: self.session.declare_publisher(key_agent(mission, self.names[i]), congestion_control=drop,
                                               express=express) for i in self.own}
-        self._batch_pub = self.session.declare_publisher(key_batch(mission, shard), congestion_control=drop,
-                                                         express=express) if batch else None
+        self._batch_pub = None if per_agent else self.session.declare_publisher(
+            key_batch(mission, shard), congestion_control=drop, express=express)
         self._phase_pub = self.session.declare_publisher(key_phase(mission, shard), congestion_control=block)
         self._prefix = f"tvgf/{mission}/agent/"
         self._last_phase: str | None = None
@@ -549,7 +630,7 @@ class Share:
                     and np.isfinite(v).all()):
                 self.unpublishable += 1
                 continue
-            if self.batch:
+            if self._batch_pub is not None:
                 records.append((self.names[i], s.stamp, s.z, p, v))
             else:
                 self._pubs[i].put(encode_agent(self.shard, self.epoch, self.seq, s.stamp, s.z, p, v))
@@ -566,7 +647,8 @@ class Share:
         self.phase_seq += 1
         off = {p: min(v) for p, v in self._offsets.items() if v}
         self._phase_pub.put(encode_phase(self.shard, self.epoch, self.phase_seq, phase, seen, wall=time.time(),
-                                         t0=self.t0_proposed, off=off))
+                                         t0=self.t0_proposed, off=off, part=self.partition.digest,
+                                         held=self.held_groups))
 
     # ------------------------------------------------------------------ receive
     def _newer(self, who: str, epoch: int, seq: int) -> bool:
@@ -586,6 +668,11 @@ class Share:
             return
         if isinstance(got, PhaseSample):
             want = key_phase(self.mission, got.sender)
+            if key == want and got.sender != self.shard and got.part is not None \
+                    and got.part != self.partition.digest:
+                self.mismatched[got.sender] = got.part        # another partition: the next barrier aborts
+                self.dropped["partition mismatch"] += 1
+                return
             if key != want or got.sender not in self.partition.shards or got.sender == self.shard:
                 self.dropped["not owner"] += 1
             elif not self._newer("shard/" + got.sender, got.epoch, got.seq):
@@ -717,19 +804,20 @@ class Share:
         a shard that was heard before has sent nothing for that long (its process is gone; shards
         send :meth:`keepalive` samples between barriers)."""
         start = time.monotonic()
-        while not self.barrier_step(phase, t):
+        while not self.barrier_step(phase, t) or self.mismatched:
+            self.check_partition()
             if silent_s is not None:
                 gone = {s: q for s, q in self.silence().items() if q is not None and q > silent_s
                         and (s not in self._phases or PHASES.index(self._phases[s].phase) < PHASES.index(phase)
                              or self.shard not in self._phases[s].seen)}
                 if gone:
-                    raise FlightError(f"shard {self.shard}: phase {phase} not reached by {', '.join(sorted(gone))}: "
+                    raise FlightError(f"{self.label}: phase {phase} not reached by {', '.join(sorted(gone))}: "
                                       + ", ".join(f"{s} silent for {q:.1f} s" for s, q in sorted(gone.items()))
                                       + f" (> {silent_s:g} s; its process gone?)")
             if time.monotonic() - start > timeout_s:
                 missing = [s for s in self.partition.shards if s != self.shard
                            and (s not in self._phases or PHASES.index(self._phases[s].phase) < PHASES.index(phase))]
-                raise FlightError(f"shard {self.shard}: phase {phase} not reached by "
+                raise FlightError(f"{self.label}: phase {phase} not reached by "
                                   f"{', '.join(missing) or 'all (they have not heard us)'} within {timeout_s:g} s")
             await asyncio.sleep(poll_s)
         return time.monotonic() - start
@@ -743,6 +831,31 @@ class Share:
         others = [s for s in self.partition.shards if s != self.shard]
         self.publish_phase(last, [s for s in others if s in self._phases])
 
+    def check_partition(self) -> None:
+        """FlightError (one line) when a process of this flight was given another partition (its phase
+        samples carry another :attr:`Partition.digest`): every process must be given the same ``--shards``."""
+        if self.mismatched:
+            s, theirs = sorted(self.mismatched.items())[0]
+            raise FlightError(f"{self.label}: {s} was given another --shards (partition {theirs}, ours "
+                              f"{self.partition.digest} = {self.partition.canonical!r}): every process of a flight "
+                              "must be given the same partition")
+
+    # ------------------------------------------------------------------ group holds across processes
+    def hold(self, group: str) -> None:
+        """Announce that we hold ``group`` (a group hold): in this and every later phase sample, one
+        published at once, so the group's members flown by other processes (an onboard agent, the
+        shard of an onboard agent's group) hold too (:meth:`holds`)."""
+        if group in self.held_groups:
+            return
+        self.held_groups.add(group)
+        if self._last_phase is not None and not self._closed:
+            self.keepalive()
+
+    def holds(self) -> dict[str, tuple[str, ...]]:
+        """The groups every other process announced it holds (process -> group names; from its newest
+        phase sample)."""
+        return {s: p.held for s, p in self._phases.items() if p.held}
+
     def t0_from(self, shard: str) -> float | None:
         """The formation start (UNIX s) ``shard`` proposes, if heard."""
         p = self._phases.get(shard)
@@ -755,15 +868,16 @@ class Share:
         start = time.monotonic()
         while True:
             self.drain(t)
+            self.check_partition()
             t0 = self.t0_from(coordinator)
             if t0 is not None:
                 return t0
             quiet = self.silence().get(coordinator)
             if silent_s is not None and quiet is not None and quiet > silent_s:
-                raise FlightError(f"shard {self.shard}: no formation start (t0) from shard {coordinator}: "
+                raise FlightError(f"{self.label}: no formation start (t0) from shard {coordinator}: "
                                   f"{coordinator} silent for {quiet:.1f} s (> {silent_s:g} s; its process gone?)")
             if time.monotonic() - start > timeout_s:
-                raise FlightError(f"shard {self.shard}: no formation start (t0) from shard {coordinator} "
+                raise FlightError(f"{self.label}: no formation start (t0) from shard {coordinator} "
                                   f"within {timeout_s:g} s")
             await asyncio.sleep(poll_s)
 

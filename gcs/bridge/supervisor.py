@@ -33,6 +33,7 @@ class Supervisor:
         self.held_groups: dict[int, str] = {}
         self.warned_pairs: set = set()
         self.failsafe_tasks: set = set()
+        self.silent_handled: set = set()     # processes found silent in the formation (handled once)
         labels = [self.group_of(v) for v in vs]
         # sharded flights: the other shards' followers (their shared positions) after our vehicles
         remote = [int(i) for i in getattr(flight, "remote_followers", ())] if getattr(flight, "share", None) else []
@@ -65,6 +66,8 @@ class Supervisor:
         self.held_groups[k] = reason
         f = self.f
         f.event("failsafe", f"group {f.ms.top.group_names[k]} holds: {reason}")
+        if getattr(f, "share", None) is not None:      # its members in other processes hold too
+            f.share.hold(f.ms.top.group_names[k])
         for i in f.ms.top.members(k):
             if int(i) in f.followers:          # (sharded: another shard's group has no vehicle here)
                 self.hold(f.followers[int(i)], f"group hold: {reason}")
@@ -99,12 +102,66 @@ class Supervisor:
         self.failsafe_mode(v, opt.on_stale.value)
         self.hold_group(self.group_of(v), f"vehicle {v.name} {reason}")
 
+    # ------------------------------------------------------------------ other processes (sharded flights)
+    def _our_groups(self) -> set:
+        return {self.group_of(v) for v in self.f.vehicles}
+
+    def remote_holds(self, holds: dict) -> None:
+        """Group holds announced by other processes (process -> group names, :meth:`Share.holds`): a
+        group of which we fly a vehicle holds here too (an onboard agent and its group's shard are
+        one group)."""
+        gi = {g: k for k, g in enumerate(self.f.ms.top.group_names)}
+        ours = self._our_groups()
+        for who, groups in holds.items():
+            for g in groups:
+                k = gi.get(g)
+                if k is not None and k in ours and k not in self.held_groups:
+                    self.hold_group(k, f"group hold announced by {who}")
+
+    def peer_silent(self, peer: str, quiet: float) -> None:
+        """Process ``peer`` has sent nothing for ``quiet`` s (> stale_after, during the formation). If it
+        flew members of a group we fly vehicles of: we are an onboard agent and ``peer`` is our
+        group's shard, so nobody holds the rest of the group any more: our vehicle is told
+        ``on_stale`` (land or hold, as a vehicle with stale telemetry); otherwise (``peer`` is an
+        onboard member of our group, gone to its autopilot's failsafe) the group holds, as for a
+        member with stale telemetry. Either way the stale rule acts on the in-neighbours it flew."""
+        f = self.f
+        part, top = f.partition, f.ms.top
+        if part is None:
+            return
+        theirs = {int(top.group_of[i]) for i, a in enumerate(top.follower_names) if part.owner.get(a) == peer}
+        theirs |= {top.group_names.index(g) for g in part.groups.get(peer, ())}
+        what = "agent" if peer in part.onboard else "shard"
+        for k in sorted(theirs & self._our_groups()):
+            reason = f"{what} {peer} (members of group {top.group_names[k]}) silent for {quiet:.1f} s"
+            if f.onboard and peer == part.shard_of_group(top.group_names[k]):
+                for v in f.vehicles:
+                    if v.failsafe is None and v.setpoint_kind is not None:
+                        v.failsafe = reason
+                        f.event("failsafe", f"{reason}; commanding {f.opt.on_stale.value.upper()}", v)
+                        self.hold(v, reason)
+                        self.failsafe_mode(v, f.opt.on_stale.value)
+            self.hold_group(k, reason)
+
     # ------------------------------------------------------------------ every tick
     def check_staleness(self, now: float) -> None:
         opt = self.f.opt
         for v in self.f.vehicles:
             if v.setpoint_kind is not None and v.failsafe is None and v.position_age_s(now) > opt.stale_after_s:
                 self.stale(v, now)
+        if getattr(self.f, "share", None) is not None and self.f.phase == "formation":
+            self.check_peers()
+
+    def check_peers(self) -> None:
+        """Sharded flights, every formation tick: a process silent for more than ``stale_after`` is
+        handled once (:meth:`peer_silent`), and the group holds the others announce apply here
+        (:meth:`remote_holds`)."""
+        f = self.f
+        for peer, quiet in f.share.silence().items():
+            if quiet is not None and quiet > f.opt.stale_after_s and peer not in self.silent_handled:
+                self.silent_handled.add(peer)
+                self.peer_silent(peer, quiet)
+        self.remote_holds(f.share.holds())
 
     def check_distances(self, t: float, P: np.ndarray, has: np.ndarray, dt: float, formation: bool,
                         remote=None) -> None:
