@@ -185,6 +185,25 @@ def test_duplicate_sysid():
     assert sorted(v.sysid for v in ms.vehicles) == [1, 2, 3, 4]
 
 
+def test_a_sysid_repeats_only_on_different_urls():
+    """System ids are per MAVLink network (<= 255 each): two fleets may both have a sysid 7, each
+    vehicle naming its own url; the same url, or no url (its default is derived from the sysid), is refused."""
+    d = base()
+    d["groups"][0]["followers"][0]["vehicle"] = {"sysid": 7, "url": "udpout:127.0.0.1:14001"}
+    d["groups"][1]["followers"][1]["vehicle"] = {"sysid": 7, "url": "udpout:127.0.0.1:14002"}
+    ms = mission_from_dict(d)
+    assert sorted((v.sysid, v.url) for v in ms.vehicles if v.sysid == 7) == [
+        (7, "udpout:127.0.0.1:14001"), (7, "udpout:127.0.0.1:14002")]
+    d["groups"][1]["followers"][1]["vehicle"]["url"] = "udpout:127.0.0.1:14001"
+    e = err(d)
+    assert e.field_path == "groups[1].followers[1].vehicle.sysid" and "already used by F1 on the same url" in str(e)
+    d["groups"][1]["followers"][1]["vehicle"] = {"sysid": 7}                 # no url: refused as before
+    assert "already used by F1" in str(err(d))
+    d["groups"][0]["followers"][0]["vehicle"] = {"sysid": 7}
+    d["groups"][1]["followers"][1]["vehicle"] = {"sysid": 7, "url": "udpout:127.0.0.1:14002"}
+    assert err(d).field_path == "groups[1].followers[1].vehicle.sysid"
+
+
 def test_missing_x0():
     d = base()
     del d["groups"][0]["followers"][1]["x0"]

@@ -45,7 +45,9 @@ def _lead(text: str):
         raise argparse.ArgumentTypeError(f"expected seconds in [0, 1] or auto, got {text!r}")
     return x
 
-def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+def add_arguments(p: argparse.ArgumentParser, agent: bool = False) -> argparse.ArgumentParser:
+    """The options of ``tvgf fly``; ``agent``: those of ``tvgf agent`` (gcs.cli.agent), the same options with
+    ``--agent NAME`` (required) instead of ``--shard NAME``."""
     p.add_argument("mission", help="mission YAML file")
     g = p.add_argument_group("connection")
     g.add_argument("--connect", action="append", default=[], metavar="[AGENT|SYSID=]URL",
@@ -107,10 +109,16 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="run at real-time priority (SCHED_RR 10) so other processes cannot delay a tick; needs "
                         "root, CAP_SYS_NICE or an rtprio limit (refused: normal priority, logged)")
     sh = p.add_argument_group("shards (issue 12: one mission flown by several tvgf fly processes over Zenoh)")
-    sh.add_argument("--shard", metavar="NAME", help="fly only this shard's groups (needs --shards and an endpoint)")
+    if agent:
+        sh.add_argument("--agent", dest="shard", metavar="FOLLOWER", required=True,
+                        help="the follower this process flies (named FOLLOWER=@onboard in --shards)")
+        p.set_defaults(onboard=True)
+    else:
+        sh.add_argument("--shard", metavar="NAME", help="fly only this shard's groups (needs --shards and an endpoint)")
     sh.add_argument("--shards", metavar="A=G1,G2;B=G3",
                     help="the partition by groups: every group of the mission in exactly one shard; the first "
-                         "shard named coordinates the common formation start t0. The same in every shard")
+                         "shard named coordinates the common formation start t0; FOLLOWER=@onboard: that follower "
+                         "flies in its own process (tvgf agent). The same in every process")
     sh.add_argument("--share-listen", action="append", default=[], metavar="tcp/127.0.0.1:PORT",
                     help="Zenoh endpoint this shard listens on (repeatable; loopback only: the shared data is "
                          "not signed yet)")
@@ -168,6 +176,9 @@ def resolve_urls(mission, connect: list[str], port_base: int) -> dict[str, str]:
         if m and not c.startswith(("udp", "tcp", "/dev")):
             who, url = m.group(1), m.group(2)
             v = by_agent.get(who) or by_sysid.get(who)
+            if who not in by_agent and sum(str(x.sysid) == who for x in mission.vehicles) > 1:
+                raise InputError(f"--connect {c}: system id {who} is used on several networks (urls); "
+                                 "give the agent's name")
             if v is None:
                 raise InputError(f"--connect {c}: '{who}' is not an agent name or system id of the mission "
                                  f"(vehicles: {', '.join(f'{x.agent}={x.sysid}' for x in mission.vehicles)})")
@@ -200,6 +211,8 @@ def shard_options(args, mission) -> ShardOptions | None:
     timeout = getattr(args, "barrier_timeout", None)
     batch = bool(getattr(args, "share_batch", False))
     latency_ms = getattr(args, "share_latency_ms", None)
+    onboard = bool(getattr(args, "onboard", False))       # tvgf agent: --agent NAME
+    opt = "--agent" if onboard else "--shard"
     if name is None:
         given = [o for o, v in (("--shards", spec), ("--share-listen", listen), ("--share-connect", connect),
                                 ("--barrier-timeout", timeout), ("--share-batch", batch),
@@ -208,22 +221,28 @@ def shard_options(args, mission) -> ShardOptions | None:
             raise InputError(f"{given[0]}: only with --shard NAME")
         return None
     if not spec:
-        raise InputError(f"--shard {name}: needs --shards NAME=GROUP,GROUP;NAME=GROUP (the partition by groups)")
-    from gcs.bridge.share import Partition, _check_name, _endpoints
-    _check_name("--shard", name)
+        raise InputError(f"{opt} {name}: needs --shards NAME=GROUP,GROUP;NAME=GROUP (the partition by groups)")
+    from gcs.bridge.share import ONBOARD, Partition, _check_name, _endpoints
+    _check_name(opt, name)
     part = Partition.of_mission(spec, mission)
+    if onboard and name not in part.onboard:
+        raise InputError(f"--agent {name}: --shards does not name it an onboard agent (add ;{name}={ONBOARD}, "
+                         "the same in every process)")
+    if not onboard and name in part.onboard:
+        raise InputError(f"--shard {name}: an onboard agent in --shards ({name}={ONBOARD}): run it with "
+                         f"tvgf agent MISSION --agent {name}")
     if name not in part.shards:
         raise InputError(f"--shard {name}: not one of the shards of --shards ({', '.join(part.shards)})")
     _endpoints("--share-listen", listen)
     _endpoints("--share-connect", connect)
     if len(part.shards) > 1 and not (listen or connect):
-        raise InputError("--shard: needs --share-listen or --share-connect tcp/127.0.0.1:PORT to reach the other "
+        raise InputError(f"{opt}: needs --share-listen or --share-connect tcp/127.0.0.1:PORT to reach the other "
                          "shards")
     _positive("--barrier-timeout", timeout, 3600)
     if latency_ms is not None and not (0 <= latency_ms <= 10000):
         raise InputError(f"--share-latency-ms: expected a number of ms in [0, 10000], got {latency_ms}")
     if (getattr(args, "assignment", None) or getattr(mission.flight, "assignment", "named")) == "auto":
-        raise InputError("--assignment auto: not with --shard (a shard flies the vehicles of its own groups)")
+        raise InputError(f"--assignment auto: not with {opt} (a shard flies the vehicles of its own groups)")
     return ShardOptions(name=name, spec=spec, listen=tuple(listen), connect=tuple(connect),
                         barrier_timeout_s=60.0 if timeout is None else float(timeout), batch=batch,
                         share_latency_s=0.05 if latency_ms is None else float(latency_ms) / 1000.0)
@@ -362,5 +381,5 @@ def run(args) -> int:
     else:
         print(format_summary(summ))
     if summ.get("error"):
-        print(f"tvgf fly: {summ['error']}", file=sys.stderr)
+        print(f"tvgf {getattr(args, 'command', None) or 'fly'}: {summ['error']}", file=sys.stderr)
     return code

@@ -458,10 +458,16 @@ def _design_weights(p: str, mm: MissionModel, dyn: Dynamics) -> tuple[np.ndarray
 
 
 def _vehicles(p: str, mm: MissionModel, agents: _Agents) -> list[VehicleSpec]:
-    """One VehicleSpec per follower (automatic system ids skip the explicit ones) and per real leader."""
+    """One VehicleSpec per follower (automatic system ids skip the explicit ones) and per real leader.
+
+    A system id is unique per MAVLink network: it may repeat only between vehicles that each name
+    their own, different ``url`` (e.g. 500 vehicles on two fleets of <= 255). Two vehicles with the
+    same sysid and the same url, or without a url (the default URL is derived from the sysid), are
+    refused naming the field."""
     fidx = agents.follower_index
     vehicles: list[VehicleSpec] = []
-    used: dict[int, str] = {}
+    used: dict[int, str] = {}                        # sysid -> the first vehicle with it
+    on_url: dict[tuple[str | None, int], str] = {}    # (url or None, sysid) -> vehicle
     next_id = 1
     entries = [("follower", fidx[f.name], f.name, f.vehicle, loc) for (k, q, f), loc in zip(agents.followers, agents.locations)]
     entries += [("leader", k, g.leader.name, g.leader.vehicle, f"groups[{k}].leader") for k, g in enumerate(mm.groups)
@@ -474,9 +480,12 @@ def _vehicles(p: str, mm: MissionModel, agents: _Agents) -> list[VehicleSpec]:
             while next_id in used or next_id in explicit:
                 next_id += 1
             sid, url, cid = next_id, None, 1
-        if sid in used:
-            raise MissionError(p, f"{loc}.vehicle.sysid", f"system id {sid} already used by {used[sid]}")
-        used[sid] = nm
+        other = used.get(sid) if url is None else (on_url.get((url, sid)) or on_url.get((None, sid)))
+        if other is not None:
+            raise MissionError(p, f"{loc}.vehicle.sysid", f"system id {sid} already used by {other}"
+                               + (f" on the same url {url}" if (url, sid) in on_url and url is not None else ""))
+        used.setdefault(sid, nm)
+        on_url[(url, sid)] = nm
         vehicles.append(VehicleSpec(nm, role, idx, sid, cid, url))
     return vehicles
 
