@@ -119,7 +119,7 @@ class Supervisor:
                     self.hold_group(k, f"group hold announced by {who}")
 
     def peer_silent(self, peer: str, quiet: float) -> None:
-        """Process ``peer`` has sent nothing for ``quiet`` s (> stale_after, during the formation). If it
+        """Process ``peer`` has sent nothing for ``quiet`` s (during the formation, :meth:`check_peers`). If it
         flew members of a group we fly vehicles of: we are an onboard agent and ``peer`` is our
         group's shard, so nobody holds the rest of the group any more: our vehicle is told
         ``on_stale`` (land or hold, as a vehicle with stale telemetry); otherwise (``peer`` is an
@@ -153,12 +153,15 @@ class Supervisor:
             self.check_peers()
 
     def check_peers(self) -> None:
-        """Sharded flights, every formation tick: a process silent for more than ``stale_after`` is
-        handled once (:meth:`peer_silent`), and the group holds the others announce apply here
-        (:meth:`remote_holds`)."""
+        """Sharded flights, every formation tick: a process silent for more than ``SHARD_SILENT_S``
+        (3 s: three of its 1-Hz keepalives, the barriers' rule for a process that is gone; at least
+        ``stale_after``) is handled once (:meth:`peer_silent`); the stale rule has acted on its agents
+        from their stamps already. The group holds the others announce apply here (:meth:`remote_holds`)."""
+        from gcs.bridge.flight import SHARD_SILENT_S      # (flight imports this module)
         f = self.f
+        limit = max(f.opt.stale_after_s, SHARD_SILENT_S)
         for peer, quiet in f.share.silence().items():
-            if quiet is not None and quiet > f.opt.stale_after_s and peer not in self.silent_handled:
+            if quiet is not None and quiet > limit and peer not in self.silent_handled:
                 self.silent_handled.add(peer)
                 self.peer_silent(peer, quiet)
         self.remote_holds(f.share.holds())

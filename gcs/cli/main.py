@@ -1,7 +1,7 @@
-"""The ``tvgf`` console script: one parser, one error handler, six sub-commands.
+"""The ``tvgf`` console script: one parser, one error handler, seven sub-commands.
 
 Each sub-command lives in its own module of this package (``gcs.cli.check``, ``.simulate``,
-``.fleet``, ``.fly``, ``.demo``, ``.report``) exposing ``add_arguments(parser)`` and
+``.fleet``, ``.fly``, ``.agent``, ``.demo``, ``.report``) exposing ``add_arguments(parser)`` and
 ``run(args) -> int``. :func:`main` catches one exception type, :class:`gcs.errors.TvgfError`,
 prints its one line and exits with its ``exit_code`` (0 success, 1 failed check or flight,
 2 unusable input, 130 interrupted); nothing below the CLI imports it.
@@ -24,6 +24,7 @@ COMMANDS = {
     "simulate": ("gcs.cli.simulate", "offline closed loop with plots (protocol (6) per agent)"),
     "fleet": ("gcs.cli.fleet", "the built-in simulated MAVLink vehicle fleet (stands in for PX4/ArduPilot SITL)"),
     "fly": ("gcs.cli.fly", "fly a mission over MAVLink (the bridge)"),
+    "agent": ("gcs.cli.agent", "fly one follower next to its autopilot: the onboard agent of a sharded flight"),
     "demo": ("gcs.cli.demo", "start the built-in fleet (or a SITL build) and fly a shipped mission on it"),
     "report": ("gcs.cli.report", "draw figures of a recorded flight against the ideal simulation"),
 }
