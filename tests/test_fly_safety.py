@@ -41,7 +41,12 @@ def test_pair_below_r_min_is_held_and_the_override_is_recorded(tmp_path):
     with running_fleet(mission=str(mission)) as fl:
         r0 = tvgf("fly", str(mission), *connect_args(str(mission), fl), "--out", str(tmp_path / "refused"))
         assert r0.returncode == 1 and "nothing armed" in r0.stderr
-        r = tvgf("fly", str(mission), *connect_args(str(mission), fl), "--force", "--duration", "8",
+        # --no-entry: the policy under test is the formation's live r_min monitor; the entry's altitude
+        # layers are r_min + 1 m = 8 m apart here and climbing 13 vehicles through them and back took
+        # ~105 s (CI, 2026-12-22: climb done at 60 s, descend done at 131 s of the run). The fleet boots
+        # every vehicle on its slot, so the formation starts with the same pairs below 7 m (the polygon
+        # sides, 6.93 m, and each follower and its leader, 4 m)
+        r = tvgf("fly", str(mission), *connect_args(str(mission), fl), "--force", "--no-entry", "--duration", "8",
                  "--altitude", "3", "--land-timeout", "20", "--out", str(tmp_path / "r"))
     s = summary(tmp_path / "r")
     assert s["forced"], "the override must be recorded"
