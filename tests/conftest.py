@@ -72,3 +72,22 @@ seeds = st.integers(0, 2**32 - 1)
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory):
+    """One ``tvgf demo --duration 20 --altitude 3 --json`` flight of missions/demo-uav.yaml on the
+    built-in fleet (13 vehicles, ~70 s), shared by the tests that read a flown run folder
+    (tests/test_fly_e2e.py checks the flight and its records, tests/test_report.py reports on it):
+    (the finished subprocess, its run folder). Flown once per session, when first asked for."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path_factory.mktemp("demo") / "run"
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "demo", "--duration", "20", "--altitude", "3",
+                        "--out", str(out), "--json"], cwd=str(root), env=env, capture_output=True, text=True,
+                       timeout=240)
+    return r, out

@@ -78,9 +78,10 @@ def summary(folder) -> dict:
     return json.loads((Path(folder) / "summary.json").read_text())
 
 
-def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
-    out = tmp_path / "run"
-    r = tvgf("demo", "--duration", "20", "--altitude", "3", "--out", str(out), "--json")
+def test_demo_converges_keeps_rmin_and_writes_the_run_folder(demo_run):
+    """`tvgf demo --duration 20 --altitude 3` (tests/conftest.py's demo_run, which test_report.py
+    reports on too)."""
+    r, out = demo_run
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(r.stdout)
     assert s["formation_reached"] and s["status"] == "completed"
@@ -128,8 +129,14 @@ def test_demo_converges_keeps_rmin_and_writes_the_run_folder(tmp_path):
 
 
 def test_packet_loss_10_percent_still_converges(tmp_path):
-    r = tvgf("demo", "--duration", "20", "--altitude", "3", "--loss", "10", "--out", str(tmp_path / "r"),
-                "--json")
+    """The fleet drops 10 % of the datagrams both ways: the formation is still reached without a
+    failsafe. Flown with --no-entry from the hover after takeoff (the fleet boots every vehicle on its
+    slot): with the loss a vehicle often hovers > 0.8 m off its slot (an origin estimated from
+    GLOBAL_POSITION_INT - LOCAL_POSITION_NED), and the entry's layers then took 35 s of the CI run;
+    the entry is not what this test checks."""
+    with running_fleet(loss=10) as fl:
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--no-entry", "--duration", "20", "--altitude", "3",
+                 "--out", str(tmp_path / "r"), "--json")
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(r.stdout)
     assert s["formation_reached"]
@@ -160,12 +167,13 @@ def test_signed_flight_and_unsigned_telemetry_ignored(tmp_path):
 
 def test_link_cut_failsafes_that_vehicle_and_its_group_while_the_rest_go_on(tmp_path):
     faults = tmp_path / "faults.yaml"
-    # fleet time: with PX4 SIH's takeoff (~9 s) the formation starts ~29 s after the fleet (vehicles
-    # on their slots: no entry layers), up to ~45 s when the entry layers are flown (a vehicle > 0.8 m
-    # off its slot after lift-off), so the cut at 50 s falls inside the 30-s formation
-    faults.write_text("vehicles:\n  - name: F10\n    link_cut: [50, 300]\n")
+    # fleet time: with PX4 SIH's takeoff (~9 s) the formation starts ~29 s after the fleet (CI
+    # 2026-12-22: 28.2 s of the run); --no-entry (the fleet boots every vehicle on its slot) keeps the
+    # entry's layers out, which otherwise pushed the start to ~45 s whenever a vehicle hovered > 0.8 m
+    # off its slot after lift-off. The cut at 42 s then falls ~13 s into the 22-s formation
+    faults.write_text("vehicles:\n  - name: F10\n    link_cut: [42, 300]\n")
     with running_fleet(faults=str(faults)) as fl:
-        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--duration", "30", "--altitude", "3",
+        r = tvgf("fly", DEMO, *connect_args(DEMO, fl), "--no-entry", "--duration", "22", "--altitude", "3",
                     "--land-timeout", "15", "--out", str(tmp_path / "r"))
     assert r.returncode == 1, r.stdout[-3000:]                  # the whole formation was not reached
     s = summary(tmp_path / "r")
@@ -183,10 +191,11 @@ def test_sigint_lands_everything(tmp_path):
     out = tmp_path / "r"
     with running_fleet() as fl:
         p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", DEMO, *connect_args(DEMO, fl), "--duration", "60",
-                              "--altitude", "3", "--out", str(out)], cwd=str(ROOT), env=_env(),
+                              "--altitude", "3", "--no-entry", "--out", str(out)], cwd=str(ROOT), env=_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        # PX4 SIH's takeoff (~9 s) and, when the wander after lift-off leaves a vehicle > 0.8 m off its
-        # slot, the entry layers: ~40 s in all
+        # PX4 SIH's takeoff (~9 s): the formation ~30 s after the start (--no-entry: the entry's layers,
+        # flown when the wander after lift-off leaves a vehicle > 0.8 m off its slot, are not what this
+        # checks)
         if not formation_started(out, 120):
             p.kill()
             pytest.fail("formation never started")

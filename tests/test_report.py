@@ -23,9 +23,10 @@ def tvgf(*args, timeout=240):
                           text=True, timeout=timeout)
 
 
-def test_report_draws_flight_and_ideal_figures(tmp_path):
-    run = tmp_path / "run"
-    r = tvgf("demo", "--duration", "8", "--altitude", "2", "--out", str(run), "--quiet")
+def test_report_draws_flight_and_ideal_figures(demo_run):
+    """On the run folder of tests/conftest.py's demo_run (`tvgf demo --duration 20 --altitude 3`, the
+    flight tests/test_fly_e2e.py checks): one flight fewer than a demo of its own (61 s in CI)."""
+    r, run = demo_run
     assert r.returncode == 0, r.stderr[-2000:]
     r = tvgf("report", str(run), "--json")
     assert r.returncode == 0, r.stderr[-2000:]
