@@ -323,7 +323,7 @@ def test_two_shards_and_an_onboard_agent_fly_demo_uav(tmp_path):
                        cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     rep = json.loads(r.stdout)
-    assert set(rep["shards"]) == {"A", "B", "F6"}
+    assert {Path(k).name for k in rep["shards"]} == {"A", "B", "F6"}
     worst = max(x["final_position_error_max"] for x in s.values())
     assert abs(rep["flight"]["final_position_error_max"] - worst) < 0.1, (rep["flight"], worst)
     assert set(rep["flight"]["min_distance"]) == {"G1", "G2", "G3", "between_groups"}
