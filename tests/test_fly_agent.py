@@ -252,6 +252,37 @@ def test_an_agent_flight_flies_its_one_vehicle_and_sees_the_others_as_its_groups
         f.tlog.close()
 
 
+def test_the_groups_shard_holds_the_group_when_its_onboard_member_goes_silent_or_holds(demo, tmp_path):
+    """Shard B (G2 without F6): the agent F6 silent in the formation -> G2 holds (as for a member with
+    stale telemetry), no --on-stale (B's vehicles are not the agent's); A silent -> nothing (no G2
+    member); a group hold announced by F6 -> G2 holds, one of G1 -> nothing."""
+    from gcs.bridge.flight import Flight
+    from gcs.bridge.vehicle import SetpointKind
+    args = cli_fly.add_arguments(argparse.ArgumentParser()).parse_args(
+        [DEMO, "--shard", "B", "--shards", SPEC, "--share-listen", f"tcp/127.0.0.1:{_port()}", "--out",
+         str(tmp_path / "B"), "--quiet"])
+    for who, make in (("silent", lambda sup: (sup.peer_silent("A", 3.5), sup.peer_silent("F6", 3.5))),
+                      ("announced", lambda sup: sup.remote_holds({"A": ("G1",), "F6": ("G2",)}))):
+        f = Flight(demo, cli_fly.options_from_args(args, demo), transport=_NoVehicles())
+        try:
+            assert sorted(v.name for v in f.vehicles) == ["F4", "F5", "L2"] and not f.onboard
+            assert f.supervisor.monitor_all.names[:3] == [v.name for v in f.vehicles]
+            for v in f.vehicles:
+                v.setpoint_kind = SetpointKind.FORMATION if v.role == "follower" else SetpointKind.LEADER
+            sent = []
+            f.supervisor.failsafe_mode = lambda v_, what: sent.append((v_.name, what))
+            make(f.supervisor)
+            assert list(f.supervisor.held_groups) == [1], (who, f.supervisor.held_groups)
+            assert all(v.held and "group hold" in v.held for v in f.vehicles), who
+            assert sent == [] and all(v.failsafe is None for v in f.vehicles), who
+            assert ("agent F6 (members of group G2) silent for 3.5 s" in f.supervisor.held_groups[1]) == \
+                (who == "silent")
+        finally:
+            f.share.close()
+            f.rec.close()
+            f.tlog.close()
+
+
 # ------------------------------------------------------------------------------ flights against the fleet
 def _process(name: str, fleet, out: Path, endpoint: list[str], *extra) -> subprocess.Popen:
     """Shard A or B (tvgf fly --shard) or the agent F6 (tvgf agent --agent F6, its one vehicle's URL)."""
