@@ -213,6 +213,32 @@ def test_a_group_hold_reaches_the_groups_onboard_member(demo):
             s.close()
 
 
+def test_in_batch_mode_the_agent_publishes_on_its_agent_key_and_hears_the_shards_batches(demo):
+    import numpy as np
+    from gcs.core.protocol import Shared
+    names = demo.top.follower_names
+    part = Partition.of_mission(SPEC, demo)
+    mesh = _mesh(("B", "F6"))
+    b, f6 = (Share("demo-uav", n, part, names, demo.dyn.n, listen=lc[0], connect=lc[1], batch=True)
+             for n, lc in mesh.items())
+    with b, f6:
+        assert f6._batch_pub is None and set(f6._pubs) == {5} and b._batch_pub is not None and not b._pubs
+        P, V = np.zeros((demo.top.M, 3)), np.zeros((demo.top.M, 3))
+        z = np.arange(demo.dyn.n, dtype=float)
+        end = time.monotonic() + 8
+        got_b = got_f = None
+        while time.monotonic() < end and (got_b is None or got_f is None):
+            b.publish({3: Shared(z, 0.0), 4: Shared(z + 1, 0.0)}, P, V)
+            f6.publish({5: Shared(z + 2, 0.0)}, P, V)
+            time.sleep(0.05)
+            got_b = b.drain(0.0).shared.get(5) or got_b
+            rf = f6.drain(0.0).shared
+            got_f = rf.get(4) if 4 in rf else got_f
+        assert got_b is not None and np.array_equal(got_b.z, z + 2)     # B heard F6 on tvgf/demo-uav/agent/F6
+        assert got_f is not None and np.array_equal(got_f.z, z + 1)     # F6 heard F5 in B's batch
+        assert b.dropped == {} and f6.dropped == {}
+
+
 def test_an_agent_flight_flies_its_one_vehicle_and_sees_the_others_as_its_groups(demo, tmp_path):
     from gcs.bridge.flight import Flight
     from gcs.bridge.preflight import certified_loop
