@@ -7,6 +7,12 @@ and end with every vehicle landed and disarmed. Flights follow one another on th
 modes and backends the bridge offers; the last PX4 flight kills one vehicle mid-formation.
 SITL is found through TVGF_PX4_SITL / TVGF_ARDUPILOT_SITL (tests/sitl.py): in CI these tests run,
 elsewhere they skip with the how-to.
+
+Every flight is flown at ``ALTITUDE_M`` = 5 m (the missions' 10 m otherwise) for ``DURATION_S`` =
+20 s of formation (the missions' 25 s): the landing from 10 m took ~20 s on PX4 and ~22 s on
+ArduCopter (LAND_SPEED 0.5 m/s) in every flight of the CI run of 2026-12-22, the climb ~3 s more;
+the entry's transit layers are the same above the formation plane (altitude + k * 2.5 m), and the
+last 10 s of formation, which the error checks average, start 6 s after the 4-s spin-up.
 """
 from __future__ import annotations
 
@@ -31,6 +37,8 @@ pytestmark = pytest.mark.sitl
 ROOT = Path(__file__).resolve().parents[1]
 PX4_MISSION = ROOT / "missions" / "sitl-px4.yaml"
 AP_MISSION = ROOT / "missions" / "sitl-ardupilot.yaml"
+ALTITUDE_M = 5.0               # m above the origin for the formation plane (the missions': 10 m)
+DURATION_S = 20.0              # s of formation flight (the missions': 25 s)
 
 
 def off_slot_homes(mission: Path, seed: int, lo: float = 1.0, hi: float = 3.0) -> list:
@@ -49,14 +57,16 @@ def off_slot_homes(mission: Path, seed: int, lo: float = 1.0, hi: float = 3.0) -
 
 
 def fly(mission: Path, urls: list, out: Path, *extra, timeout=420) -> tuple[int, dict, str]:
-    """`tvgf fly` in a subprocess against instance i = sysid i+1; returns (exit, summary, stderr)."""
+    """`tvgf fly` in a subprocess against instance i = sysid i+1, at ALTITUDE_M for DURATION_S of
+    formation (``extra`` may override them); returns (exit, summary, stderr)."""
     ms = load_mission(mission)
     args = []
     for v in ms.vehicles:
         args += ["--connect", f"{v.agent}={urls[v.sysid - 1]}"]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     r = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", str(mission), *args, "--out", str(out), "--quiet",
-                        *extra], cwd=str(ROOT), env=env, capture_output=True, text=True, timeout=timeout)
+                        "--altitude", f"{ALTITUDE_M:g}", "--duration", f"{DURATION_S:g}", *extra],
+                       cwd=str(ROOT), env=env, capture_output=True, text=True, timeout=timeout)
     s = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
     return r.returncode, s, r.stderr
 
