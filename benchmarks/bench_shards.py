@@ -9,8 +9,8 @@ The mission is generated in a temporary folder (or ``--keep DIR``): ``vehicles /
 of one leader vehicle and ``group_size - 1`` followers on a rotating polygon (radius 8 m, 0.25 rad/s,
 4 s spin-up; horizon duration + 10 s), groups 30 m apart on a grid, a directed ring in each group, the leader pinned to its
 first follower, and one zero-row-sum inter-group link from the previous group (G_{k-1} -> G_k:
-follower 0 of G_k hears followers 0 (+1) and 1 (-1) of G_{k-1}) except at every fifth group: A4-A6
-hold, the group graph is chains of 5 (with 4 shards of 12-13 groups, three chains cross a shard
+follower 0 of G_k hears followers 0 (+1) and 1 (-1) of G_{k-1}) except at every third group: A4-A6
+hold, the group graph is chains of 3 (with 4 shards of 12-13 groups, three chains cross a shard
 boundary). The groups are split into contiguous blocks, one per fleet (each <= 250 vehicles:
 MAVLink system ids stop at 255 per network, so every fleet numbers its vehicles 1..n and the
 mission names each vehicle's url, docs/missions.md) and one per shard (``--shards``, the partition
@@ -63,8 +63,11 @@ sys.path.insert(0, str(ROOT))
 from gcs.cli.fleet_process import FleetProcess  # noqa: E402
 
 #: groups per chain of the group graph: G_{k-1} -> G_k inside a chain. One chain of 50 groups failed
-#: the sampled loop's certified minima from the 13th group on (errors grow along a long chain)
-CHAIN = 5
+#: the sampled loop's certified minima from the 13th group on (errors grow along a long chain); in
+#: chains of 5 the 4th group's collision certificate is a level set of radius 0.6 mm, which the
+#: measured ground states of the fleet exceed (preflight failed); the first 3 get the exact norm
+#: (radius 1.8-2.8 m)
+CHAIN = 3
 #: m: 9 followers on a polygon of 8 m have 5.47 m sides; at 6 m (4.10 m) the preflight refused the
 #: slots (below r_min + the flight margin, 4.65 m)
 RADIUS = 8.0
