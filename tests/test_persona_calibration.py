@@ -18,10 +18,12 @@ metres, m/s, Hz; None when not seen).
   rewrite the fixture (tools/record_persona_fixtures.sh): after a SITL upgrade or a change of the
   probe; review the diff.
 
-The ArduCopter persona passes every check. The PX4 persona passes 49 of 50 (:data:`NOT_YET_CALIBRATED`,
-a non-strict xfail that says which and why; docs/fleet.md).
+The ArduCopter persona passes every check. The PX4 persona passes 49 of 51 (:data:`NOT_YET_CALIBRATED`,
+a non-strict xfail that says which and why; docs/fleet.md). The PX4 acceleration pulse is four
+pulses (+ - - +, :func:`accel_pulses`) whose mean response has each vehicle's own thrust-direction
+drift differenced out; one pulse's single sample mostly measured that drift.
 
-Wall time per autopilot (persona and SITL together): PX4 ~100 s, ArduCopter ~115 s (the real
+Wall time per autopilot (persona and SITL together): PX4 ~111 s (97 s before the four pulses), ArduCopter ~115 s (the real
 ArduCopter's EKF uses GPS only ~41 s after boot; the calibrated persona's too).
 
 Ports: PX4 SITL instance 0 uses the fixed 127.0.0.1:14540 (API) and 14550 (GCS link); the probe binds
@@ -492,6 +494,71 @@ def fly_loops(api: Mav, sps: Setpoints, response, kinds) -> dict:
     return out
 
 
+# ==================================================================================== the acceleration pulses
+#: The acceleration pulses (PX4): a_x = sign x PULSE_ACC_M_S2 (north, NED; a_y = a_z = 0) for PULSE_S,
+#: then 0, each from a position hold. The signs alternate + - - +: a vehicle's constant
+#: thrust-direction error (and a linear trend of it) drifts it the same way after every pulse and
+#: cancels in the mean of sign x (v - v before), which is then the response to the pulse alone.
+PULSE_SIGNS = (1.0, -1.0, -1.0, 1.0)
+PULSE_ACC_M_S2 = 1.0
+PULSE_S = 1.0
+PULSE_FIRST_HOLD_S = 4.0     # s of position hold before the first pulse (after the velocity step)
+PULSE_HOLD_S = 2.5           # ... before each of the others (PX4's hold settles within ~2 s)
+PULSE_FIRST_WATCH_S = 5.0    # s watched after the first pulse starts (its velocity at 5 s)
+PULSE_WATCH_S = 2.2          # ... after each of the others
+PULSE_BASE_S = 0.3           # s before a pulse whose mean velocity is its baseline
+PULSE_GRID_S = 0.1           # s between the samples of the recorded mean response
+
+
+def accel_pulses(api: Mav, sps: Setpoints) -> dict:
+    """Fly :data:`PULSE_SIGNS` and measure (m/s, s from the pulse's start; v = LOCAL_POSITION_NED vx):
+
+    * the mean response R(t) = mean_k sign_k (v_k(t) - v_k(before)) over the pulses, the vehicle's
+      own drift cancelled: ``response_1s_m_s`` / ``response_2s_m_s`` are R's mean over 0.9-1.1 s and
+      1.9-2.1 s (the pulse's end; 1 s later, after the 1/s drag), ``response_pairs_1s_m_s`` the same
+      for the pairs (pulses 1+2, 3+4), ``response_se_1s_m_s`` / ``response_se_2s_m_s`` |pair A -
+      pair B| / 2, the standard error of R; ``response_m_s`` R on a PULSE_GRID_S grid from 0;
+    * the drift D(t) = mean_k (v_k(t) - v_k(before)) that cancelled: ``drift_1s_m_s`` (mean over
+      0.9-1.1 s; the vehicle's thrust-direction error, ~its size in m/s^2 times 1 - e^-1);
+    * of the first (+) pulse alone, as before: ``v_at_1s_m_s`` (one sample: response + drift +
+      wander), ``v_at_5s_m_s`` (4 s after the pulse), ``x_travel_5s_m``.
+    """
+    rs, ds, first = [], [], {}
+    grid = np.arange(0.0, PULSE_WATCH_S + 1e-9, 0.01)
+    for k, sign in enumerate(PULSE_SIGNS):
+        here = api.last("LOCAL_POSITION_NED")[1]
+        sps.set(hold((here.x, here.y, here.z)))
+        time.sleep(PULSE_FIRST_HOLD_S if k == 0 else PULSE_HOLD_S)
+        sps.set(lambda tt, s=sign: (ACC_MASK, (0, 0, 0), (0, 0, 0), (s * PULSE_ACC_M_S2 if tt < PULSE_S else 0.0, 0, 0)))
+        t_p = sps.t_fn
+        time.sleep(PULSE_FIRST_WATCH_S if k == 0 else PULSE_WATCH_S)
+        t, p, v = series(api, t_p - PULSE_BASE_S)
+        t = t - PULSE_BASE_S
+        if len(t) < 10 or not (t < 0.0).any():
+            raise AssertionError(f"acceleration pulse {k + 1}: too few LOCAL_POSITION_NED ({len(t)})")
+        base = v[t < 0.0, 0].mean()
+        dv = np.interp(grid, t, v[:, 0] - base)
+        rs.append(sign * dv)
+        ds.append(dv)
+        if k == 0:
+            after = t >= 0.0
+            first = {"v_at_1s_m_s": r3(np.interp(1.0, t, v[:, 0])), "v_at_5s_m_s": r3(np.interp(4.9, t, v[:, 0])),
+                     "x_travel_5s_m": r3(p[-1, 0] - p[after][0, 0])}
+    rs, ds = np.array(rs), np.array(ds)
+
+    def win(y, c):
+        return float(y[(grid >= c - 0.1) & (grid <= c + 0.1)].mean())
+    R, A, B = rs.mean(axis=0), rs[:2].mean(axis=0), rs[2:].mean(axis=0)
+    step = int(round(PULSE_GRID_S / 0.01))
+    return {**first,
+            "response_1s_m_s": r3(win(R, 1.0)), "response_2s_m_s": r3(win(R, 2.0)),
+            "response_pairs_1s_m_s": [r3(win(A, 1.0)), r3(win(B, 1.0))],
+            "response_se_1s_m_s": r3(abs(win(A, 1.0) - win(B, 1.0)) / 2.0),
+            "response_se_2s_m_s": r3(abs(win(A, 2.0) - win(B, 2.0)) / 2.0),
+            "response_m_s": [r3(x) for x in R[::step]],
+            "drift_1s_m_s": r3(win(ds.mean(axis=0), 1.0))}
+
+
 # ==================================================================================== PX4
 def probe_px4(api: Mav, gcs: Mav, started: float) -> dict:
     """The PX4 probe (~95 s). ``gcs`` was bound before the vehicle started (its GCS link shows the
@@ -617,26 +684,25 @@ def probe_px4(api: Mav, gcs: Mav, started: float) -> dict:
         t, p, v = series(api, t_h)
         out["hold"] = {**hold_stats(t, p, target), "vel_rms_m_s": [r3(x) for x in np.sqrt((v ** 2).mean(axis=0))]}
         # ---------------------------------------------------------------- velocity steps 1 m/s north
-        steps = []
-        for _ in range(1):
-            t_s = time.monotonic()
-            sps.set(lambda tt: (VEL_MASK, (0, 0, 0), (1.0 if tt < 4.0 else 0.0, 0, 0), (0, 0, 0)))
-            time.sleep(6.5)
-            steps.append(step_series(api, t_s, 1.0))
+        # PX4's velocity loop drives the *reported* velocity (its estimate, which wanders ~0.15-0.4 m/s
+        # off the true one) to the setpoint: the figures are the reported velocity over 3-4 s as it
+        # is, and the times at which it covered 10 % / 50 % of its own rise from the 0.5 s before the
+        # step (subtracting that start, as the ArduCopter probe does, would add the wander's value
+        # at the step to every figure)
+        t_s = time.monotonic()
+        sps.set(lambda tt: (VEL_MASK, (0, 0, 0), (1.0 if tt < 4.0 else 0.0, 0, 0), (0, 0, 0)))
+        time.sleep(6.5)
+        t, p, v = series(api, t_s - 0.5)
+        t = t - 0.5
+        v0 = v[t < 0.0, 0].mean() if (t < 0.0).any() else 0.0
         tt = np.linspace(0.0, 4.0, 201)
-        vx = np.mean([np.interp(tt, a, b) for a, b in steps], axis=0)
-        out["velocity_step"] = {"t10_s": r3(crossing(tt, vx, 0.1)), "t50_s": r3(crossing(tt, vx, 0.5)),
-                                "v_3_to_4_s": r3(vx[(tt >= 3) & (tt <= 4)].mean())}
-        # ---------------------------------------------------------------- acceleration pulse 1 m/s^2, 1 s
-        here = api.last("LOCAL_POSITION_NED")[1]
-        sps.set(hold((here.x, here.y, here.z)))
-        time.sleep(4.0)
-        t_p = time.monotonic()
-        sps.set(lambda tt: (ACC_MASK, (0, 0, 0), (0, 0, 0), (1.0 if tt < 1.0 else 0.0, 0, 0)))
-        time.sleep(5.0)
-        t, p, v = series(api, t_p)
-        out["accel_pulse"] = {"v_at_1s_m_s": r3(np.interp(1.0, t, v[:, 0])), "v_at_5s_m_s": r3(np.interp(4.9, t, v[:, 0])),
-                              "x_travel_5s_m": r3(p[-1, 0] - p[0, 0])}
+        vx = np.interp(tt, t, v[:, 0])
+        v34 = vx[(tt >= 3) & (tt <= 4)].mean()
+        rise = (vx - v0) / (v34 - v0) if v34 - v0 > 0.1 else np.zeros_like(vx)
+        out["velocity_step"] = {"t10_s": r3(crossing(tt, rise, 0.1)), "t50_s": r3(crossing(tt, rise, 0.5)),
+                                "v_3_to_4_s": r3(v34), "v_before_m_s": r3(v0)}
+        # ---------------------------------------------------------------- acceleration pulses +-1 m/s^2, 1 s
+        out["accel_pulse"] = accel_pulses(api, sps)
         # ---------------------------------------------------------------- the bridge's two loops
         out["loops"] = fly_loops(api, sps, PX4_SIH, ("reference", "measured"))
         # ---------------------------------------------------------------- non-finite setpoints
@@ -861,12 +927,16 @@ PX4_CHECKS = [
     ("takeoff_5m.landed_states", "eq", None, "ON_GROUND -> TAKEOFF -> IN_AIR"),
     ("hold.err_mean_m", "range", (0.15, 0.9), "position hold against the estimate: real 0.35-0.57 m mean (random)"),
     ("hold.err_max_m", "range", (0.3, 2.0), "... max 1.1-1.3 m"),
-    ("velocity_step.t10_s", "abs", 0.2, "dead time ~0.2 s"),
-    ("velocity_step.t50_s", "abs", 0.25, "62 % with T1 0.33 s"),
-    ("velocity_step.v_3_to_4_s", "abs", 0.2, "only ~0.83 of the step after 3-4 s (the integrator against the drag)"),
-    ("accel_pulse.v_at_1s_m_s", "range", (0.15, 0.75), "1 m/s^2 for 1 s, 0.2 s late, against 1/s of drag: "
-     "1 - e^-0.8 = 0.55 without the wander; real 0.19-0.68 (lab), 0.21 and 0.38 here: one sample of a "
-     "velocity that wanders by ~0.3 m/s RMS is held to the real spread, not to the real sample"),
+    ("velocity_step.t10_s", "abs", 0.2, "10 % of the reported velocity's own rise: dead time ~0.2-0.3 s"),
+    ("velocity_step.t50_s", "abs", 0.25, "50 % of it"),
+    ("velocity_step.v_3_to_4_s", "abs", 0.2, "only ~0.8-0.9 of the 1 m/s step reported after 3-4 s (the integrator "
+     "against the drag)"),
+    ("accel_pulse.response_1s_m_s", "abs", 0.15, "1 m/s^2 for 1 s against 1/s of drag, the vehicle's own drift "
+     "differenced out (+ - - + pulses): at the pulse's end real 0.48 m/s (pairs 0.50 / 0.46), the 0.3 s of "
+     "lag (1/MC_PITCH_P, SIH_T_TAU, 0.1 s of rate loop and pipeline) taken; the persona's spread over seeds "
+     "0.05 m/s (mean 0.50), 3 x that against the recording, ~2 x against a live run with its own"),
+    ("accel_pulse.response_2s_m_s", "abs", 0.2, "... 1 s after it, what the 1/s drag left: real 0.29 m/s, the "
+     "persona 0.33 (spread 0.07: the wander over 2 s)"),
     ("accel_pulse.v_at_5s_m_s", "range", (-0.6, 0.6), "4 s after the pulse the 1/s drag has taken its velocity "
      "(e^-4): what is left is the estimate's wander (real -0.41, -0.27); a vehicle without the drag keeps ~0.6-1"),
     ("non_finite.one_field_invalid_texts", "eq", None, "one non-finite field: accepted silently"),
@@ -1097,17 +1167,18 @@ def ardupilot_runs(request, tmp_path_factory) -> dict:
     return runs("ardupilot", tmp_path_factory.mktemp("ardupilot-sitl"), _live_selected(request, "ardupilot"))
 
 
-#: The PX4 persona passes 49 of the 50 PX4 checks. The one it fails is a single sample:
-#: accel_pulse.v_at_1s_m_s, 0.92-0.93 m/s against the real 0.38 (range 0.15-0.75). Both vehicles have a
-#: constant thrust-direction error that an acceleration-only setpoint does not correct: the real SITL's
-#: drifted backwards after the pulse (v at 5 s -0.27 m/s, which puts v(1 s) at 0.38 instead of the
-#: 1 - e^-0.8 = 0.55 of lag and drag alone); the persona's, drawn from sysid 1's seed, points forwards
-#: and adds ~0.4 m/s. A fair check takes the drift out (e.g. a +1 and a -1 pulse, differenced), which
-#: needs the probe changed and the fixture re-recorded: not done yet. Not strict: the hold and loop
-#: checks are single random samples too, and a lucky run must not turn CI red.
+#: The PX4 persona passes 49 of the 51 PX4 checks against the recording of 2026-12-22 (and the
+#: acceleration pulse, now differenced, in every run: 0.53 / 0.49 m/s against real 0.48 / 0.53 / 0.55).
+#: Two still fail: takeoff_5m.loiter_s (persona 11.5 s, real 8.83-9.35 s: PX4 SIH switches to
+#: AUTO.LOITER with IN_AIR, 0.8 m below the altitude; the persona, deliberately, only 0.15 m below it,
+#: and with the takeoff's climb now as slow as SIH's (t90 9.7 s, real 8.8-9.3 s) that costs more than
+#: the 1.5 s tolerance) and loops.measured.err_mean_m (persona 3.1-3.7 m, real 5.8-6.9 m in four runs:
+#: the persona's constant thrust-direction error, 0.2 m/s^2, is about half of SIH's). Not strict: the
+#: hold and loop checks are single random samples, and a lucky run must not turn CI red.
 NOT_YET_CALIBRATED = pytest.mark.xfail(strict=False, raises=AssertionError,
-                                       reason="PX4 persona: 49 of 50 checks; the acceleration pulse's single "
-                                              "sample carries each vehicle's own thrust-direction error")
+                                       reason="PX4 persona: 49 of 51 checks; takeoff_5m.loiter_s (Hold 0.15 m "
+                                              "below the altitude, SIH's at 0.8 m) and loops.measured (its "
+                                              "thrust-direction error about half of SIH's)")
 
 
 def _report(name: str, result: dict) -> None:
@@ -1135,6 +1206,7 @@ def _live(autopilot: str, got: dict, checks) -> None:
         if got["real_error"] is not None:
             raise got["real_error"]          # tests/sitl.py's skip (outside CI) or failure
         pytest.fail("no real run")
+    _report(f"{autopilot} persona", got["persona"])
     _report(f"{autopilot} real SITL", got["real"])
     bad = compare(got["persona"], got["real"], checks, f"{autopilot} persona vs live SITL")
     assert not bad, "\n".join(bad)
