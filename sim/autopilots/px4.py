@@ -46,7 +46,8 @@ Calibrated against PX4 SIH (tests/test_persona_calibration.py, tests/fixtures/px
 * Takeoff (navigator/FlightTaskAuto's TakeoffHandling): motors spool up for COM_SPOOLUP_TIME after
   arming, the takeoff starts :data:`TAKEOFF_READY_S` later ("Takeoff detected", landed_state
   TAKEOFF), the climb-rate setpoint ramps over MPC_TKO_RAMP_T from the zero-thrust value
-  g / MPC_Z_VEL_P_ACC (down) to MPC_TKO_SPEED, then slows with MPC_Z_P near the altitude;
+  g / MPC_Z_VEL_P_ACC (down) to MPC_TKO_SPEED, upwards no faster than :data:`TAKEOFF_CLIMB_ACC_M_S2`,
+  braking with :data:`TAKEOFF_BRAKE_ACC_M_S2` (both fitted) and MPC_Z_P near the altitude;
   landed_state IN_AIR within NAV_MC_ALT_RAD (as measured), the switch to Hold within
   TAKEOFF_DONE_TOL_M (0.15 m; on SIH it comes with IN_AIR, but the heartbeat's 1 s resolution
   does not tell, and the fleet's tests expect the takeoff altitude reached in Hold).
@@ -85,6 +86,14 @@ TEXT_BOOT_S = 2.5                 # STATUSTEXT held back until
 GLOBAL_BOOT_S = 3.0               # GLOBAL_POSITION_INT from
 TEXT_QUEUE_LEN = 8                # texts held back at most (uORB mavlink_log ORB_QUEUE_LENGTH)
 TAKEOFF_READY_S = 0.8             # s from spool-up done to the takeoff ramp (navigator + land detector; measured)
+#: m/s^2: PX4's smoothed takeoff trajectory (no single parameter), fitted to PX4 SIH: 0.5 -> 4.5 m of
+#: a 5 m takeoff in 4.2 s (t10 4.7-5.0 s, t90 8.8-9.2 s after arming), climbing at most 1.27-1.32 m/s
+#: although MPC_TKO_SPEED is 1.5, IN_AIR (0.8 m to go) 0.4 s before t90; the ramp alone gave t90
+#: 7.6-7.9 s and 1.5 m/s. Once the ramp crosses zero the climb rate rises at most
+#: TAKEOFF_CLIMB_ACC_M_S2, and it brakes towards the altitude as sqrt(2 TAKEOFF_BRAKE_ACC_M_S2 d)
+#: (d m to go; MPC_Z_P d where that is less)
+TAKEOFF_CLIMB_ACC_M_S2 = 0.6
+TAKEOFF_BRAKE_ACC_M_S2 = 0.25
 EVENT_MARK = "\t"                 # PX4 ends the texts of its events interface in a tab
 GRAVITY = 9.80665
 HEARTBEAT_ID = mavlink.MAVLINK_MSG_ID_HEARTBEAT
@@ -293,7 +302,9 @@ class Px4Persona(Persona):
 
     def _takeoff_setpoint(self, now: float) -> None:
         """The takeoff's climb: xy held, the climb rate min(MPC_TKO_SPEED, MPC_Z_P * distance)
-        bounded by the ramp (NED: vz >= ramp(t), from g / MPC_Z_VEL_P_ACC down to -MPC_TKO_SPEED)."""
+        bounded by the ramp (NED: vz >= ramp(t), from g / MPC_Z_VEL_P_ACC down to -MPC_TKO_SPEED),
+        which after its zero crossing rises (upwards) at most TAKEOFF_CLIMB_ACC_M_S2 (m/s^2), and
+        by sqrt(2 TAKEOFF_BRAKE_ACC_M_S2 d) with d m still to climb."""
         d, i, P, target = self.dyn, self.i, self.params, self.takeoff_target
         tko = P["MPC_TKO_SPEED"]
         v0 = GRAVITY / max(P["MPC_Z_VEL_P_ACC"], 0.01)
@@ -301,9 +312,13 @@ class Px4Persona(Persona):
             ramp = v0
         else:
             T = P["MPC_TKO_RAMP_T"]
-            f = 1.0 if T <= 0.0 else min(1.0, (now - self.tko_ramp_start) / T)
+            tr = now - self.tko_ramp_start
+            f = 1.0 if T <= 0.0 else min(1.0, tr / T)
             ramp = v0 + (-tko - v0) * f
-        vz = max(-tko, min(tko, P["MPC_Z_P"] * (target[2] - d.pos[i, 2])))
+            t_zero = T * v0 / (v0 + tko)            # s, the ramp's zero crossing
+            ramp = max(ramp, -TAKEOFF_CLIMB_ACC_M_S2 * max(0.0, tr - t_zero))
+        togo = float(target[2] - d.pos[i, 2])      # m (NED: < 0 below the target)
+        vz = math.copysign(min(tko, P["MPC_Z_P"] * abs(togo), math.sqrt(2.0 * TAKEOFF_BRAKE_ACC_M_S2 * abs(togo))), togo)
         d.set_setpoint(i, pos=(target[0], target[1], math.nan), vel=(0.0, 0.0, max(vz, ramp)))
 
     def _cmd_reposition(self, p, now):

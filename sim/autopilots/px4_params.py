@@ -111,15 +111,26 @@ EST_VEL_WANDER_SETTLE_S = 8.0
 EST_TILT_ACC_M_S2 = 0.1
 EST_TILT_TAU_S = 20.0
 EST_TILT_BIAS_M_S2 = 0.2       # m/s^2, its constant part (direction per vehicle)
+#: The acceleration's lag beyond 1 / MC_PITCH_P and SIH_T_TAU: PX4's rate loop, mixer and uORB hops
+#: between an offboard acceleration and SIH's thrust (no PX4 parameter). Measured on PX4 SIH with the
+#: probe's +-1 m/s^2 pulses, their own drift differenced out (tests/fixtures/px4_sitl_probe.json,
+#: accel_pulse.response_m_s, 2026-12-22): the velocity answers ~0.1 s later than those two lags alone
+#: predict (0.12 m/s at 0.4 s where they give 0.19; 0.48 m/s at 1 s where they give 0.55; the peak,
+#: 0.56 m/s, at 1.2 s). Best fit: a 0.1 s dead time in front of the two lags (rms 0.008-0.026 m/s
+#: over 0-2.2 s, drag 1.1-1.0 1/s); the point mass has lags, not dead times, so it is a third 0.1 s
+#: of lag, added to SIH_T_TAU's (rms 0.027 m/s; velocity at 1 s 0.495 m/s, 2 s 0.327 m/s over 24
+#: seeds, real 0.48 / 0.285). It also moves the velocity step's t10 from 0.20 to 0.26 s (real 0.32-0.34).
+ACC_PIPELINE_LAG_S = 0.1
 
 
 def limits(p) -> Dict[str, float]:
     """Field values for :meth:`sim.dynamics.Limits.set_values` (SI units: m/s, m/s^2, rad, 1/s, s)
     from a store of the parameters above, including PX4 SIH's airframe (drag SIH_KDV / SIH_MASS,
-    the acceleration lags 1 / MC_PITCH_P and SIH_T_TAU) and EKF2's velocity error."""
+    the acceleration lags 1 / MC_PITCH_P and SIH_T_TAU + ACC_PIPELINE_LAG_S) and EKF2's velocity error."""
     mass = max(p["SIH_MASS"], 1e-3)
     return dict(
-        drag=p["SIH_KDV"] / mass, int_sep=math.inf, acc_tau=1.0 / max(p["MC_PITCH_P"], 0.1), acc_tau2=p["SIH_T_TAU"],
+        drag=p["SIH_KDV"] / mass, int_sep=math.inf, acc_tau=1.0 / max(p["MC_PITCH_P"], 0.1),
+        acc_tau2=p["SIH_T_TAU"] + ACC_PIPELINE_LAG_S,
         wander_xy=EST_VEL_WANDER_XY_M_S, wander_z=EST_VEL_WANDER_Z_M_S, wander_tau=EST_VEL_WANDER_TAU_S,
         wander_xy0=EST_VEL_WANDER_XY0_M_S, wander_settle=EST_VEL_WANDER_SETTLE_S,
         tilt_err=EST_TILT_ACC_M_S2, tilt_tau=EST_TILT_TAU_S, tilt_bias=EST_TILT_BIAS_M_S2,
