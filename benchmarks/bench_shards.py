@@ -62,6 +62,9 @@ sys.path.insert(0, str(ROOT))
 
 from gcs.cli.fleet_process import FleetProcess  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_fly import bare_loop_p99  # noqa: E402  (the same baseline loop as bench_fly's)
+
 #: groups per chain of the group graph: G_{k-1} -> G_k inside a chain. One chain of 50 groups failed
 #: the sampled loop's certified minima from the 13th group on (errors grow along a long chain); in
 #: chains of 5 the 4th group's collision certificate is a level set of radius 0.6 mm, which the
@@ -214,22 +217,6 @@ def cpu_delta(a: dict | None, b: dict | None, dt: float) -> dict | None:
     return {"cores": (b["total"] - a["total"]) / dt, "main_thread_cores": (b["main"] - a["main"]) / dt,
             "other_threads_cores": max(0.0, (b["total"] - a["total"]) - (b["main"] - a["main"])) / dt,
             "threads_cores": {k: round(v, 4) for k, v in sorted(th.items(), key=lambda kv: -kv[1]) if v > 0.0005}}
-
-
-def bare_loop_p99(rate: float, seconds: float = 3.0) -> float:
-    """Baseline: p99 period (s) of an asyncio loop that only sleeps to the same fixed-rate schedule
-    as the bridge's tick, on this machine now (timer and scheduler jitter, no work)."""
-    async def run():
-        dt, periods = 1.0 / rate, []
-        nxt = last = time.monotonic()
-        while len(periods) < seconds * rate:
-            nxt += dt
-            await asyncio.sleep(max(0.0, nxt - time.monotonic()))
-            now = time.monotonic()
-            periods.append(now - last)
-            last = now
-        return sorted(periods)[int(0.99 * (len(periods) - 1))]
-    return asyncio.run(run())
 
 
 def free_port() -> int:
