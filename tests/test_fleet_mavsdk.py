@@ -57,7 +57,9 @@ def test_mavsdk_full_flight():
             assert off.is_active()
             time.sleep(3.0)
             pv = tel.position_velocity_ned()
-            assert pv.velocity.north_m_s == pytest.approx(1.5, abs=0.3)
+            # PX4 SIH reports only ~0.8-0.9 of a velocity step after 3-4 s (its velocity integrator
+            # against SIH's 1/s drag; tests/test_persona_calibration.py velocity_step.v_3_to_4_s)
+            assert pv.velocity.north_m_s == pytest.approx(0.85 * 1.5, abs=0.3)
             assert pv.position.north_m - n0 > 2.5
             off.stop()
             assert wait_until(lambda: tel.flight_mode() == FlightMode.HOLD, 3.0)
