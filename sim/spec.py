@@ -85,7 +85,7 @@ class FleetOptions:
     gps_offset_m: float = 0.0                 # std of a constant horizontal GNSS bias per vehicle
     signing_key: Optional[bytes] = None
     boot_delay_s: float = 1.5                 # first heartbeat after
-    arm_delay_s: float = 3.0                  # arming refused until this long after boot
+    arm_delay_s: Optional[float] = None       # arming refused until this long after boot (None: the persona's own)
     #: s of boot clock until the estimator has a position (ArduCopter: its EKF uses GPS; the origin,
     #: home and "ArduPilot Ready" come at the same fractions of it as on SITL); None: the
     #: autopilot's own timeline (ArduCopter 4.5.7 SITL: 41.3 s). The PX4 persona does not read it.

@@ -91,3 +91,46 @@ def demo_run(tmp_path_factory):
                         "--out", str(out), "--json"], cwd=str(root), env=env, capture_output=True, text=True,
                        timeout=240)
     return r, out
+
+
+# ================================================================ two workers (pytest-xdist)
+#: Modules that fly real SITL (fixed ports 14540+i, 5760+10i; one set of instances at a time) or
+#: share one real-SITL run between their tests: one xdist group, run by one worker, first.
+SITL_MODULES = {"test_persona_calibration", "test_sitl_filter", "test_sitl_flights", "test_sitl_launcher"}
+
+
+def _xdist_group(item) -> str:
+    """The unit of work one xdist worker runs whole: "sitl" for every real-SITL test, "demo_run"
+    for the tests that share the session's demo flight (:func:`demo_run`), else the test's module
+    (its module-scoped fixtures are then built once)."""
+    module = item.module.__name__.rsplit(".", 1)[-1] if item.module is not None else item.path.stem
+    if module in SITL_MODULES or item.get_closest_marker("sitl") is not None:
+        return "sitl"
+    if "demo_run" in getattr(item, "fixturenames", ()):
+        return "demo_run"
+    return module
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """With ``-n 2 --dist loadgroup`` (the README's test command, .ci/run), every test gets the
+    xdist group of :func:`_xdist_group`, and the order that keeps both workers busy: the real-SITL
+    group first (about 20 min, mostly waiting on real time), then the fast modules, then the other
+    end-to-end modules. pytest-xdist hands its first units round-robin and the rest to whichever
+    worker is free, so the SITL worker's first share is the small modules and the other worker
+    takes the fleet flights. Without xdist nothing changes."""
+    if not config.pluginmanager.hasplugin("xdist") or config.getoption("dist", "no") != "loadgroup":
+        return
+    groups = {}
+    for item in items:
+        g = _xdist_group(item)
+        groups.setdefault(g, []).append(item)
+        item.add_marker(pytest.mark.xdist_group(g))
+
+    def rank(g: str) -> int:
+        if g == "sitl":
+            return 0
+        heavy = any(it.get_closest_marker(m) is not None for it in groups[g] for m in ("e2e", "slow"))
+        return 2 if heavy else 1
+    order = sorted(groups, key=rank)          # stable: collection order within each rank
+    items[:] = [it for g in order for it in groups[g]]

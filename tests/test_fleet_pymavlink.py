@@ -56,8 +56,11 @@ def test_full_flow_offboard_and_failsafe():
         c.wait(lambda m: seen.add(m.custom_mode) or m.custom_mode == pm.HOLD.custom_mode and
                pm.TAKEOFF.custom_mode in seen, 10.0, ("HEARTBEAT",))
         assert pm.TAKEOFF.custom_mode in seen
+        # like PX4 SIH: Hold (AUTO.LOITER) with IN_AIR within NAV_MC_ALT_RAD (0.8 m), still climbing
         lp = c.wait_type("LOCAL_POSITION_NED", 2.0)
-        assert lp.z == pytest.approx(-2.5, abs=0.2)
+        assert -2.5 + 0.05 < lp.z < -2.5 + 0.8 + 0.3, lp.z
+        lp = c.wait(lambda m: abs(m.z + 2.5) < 0.2, 8.0, ("LOCAL_POSITION_NED",))
+        assert lp is not None, "the takeoff altitude not reached in Hold"
         hb = c.heartbeat(1)
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == M.MAV_STATE_ACTIVE
         x0 = lp.x

@@ -42,7 +42,9 @@ pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = str(ROOT / "missions" / "sitl-px4.yaml")
-WORKERS = 7                      # flights at a time (each: a fleet and a bridge, mostly waiting)
+#: flights at a time (each: a fleet and a bridge, mostly waiting); 4 when another pytest-xdist worker
+#: flies real SITL next to this one (the README's ``-n 2``)
+WORKERS = 4 if os.environ.get("PYTEST_XDIST_WORKER") else 7
 
 # phase -> (what in the flight's output starts it, seconds to wait after it, the flight's phase name)
 PHASES = {

@@ -148,8 +148,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--latency", type=_nonneg, default=0.0, metavar="MS", help="added one-way latency on every vehicle")
     g.add_argument("--signing-key", metavar="HEX|@FILE", help="MAVLink 2 signing key (32 bytes)")
     g.add_argument("--boot-delay", type=_nonneg, default=1.5, metavar="S", help="first heartbeat after (default 1.5)")
-    g.add_argument("--arm-delay", type=_nonneg, default=3.0, metavar="S",
-                   help="arming refused until this long after boot (default 3)")
+    g.add_argument("--arm-delay", type=_nonneg, default=None, metavar="S",
+                   help="arming refused until this long after boot (default: the autopilot's, PX4 2.5 s after "
+                        "its first heartbeat as measured on SIH, ArduCopter 3 s)")
     g.add_argument("--ekf-delay", type=_nonneg, default=None, metavar="S",
                    help="ardupilot: the EKF uses GPS (LOCAL_POSITION_NED, GUIDED arming) S s after boot, its "
                         "origin and 'ArduPilot Ready' at the same fractions of S as on SITL (default: the real "

@@ -39,7 +39,6 @@ __all__ = ["Persona", "RtlPhase"]
 INT32_MAX = 2**31 - 1
 DEG_E7 = targets.DEG_E7         # COMMAND_INT carries degrees * 1e7
 FORCE_DISARM_MAGIC = 21196      # MAV_CMD_COMPONENT_ARM_DISARM param2 to force a disarm (MAVLink spec)
-TAKEOFF_DONE_TOL_M = 0.15       # takeoff complete this close to the target altitude
 RTL_CLIMB_TOL_M = 0.5           # RTL climb complete this close to the return altitude
 RTL_ARRIVE_TOL_M = 1.0          # horizontal distance to home at which RTL stops returning
 MIN_DECEL_M_S2 = 0.1            # floor of the braking decelerations (a parameter of 0 would divide by 0)
@@ -129,9 +128,10 @@ class Persona:
         mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: "_cmd_reboot",
     }
     compid = mavlink.MAV_COMP_ID_AUTOPILOT1
+    ARM_DELAY_S = 3.0                  # s, arming refused this long after boot unless the fleet says
 
     def __init__(self, fleet, index: int, sysid: int, name: str, home: Tuple[float, float, float],
-                 faults: FaultSpec, boot_delay_s: float, arm_delay_s: float, position_rate_hz: float,
+                 faults: FaultSpec, boot_delay_s: float, arm_delay_s: Optional[float], position_rate_hz: float,
                  params: Optional[Dict[str, float]] = None):
         self.fleet = fleet
         self.dyn = fleet.dyn
@@ -141,7 +141,7 @@ class Persona:
         self.home = tuple(float(x) for x in home)
         self.faults = faults
         self.boot_delay_s = boot_delay_s
-        self.arm_delay_s = arm_delay_s
+        self.arm_delay_s = self.ARM_DELAY_S if arm_delay_s is None else arm_delay_s
         self.position_rate_hz = position_rate_hz
         self.param_overrides = dict(params or {})
         self.links: List = []                            # VehicleLink, set by the fleet

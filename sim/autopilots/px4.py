@@ -48,9 +48,9 @@ Calibrated against PX4 SIH (tests/test_persona_calibration.py, tests/fixtures/px
   TAKEOFF), the climb-rate setpoint ramps over MPC_TKO_RAMP_T from the zero-thrust value
   g / MPC_Z_VEL_P_ACC (down) to MPC_TKO_SPEED, upwards no faster than :data:`TAKEOFF_CLIMB_ACC_M_S2`,
   braking with :data:`TAKEOFF_BRAKE_ACC_M_S2` (both fitted) and MPC_Z_P near the altitude;
-  landed_state IN_AIR within NAV_MC_ALT_RAD (as measured), the switch to Hold within
-  TAKEOFF_DONE_TOL_M (0.15 m; on SIH it comes with IN_AIR, but the heartbeat's 1 s resolution
-  does not tell, and the fleet's tests expect the takeoff altitude reached in Hold).
+  landed_state IN_AIR within NAV_MC_ALT_RAD (as measured) and, with it, the switch to Hold
+  (AUTO.LOITER), whose position setpoint is the takeoff altitude: like PX4 SIH the vehicle is
+  still climbing its last 0.8 m in Hold (probe: loiter_s 8.83 s after arming, t90 9.25 s).
 * Setpoints as PX4's mavlink_receiver reads them: a non-finite field is that field not set; a
   target with no finite position, velocity or acceleration is "SET_POSITION_TARGET_LOCAL_NED
   invalid" (every message) and does not count as a stream.
@@ -70,7 +70,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink import px4 as pm
 from sim.autopilots import messages, px4_params as pp
-from sim.autopilots.base import TAKEOFF_DONE_TOL_M, Persona, RtlPhase
+from sim.autopilots.base import Persona, RtlPhase
 from sim.autopilots.targets import FORCE, FRAME, NAN3, NON_FINITE, VECTOR_BITS, Target, TargetRules
 from sim.autopilots.params import RangePolicy
 from sim.spec import AutopilotKind
@@ -83,7 +83,7 @@ STREAMS_BOOT_S = 0.4              # telemetry starts (before the first heartbeat
 HEARTBEAT_BOOT_S = 1.2            # first HEARTBEAT (and GPS_GLOBAL_ORIGIN, once)
 HOME_BOOT_S = 2.2                 # HOME_POSITION set
 TEXT_BOOT_S = 2.5                 # STATUSTEXT held back until
-GLOBAL_BOOT_S = 3.0               # GLOBAL_POSITION_INT from
+GLOBAL_BOOT_S = 2.6               # GLOBAL_POSITION_INT from (SIH: 2.51-2.69 s)
 TEXT_QUEUE_LEN = 8                # texts held back at most (uORB mavlink_log ORB_QUEUE_LENGTH)
 TAKEOFF_READY_S = 0.8             # s from spool-up done to the takeoff ramp (navigator + land detector; measured)
 #: m/s^2: PX4's smoothed takeoff trajectory (no single parameter), fitted to PX4 SIH: 0.5 -> 4.5 m of
@@ -125,6 +125,8 @@ class Px4Persona(Persona):
     SET_MODE_ACK_COMMAND = mavlink.MAV_CMD_DO_SET_MODE
     DISARM_REFUSED = (mavlink.MAV_RESULT_DENIED, "Disarming denied: not landed")
     BOOT_MODE, LAND_MODE, RTL_MODE = pm.HOLD, pm.LAND, pm.RTL
+    #: s after the first heartbeat until the health checks pass (SIH: arming accepted 2.36-2.62 s after it)
+    ARM_DELAY_S = 2.5
     COMMAND_HANDLERS = {**Persona.COMMAND_HANDLERS, mavlink.MAV_CMD_DO_REPOSITION: "_cmd_reposition"}
     FIXED_RATE_STREAMS = (HEARTBEAT_ID,)
     ACK_COPIES = {mavlink.MAV_CMD_DO_SET_MODE: 2}
@@ -444,7 +446,7 @@ class Px4Persona(Persona):
             dist = abs(d.pos[i, 2] - self.takeoff_target[2])
             if self.tko_ramp_start is not None and not self.tko_reached and dist < P["NAV_MC_ALT_RAD"]:
                 self.tko_reached = True          # the takeoff item is reached: landed_state IN_AIR
-            if self.tko_reached and dist < TAKEOFF_DONE_TOL_M:
+            if self.tko_reached:                 # SIH: Hold with IN_AIR, still climbing to the altitude
                 self.hold_target = self.takeoff_target.copy()
                 self.tko_reached = False
                 self.mode = pm.HOLD

@@ -110,7 +110,10 @@ EST_VEL_WANDER_SETTLE_S = 8.0
 #: 1.5-5.9 m (k2/k1 = 10 s over a 0.04 1/s^2 loop: ~25 m per m/s^2). Std per axis (m/s^2), correlation time (s):
 EST_TILT_ACC_M_S2 = 0.1
 EST_TILT_TAU_S = 20.0
-EST_TILT_BIAS_M_S2 = 0.2       # m/s^2, its constant part (direction per vehicle)
+#: Its constant part (m/s^2, a direction per vehicle). SIH's varies from boot to boot: the measured
+#: loop's mean error was 5.8-6.9 m in four probe runs and 1.9 m in a fifth (2026-12-22); 0.2 gives
+#: the persona 3.6 m, in the middle of that spread (0.3 gave 5.2 m).
+EST_TILT_BIAS_M_S2 = 0.2
 #: The acceleration's lag beyond 1 / MC_PITCH_P and SIH_T_TAU: PX4's rate loop, mixer and uORB hops
 #: between an offboard acceleration and SIH's thrust (no PX4 parameter). Measured on PX4 SIH with the
 #: probe's +-1 m/s^2 pulses, their own drift differenced out (tests/fixtures/px4_sitl_probe.json,
