@@ -113,14 +113,15 @@ def _xdist_group(item) -> str:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
-    """With ``-n 2 --dist loadgroup`` (the README's test command, .ci/run), every test gets the
+    """With ``-n 2`` (the README's test command, .ci/run; pyproject's addopts add ``--dist loadgroup
+    --no-loadscope-reorder``: units whole, in this order, not largest first), every test gets the
     xdist group of :func:`_xdist_group`, and the order that keeps both workers busy: the real-SITL
     group first (about 20 min, mostly waiting on real time), then the fast modules, then the other
     end-to-end modules. pytest-xdist hands its first units round-robin and the rest to whichever
     worker is free, so the SITL worker's first share is the small modules and the other worker
     takes the fleet flights. Without xdist nothing changes."""
-    if not config.pluginmanager.hasplugin("xdist") or config.getoption("dist", "no") != "loadgroup":
-        return
+    if not hasattr(config, "workerinput") or config.getoption("dist", "no") != "loadgroup":
+        return                                 # not an xdist worker (a plain run keeps its order)
     groups = {}
     for item in items:
         g = _xdist_group(item)
