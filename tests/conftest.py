@@ -120,7 +120,7 @@ def pytest_collection_modifyitems(config, items):
     end-to-end modules. pytest-xdist hands its first units round-robin and the rest to whichever
     worker is free, so the SITL worker's first share is the small modules and the other worker
     takes the fleet flights. Without xdist nothing changes."""
-    if not hasattr(config, "workerinput") or config.getoption("dist", "no") != "loadgroup":
+    if not hasattr(config, "workerinput") or not getattr(config.option, "loadgroup", False):
         return                                 # not an xdist worker (a plain run keeps its order)
     groups = {}
     for item in items:
