@@ -190,6 +190,51 @@ def test_a_process_given_another_partition_is_refused_at_the_barrier(demo):
     assert a.dropped["partition mismatch"] > 0 and b.dropped["partition mismatch"] > 0
 
 
+def test_a_process_with_other_settings_is_refused_at_the_barrier_naming_them(demo):
+    """Same partition, another rate (and the same mission digest): both ends refuse at the first
+    barrier, in one line naming the option with both values; a third value set matches and passes."""
+    port = _port()
+    names, part = demo.top.follower_names, Partition.of_mission("A=G1,G3;B=G2", demo)
+    ours = {"mission": "0123456789abcdef", "rate_hz": 20.0, "loop": "reference", "batch": False}
+    a = Share("demo-uav", "A", part, names, demo.dyn.n, listen=[f"tcp/127.0.0.1:{port}"], agree=ours)
+    b = Share("demo-uav", "B", part, names, demo.dyn.n, connect=[f"tcp/127.0.0.1:{port}"],
+              agree={**ours, "rate_hz": 50.0})
+    with a, b:
+        async def both():
+            return await asyncio.gather(a.barrier("connected", 10.0), b.barrier("connected", 10.0),
+                                        return_exceptions=True)
+        t = time.monotonic()
+        ra, rb = asyncio.run(both())
+        assert time.monotonic() - t < 8
+    for r, who, theirs, vals in ((ra, "shard A", "B", "rate_hz 50.0, ours 20.0"),
+                                 (rb, "shard B", "A", "rate_hz 20.0, ours 50.0")):
+        assert isinstance(r, FlightError), r
+        msg = str(r)
+        assert msg.startswith(f"{who}: {theirs} flies other settings ({vals})") and "same mission file" in msg, msg
+        assert "\n" not in msg
+    assert a.dropped["options mismatch"] > 0 and b.dropped["options mismatch"] > 0
+    port = _port()
+    a = Share("demo-uav", "A", part, names, demo.dyn.n, listen=[f"tcp/127.0.0.1:{port}"], agree=ours)
+    b = Share("demo-uav", "B", part, names, demo.dyn.n, connect=[f"tcp/127.0.0.1:{port}"], agree=dict(ours))
+    with a, b:
+        async def both_ok():
+            return await asyncio.gather(a.barrier("connected", 10.0), b.barrier("connected", 10.0))
+        asyncio.run(both_ok())
+
+
+def test_phase_options_are_validated_at_the_boundary(demo):
+    ok = decode(encode_phase("B", 1, 4, "formation", ["A"], opts={"rate_hz": 20.0, "loop": "pva", "entry": True}),
+                demo.dyn.n)
+    assert ok.opts == {"entry": True, "loop": "pva", "rate_hz": 20.0}
+    plain = encode_phase("B", 1, 4, "formation", ["A"])
+    for bad in (b'"opts":[1]', b'"opts":{"rate":NaN}', b'"opts":{"a b":1}', b'"opts":{"x":[1]}',
+                b'"opts":{"x":"' + b"y" * 65 + b'"}'):
+        body = plain.replace(b'"phase"', bad + b',"phase"', 1)
+        with pytest.raises(Exception) as e:
+            decode(body, demo.dyn.n)
+        assert getattr(e.value, "reason", None) == "garbage", bad
+
+
 def test_a_group_hold_reaches_the_groups_onboard_member(demo):
     names = demo.top.follower_names
     part = Partition.of_mission(SPEC, demo)

@@ -64,6 +64,28 @@ HEARTBEATS_MISSED = 3           # heartbeat periods without one before a link co
 SHARD_SILENT_S = 3.0            # sharded: a shard silent this long (3 of its 1-Hz keepalives) is gone
 
 
+def agreed_settings(mission, opt: FlyOptions) -> dict:
+    """What every process of a sharded flight must share, carried in its phase samples and compared
+    at each barrier (:class:`gcs.bridge.share.Share`, ``agree``): the mission file's digest (16 hex
+    digits of SHA-256 of its bytes: the topology, formations, gains and r_min are in it; a vehicle
+    URL that differs per process is given with ``--connect``), and the options the loop and its
+    certificate rest on: the rate (the sampled loop's period), the loop, the formation's duration,
+    altitude and tolerance, the entry, stale_after, the shared states' assumed latency and batch mode.
+    Not compared: the setpoint mode and the autopilot (a process may fly other vehicles) and the
+    local failsafe choices (--on-stale, --on-rmin, --on-finish)."""
+    import hashlib
+    try:
+        with open(mission.path, "rb") as fh:
+            digest = hashlib.sha256(fh.read()).hexdigest()[:16]
+    except (OSError, TypeError):
+        digest = "unreadable"
+    so = opt.shard
+    return {"mission": digest, "rate_hz": float(opt.rate_hz), "loop": opt.loop.value,
+            "duration_s": float(opt.duration_s), "altitude_m": float(opt.altitude_m),
+            "tolerance_m": float(opt.tolerance_m), "entry": bool(opt.entry), "stale_after_s": float(opt.stale_after_s),
+            "share_latency_s": float(so.share_latency_s), "batch": bool(so.batch)}
+
+
 class Flight:
     """One flight of ``mission`` with ``opt``; ``transport`` None: the one ``opt.backend`` names."""
 
@@ -133,12 +155,14 @@ class Flight:
         if opt.shard is not None:
             from gcs.bridge.share import Share
             so = opt.shard
+            self.agreed = agreed_settings(mission, opt)
+            self.shard_record["agreed"] = dict(self.agreed)
             # every remote agent, not only the in-neighbours: the distance monitor and the safety
             # filter need the other shards' vehicles too (a subscription by region would scale better)
             try:
                 self.share = Share(mission.name, so.name, self.partition, top.follower_names, mission.dyn.n,
                                    listen=so.listen, connect=so.connect, needs=None, batch=so.batch,
-                                   max_future_s=max(0.5, so.t0_lead_s + 0.5))
+                                   max_future_s=max(0.5, so.t0_lead_s + 0.5), agree=self.agreed)
             except (InputError, FlightError):
                 raise
             except Exception as exc:        # noqa: BLE001 - Zenoh could not open (a port taken): nothing flew

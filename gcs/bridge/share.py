@@ -63,7 +63,9 @@ a process of its own (a "shard" named F6 that owns F6 alone and no group); it pu
 key ``tvgf/<mission>/agent/F6`` in both modes (in batch mode the others subscribe to the onboard
 agents' keys as well as to the shards' batches). Every phase sample carries the digest of the
 sender's partition (:attr:`Partition.digest`; a process given another one is refused at the next
-barrier, :meth:`Share.check_partition`) and the groups it holds (:meth:`Share.hold`), so a group
+barrier, :meth:`Share.check_partition`), the settings every process must share (``agree``: the
+mission file's digest and the options the loop and its certificate rest on; a process given others
+is refused there too, naming them) and the groups it holds (:meth:`Share.hold`), so a group
 hold reaches the group's members in other processes.
 
 Flights (``tvgf fly --shard``, :mod:`gcs.bridge.flight`): the phase barriers, the common formation
@@ -153,7 +155,9 @@ class PhaseSample(NamedTuple):
     minus send wall: one-way latency + clock skew), for the two-way skew estimate
     (:meth:`Share.clock`); ``part`` the digest of the sender's partition (:attr:`Partition.digest`:
     every process of a flight must be given the same one); ``held`` the groups the sender holds
-    (a group hold, :meth:`Share.hold`, for the members of that group flown by other processes)."""
+    (a group hold, :meth:`Share.hold`, for the members of that group flown by other processes);
+    ``opts`` the mission digest and flight options every process must share (:class:`Share`'s
+    ``agree``: option name -> a string, a finite number or a bool)."""
 
     sender: str
     epoch: int
@@ -165,6 +169,7 @@ class PhaseSample(NamedTuple):
     off: dict | None = None
     part: str | None = None
     held: tuple[str, ...] | None = None
+    opts: dict | None = None
 
 
 # ---------------------------------------------------------------------------------------- keys
@@ -217,7 +222,7 @@ def encode_batch(sender: str, epoch: int, seq: int, n: int, records: Iterable[tu
 
 def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[str], *, wall: float | None = None,
                  t0: float | None = None, off: dict | None = None, part: str | None = None,
-                 held: Iterable[str] | None = None) -> bytes:
+                 held: Iterable[str] | None = None, opts: dict | None = None) -> bytes:
     """The payload of one phase sample: the sender has reached ``phase`` and heard ``seen`` there;
     optionally its wall clock (UNIX s), a proposed formation start t0 (UNIX s) and the one-way
     offsets it measured (shard -> s); see :class:`PhaseSample`."""
@@ -233,6 +238,8 @@ def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[s
         obj["part"] = str(part)
     if held:
         obj["held"] = sorted(held)
+    if opts:
+        obj["opts"] = dict(sorted(opts.items()))
     body = json.dumps(obj, separators=(",", ":")).encode()
     return _HEAD.pack(MAGIC, SCHEMA, KIND_PHASE, 0, len(s), epoch, seq, math.nan) + s + body
 
@@ -363,12 +370,21 @@ def decode(payload: bytes, n: int, keep: set | None = None) -> AgentSample | Pha
                                                                        for x in held):
                 raise Rejected("garbage", "phase held groups")
             held = tuple(held)
-        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]), wall, t0, off, part, held)
+        opts = obj.get("opts")
+        if opts is not None and not (isinstance(opts, dict) and len(opts) <= 32 and all(
+                isinstance(k, str) and _NAME.match(k) and _option_value(x) for k, x in opts.items())):
+            raise Rejected("garbage", "phase options")
+        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]), wall, t0, off, part, held, opts)
     raise Rejected("garbage", f"kind {kind}")
 
 
 _MAX_OFFSET_S = 3600.0        # a clock offset beyond an hour is a broken clock, not skew
 _WALL_RANGE = (1.0e9, 1.0e10)    # UNIX s: 2001 to 2286
+
+
+def _option_value(x) -> bool:
+    """One value of a phase sample's ``opts``: a bool, a finite number or a string of <= 64 characters."""
+    return isinstance(x, bool) or _finite_number(x) or (isinstance(x, str) and len(x) <= 64)
 
 
 def _finite_number(x) -> bool:
@@ -544,7 +560,7 @@ class Share:
     def __init__(self, mission: str, shard: str, partition: Partition, names: Sequence[str], n: int, *,
                  listen: Iterable[str] = (), connect: Iterable[str] = (), needs: Iterable[str] | None = None,
                  max_future_s: float = 0.5, inbox: int = 1 << 16, epoch: int | None = None,
-                 express: bool = False, batch: bool = False):
+                 express: bool = False, batch: bool = False, agree: dict | None = None):
         import zenoh
         self.mission, self.shard = _check_name("mission", mission), _check_name("shard", shard)
         if shard not in partition.shards:
@@ -554,6 +570,13 @@ class Share:
         self.label = f"{'agent' if shard in partition.onboard else 'shard'} {shard}"
         self.held_groups: set[str] = set()        # the groups we hold (announced in our phase samples)
         self.mismatched: dict[str, str] = {}      # process -> the partition digest it was given (not ours)
+        #: what every process of the flight must share (the mission's digest, the options the loop and
+        #: the certificate rest on), in every phase sample; a process that differs is refused
+        self.agree = {k: v for k, v in (agree or {}).items()}
+        bad = [k for k, v in self.agree.items() if not (_NAME.match(k) and _option_value(v))]
+        if bad or len(self.agree) > 32:
+            raise ValueError(f"agree: bad entries {bad}")
+        self.disagreed: dict[str, dict] = {}      # process -> {option: (theirs, ours)}
         self.index = {a: i for i, a in enumerate(self.names)}
         self.own = [i for i, a in enumerate(self.names) if partition.owner.get(a) == shard]
         self.needs = None if needs is None else set(needs)
@@ -648,7 +671,7 @@ class Share:
         off = {p: min(v) for p, v in self._offsets.items() if v}
         self._phase_pub.put(encode_phase(self.shard, self.epoch, self.phase_seq, phase, seen, wall=time.time(),
                                          t0=self.t0_proposed, off=off, part=self.partition.digest,
-                                         held=self.held_groups))
+                                         held=self.held_groups, opts=self.agree or None))
 
     # ------------------------------------------------------------------ receive
     def _newer(self, who: str, epoch: int, seq: int) -> bool:
@@ -673,6 +696,12 @@ class Share:
                 self.mismatched[got.sender] = got.part        # another partition: the next barrier aborts
                 self.dropped["partition mismatch"] += 1
                 return
+            if key == want and got.sender != self.shard and got.opts is not None and self.agree:
+                diff = {k: (got.opts.get(k), v) for k, v in self.agree.items() if got.opts.get(k) != v}
+                if diff:                                       # other options: the next barrier aborts
+                    self.disagreed[got.sender] = diff
+                    self.dropped["options mismatch"] += 1
+                    return
             if key != want or got.sender not in self.partition.shards or got.sender == self.shard:
                 self.dropped["not owner"] += 1
             elif not self._newer("shard/" + got.sender, got.epoch, got.seq):
@@ -804,7 +833,7 @@ class Share:
         a shard that was heard before has sent nothing for that long (its process is gone; shards
         send :meth:`keepalive` samples between barriers)."""
         start = time.monotonic()
-        while not self.barrier_step(phase, t) or self.mismatched:
+        while not self.barrier_step(phase, t) or self.mismatched or self.disagreed:
             self.check_partition()
             if silent_s is not None:
                 gone = {s: q for s, q in self.silence().items() if q is not None and q > silent_s
@@ -833,12 +862,19 @@ class Share:
 
     def check_partition(self) -> None:
         """FlightError (one line) when a process of this flight was given another partition (its phase
-        samples carry another :attr:`Partition.digest`): every process must be given the same ``--shards``."""
+        samples carry another :attr:`Partition.digest`): every process must be given the same ``--shards``;
+        or other settings (``agree``: the mission file's digest, the rate, the loop, ...), naming them."""
         if self.mismatched:
             s, theirs = sorted(self.mismatched.items())[0]
             raise FlightError(f"{self.label}: {s} was given another --shards (partition {theirs}, ours "
                               f"{self.partition.digest} = {self.partition.canonical!r}): every process of a flight "
                               "must be given the same partition")
+        if self.disagreed:
+            s, diff = sorted(self.disagreed.items())[0]
+            what = "; ".join(f"{k} {theirs!r}, ours {ours!r}" for k, (theirs, ours) in sorted(diff.items()))
+            raise FlightError(f"{self.label}: {s} flies other settings ({what}): every process of a flight must "
+                              "be given the same mission file and the same options the loop and its certificate "
+                              "rest on")
 
     # ------------------------------------------------------------------ group holds across processes
     def hold(self, group: str) -> None:
