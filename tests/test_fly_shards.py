@@ -512,3 +512,74 @@ def test_a_killed_shard_leaves_the_other_on_the_stale_rule_and_its_vehicles_to_t
     print(f"\nshard killed: wall {wall:.1f} s; F9 dropped G2 {rule['F9']['first_t']:.2f} s into the formation, "
           f"A exited {time.monotonic() - t_kill:.1f} s after the kill")
     assert wall < 120
+
+
+# ------------------------------------------------------------------ the skew checked, the age measured against the certified
+def test_clock_check_bounds_the_skew_estimate_by_half_the_round_trip(demo):
+    """Two shards on loopback exchange phase samples: the two-way estimate's error bound (its
+    latency, well under a millisecond here) fits a 50-ms certificate and not a zero one."""
+    from gcs.bridge.share import Partition, Share
+    port = _port()
+    names, part = demo.top.follower_names, Partition.of_mission(SPEC, demo)
+    a = Share("demo-uav", "A", part, names, demo.dyn.n, listen=[f"tcp/127.0.0.1:{port}"])
+    b = Share("demo-uav", "B", part, names, demo.dyn.n, connect=[f"tcp/127.0.0.1:{port}"])
+    with a, b:
+        async def both():
+            await asyncio.gather(a.barrier("connected", 10.0), b.barrier("connected", 10.0))
+            await asyncio.gather(a.barrier("armed", 10.0), b.barrier("armed", 10.0))
+        asyncio.run(both())
+        ca, cb = a.clock_check(0.05)["B"], b.clock_check(0.05)["A"]
+        assert ca["two_way"] and cb["two_way"] and ca["ok"] and cb["ok"]
+        assert 0.0 < ca["uncertainty_s"] < 0.05
+        assert a.clock_check(0.0)["B"]["ok"] is False
+
+
+class _Stub:
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def test_a_clock_known_worse_than_the_certified_latency_refuses_the_formation():
+    """Flight._agree_t0 after the formation barrier: a peer whose clock is known to +-80 ms only
+    against a 50-ms certificate: FlightError in one line naming it, before any t0 is proposed."""
+    from gcs.bridge.flight import Flight
+    from gcs.bridge.options import ShardOptions
+    from gcs.errors import FlightError
+    proposed = []
+    share = _Stub(label="shard A", propose_t0=proposed.append,
+                  clock_check=lambda bound: {"B": {"uncertainty_s": 0.08, "two_way": True, "ok": 0.08 <= bound}})
+
+    async def barrier(phase):
+        return None
+    f = _Stub(share=share, opt=_Stub(shard=ShardOptions("A", SPEC, share_latency_s=0.05)),
+              partition=_Stub(shards=("A", "B")), shard_record={}, _barrier=barrier)
+    with pytest.raises(FlightError) as e:
+        asyncio.run(Flight._agree_t0(f))
+    msg = str(e.value)
+    assert msg.startswith("shard A: the clock of B is known to +-80.0 ms only (two-way estimate)"), msg
+    assert "--share-latency-ms 50" in msg and "\n" not in msg
+    assert proposed == [] and f.shard_record["clock_check"]["B"]["ok"] is False
+
+
+def test_remote_data_older_than_certified_is_counted_and_said_once():
+    """Ticker._share: the needed remote z_j aged 40, 120 and 130 ms against a certified 100 ms (50 ms
+    + one 50-ms period = 2 ticks): two counted, one warning naming the oldest; the stale rule is not
+    involved (stale_after 1 s)."""
+    import numpy as np
+    from gcs.bridge.options import ShardOptions
+    from gcs.bridge.ticker import Ticker
+    events = []
+    stamps = iter([np.array([0.96, 0.88]), np.array([0.87, 0.96])])
+    share = _Stub(publish=lambda *a: None, silence=lambda: {},
+                  drain=lambda t: _Stub(stamp=next(stamps), shared={}))
+    f = _Stub(share=share, formation_loop=_Stub(own_shared=lambda *a: {}), vehicles=[],
+              opt=_Stub(rate_hz=20.0, period_s=0.05, stale_after_s=1.0, shard=ShardOptions("A", SPEC, share_latency_s=0.05)),
+              ms=_Stub(top=_Stub(follower_names=("F1", "F2"))), needs={"F1", "F2"},
+              event=lambda kind, text, *a: events.append((kind, text)))
+    tk = Ticker(f)
+    assert tk.remote_age_certified_s == pytest.approx(0.1)
+    tk._share(1.0, None, None, None, None)
+    tk._share(1.0, None, None, None, None)
+    assert tk.remote_over_certified == 2
+    warns = [t for k, t in events if k == "warn"]
+    assert len(warns) == 1 and "120 ms old at t=1.00 s, older than the certified 100 ms" in warns[0], warns

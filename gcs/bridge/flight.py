@@ -381,6 +381,17 @@ class Flight:
         await self._barrier("formation")
         so = self.opt.shard
         coord = self.partition.shards[0]
+        # the skew checked: every peer's clock known to within the certified latency of shared
+        # states, or their stamps (and so the ages the certificate assumed) cannot be trusted
+        cc = self.share.clock_check(so.share_latency_s)
+        self.shard_record["clock_check"] = {p: {**c, "uncertainty_s": round(c["uncertainty_s"], 6)} for p, c in cc.items()}
+        bad = {p: c for p, c in cc.items() if not c["ok"]}
+        if bad:
+            p, c = sorted(bad.items())[0]
+            raise FlightError(f"{self.share.label}: the clock of {p} is known to +-{c['uncertainty_s'] * 1e3:.1f} ms only "
+                              f"({'two-way' if c['two_way'] else 'one-way'} estimate), more than the certified "
+                              f"--share-latency-ms {so.share_latency_s * 1e3:g}: the shared states' ages cannot be held "
+                              "to the certificate; synchronise the clocks (chrony, PTP) or certify a larger latency")
         if so.name == coord:
             t0 = time.time() + so.t0_lead_s
             self.share.propose_t0(t0)

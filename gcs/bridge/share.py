@@ -936,6 +936,20 @@ class Share:
             out[peer] = d
         return out
 
+    def clock_check(self, bound_s: float) -> dict[str, dict]:
+        """How well each other shard's clock is known, against ``bound_s`` (the certified latency of
+        shared states, s): per peer ``uncertainty_s``, the bound on the error of the skew estimate
+        (the two-way rule's error is at most half the round trip, i.e. its ``latency``; with no
+        two-way estimate yet, the one-way offset itself, skew and latency together, |one_way_min|)
+        and ``ok`` (uncertainty <= bound). A stamp from that peer is wrong by up to the uncertainty,
+        so the ages the certificate assumes hold only when it fits the bound (:class:`Flight`
+        refuses the formation otherwise)."""
+        out = {}
+        for peer, d in self.clock().items():
+            u = d["latency"] if "latency" in d else abs(d["one_way_min"])
+            out[peer] = {"uncertainty_s": float(u), "two_way": "latency" in d, "ok": bool(u <= bound_s)}
+        return out
+
     def silence(self) -> dict[str, float | None]:
         """Per other shard: s since its last accepted sample (agent or phase; None: never heard)."""
         now = time.monotonic()

@@ -129,7 +129,8 @@ def shard_block(f) -> dict:
     shard flew, the barriers (s waited per phase), the common formation start (``t0_wall`` UNIX s,
     who proposed it; ``formation_start_wall`` when this shard's t = 0 came), the clock offsets per
     other shard (s, :meth:`Share.clock`), the age of the needed remote agents' shared states at our
-    ticks (t - stamp, s; ``never`` ticks without one), the stale rule's drops (follower -> groups
+    ticks (t - stamp, s; ``never`` ticks without one; ``certified`` the oldest the preflight certified
+    the loop with, share latency + one period, and ``over_certified`` how many were older), the stale rule's drops (follower -> groups
     dropped whole, first/last t, ticks), the formation t at which a shard was found silent
     (nothing for ``stale_after``), how long ago each was last heard when the summary was written
     (s) and the data plane's counters (:meth:`Share.counters`)."""
@@ -151,7 +152,8 @@ def shard_block(f) -> dict:
         "formation_start_wall": f.formation_start_wall,
         "clock": sh.clock(),
         "remote_age_s": {"p50": _q(ages, 50), "p99": _q(ages, 99), "max": _q(ages, 100), "n": int(ages.size),
-                         "never": int(np.isinf(ages).sum())},
+                         "never": int(np.isinf(ages).sum()), "certified": tk.remote_age_certified_s,
+                         "over_certified": tk.remote_over_certified},
         "stale_rule": {names[i]: {"groups": [gn[k] for k in sorted(d["groups"])], "first_t": d["first_t"],
                                   "last_t": d.get("last_t"), "ticks": d["ticks"]}
                        for i, d in sorted(tk.stale_drops.items())},

@@ -80,6 +80,13 @@ class Ticker:
         self._safety_checked = False
         self.remote = None                 # the last RemoteStates drained (sharded flights)
         self.remote_age_s: list[float] = []        # t - stamp of the needed remote agents at each formation tick
+        so = getattr(flight.opt, "shard", None)
+        #: s: the oldest cross-shard z_j the preflight certified the loop with: q periods, q =
+        #: ceil((latency + one period) / period) (gcs.core.sampled.SampledLoop.share_ticks)
+        per = flight.opt.period_s
+        self.remote_age_certified_s = float("inf") if so is None else \
+            per * float(np.ceil((so.share_latency_s + per) / per - 1e-9))
+        self.remote_over_certified = 0             # needed remote z_j (per agent and tick) older than that
         self.stale_drops: dict[int, dict] = {}     # follower -> {groups, first_t, ticks}: the stale rule acted
         self.silent_peers: dict[str, float] = {}   # shard -> formation t when it was found silent
 
@@ -207,6 +214,18 @@ class Ticker:
         if idx:
             age = t - rs.stamp[idx]
             self.remote_age_s.extend(np.where(np.isfinite(age), age, np.inf).tolist())
+            # measured against certified: the preflight certified the loop with cross-shard z_j up to
+            # the share latency + one period old (gcs.bridge.preflight.certified_loop); older data
+            # (short of stale_after, where the stale rule takes over) is outside that certificate
+            over = np.isfinite(age) & (age > self.remote_age_certified_s)
+            if over.any():
+                self.remote_over_certified += int(over.sum())
+                if self.remote_over_certified == int(over.sum()):     # the first time: said once
+                    k = int(np.argmax(np.where(over, age, -np.inf)))
+                    f.event("warn", f"shared data: {f.ms.top.follower_names[idx[k]]}'s z is {age[k] * 1e3:.0f} ms old "
+                                    f"at t={t:.2f} s, older than the certified {self.remote_age_certified_s * 1e3:.0f} ms "
+                                    "(--share-latency-ms + one period, in ticks): the loop's certificate does not cover that "
+                                    "tick; the safety filter still applies (summary: remote_age_s.over_certified)")
         return rs.shared
 
     def _stale_rule(self, t, loop_) -> None:

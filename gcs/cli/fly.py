@@ -340,7 +340,8 @@ def format_summary(s: dict) -> str:
         age = sd.get("remote_age_s") or {}
         lines.append(f"  shard {sd['name']} of {', '.join(sd['shards'])}: t0 {sd.get('t0_wall') or 0:.3f} "
                      f"({sd.get('t0_source', '-')}); remote data age p50 {f(age.get('p50'), ' s')} "
-                     f"p99 {f(age.get('p99'), ' s')}; {ck or 'no clock samples'}")
+                     f"p99 {f(age.get('p99'), ' s')} (certified {f(age.get('certified'), ' s')}, "
+                     f"{age.get('over_certified', 0)} older); {ck or 'no clock samples'}")
         for nm, d in (sd.get("stale_rule") or {}).items():
             lines.append(f"  stale rule: {nm} dropped {', '.join(d['groups'])} from t={f(d['first_t'], ' s')} "
                          f"({d['ticks']} ticks)")
