@@ -145,7 +145,7 @@ class Flight:
         for spec in specs:
             v = Vehicle(spec, None, opt.urls[spec.agent], self.mframe)
             v.gcs_sysid = opt.source_system
-            v.requests = StreamRequests(min(50.0, max(30.0, opt.rate_hz)))
+            v.requests = StreamRequests(min(50.0, max(30.0, opt.rate_hz)), quiet_unused=not opt.forward)
             v.on_problem = lambda v_, text: self.event("warn", text, v_)
             self.vehicles.append(v)
             (self.followers if spec.role == "follower" else self.leaders)[spec.index] = v

@@ -162,7 +162,8 @@ class PymavlinkTransport(Transport):
         v.link.send(mavlink.MAVLink_command_long_message(v.sysid, v.compid, command, 0, *p), v.sysid)
 
     def request_interval(self, v, msg_id: int, rate_hz: float) -> None:
-        self._fire(v, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / rate_hz)
+        # interval in us; -1 disables the stream (MAV_CMD_SET_MESSAGE_INTERVAL, common.xml)
+        self._fire(v, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / rate_hz if rate_hz > 0 else -1.0)
 
     def request_origin(self, v) -> None:
         self._fire(v, mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))

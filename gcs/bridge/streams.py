@@ -8,12 +8,18 @@ that has not arrived ``GRACE_S`` after the request (at most ``MAX_ASKS`` times; 
 as unavailable). The local-frame origin is asked for with MAV_CMD_REQUEST_MESSAGE(GPS_GLOBAL_ORIGIN)
 with a growing interval (1, 2, 4, 8 s, then every 8 s): before its EKF has an origin, ArduPilot
 acknowledges the request as ACCEPTED and sends nothing, so asking every second only adds traffic.
+
+PX4 also streams, unasked, what the bridge never reads (:data:`UNUSED`: ATTITUDE at 100 Hz,
+ATTITUDE_QUATERNION at 50 Hz, VFR_HUD and POSITION_TARGET_LOCAL_NED at 10 Hz on SIH's onboard
+link: 170 of its ~300 messages a second). Unless an operator's ground station listens through
+``--forward`` (its attitude display needs them), they are turned off once, when the vehicle is
+first heard: MAV_CMD_SET_MESSAGE_INTERVAL with interval -1, "disable" in MAVLink's common.xml.
 """
 from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["RELIED_ON", "StreamRequests", "GRACE_S", "MAX_ASKS"]
+__all__ = ["RELIED_ON", "UNUSED", "StreamRequests", "GRACE_S", "MAX_ASKS"]
 
 GRACE_S = 3.0        # s after a request before asking again
 MAX_ASKS = 3
@@ -29,13 +35,19 @@ RELIED_ON = {
     "BATTERY_STATUS": 0.5,
 }
 
+#: streamed unasked by PX4 and never read by the bridge: turned off unless --forward
+UNUSED = ("ATTITUDE", "ATTITUDE_QUATERNION", "VFR_HUD", "POSITION_TARGET_LOCAL_NED")
+
 
 class StreamRequests:
     """The request state of one vehicle. ``due(v, now)`` lists what to send now:
-    ``("interval", msg_name, rate_hz)`` and ``("origin",)`` items."""
+    ``("interval", msg_name, rate_hz)`` (rate 0: turn it off) and ``("origin",)`` items.
+    ``quiet_unused``: turn :data:`UNUSED` off, once, when the vehicle is first heard."""
 
-    def __init__(self, position_rate_hz: float):
+    def __init__(self, position_rate_hz: float, quiet_unused: bool = False):
         self.position_rate_hz = position_rate_hz
+        self.quiet_unused = bool(quiet_unused)
+        self.quieted = False
         self.asked: dict[str, tuple[float, int]] = {}   # msg -> (last request time, times asked)
         self.origin_asks = 0
         self.origin_next = 0.0
@@ -47,6 +59,9 @@ class StreamRequests:
 
     def due(self, v, now: float) -> list[tuple]:
         out = []
+        if self.quiet_unused and not self.quieted:
+            out += [("interval", name, 0.0) for name in UNUSED]
+            self.quieted = True
         for name in RELIED_ON:
             if name in self.unavailable:
                 continue
@@ -69,7 +84,7 @@ class StreamRequests:
 
     def summary(self) -> dict:
         return {"asked": {k: n for k, (_, n) in self.asked.items()}, "origin_requests": self.origin_asks,
-                "unavailable": sorted(self.unavailable)}
+                "unavailable": sorted(self.unavailable), "turned_off": list(UNUSED) if self.quieted else []}
 
 
-MSG_ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in RELIED_ON}
+MSG_ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (*RELIED_ON, *UNUSED)}

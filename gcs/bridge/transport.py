@@ -68,7 +68,8 @@ class Transport(abc.ABC):
         """One GCS HEARTBEAT to every vehicle (called at 1 Hz for the whole flight)."""
 
     def request_interval(self, v, msg_id: int, rate_hz: float) -> None:
-        """Ask v to send message ``msg_id`` at ``rate_hz`` (MAV_CMD_SET_MESSAGE_INTERVAL; fire and forget)."""
+        """Ask v to send message ``msg_id`` at ``rate_hz`` (MAV_CMD_SET_MESSAGE_INTERVAL; fire and forget);
+        ``rate_hz`` 0: stop sending it (interval -1)."""
 
     def request_origin(self, v) -> None:
         """Ask v once for its local-frame origin (GPS_GLOBAL_ORIGIN; fire and forget)."""
