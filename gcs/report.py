@@ -32,12 +32,13 @@ def load_run(folder: str):
     run = Path(folder)
     if not run.is_dir():
         raise InputError(f"{folder}: expected a run folder of tvgf fly (not found)")
-    need = ["summary.json", "ticks.csv", "mission.yaml"]
+    killed = not (run / "summary.json").exists() and (run / "shard.json").exists()
+    need = ["ticks.csv", "mission.yaml"] + ([] if killed else ["summary.json"])
     missing = [f for f in need if not (run / f).exists()]
     if missing:
         raise InputError(f"{folder}: not a complete run folder (missing {', '.join(missing)})")
-    summ = json.loads((run / "summary.json").read_text())
     ms = load_mission(run / "mission.yaml")
+    summ = _died_summary(run, ms) if killed else json.loads((run / "summary.json").read_text())
     pre = json.loads((run / "preflight-hover.json").read_text()) if (run / "preflight-hover.json").exists() else None
     with open(run / "ticks.csv", newline="") as fh:
         rd = csv.reader(fh)
@@ -53,12 +54,38 @@ def load_run(folder: str):
     return ms, summ, cols, pre
 
 
+def _died_summary(run: Path, ms) -> dict:
+    """The summary of a shard whose process died before writing summary.json (SIGKILL, a crash, the
+    machine): its shard.json (written at t0: name, partition, t0, what it flew), ``status``
+    ``died``, and its last event (events.jsonl is written line by line)."""
+    try:
+        block = json.loads((run / "shard.json").read_text())
+    except (OSError, ValueError):
+        raise InputError(f"{run}: shard.json is not JSON (the shard died before writing it whole)") from None
+    if not isinstance(block, dict):
+        raise InputError(f"{run}: shard.json: expected an object")
+    last = None
+    try:
+        for line in (run / "events.jsonl").read_text().splitlines():
+            try:
+                last = json.loads(line)
+            except ValueError:
+                pass                                   # a line cut by the death
+    except OSError:
+        pass
+    return {"mission": ms.name, "status": "died", "died": True, "shard": block,
+            "last_event": last if isinstance(last, dict) else None,
+            "note": "no summary.json: the process died before writing it; ticks.csv and events.jsonl are "
+                    "what it recorded"}
+
+
 def shard_folders(paths) -> list[Path]:
     """The run folders named by ``paths``: one run folder as it is; a folder without summary.json
     whose subfolders are run folders (the shards of one flight, ``tvgf fly --shard``): those, sorted."""
     paths = [Path(p) for p in paths]
     if len(paths) == 1 and paths[0].is_dir() and not (paths[0] / "summary.json").exists():
-        subs = sorted(d for d in paths[0].iterdir() if d.is_dir() and (d / "summary.json").exists())
+        subs = sorted(d for d in paths[0].iterdir() if d.is_dir() and
+                      ((d / "summary.json").exists() or (d / "shard.json").exists()))
         if subs:
             return subs
     return paths
@@ -68,9 +95,11 @@ def load_runs(folders):
     """:func:`load_run` of one run folder, or of several shard run folders of one sharded flight merged
     into one record (every vehicle's columns on the first shard's formation times: the shards share
     the formation clock t, so the others' columns are interpolated linearly onto it). The shards must be of one flight: the same
-    mission, partition and formation start t0 (summary.json ``shard``), each once. The merged
-    summary is the first shard's with ``shards`` (name -> summary); the record spans the formation
-    times every shard recorded (the others' ticks fall up to a tick later or earlier); the hover preflight's measured
+    mission, partition and formation start t0 (summary.json ``shard``), each once. A shard whose
+    process died (no summary.json, a shard.json written at t0) is merged from what it recorded, its
+    columns NaN after its end, and named in ``died_shards``. The merged
+    summary is the first whole shard's with ``shards`` (name -> summary); the record spans the formation
+    times every shard that lived recorded (the others' ticks fall up to a tick later or earlier); the hover preflight's measured
     x_init and x0_leaders take each follower's and leader's row from the shard that flew it."""
     folders = [Path(f) for f in folders]
     runs = [load_run(str(f)) for f in folders]
@@ -98,14 +127,21 @@ def load_runs(folders):
     names = [b.get("name") for b in blocks]
     if len(set(names)) != len(names):
         raise InputError(f"{folders[0]}: shard {names[0]} given twice")
-    ms, summ, cols, pre = runs[0]
-    lo, hi = max(float(np.nanmin(r[2]["t"])) for r in runs), min(float(np.nanmax(r[2]["t"])) for r in runs)
-    keep = (cols["t"] >= lo - 1e-9) & (cols["t"] <= hi + 1e-9)      # the span every shard recorded
+    whole = [k for k, r in enumerate(runs) if not r[1].get("died")]
+    if not whole:
+        raise InputError(f"{folders[0]}: every shard died before writing its summary.json")
+    ms, summ, cols, pre = runs[whole[0]]                 # the first shard that wrote its summary
+    # the span every shard that lived recorded (a shard that died: its columns end where it did, NaN after)
+    alive = [runs[k] for k in whole]
+    lo, hi = max(float(np.nanmin(r[2]["t"])) for r in alive), min(float(np.nanmax(r[2]["t"])) for r in alive)
+    keep = (cols["t"] >= lo - 1e-9) & (cols["t"] <= hi + 1e-9)
     if keep.sum() < 2:
         raise InputError(f"{folders[0]}: the shards' formation records do not overlap in time")
     merged = {k: v[keep] for k, v in cols.items()}
     t = merged["t"]
-    for _, _, c, _ in runs[1:]:
+    for k, (_, _, c, _) in enumerate(runs):
+        if k == whole[0]:
+            continue
         tc = c["t"]
         order = np.argsort(tc)
         for name, col in c.items():
@@ -136,6 +172,8 @@ def load_runs(folders):
         pre = None
     summ = dict(summ)
     summ["shards"] = {b["name"]: r[1] for b, r in zip(blocks, runs)}
+    summ["died_shards"] = {b["name"]: {"record_ends_t": float(np.nanmax(r[2]["t"])), "last_event": r[1].get("last_event")}
+                           for b, r in zip(blocks, runs) if r[1].get("died")}
     return ms, summ, merged, pre
 
 

@@ -475,6 +475,14 @@ def test_a_killed_shard_leaves_the_agent_on_the_stale_rule_and_on_stale(tmp_path
     # A: F9 listens to F5 (B's) and F6 (the agent's, alive): the whole G2 set is dropped, not F5 alone
     assert sa["shard"]["stale_rule"].get("F9", {}).get("groups") == ["G2"], sa["shard"]["stale_rule"]
     assert sa["armed_at_end"] == [] and sa["final_error_group"]["G1"] <= sa["tolerance"]
+    # B died without summary.json; its shard.json (written at t0) lets tvgf report merge what it recorded
+    assert not (tmp_path / "B" / "summary.json").exists() and (tmp_path / "B" / "shard.json").exists()
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "report", str(tmp_path), "--no-ideal", "--json"],
+                       cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = json.loads(r.stdout)
+    assert {Path(k).name for k in rep["shards"]} == {"A", "B", "F6"}
+    assert set(rep["died_shards"]) == {"B"} and 1.5 < rep["died_shards"]["B"]["record_ends_t"] < 6.0, rep["died_shards"]
     print(f"\nshard B killed in a mixed flight: wall {wall:.1f} s; F6 failsafe at t = {fs[0]['t']:.2f} s; "
           f"F9 dropped G2 at t = {sa['shard']['stale_rule']['F9']['first_t']:.2f} s; A and F6 exited "
           f"{time.monotonic() - t_kill:.1f} s after the kill")

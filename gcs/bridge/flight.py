@@ -51,7 +51,7 @@ from gcs.bridge.preflight import PreflightWorker, measured_initial, run_prefligh
 from gcs.bridge.realtime import freeze_heap, realtime_priority, single_thread_blas
 from gcs.bridge.records import RunRecorder, TickTable
 from gcs.bridge.streams import StreamRequests
-from gcs.bridge.summary import build_summary
+from gcs.bridge.summary import build_summary, shard_block
 from gcs.bridge.supervisor import Supervisor
 from gcs.bridge.ticker import Ticker
 from gcs.bridge.vehicle import SetpointKind, Vehicle
@@ -406,6 +406,8 @@ class Flight:
         ahead = t0 + corr - wall
         self.shard_record.update({"t0_wall": t0, "t0_source": source, "t0_skew_correction_s": corr,
                                   "t0_known_ahead_s": round(ahead, 4)})
+        # what tvgf report needs to merge this shard if its process dies before summary.json
+        self.rec.write_json("shard.json", shard_block(self))
         self.event("info", f"{self.share.label}: formation t0 {t0:.3f} (UNIX s, {source}; {ahead:+.3f} s from now"
                            f"{f', {corr * 1e3:+.3f} ms for the skew' if corr else ''})")
         return mono + ahead

@@ -86,6 +86,9 @@ def run(args) -> int:
     result["figures"] = [str(f) for f in files]
     if len(folders) > 1:
         result["shards"] = [str(f) for f in folders]
+    died = summ.get("died_shards") or {}
+    if died:
+        result["died_shards"] = died
     (out / "comparison.json").write_text(json.dumps(result, indent=2) + "\n")
     if args.json:
         print(json.dumps(result, indent=2))
@@ -94,5 +97,9 @@ def run(args) -> int:
         merged = f", {len(folders)} shards merged" if len(folders) > 1 else ""
         print(f"report of {label} ({ms.name}, {f['duration']:.1f} s of formation flight{merged})")
         print(_table(f, i))
+        for nm, d in died.items():
+            ev = d.get("last_event") or {}
+            print(f"shard {nm} died: no summary.json, its record ends at t={d['record_ends_t']:.2f} s"
+                  + (f"; its last event: {ev.get('text')}" if ev.get("text") else ""))
         print("figures: " + ", ".join(Path(p).name for p in result["figures"]) + f" in {out}")
     return 0
