@@ -56,6 +56,9 @@ def build_summary(f, status: str, exit_code: int) -> dict:
         "setpoint_gap_limit": STREAM_GAP_LIMIT_S,
         "signed": opt.key is not None,
         "rejected_messages": {v.name: dict(v.rejected) for v in f.vehicles if v.rejected},
+        # what each vehicle was asked for (gcs.bridge.streams): requests per message, the origin's, what
+        # never came (unavailable) and the unread streams turned off
+        "requests": {v.name: v.requests.summary() for v in f.vehicles if v.requests is not None},
         "origin_changes_refused": {v.name: v.origin_refused for v in f.vehicles if v.origin_refused},
     })
     loop = tk.figures()
