@@ -291,6 +291,54 @@ def test_own_shared_is_what_the_step_shares(demo_K, loop_kind):
 
 
 # ------------------------------------------------------------------------------------------ two sessions, one process
+def test_real_leaders_are_shared_on_their_leader_keys_by_the_shard_that_flies_them():
+    """A flies L1, L3 (G1, G3), B flies L2: B's published L2 reaches A's leader arrays, A's own
+    leaders are never taken from the wire, and a leader sample from a shard that does not fly it,
+    or for an unknown leader, is dropped and counted."""
+    port = _free_port()
+    leaders = [("L1", "G1"), ("L2", "G2"), ("L3", "G3")]
+    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], leaders=leaders)
+    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], leaders=leaders)
+    try:
+        assert a.own_leaders == [0, 2] and b.own_leaders == [1]
+        async def both():
+            return await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
+        asyncio.run(both())
+        X = np.arange(12, dtype=float).reshape(3, 4)
+        P = np.array([[0.0, 0.0, -3.0], [0.0, 25.0, -3.0], [0.0, 50.0, -3.0]])
+        V = np.full((3, 3), 0.25)
+        st = np.array([1.0, 1.0, 1.0])
+        assert b.publish_leaders(st, X, P, V) == 1               # only L2
+        assert a.publish_leaders(st, X, P, V) == 2               # L1, L3
+        rs = None
+        for _ in range(200):
+            rs = a.drain(1.0)
+            if np.isfinite(rs.leader_P[1]).all():
+                break
+            time.sleep(0.01)
+        np.testing.assert_array_equal(rs.leader_P[1], P[1])
+        np.testing.assert_array_equal(rs.leader_V[1], V[1])
+        assert rs.leader_stamp[1] == 1.0 and np.isnan(rs.leader_P[[0, 2]]).all()
+        rb = b.drain(1.0)
+        for _ in range(200):
+            if np.isfinite(rb.leader_P[[0, 2]]).all():
+                break
+            time.sleep(0.01)
+            rb = b.drain(1.0)
+        np.testing.assert_array_equal(rb.leader_P[[0, 2]], P[[0, 2]])
+        before = dict(a.dropped)
+        a.feed(sh.key_leader("demo-uav", "L1"), encode_agent("B", 1, 99, 1.0, X[0], P[0], V[0]), 1.0)   # B does not fly L1
+        a.feed(sh.key_leader("demo-uav", "L9"), encode_agent("B", 1, 99, 1.0, X[0], P[0], V[0]), 1.0)
+        assert a.dropped["not owner"] == before.get("not owner", 0) + 1
+        assert a.dropped["unknown leader"] == before.get("unknown leader", 0) + 1
+        bad = X.copy()
+        bad[1, 0] = np.nan
+        assert b.publish_leaders(st, bad, P, V) == 0 and b.unpublishable == 1
+    finally:
+        a.close()
+        b.close()
+
+
 @pytest.mark.parametrize("batch", [False, True])
 def test_two_sessions_exchange_states_and_pass_a_barrier(batch):
     """Over tcp/127.0.0.1: B's published states reach A (per agent: only A's needs are routed; in a

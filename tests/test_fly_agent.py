@@ -298,9 +298,11 @@ def test_an_agent_flight_flies_its_one_vehicle_and_sees_the_others_as_its_groups
         assert f.shard_record["partition_canonical"] == SPEC
         cl = certified_loop(f)              # F6's edges are certified with the shared data's age
         assert cl["shard_of"] == ["A"] * 3 + ["B", "B", "F6"] + ["A"] * 4
-        # the distance monitor: the other 9 followers after F6, labelled with their groups (F4, F5: G2)
+        # the distance monitor: the other 9 followers after F6, labelled with their groups (F4, F5: G2),
+        # then the three real leader vehicles (the leader keys of shards A and B)
         mon = f.supervisor.monitor_all
-        assert mon.names[0] == "F6" and sorted(mon.names[1:]) == sorted(set(demo.top.follower_names) - {"F6"})
+        assert mon.names[0] == "F6" and sorted(mon.names[1:10]) == sorted(set(demo.top.follower_names) - {"F6"})
+        assert mon.names[10:] == ["L1", "L2", "L3"]
         # the group's shard B gone silent in the formation: F6 is told --on-stale (land), its group holds
         f.phase = "formation"
         f.formation_started = True

@@ -195,7 +195,7 @@ def test_a_shard_flight_holds_only_its_own_vehicles_and_its_barrier_gives_up(dem
         assert [demo.top.follower_names[i] for i in f.remote_followers] == ["F4", "F5", "F6"]
         assert f.needs == {"F5", "F6"}
         # the distance monitor holds the other shard's followers after our 9 vehicles
-        assert f.supervisor.monitor_all.names[9:] == ["F4", "F5", "F6"]
+        assert f.supervisor.monitor_all.names[9:] == ["F4", "F5", "F6", "L2"]   # B's followers, then B's leader
         t = time.monotonic()
         with pytest.raises(FlightError) as e:          # B never comes: the flight's barrier raises, naming it
             asyncio.run(f._barrier("airborne"))
@@ -214,7 +214,8 @@ def _remote(demo, p4, v4=(0.0, 0.0, 0.0)):
     M = demo.top.M
     P, V, st = np.full((M, 3), np.nan), np.full((M, 3), np.nan), np.full(M, np.nan)
     P[3], V[3], st[3] = p4, v4, 0.0
-    return sh.RemoteStates({}, P, V, st)
+    NL = len(demo.leader_names)                      # demo-uav: L1-L3, all real vehicles
+    return sh.RemoteStates({}, P, V, st, np.full((NL, 3), np.nan), np.full((NL, 3), np.nan), np.full(NL, np.nan))
 
 
 def test_the_other_shards_vehicles_are_seen_by_the_distance_monitor_and_the_safety_filter(demo, tmp_path):
@@ -245,12 +246,12 @@ def test_the_other_shards_vehicles_are_seen_by_the_distance_monitor_and_the_safe
         P[j1], V[j1] = [0.0, 0.0, -3.0], [2.0, 0.0, 0.0]
         has = np.ones(K, dtype=bool)
 
-        def result():
+        def result(fast=0):
             acc = np.full((M, 3), np.nan)
             flown = np.zeros(M, dtype=bool)
             for i in f.followers:
                 acc[i], flown[i] = [0.0, 0.0, 0.0], True
-            acc[0] = [2.0, 0.0, 0.0]                  # F1 speeds up towards F4
+            acc[fast] = [2.0, 0.0, 0.0]               # F1 speeds up towards F4
             return TickResult(np.zeros((M, 2)), acc.copy(), acc[:, :2].copy(), np.zeros(M), np.zeros(M),
                               np.zeros(M, dtype=bool), flown, {}, f.formation_loop.leader_ref(0.0), None, acc,
                               np.zeros(M, dtype=bool))
@@ -265,14 +266,29 @@ def test_the_other_shards_vehicles_are_seen_by_the_distance_monitor_and_the_safe
         assert res.filtered[0] and res.setpoint[0, 0] < 2.0, res.setpoint[0]   # braked for B's F4
         assert stage.largest and stage.largest[0][3] == "F4"
         # the distance monitor: F1 1.2 m from B's F4 is below r_min: our F1 holds, the event names both
-        rs = f.ticker.remote = _remote(demo, [1.2, 0.0, -3.0])
-        R = f.remote_followers
-        fresh = np.isfinite(rs.P[R]).all(axis=1)
-        f.supervisor.check_distances(0.1, P, has, 0.05, True, remote=(rs.P[R], fresh))
+        f.ticker.remote = _remote(demo, [1.2, 0.0, -3.0])
+        Pr, _, _ = f.ticker.remote_rows()                  # B's followers, then B's leader L2 (not heard)
+        fresh = np.isfinite(Pr).all(axis=1)
+        f.supervisor.check_distances(0.1, P, has, 0.05, True, remote=(Pr, fresh))
         assert f.followers[0].held == "below r_min with F4"
         assert f.supervisor.monitor_all.min_between["value"] == pytest.approx(1.2)
         assert {f.supervisor.monitor_all.min_between["a"], f.supervisor.monitor_all.min_between["b"]} == {"F1", "F4"}
         assert any("F1-F4 (another shard's) 1.20 m < r_min" in e["text"] for e in f.rec.events)
+        # B's real leader L2 (its leader key), 1.6 m ahead of A's F7 (G3): the filter brakes F7 for L2,
+        # and the monitor names the pair when L2 is 1.3 m from it
+        j7 = rows_f[6]
+        P[j7], V[j7] = [0.0, 50.0, -3.0], [2.0, 0.0, 0.0]
+        f.followers[6].held, f.followers[6].setpoint_kind = None, SetpointKind.FORMATION   # (the geofence held it above)
+        rs = f.ticker.remote = _remote(demo, [1000.0, 0.0, -3.0])
+        rs.leader_P[1], rs.leader_V[1], rs.leader_stamp[1] = [1.6, 50.0, -3.0], [0.0, 0.0, 0.0], 0.1
+        res = result(fast=6)
+        stage.tick(0.1, P, V, has, res, rows_f, np.ones(M))
+        assert res.filtered[6] and res.setpoint[6, 0] < 2.0, res.setpoint[6]
+        assert any(x[2] == "F7" and x[3] == "L2" for x in stage.largest), stage.largest
+        rs.leader_P[1] = [1.3, 50.0, -3.0]
+        Pr, _, _ = f.ticker.remote_rows()
+        f.supervisor.check_distances(0.15, P, has, 0.05, True, remote=(Pr, np.isfinite(Pr).all(axis=1)))
+        assert any("F7-L2 (another shard's) 1.30 m < r_min" in e["text"] for e in f.rec.events)
     finally:
         f.share.close()
         f.rec.close()

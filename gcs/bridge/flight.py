@@ -114,6 +114,10 @@ class Flight:
         specs = list(mission.vehicles)
         top = mission.top
         own = np.ones(top.M, dtype=bool)
+        #: the groups (k) whose leader is a real vehicle, in order: a sharded flight shares their
+        #: measured states on the leader keys (Share.leader_names has this order)
+        self.real_leader_groups = sorted({s_.index for s_ in specs if s_.role != "follower"})
+        self.remote_leaders: list[int] = []   # positions in real_leader_groups flown by other shards
         if opt.shard is not None:
             from gcs.bridge.share import Partition
             if opt.assignment == "auto":
@@ -162,7 +166,11 @@ class Flight:
             try:
                 self.share = Share(mission.name, so.name, self.partition, top.follower_names, mission.dyn.n,
                                    listen=so.listen, connect=so.connect, needs=None, batch=so.batch,
-                                   max_future_s=max(0.5, so.t0_lead_s + 0.5), agree=self.agreed)
+                                   max_future_s=max(0.5, so.t0_lead_s + 0.5), agree=self.agreed,
+                                   leaders=[(mission.leader_names[k], top.group_names[k])
+                                            for k in self.real_leader_groups])
+                own_l = set(self.share.own_leaders)
+                self.remote_leaders = [q for q in range(len(self.real_leader_groups)) if q not in own_l]
             except (InputError, FlightError):
                 raise
             except Exception as exc:        # noqa: BLE001 - Zenoh could not open (a port taken): nothing flew

@@ -184,6 +184,13 @@ def key_agent(mission: str, agent: str) -> str:
     return f"tvgf/{mission}/agent/{agent}"
 
 
+def key_leader(mission: str, leader: str) -> str:
+    """``tvgf/<mission>/leader/<name>``: where the shard that flies a real leader vehicle publishes
+    its measured state (x_0k, p, v; the agent codec), for the other processes' distance monitor and
+    safety filter."""
+    return f"tvgf/{mission}/leader/{leader}"
+
+
 def key_batch(mission: str, shard: str) -> str:
     """``tvgf/<mission>/shard/<name>/agents``: all of a shard's agents of one tick in one sample."""
     return f"tvgf/{mission}/shard/{shard}/agents"
@@ -511,12 +518,17 @@ class RemoteStates:
 
     ``shared``: follower index -> :class:`Shared` (z_j, stamp), ``FormationLoop.step(remote=...)``;
     P, V (M, 3) their vehicles' measured positions and velocities (mission NED, m, m/s) and
-    stamp (M,) their measurement times (formation s); NaN rows where nothing was received."""
+    stamp (M,) their measurement times (formation s); NaN rows where nothing was received;
+    ``leader_P``, ``leader_V`` (NL, 3), ``leader_stamp`` (NL,) the same of the real leader vehicles
+    other shards fly (:attr:`Share.leader_names` order; None: no leaders given)."""
 
     shared: dict
     P: np.ndarray
     V: np.ndarray
     stamp: np.ndarray
+    leader_P: np.ndarray | None = None
+    leader_V: np.ndarray | None = None
+    leader_stamp: np.ndarray | None = None
 
 
 def _endpoints(what: str, eps: Iterable[str]) -> list[str]:
@@ -560,7 +572,8 @@ class Share:
     def __init__(self, mission: str, shard: str, partition: Partition, names: Sequence[str], n: int, *,
                  listen: Iterable[str] = (), connect: Iterable[str] = (), needs: Iterable[str] | None = None,
                  max_future_s: float = 0.5, inbox: int = 1 << 16, epoch: int | None = None,
-                 express: bool = False, batch: bool = False, agree: dict | None = None):
+                 express: bool = False, batch: bool = False, agree: dict | None = None,
+                 leaders: Sequence[tuple[str, str]] = ()):
         import zenoh
         self.mission, self.shard = _check_name("mission", mission), _check_name("shard", shard)
         if shard not in partition.shards:
@@ -577,6 +590,15 @@ class Share:
         if bad or len(self.agree) > 32:
             raise ValueError(f"agree: bad entries {bad}")
         self.disagreed: dict[str, dict] = {}      # process -> {option: (theirs, ours)}
+        #: the mission's real leader vehicles (name, group): ours are published on their leader key,
+        #: the others' received (measured p, v for the distance monitor and the safety filter)
+        self.leader_names = [nm for nm, _ in leaders]
+        self.leader_owner = {nm: partition.shard_of_group(g) for nm, g in leaders}
+        self._lindex = {nm: k for k, nm in enumerate(self.leader_names)}
+        self.own_leaders = [k for k, nm in enumerate(self.leader_names) if self.leader_owner[nm] == shard]
+        NL = len(self.leader_names)
+        self._LP, self._LV = np.full((NL, 3), np.nan), np.full((NL, 3), np.nan)
+        self._Lstamp = np.full(NL, np.nan)
         self.index = {a: i for i, a in enumerate(self.names)}
         self.own = [i for i, a in enumerate(self.names) if partition.owner.get(a) == shard]
         self.needs = None if needs is None else set(needs)
@@ -630,7 +652,14 @@ class Share:
         self._batch_pub = None if per_agent else self.session.declare_publisher(
             key_batch(mission, shard), congestion_control=drop, express=express)
         self._phase_pub = self.session.declare_publisher(key_phase(mission, shard), congestion_control=block)
+        self._leader_pubs = {k: self.session.declare_publisher(key_leader(mission, self.leader_names[k]),
+                                                               congestion_control=drop, express=express)
+                             for k in self.own_leaders}
+        if len(self.own_leaders) < len(self.leader_names):
+            self._subs.append(self.session.declare_subscriber(key_leader(mission, "*"), self._inbox.append,
+                                                              allowed_origin=remote))
         self._prefix = f"tvgf/{mission}/agent/"
+        self._leader_prefix = f"tvgf/{mission}/leader/"
         self._last_phase: str | None = None
         self._closed = False
 
@@ -660,6 +689,22 @@ class Share:
             sent += 1
         if records:
             self._batch_pub.put(encode_batch(self.shard, self.epoch, self.seq, self.n, records))
+        self.published += sent
+        return sent
+
+    def publish_leaders(self, stamps: np.ndarray, X: np.ndarray, P: np.ndarray, V: np.ndarray) -> int:
+        """Publish this shard's real leader vehicles' measured states of one tick (after
+        :meth:`publish`, with its sequence number): per leader k of ``leader_names``, ``stamps`` (NL,)
+        measurement time (formation s), X (NL, n) x_0k, P, V (NL, 3) mission NED m, m/s. A leader
+        with a non-finite value is not published (counted). Returns how many were."""
+        sent = 0
+        for k in self.own_leaders:
+            if not (math.isfinite(stamps[k]) and np.isfinite(X[k]).all() and np.isfinite(P[k]).all()
+                    and np.isfinite(V[k]).all()):
+                self.unpublishable += 1
+                continue
+            self._leader_pubs[k].put(encode_agent(self.shard, self.epoch, self.seq, float(stamps[k]), X[k], P[k], V[k]))
+            sent += 1
         self.published += sent
         return sent
 
@@ -726,10 +771,31 @@ class Share:
                 else:
                     self._accept(agent, rec, t)
             return
+        if key.startswith(self._leader_prefix):
+            self._accept_leader(key[len(self._leader_prefix):], got, t)
+            return
         if not key.startswith(self._prefix):
             self.dropped["garbage"] += 1
             return
         self._accept(key[len(self._prefix):], got, t)
+
+    def _accept_leader(self, leader: str, got: AgentSample, t: float) -> None:
+        """One real leader's measured state from the shard that flies it (the checks of :meth:`_accept`)."""
+        k = self._lindex.get(leader)
+        if k is None:
+            self.dropped["unknown leader"] += 1
+        elif self.leader_owner[leader] != got.sender:
+            self.dropped["not owner"] += 1
+        elif got.sender == self.shard:
+            self.dropped["own agent"] += 1
+        elif got.stamp > t + self.max_future_s:
+            self.dropped["future stamp"] += 1
+        elif not self._newer("leader/" + leader, got.epoch, got.seq):
+            self.dropped["old sequence"] += 1
+        else:
+            self._LP[k], self._LV[k], self._Lstamp[k] = got.p, got.v, got.stamp
+            self.accepted += 1
+            self._heard[got.sender] = time.monotonic()
 
     def _accept(self, agent: str, got: AgentSample, t: float) -> None:
         """One agent's state, if it may be used (the checks after decoding)."""
@@ -786,7 +852,8 @@ class Share:
             self._take_sample(sample, t, arrived)
         for sample in self._arrived():
             self._take_sample(sample, t)
-        return RemoteStates(dict(self._shared), self._P.copy(), self._V.copy(), self._stamp.copy())
+        return RemoteStates(dict(self._shared), self._P.copy(), self._V.copy(), self._stamp.copy(),
+                            self._LP.copy(), self._LV.copy(), self._Lstamp.copy())
 
     def feed(self, key: str, payload: bytes, t: float) -> None:
         """Validate one (key, payload) as if it had arrived (tests, and replay of recorded samples)."""

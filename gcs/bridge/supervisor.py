@@ -37,8 +37,11 @@ class Supervisor:
         labels = [self.group_of(v) for v in vs]
         # sharded flights: the other shards' followers (their shared positions) after our vehicles
         remote = [int(i) for i in getattr(flight, "remote_followers", ())] if getattr(flight, "share", None) else []
-        names = [v.name for v in vs] + [ms.top.follower_names[i] for i in remote]
-        labels = labels + [int(ms.top.group_of[i]) for i in remote]
+        # ... then their real leader vehicles (the leader keys), labelled with their groups
+        rl = [flight.real_leader_groups[q] for q in getattr(flight, "remote_leaders", ())] \
+            if getattr(flight, "share", None) else []
+        names = [v.name for v in vs] + [ms.top.follower_names[i] for i in remote] + [ms.leader_names[k] for k in rl]
+        labels = labels + [int(ms.top.group_of[i]) for i in remote] + [int(k) for k in rl]
         self.monitor_all = DistanceMonitor(names, labels, ms.top.group_names)
         self.follower_rows = [j for j, v in enumerate(vs) if v.role == "follower"] + \
             [len(vs) + r for r in range(len(remote))]

@@ -167,9 +167,8 @@ class Ticker:
         t_c = time.monotonic()
         self.part_s["control"].append(t_c - now)
         if f.share is not None and self.remote is not None:
-            rs, R = self.remote, f.remote_followers
-            Pr = rs.P[R]
-            fresh = np.isfinite(Pr).all(axis=1) & (t - rs.stamp[R] <= f.opt.stale_after_s)
+            Pr, _, stamp_r = self.remote_rows()
+            fresh = np.isfinite(Pr).all(axis=1) & (t - stamp_r <= f.opt.stale_after_s)
             f.supervisor.check_distances(t, P, has, dt, form, remote=(Pr, fresh))
         else:
             f.supervisor.check_distances(t, P, has, dt, form)
@@ -178,6 +177,33 @@ class Ticker:
         if f.table is not None:
             f.table.row(f, t, dt, P, V, has, now, result)
         self.part_s["record"].append(time.monotonic() - t_s)
+
+    def remote_rows(self):
+        """(P (R, 3), V (R, 3), stamp (R,)): the other shards' vehicles as the last drain gave them,
+        their followers (Flight.remote_followers) then their real leaders (Flight.remote_leaders),
+        the rows the supervisor's monitors and the safety filter append after ours."""
+        rs, f = self.remote, self.f
+        R, RL = f.remote_followers, list(getattr(f, "remote_leaders", ()))
+        P, V, st = rs.P[R], rs.V[R], rs.stamp[R]
+        if RL and rs.leader_P is not None:
+            P = np.concatenate([P, rs.leader_P[RL]])
+            V = np.concatenate([V, rs.leader_V[RL]])
+            st = np.concatenate([st, rs.leader_stamp[RL]])
+        return P, V, st
+
+    def _share_leaders(self, t, P, V, has, X) -> None:
+        """Publish our real leader vehicles' measured states (the leader keys; sharded flights)."""
+        f = self.f
+        groups = f.real_leader_groups
+        NL, n = len(groups), f.ms.dyn.n
+        st, XL = np.full(NL, np.nan), np.full((NL, n), np.nan)
+        PL, VL = np.full((NL, 3), np.nan), np.full((NL, 3), np.nan)
+        for q in f.share.own_leaders:
+            v = f.leaders.get(groups[q])
+            j = None if v is None else self._row[id(v)]
+            if j is not None and has[j]:
+                st[q], XL[q], PL[q], VL[q] = v.position_time_s - f.t_form, X[j], P[j], V[j]
+        f.share.publish_leaders(st, XL, PL, VL)
 
     def _follower_arrays(self, P, V, has, X):
         """(rows_f (M,) vehicle row per follower, -1 for another shard's; Xf (M, n), Pf, Vf (M, 3),
@@ -198,6 +224,8 @@ class Ticker:
         f = self.f
         _, Xf, Pf, Vf, stamp_f = self._follower_arrays(P, V, has, X)
         f.share.publish(f.formation_loop.own_shared(t, Xf, stamp_f), Pf, Vf)
+        if f.share.own_leaders:
+            self._share_leaders(t, P, V, has, X)
         self.remote = f.share.drain(t)
 
     def _share(self, t, Xf, Pf, Vf, stamp_f):
@@ -263,6 +291,8 @@ class Ticker:
         kv = np.array([f.opt.velocity_gain_per_s or (f.followers[i].autopilot.velocity_gain if mine[i] else 1.0)
                        for i in range(M)])
         remote = self._share(t, Xf, Pf, Vf, stamp_f) if f.share is not None else None
+        if f.share is not None and f.share.own_leaders:
+            self._share_leaders(t, P, V, has, X)
         res = loop_.step(t, Xf, stamp_f, real, Xl, stamp_l, active, Pf, Vf, kv, remote=remote)
         self._stale_rule(t, loop_)
         for k in res.leader_stale:
@@ -449,14 +479,14 @@ class SafetyStage:
         M = len(rows_f)
         rem = f.ticker.remote if getattr(f, "share", None) is not None else None
         names_extra: list[str] = []
-        if rem is not None and len(f.remote_followers):
-            R = f.remote_followers
-            Pr, Vr = rem.P[R], rem.V[R]
+        if rem is not None and (len(f.remote_followers) or getattr(f, "remote_leaders", None)):
+            Pr, Vr, _ = f.ticker.remote_rows()
             hr = np.isfinite(Pr).all(axis=1) & np.isfinite(Vr).all(axis=1)
             P = np.concatenate([P, np.where(hr[:, None], Pr, np.nan)])
             V = np.concatenate([V, np.where(hr[:, None], Vr, 0.0)])
             has = np.concatenate([has, hr])
-            names_extra = [f.ms.top.follower_names[i] for i in R]
+            names_extra = [f.ms.top.follower_names[i] for i in f.remote_followers] + \
+                [f.ms.leader_names[f.real_leader_groups[q]] for q in f.remote_leaders]
         K = len(P)
         mine = rows_f >= 0
         rows_f = np.where(mine, rows_f, 0)        # gathers below are masked by ``ok`` (only our followers)
