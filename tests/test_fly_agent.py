@@ -130,14 +130,66 @@ def test_agent_without_agent_is_a_usage_error():
 
 @pytest.mark.e2e
 def test_bad_agent_exits_2_with_one_line_and_no_traceback(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "gcs.cli", "agent", DEMO, "--agent", "F4", "--shards",
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "agent", DEMO, "--agent", "F3", "--shards",
                         "A=G1,G3;B=G2;F4=@onboard", "--share-connect", "tcp/127.0.0.1:7447", "--out",
-                        str(tmp_path / "F4")], cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=60)
+                        str(tmp_path / "F3")], cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    # F4 is pinned to the real leader vehicle L2 (shard B's): out of scope for an onboard agent
-    assert lines[0].startswith("tvgf agent: error: --agent F4: pinned to the leader vehicle L2, flown by shard B")
+    assert lines[0].startswith("tvgf agent: error: --agent F3: --shards does not name it an onboard agent"), lines
+
+
+def test_an_agent_pinned_to_a_real_leader_follows_its_shared_state(demo, tmp_path):
+    """F4 is pinned to the real leader vehicle L2, which shard B flies: the agent's formation tick
+    takes L2 as a real leader with the state and stamp B shared on L2's leader key (and, with
+    nothing received, as a real leader without a state: the leader stale rule holds the group)."""
+    import numpy as np
+    from gcs.bridge import share as sh
+    from gcs.bridge.flight import Flight
+    from gcs.core.design import design
+    from gcs.bridge.formation_loop import FormationLoop
+    opt = cli_fly.options_from_args(_agent_args("--agent", "F4", "--shards", "A=G1,G3;B=G2;F4=@onboard",
+                                                "--share-listen", f"tcp/127.0.0.1:{_port()}", "--out",
+                                                str(tmp_path / "F4"), "--velocity-gain", "1.8", "--quiet"), demo)
+    f = Flight(demo, opt, transport=_NoVehicles())
+    try:
+        assert f.onboard and [v.name for v in f.vehicles] == ["F4"] and f.leaders == {}
+        assert f.shard_record["pinned_real_leaders"] == ["L2"]
+        assert f.real_leader_groups == [0, 1, 2] and f.remote_leaders == [0, 1, 2]
+        des = design(demo.dyn.A, demo.dyn.B, demo.top, demo.Q, demo.R)
+        f.formation_loop = FormationLoop(demo, des.K, demo.x0_leaders, rate_hz=20, duration_s=5, stale_after_s=1.0,
+                                         altitude_m=3.0, setpoint="accel", max_velocity_m_s=5.0,
+                                         max_acceleration_m_s2=4.0)
+        f.t_form = f.now()
+        M, N, n = demo.top.M, demo.top.N, demo.dyn.n
+        XL = np.arange(N * n, dtype=float).reshape(N, n)
+        seen = []
+
+        class Stop(Exception):
+            pass
+
+        def step(t, Xf, stamp_f, real, Xl, stamp_l, *a, **kw):
+            seen.append((real.copy(), Xl.copy(), stamp_l.copy()))
+            raise Stop
+        f.formation_loop.step = step
+        nan3 = np.full((M, 3), np.nan)
+        for heard in (True, False):
+            LP, LV, Ls, LX = np.full((N, 3), np.nan), np.full((N, 3), np.nan), np.full(N, np.nan), np.full((N, n), np.nan)
+            if heard:
+                LP[1], LV[1], Ls[1], LX[1] = [0.0, 25.0, -3.0], [0.0, 0.0, 0.0], 0.95, XL[1]
+            f.share.drain = lambda t, _r=sh.RemoteStates({}, nan3, nan3, np.full(M, np.nan), LP, LV, Ls, LX): _r
+            K = len(f.vehicles)
+            with pytest.raises(Stop):
+                f.ticker._formation(1.0, f.now(), 0.05, np.zeros((K, 3)), np.zeros((K, 3)), np.zeros(K, dtype=bool),
+                                    np.zeros((K, n)), 0)
+        (real1, Xl1, st1), (real0, _, st0) = seen
+        assert real1.tolist() == [False, True, False] and real0.tolist() == [False, True, False]
+        np.testing.assert_array_equal(Xl1[1], XL[1])
+        assert st1[1] == 0.95 and np.isnan(st0[1])
+    finally:
+        f.share.close()
+        f.rec.close()
+        f.tlog.close()
 
 
 # ------------------------------------------------------------------------------ phase samples

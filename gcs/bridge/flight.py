@@ -130,15 +130,12 @@ class Flight:
             gi = {g: k for k, g in enumerate(top.group_names)}
             groups = {gi[g] for g in self.partition.groups.get(opt.shard.name, ())}
             if self.onboard:
+                # an agent pinned to a real leader vehicle follows that leader's shared measured state
+                # (its shard publishes it on the leader key; the leader stale rule holds the agent's
+                # group when it stops): recorded, nothing refused
                 real = {s_.index: s_.agent for s_ in specs if s_.role != "follower"}
-                for i in np.flatnonzero(own):
-                    pinned = [real[k] for k in top.pins(int(i)) if k in real]
-                    if pinned:
-                        raise InputError(
-                            f"--agent {top.follower_names[i]}: pinned to the leader vehicle {', '.join(pinned)}, "
-                            f"flown by shard {self.partition.shard_of_group(top.group_names[top.group_of[i]])}: "
-                            "an onboard agent follows a virtual leader only (a real leader's state is not shared "
-                            "between processes yet; docs/agent.md)")
+                self.shard_record["pinned_real_leaders"] = sorted(
+                    {real[k] for i in np.flatnonzero(own) for k in top.pins(int(i)) if k in real})
             specs = [s_ for s_ in specs if (own[s_.index] if s_.role == "follower" else s_.index in groups)]
             # summary.json shard (the partition's canonical form and digest, who flies onboard)
             self.shard_record.update({"partition_digest": self.partition.digest,

@@ -529,6 +529,7 @@ class RemoteStates:
     leader_P: np.ndarray | None = None
     leader_V: np.ndarray | None = None
     leader_stamp: np.ndarray | None = None
+    leader_X: np.ndarray | None = None        # (NL, n) their states x_0k, for an agent pinned to one
 
 
 def _endpoints(what: str, eps: Iterable[str]) -> list[str]:
@@ -599,6 +600,7 @@ class Share:
         NL = len(self.leader_names)
         self._LP, self._LV = np.full((NL, 3), np.nan), np.full((NL, 3), np.nan)
         self._Lstamp = np.full(NL, np.nan)
+        self._LX = np.full((NL, int(n)), np.nan)
         self.index = {a: i for i, a in enumerate(self.names)}
         self.own = [i for i, a in enumerate(self.names) if partition.owner.get(a) == shard]
         self.needs = None if needs is None else set(needs)
@@ -793,7 +795,7 @@ class Share:
         elif not self._newer("leader/" + leader, got.epoch, got.seq):
             self.dropped["old sequence"] += 1
         else:
-            self._LP[k], self._LV[k], self._Lstamp[k] = got.p, got.v, got.stamp
+            self._LP[k], self._LV[k], self._Lstamp[k], self._LX[k] = got.p, got.v, got.stamp, got.z
             self.accepted += 1
             self._heard[got.sender] = time.monotonic()
 
@@ -853,7 +855,7 @@ class Share:
         for sample in self._arrived():
             self._take_sample(sample, t)
         return RemoteStates(dict(self._shared), self._P.copy(), self._V.copy(), self._stamp.copy(),
-                            self._LP.copy(), self._LV.copy(), self._Lstamp.copy())
+                            self._LP.copy(), self._LV.copy(), self._Lstamp.copy(), self._LX.copy())
 
     def feed(self, key: str, payload: bytes, t: float) -> None:
         """Validate one (key, payload) as if it had arrived (tests, and replay of recorded samples)."""

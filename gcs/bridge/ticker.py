@@ -293,6 +293,17 @@ class Ticker:
         remote = self._share(t, Xf, Pf, Vf, stamp_f) if f.share is not None else None
         if f.share is not None and f.share.own_leaders:
             self._share_leaders(t, P, V, has, X)
+        rs = self.remote
+        if f.share is not None and rs is not None and rs.leader_X is not None:
+            # a real leader flown by another process that our followers are pinned to (an onboard
+            # agent's group leader): its shared measured state, with the leader stale rule
+            ours = {int(ms.top.group_of[i]) for i in f.followers}
+            for q in getattr(f, "remote_leaders", ()):
+                k = f.real_leader_groups[q]
+                if k in ours:
+                    real[k] = True
+                    if np.isfinite(rs.leader_stamp[q]) and np.isfinite(rs.leader_X[q]).all():
+                        Xl[k], stamp_l[k] = rs.leader_X[q], rs.leader_stamp[q]
         res = loop_.step(t, Xf, stamp_f, real, Xl, stamp_l, active, Pf, Vf, kv, remote=remote)
         self._stale_rule(t, loop_)
         for k in res.leader_stale:
