@@ -16,7 +16,11 @@ baselines measured in the same run:
   SET_POSITION_TARGET_LOCAL_NED on this machine (us per message pair);
 * the 10-vehicle run's per-vehicle CPU cost.
 
-Usage: python benchmarks/bench_fleet.py [--sizes 10,50,250] [--seconds 8] [--shared]
+``--quiet-unused both`` runs every size twice: as PX4 streams by default, and with the streams the
+bridge turns off at first contact (gcs.bridge.streams.UNUSED: ATTITUDE, ATTITUDE_QUATERNION, VFR_HUD,
+POSITION_TARGET_LOCAL_NED; SET_MESSAGE_INTERVAL -1 from the load generator), with the CPU ratio.
+
+Usage: python benchmarks/bench_fleet.py [--sizes 10,50,250] [--seconds 8] [--shared] [--quiet-unused no|yes|both]
 Network: 127.0.0.1 only.  Loops are bounded in time.
 """
 
@@ -64,7 +68,7 @@ def raw_pymavlink_us(n: int = 20000) -> float:
 
 
 # ----------------------------------------------------------------- load generator
-def loadgen(count: int, ports: list[int], seconds: float, warmup: float, shared: bool) -> None:
+def loadgen(count: int, ports: list[int], seconds: float, warmup: float, shared: bool, quiet: bool = False) -> None:
     """Runs in its own process; sends to the vehicles' listen ``ports`` from ports the OS chooses (the
     vehicles answer there); prints one JSON line with its counts."""
     enc = M.MAVLink(None, srcSystem=245, srcComponent=M.MAV_COMP_ID_ONBOARD_COMPUTER)
@@ -89,6 +93,10 @@ def loadgen(count: int, ports: list[int], seconds: float, warmup: float, shared:
                                            M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4.OFFBOARD.main,
                                            px4.OFFBOARD.sub, 0, 0, 0, 0).pack(enc)
             for i in range(count)]
+    from gcs.bridge.streams import MSG_ID, UNUSED
+    off = [[M.MAVLink_command_long_message(i + 1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, MSG_ID[nm], -1,
+                                           0, 0, 0, 0, 0).pack(enc) for nm in UNUSED] for i in range(count)] \
+        if quiet else [[] for _ in range(count)]
     lp_id = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     counts = {"frames": 0, "lpn": 0, "sent_sp": 0}
     lpn_by = [0] * 256
@@ -120,7 +128,7 @@ def loadgen(count: int, ports: list[int], seconds: float, warmup: float, shared:
                 nxt = now + period
             if not cmds_done and now - t0 > 1.0:  # stream for 1 s, then arm + offboard
                 for i in range(count):
-                    for pkt in (offb[i], arm[i]):
+                    for pkt in (offb[i], arm[i], *off[i]):
                         try:
                             sock_of[i].sendto(pkt, dest[i])
                         except OSError:
@@ -147,7 +155,7 @@ def loadgen(count: int, ports: list[int], seconds: float, warmup: float, shared:
 
 
 # ------------------------------------------------------------------------ driver
-def run_size(count: int, seconds: float, shared: bool) -> dict:
+def run_size(count: int, seconds: float, shared: bool, quiet: bool = False) -> dict:
     import psutil
     from gcs.cli.fleet_process import FleetProcess
 
@@ -159,7 +167,8 @@ def run_size(count: int, seconds: float, shared: bool) -> dict:
     warmup = 3.0
     try:
         gen = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--loadgen", str(count), ports,
-                                str(seconds), str(warmup)] + (["--shared"] if shared else []),
+                                str(seconds), str(warmup)] + (["--shared"] if shared else [])
+                               + (["--quiet-unused", "yes"] if quiet else []),
                                cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
         pf = psutil.Process(fleet.pid)
         pg = psutil.Process(gen.pid)
@@ -196,10 +205,12 @@ def main() -> int:
     ap.add_argument("--shared", action="store_true", help="fleet in shared-link mode (one socket)")
     ap.add_argument("--verbose", action="store_true", help="also print raw counters")
     ap.add_argument("--loadgen", nargs=4, metavar=("COUNT", "PORTS", "SECONDS", "WARMUP"))
+    ap.add_argument("--quiet-unused", choices=("no", "yes", "both"), default="no",
+                    help="turn off the streams the bridge never reads (yes), or measure both ways (both)")
     a = ap.parse_args()
     if a.loadgen:
         c, ports, sec, wu = a.loadgen
-        loadgen(int(c), [int(p) for p in ports.split(",")], float(sec), float(wu), a.shared)
+        loadgen(int(c), [int(p) for p in ports.split(",")], float(sec), float(wu), a.shared, a.quiet_unused == "yes")
         return 0
     import platform
     base_us = raw_pymavlink_us()
@@ -212,8 +223,10 @@ def main() -> int:
            f"{'sp handled/s':>12} {'us CPU/msg':>10} {'x raw':>6} {'CPU/veh vs N=10':>15} {'late slots/s':>12} {'loadgen CPU':>11}")
     print(hdr)
     first_per_vehicle = None
-    for n in [int(x) for x in a.sizes.split(",")]:
-        r = run_size(n, a.seconds, a.shared)
+    modes = {"no": [False], "yes": [True], "both": [False, True]}[a.quiet_unused]
+    default_cpu = {}
+    for n, quiet in [(int(x), q) for x in a.sizes.split(",") for q in modes]:
+        r = run_size(n, a.seconds, a.shared, quiet)
         lg, st = r["lg"], r["stats"]
         sec = lg["seconds"]
         lpn_hz = lg["lpn"] / sec / n
@@ -227,8 +240,12 @@ def main() -> int:
             first_per_vehicle = per_vehicle
         print(f"{n:>4} {r['fleet_cpu'] * 100:>8.1f}% {lpn_hz:>10.1f} {lg['min_lpn_vehicle_hz']:>10.1f} {frames:>9.0f} "
               f"{sp_sent:>9.0f} {handled:>12.0f} {us_per_msg:>10.1f} {us_per_msg / (base_us / 2):>6.2f} "
-              f"{per_vehicle / first_per_vehicle:>15.2f} {st.get('window_skipped_per_s', float('nan')):>12.0f} {r['loadgen_cpu'] * 100:>10.1f}%",
+              f"{per_vehicle / first_per_vehicle:>15.2f} {st.get('window_skipped_per_s', float('nan')):>12.0f} {r['loadgen_cpu'] * 100:>10.1f}%"
+              + (" (unused streams off" + (f"; CPU x{r['fleet_cpu'] / default_cpu[n]:.2f} of the default streams)"
+                                           if n in default_cpu else ")") if quiet else ""),
               flush=True)
+        if not quiet:
+            default_cpu[n] = r["fleet_cpu"]
         if a.verbose:
             print("  stats:", st, "loadgen:", lg)
         if st.get("internal_errors"):

@@ -135,3 +135,41 @@ def pytest_collection_modifyitems(config, items):
         return 2 if heavy else 1
     order = sorted(groups, key=rank)          # stable: collection order within each rank
     items[:] = [it for g in order for it in groups[g]]
+
+
+# ================================================================ real time first
+#: niceness of a test that only computes (no e2e, no sitl marker) while another worker may be flying:
+#: the flights (a fleet's physics, the bridge's ticks, real SITL) run against the wall clock, so on
+#: this 2-core machine a property test must not take the CPU from them (a 1.3-s stall of a fleet
+#: flight next to a CPU-bound test made all 13 vehicles go stale once)
+COMPUTE_NICENESS = 10
+
+
+def _can_renice() -> bool:
+    """Can this process raise and lower its own niceness (root, or CAP_SYS_NICE)?"""
+    import os
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, now + 1)
+        os.setpriority(os.PRIO_PROCESS, 0, now)
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    """Under pytest-xdist (two workers), a compute-only test runs at :data:`COMPUTE_NICENESS` and a
+    flight (e2e or sitl) at the worker's own niceness; its subprocesses inherit it. Only where the
+    niceness can be lowered again (root or CAP_SYS_NICE); elsewhere nothing changes."""
+    import os
+    cfg = item.config
+    if not hasattr(cfg, "workerinput"):
+        return
+    if not hasattr(cfg, "_tvgf_nice"):
+        cfg._tvgf_nice = os.getpriority(os.PRIO_PROCESS, 0) if _can_renice() else None
+    base = cfg._tvgf_nice
+    if base is None:
+        return
+    flight = any(item.get_closest_marker(m) is not None for m in ("e2e", "sitl"))
+    os.setpriority(os.PRIO_PROCESS, 0, base if flight else base + COMPUTE_NICENESS)

@@ -219,9 +219,11 @@ def _report(label: str, s: dict, spray: Sprayer, fleet_stats: dict) -> None:
     print(f"\n[{label}] sprayed {sum(spray.sent.values())} datagrams at {RATE_HZ:g}/s "
           f"({len(spray.bridge_ports)} bridge ports, {len(spray.fleet_ports)} fleet ports): "
           + ", ".join(f"{k} {v}" for k, v in sorted(spray.sent.items())))
+    def num(x, fmt):
+        return "-" if x is None else format(x, fmt)
     print(f"[{label}] status {s['status']} exit {s['exit_code']} reached {s['formation_reached']} final error max "
-          f"{s['final_position_error_max']:.3f} m; min distance between groups "
-          f"{s['min_distance']['between_groups']['value']:.2f} m; armed at end {s['armed_at_end']}")
+          f"{num(s['final_position_error_max'], '.3f')} m; min distance between groups "
+          f"{num((s['min_distance'].get('between_groups') or {}).get('value'), '.2f')} m; armed at end {s['armed_at_end']}")
     print(f"[{label}] bridge link: received {lk['messages_received']}, lost {lk['messages_lost']} "
           f"({lk['loss_fraction']:.4f}), bad_frames {lk['bad_frames']}, spoofed_frames {lk['spoofed_frames']}, "
           f"unsigned_rejected {lk['unsigned_rejected']}, rejected_messages {lk['rejected_messages']}, "

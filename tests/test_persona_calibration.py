@@ -1189,24 +1189,33 @@ def test_ardupilot_persona_matches_the_recorded_arducopter_sitl(ardupilot_runs):
     assert not bad, "\n".join(bad)
 
 
-def _live(autopilot: str, got: dict, checks) -> None:
-    if got["real"] is None:
-        if got["real_error"] is not None:
-            raise got["real_error"]          # tests/sitl.py's skip (outside CI) or failure
-        pytest.fail("no real run")
-    _report(f"{autopilot} persona", got["persona"])
-    _report(f"{autopilot} real SITL", got["real"])
-    bad = compare(got["persona"], got["real"], checks, f"{autopilot} persona vs live SITL")
+def _live(autopilot: str, got: dict, checks, run_dir: Path) -> None:
+    """The persona against the live SITL; once more (both probes again) when the machine was too busy
+    for the probe's setpoint stream (:data:`PROBE_GAP_MAX_S`: then nothing was compared)."""
+    for attempt in (1, 2):
+        if got["real"] is None:
+            if got["real_error"] is not None:
+                raise got["real_error"]          # tests/sitl.py's skip (outside CI) or failure
+            pytest.fail("no real run")
+        _report(f"{autopilot} persona", got["persona"])
+        _report(f"{autopilot} real SITL", got["real"])
+        bad = compare(got["persona"], got["real"], checks, f"{autopilot} persona vs live SITL")
+        if attempt == 1 and bad and all("too busy for the probe" in b for b in bad):
+            print(f"\n{autopilot}: probe disturbed ({bad[0]}); probing both again")
+            (run_dir / "again").mkdir(parents=True, exist_ok=True)
+            got = runs(autopilot, run_dir / "again")
+            continue
+        break
     assert not bad, "\n".join(bad)
 
 
 @pytest.mark.e2e
 @pytest.mark.sitl
-def test_px4_persona_matches_live_px4_sitl(px4_runs):
-    _live("px4", px4_runs, PX4_CHECKS)
+def test_px4_persona_matches_live_px4_sitl(px4_runs, tmp_path):
+    _live("px4", px4_runs, PX4_CHECKS, tmp_path)
 
 
 @pytest.mark.e2e
 @pytest.mark.sitl
-def test_ardupilot_persona_matches_live_arducopter_sitl(ardupilot_runs):
-    _live("ardupilot", ardupilot_runs, ARDUPILOT_CHECKS)
+def test_ardupilot_persona_matches_live_arducopter_sitl(ardupilot_runs, tmp_path):
+    _live("ardupilot", ardupilot_runs, ARDUPILOT_CHECKS, tmp_path)
