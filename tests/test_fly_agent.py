@@ -225,8 +225,9 @@ def _sessions(demo, spec_a, spec_b):
     return a, b
 
 
-def test_a_process_given_another_partition_is_refused_at_the_barrier(demo):
-    a, b = _sessions(demo, "A=G1,G3;B=G2", SPEC)
+def _both_at_connected(a, b):
+    """Both sessions at the `connected` barrier (10 s); (A's result, B's result), exceptions returned;
+    neither may wait long when the other is refused."""
     with a, b:
         async def both():
             return await asyncio.gather(a.barrier("connected", 10.0), b.barrier("connected", 10.0),
@@ -234,6 +235,11 @@ def test_a_process_given_another_partition_is_refused_at_the_barrier(demo):
         t = time.monotonic()
         ra, rb = asyncio.run(both())
         assert time.monotonic() - t < 8
+    return ra, rb
+
+
+def test_a_process_given_another_partition_is_refused_at_the_barrier(demo):
+    ra, rb = _both_at_connected(*_sessions(demo, "A=G1,G3;B=G2", SPEC))
     for r, who, theirs in ((ra, "shard A", "B"), (rb, "shard B", "A")):
         assert isinstance(r, FlightError), r
         msg = str(r)
@@ -251,13 +257,7 @@ def test_a_process_with_other_settings_is_refused_at_the_barrier_naming_them(dem
     a = Share("demo-uav", "A", part, names, demo.dyn.n, listen=[f"tcp/127.0.0.1:{port}"], agree=ours)
     b = Share("demo-uav", "B", part, names, demo.dyn.n, connect=[f"tcp/127.0.0.1:{port}"],
               agree={**ours, "rate_hz": 50.0})
-    with a, b:
-        async def both():
-            return await asyncio.gather(a.barrier("connected", 10.0), b.barrier("connected", 10.0),
-                                        return_exceptions=True)
-        t = time.monotonic()
-        ra, rb = asyncio.run(both())
-        assert time.monotonic() - t < 8
+    ra, rb = _both_at_connected(a, b)
     for r, who, theirs, vals in ((ra, "shard A", "B", "rate_hz 50.0, ours 20.0"),
                                  (rb, "shard B", "A", "rate_hz 20.0, ours 50.0")):
         assert isinstance(r, FlightError), r
