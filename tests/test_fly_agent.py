@@ -239,7 +239,8 @@ def _both_at_connected(a, b):
 
 
 def test_a_process_given_another_partition_is_refused_at_the_barrier(demo):
-    ra, rb = _both_at_connected(*_sessions(demo, "A=G1,G3;B=G2", SPEC))
+    a, b = _sessions(demo, "A=G1,G3;B=G2", SPEC)
+    ra, rb = _both_at_connected(a, b)
     for r, who, theirs in ((ra, "shard A", "B"), (rb, "shard B", "A")):
         assert isinstance(r, FlightError), r
         msg = str(r)
