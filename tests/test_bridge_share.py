@@ -597,3 +597,76 @@ def test_two_shards_over_zenoh_fly_as_one_loop_and_the_survivor_applies_the_stal
 
 if __name__ == "__main__" and len(sys.argv) == 3 and sys.argv[1] == "worker":
     _worker(sys.argv[2])
+
+
+# ------------------------------------------------------------------------------------------ signed shared data
+KEY = bytes(range(32))
+
+
+def test_seal_and_unseal_bind_the_key_and_the_key_expression():
+    body = encode_agent("B", 1, 7, 2.0, np.ones(4), np.zeros(3), np.zeros(3))
+    k = sh.key_agent("demo-uav", "F4")
+    sealed = sh.seal(body, KEY, k)
+    assert len(sealed) == len(body) + sh.TAG_LEN and sealed[5] & sh.SIGNED
+    assert sh.unseal(sealed, KEY, k) == body
+    assert sh.unseal(sealed, bytes(32), k) is None                       # another key
+    assert sh.unseal(sealed, KEY, sh.key_agent("demo-uav", "F5")) is None  # moved to another agent's key
+    bad = bytearray(sealed)
+    bad[40] ^= 1
+    assert sh.unseal(bytes(bad), KEY, k) is None                         # a changed byte
+    assert sh.unseal(body, KEY, k) is None                               # never signed
+
+
+def test_a_keyed_session_takes_only_samples_signed_with_its_key():
+    """With --share-key: B's signed states reach A, an unsigned or wrongly signed sample is dropped
+    and counted; a session without a key drops signed samples (naming why), and a barrier that
+    times out on such drops says to give every process the same key."""
+    port = _free_port()
+    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], needs={"F5", "F6"}, key=KEY)
+    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], needs={"F1", "F2"}, key=KEY)
+    try:
+        async def both():
+            return await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
+        asyncio.run(both())
+        P, V = np.zeros((10, 3)), np.zeros((10, 3))
+        assert b.publish({i: sh.Shared(np.full(4, float(i)), 2.0) for i in range(10)}, P, V) == 3
+        got = {}
+        for _ in range(200):
+            got = a.drain(2.0).shared
+            if set(got) == {4, 5}:
+                break
+            time.sleep(0.01)
+        assert set(got) == {4, 5}
+        k = sh.key_agent("demo-uav", "F5")
+        plain = encode_agent("B", b.epoch, 99, 2.1, np.ones(4), np.zeros(3), np.zeros(3))
+        a.feed(k, plain, 2.1)
+        a.feed(k, sh.seal(plain, bytes(32), k), 2.1)
+        assert a.dropped["unsigned"] == 1 and a.dropped["bad signature"] == 1
+        assert a.drain(2.1).shared[4].stamp == 2.0                        # nothing of it reached the state
+    finally:
+        a.close()
+        b.close()
+    port = _free_port()
+    keyless = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"])
+    keyed = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], key=KEY)
+    try:
+        async def both():
+            return await asyncio.gather(keyless.barrier("connected", 2.0), keyed.barrier("connected", 2.0),
+                                        return_exceptions=True)
+        ra, rb = asyncio.run(both())
+        assert isinstance(ra, FlightError) and "give every process the same --share-key" in str(ra), ra
+        assert isinstance(rb, FlightError) and "unsigned: give every process the same --share-key" in str(rb), rb
+        assert keyless.dropped["signed (no --share-key here)"] > 0 and keyed.dropped["unsigned"] > 0
+    finally:
+        keyless.close()
+        keyed.close()
+
+
+def test_endpoints_off_the_machine_need_a_key():
+    with pytest.raises(InputError, match="loopback only unless --share-key"):
+        sh._endpoints("--share-connect", ["tcp/10.0.0.2:7447"])
+    assert sh._endpoints("--share-connect", ["tcp/10.0.0.2:7447", "tcp/gcs-b.local:7448"], signed=True) == \
+        ["tcp/10.0.0.2:7447", "tcp/gcs-b.local:7448"]
+    for bad in ("udp/10.0.0.2:7447", "tcp/10.0.0.2:0", "tcp/:7447", "tcp/10.0.0.2"):
+        with pytest.raises(InputError):
+            sh._endpoints("--share-connect", [bad], signed=True)

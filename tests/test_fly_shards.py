@@ -71,6 +71,10 @@ def test_shard_options_parse_into_the_flight_options(demo):
     # the default run folder names the shard, so two shards started the same second do not share one
     a = _args("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447")
     assert cli_fly.options_from_args(a, demo).out_dir.endswith("-A")
+    # --share-key: 32 bytes, never in the options' repr; endpoints off the machine allowed then
+    k = cli_fly.options_from_args(_args("--shard", "B", "--shards", SPEC, "--share-connect", "tcp/10.0.0.2:7447",
+                                        "--share-key", "ab" * 32, "--out", "/tmp/x"), demo).shard
+    assert k.key == bytes([0xAB]) * 32 and k.connect == ("tcp/10.0.0.2:7447",) and "ab" * 4 not in repr(k)
 
 
 @pytest.mark.parametrize("argv, words", [
@@ -94,6 +98,9 @@ def test_shard_options_parse_into_the_flight_options(demo):
     (("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447", "--share-latency-ms", "-1"),
      ["--share-latency-ms", "[0, 10000]"]),
     (("--share-latency-ms", "20"), ["--share-latency-ms", "only with --shard"]),
+    (("--share-key", "00" * 32), ["--share-key", "only with --shard"]),
+    (("--shard", "A", "--shards", SPEC, "--share-listen", "tcp/127.0.0.1:7447", "--share-key", "xyz"),
+     ["--share-key", "64 hex digits"]),
 ])
 def test_bad_shard_options_are_one_line_input_errors(demo, argv, words):
     with pytest.raises(InputError) as e:
@@ -393,17 +400,24 @@ def _wait_event(folder: Path, text: str, timeout: float) -> bool:
 def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
     t_start = time.monotonic()
     port = _port()
+    key = tmp_path / "share.key"                    # signed shared data (--share-key @FILE; never printed)
+    key.write_text("5a" * 32)
     with _fleet() as fleet:
         a = _shard("A", fleet, tmp_path / "A", ["--share-listen", f"tcp/127.0.0.1:{port}"], "--duration", "15",
-                   "--barrier-timeout", "30")
+                   "--barrier-timeout", "30", "--share-key", f"@{key}")
         b = _shard("B", fleet, tmp_path / "B", ["--share-connect", f"tcp/127.0.0.1:{port}"], "--duration", "15",
-                   "--barrier-timeout", "30")
+                   "--barrier-timeout", "30", "--share-key", f"@{key}")
         outs = {n: p.communicate(timeout=150) for n, p in (("A", a), ("B", b))}
     wall = time.monotonic() - t_start
     assert a.returncode == 0, outs["A"][1][-3000:] + outs["A"][0][-3000:]
     assert b.returncode == 0, outs["B"][1][-3000:] + outs["B"][0][-3000:]
     sa, sb = _summary(tmp_path / "A"), _summary(tmp_path / "B")
     ms = load_mission(DEMO)
+    assert sa["shard"]["signed"] and sb["shard"]["signed"] and sa["shard"]["agreed"]["signed"]
+    for n in ("A", "B"):                             # every sample checked, none failed; the key nowhere
+        dropped = _summary(tmp_path / n)["shard"]["counters"]["dropped"]
+        assert not dropped.get("bad signature") and not dropped.get("unsigned"), dropped
+        assert "5a5a5a5a" not in (tmp_path / n / "summary.json").read_text() + outs[n][0] + outs[n][1]
     # every follower flown by exactly one shard, each within the mission's tolerance
     own = sa["shard"]["own_followers"] + sb["shard"]["own_followers"]
     assert sorted(own) == sorted(ms.top.follower_names)

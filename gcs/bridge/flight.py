@@ -83,7 +83,7 @@ def agreed_settings(mission, opt: FlyOptions) -> dict:
     return {"mission": digest, "rate_hz": float(opt.rate_hz), "loop": opt.loop.value,
             "duration_s": float(opt.duration_s), "altitude_m": float(opt.altitude_m),
             "tolerance_m": float(opt.tolerance_m), "entry": bool(opt.entry), "stale_after_s": float(opt.stale_after_s),
-            "share_latency_s": float(so.share_latency_s), "batch": bool(so.batch)}
+            "share_latency_s": float(so.share_latency_s), "batch": bool(so.batch), "signed": so.key is not None}
 
 
 class Flight:
@@ -165,7 +165,7 @@ class Flight:
                                    listen=so.listen, connect=so.connect, needs=None, batch=so.batch,
                                    max_future_s=max(0.5, so.t0_lead_s + 0.5), agree=self.agreed,
                                    leaders=[(mission.leader_names[k], top.group_names[k])
-                                            for k in self.real_leader_groups])
+                                            for k in self.real_leader_groups], key=so.key)
                 own_l = set(self.share.own_leaders)
                 self.remote_leaders = [q for q in range(len(self.real_leader_groups)) if q not in own_l]
             except (InputError, FlightError):

@@ -76,6 +76,7 @@ class ShardOptions:
     t0_lead_s: float = 0.5
     batch: bool = False
     share_latency_s: float = 0.05
+    key: bytes | None = field(default=None, repr=False)   # --share-key: every shared sample signed (HMAC-SHA256)
 
 
 @dataclass

@@ -109,6 +109,13 @@ _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _DIGEST = re.compile(r"^[0-9a-f]{16}$")
 ONBOARD = "@onboard"                         # NAME=@onboard in a partition: follower NAME flies its own process
 _ENDPOINT = re.compile(r"^tcp/127\.0\.0\.1:(\d{1,5})$")
+#: any TCP endpoint (an IPv4 address or a host name): only with a --share-key, the data then signed
+_ENDPOINT_ANY = re.compile(r"^tcp/([A-Za-z0-9](?:[A-Za-z0-9.-]{0,252})):(\d{1,5})$")
+#: the kind byte's flag of a signed payload: it ends with TAG_LEN bytes of HMAC-SHA256 over the key
+#: expression and the payload (flag set), :func:`seal` / :func:`unseal`
+SIGNED = 0x80
+TAG_LEN = 16
+_KIND_AT = 5                                  # offset of the kind byte in the header
 #: generous physical bounds, the same as the MAVLink boundary's (gcs.mavlink.validate.LIMITS)
 BOUND_POSITION_M = LIMITS["local_m"]
 BOUND_SPEED_M_S = LIMITS["speed_m_s"]
@@ -532,27 +539,61 @@ class RemoteStates:
     leader_X: np.ndarray | None = None        # (NL, n) their states x_0k, for an agent pinned to one
 
 
-def _endpoints(what: str, eps: Iterable[str]) -> list[str]:
+def _endpoints(what: str, eps: Iterable[str], signed: bool = False) -> list[str]:
+    """The endpoints, checked: tcp/127.0.0.1:PORT; with ``signed`` (a --share-key) any
+    tcp/HOST:PORT, since every sample is then signed and checked (:func:`seal`)."""
     out = []
     for e in eps:
         m = _ENDPOINT.match(e)
-        if not m or not 0 < int(m.group(1)) < 65536:
-            raise InputError(f"{what} {e!r}: expected tcp/127.0.0.1:PORT (loopback only: the shared data "
-                             "is neither signed nor authenticated yet)")
+        port = int(m.group(1)) if m else None
+        if m is None and signed:
+            m2 = _ENDPOINT_ANY.match(e)
+            port = int(m2.group(2)) if m2 else None
+        if port is None or not 0 < port < 65536:
+            raise InputError(f"{what} {e!r}: expected tcp/127.0.0.1:PORT" + (
+                " or tcp/HOST:PORT" if signed else
+                " (loopback only unless --share-key is given: the shared data is then signed)"))
         out.append(e)
     return out
 
 
-def zenoh_config(listen: Iterable[str] = (), connect: Iterable[str] = ()):
+def zenoh_config(listen: Iterable[str] = (), connect: Iterable[str] = (), signed: bool = False):
     """A Zenoh config: peer mode, exactly these endpoints, multicast scouting and gossip off."""
     import zenoh
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(_endpoints("listen endpoint", listen)))
-    c.insert_json5("connect/endpoints", json.dumps(_endpoints("connect endpoint", connect)))
+    c.insert_json5("listen/endpoints", json.dumps(_endpoints("listen endpoint", listen, signed)))
+    c.insert_json5("connect/endpoints", json.dumps(_endpoints("connect endpoint", connect, signed)))
     return c
+
+
+def seal(payload: bytes, key: bytes, key_expr: str) -> bytes:
+    """A signed payload: the kind byte's :data:`SIGNED` flag set and TAG_LEN bytes of HMAC-SHA256
+    (the 32-byte shared key) over the key expression, a zero byte and the flagged payload appended.
+    Binding the key expression keeps a sample from being replayed on another agent's key; replays
+    on its own key are old by (epoch, sequence) and dropped as such."""
+    import hmac
+    b = bytearray(payload)
+    b[_KIND_AT] |= SIGNED
+    tag = hmac.new(key, key_expr.encode() + b"\0" + bytes(b), "sha256").digest()[:TAG_LEN]
+    return bytes(b) + tag
+
+
+def unseal(payload: bytes, key: bytes, key_expr: str) -> bytes | None:
+    """The payload as it was before :func:`seal` (flag cleared, tag removed), or None when the tag does
+    not match (another key, another key expression, a changed byte)."""
+    import hmac
+    if len(payload) <= _KIND_AT + TAG_LEN or not payload[_KIND_AT] & SIGNED:
+        return None
+    body, tag = payload[:-TAG_LEN], payload[-TAG_LEN:]
+    want = hmac.new(key, key_expr.encode() + b"\0" + body, "sha256").digest()[:TAG_LEN]
+    if not hmac.compare_digest(tag, want):
+        return None
+    b = bytearray(body)
+    b[_KIND_AT] &= ~SIGNED & 0xFF
+    return bytes(b)
 
 
 # ---------------------------------------------------------------------------------------- the session
@@ -574,7 +615,7 @@ class Share:
                  listen: Iterable[str] = (), connect: Iterable[str] = (), needs: Iterable[str] | None = None,
                  max_future_s: float = 0.5, inbox: int = 1 << 16, epoch: int | None = None,
                  express: bool = False, batch: bool = False, agree: dict | None = None,
-                 leaders: Sequence[tuple[str, str]] = ()):
+                 leaders: Sequence[tuple[str, str]] = (), key: bytes | None = None):
         import zenoh
         self.mission, self.shard = _check_name("mission", mission), _check_name("shard", shard)
         if shard not in partition.shards:
@@ -624,7 +665,11 @@ class Share:
         self.lost = 0
         self.dropped: collections.Counter = collections.Counter()
         self._inbox: collections.deque = collections.deque(maxlen=int(inbox))
-        self.session = zenoh.open(zenoh_config(listen, connect))
+        #: the 32-byte shared key (--share-key): every payload signed and every received one checked
+        self.key = None if key is None else bytes(key)
+        if self.key is not None and len(self.key) != 32:
+            raise ValueError("key: expected 32 bytes")
+        self.session = zenoh.open(zenoh_config(listen, connect, signed=self.key is not None))
         remote = zenoh.Locality.REMOTE
         # the callback is the deque's own append: the only thing that runs on Zenoh's threads.
         # With ``needs`` one subscription per needed agent, so Zenoh routes only those to us (a
@@ -687,10 +732,12 @@ class Share:
             if self._batch_pub is not None:
                 records.append((self.names[i], s.stamp, s.z, p, v))
             else:
-                self._pubs[i].put(encode_agent(self.shard, self.epoch, self.seq, s.stamp, s.z, p, v))
+                self._pubs[i].put(self._seal(key_agent(self.mission, self.names[i]),
+                                             encode_agent(self.shard, self.epoch, self.seq, s.stamp, s.z, p, v)))
             sent += 1
         if records:
-            self._batch_pub.put(encode_batch(self.shard, self.epoch, self.seq, self.n, records))
+            self._batch_pub.put(self._seal(key_batch(self.mission, self.shard),
+                                           encode_batch(self.shard, self.epoch, self.seq, self.n, records)))
         self.published += sent
         return sent
 
@@ -705,7 +752,8 @@ class Share:
                     and np.isfinite(V[k]).all()):
                 self.unpublishable += 1
                 continue
-            self._leader_pubs[k].put(encode_agent(self.shard, self.epoch, self.seq, float(stamps[k]), X[k], P[k], V[k]))
+            self._leader_pubs[k].put(self._seal(key_leader(self.mission, self.leader_names[k]), encode_agent(
+                self.shard, self.epoch, self.seq, float(stamps[k]), X[k], P[k], V[k])))
             sent += 1
         self.published += sent
         return sent
@@ -716,9 +764,14 @@ class Share:
             raise ValueError(f"unknown phase {phase!r}")
         self.phase_seq += 1
         off = {p: min(v) for p, v in self._offsets.items() if v}
-        self._phase_pub.put(encode_phase(self.shard, self.epoch, self.phase_seq, phase, seen, wall=time.time(),
+        self._phase_pub.put(self._seal(key_phase(self.mission, self.shard), encode_phase(
+                                self.shard, self.epoch, self.phase_seq, phase, seen, wall=time.time(),
                                          t0=self.t0_proposed, off=off, part=self.partition.digest,
-                                         held=self.held_groups, opts=self.agree or None))
+                                         held=self.held_groups, opts=self.agree or None)))
+
+    def _seal(self, key_expr: str, payload: bytes) -> bytes:
+        """``payload`` signed for ``key_expr`` when this session has a key (:func:`seal`), else as it is."""
+        return payload if self.key is None else seal(payload, self.key, key_expr)
 
     # ------------------------------------------------------------------ receive
     def _newer(self, who: str, epoch: int, seq: int) -> bool:
@@ -731,6 +784,18 @@ class Share:
         return True
 
     def _take(self, key: str, payload: bytes, t: float, arrived: float | None = None) -> None:
+        signed = len(payload) > _KIND_AT and bool(payload[_KIND_AT] & SIGNED)
+        if signed and self.key is None:
+            self.dropped["signed (no --share-key here)"] += 1
+            return
+        if self.key is not None:
+            if not signed:
+                self.dropped["unsigned"] += 1
+                return
+            payload = unseal(payload, self.key, key)
+            if payload is None:
+                self.dropped["bad signature"] += 1
+                return
         try:
             got = decode(payload, self.n, self.needs)
         except Rejected as e:
@@ -915,8 +980,12 @@ class Share:
             if time.monotonic() - start > timeout_s:
                 missing = [s for s in self.partition.shards if s != self.shard
                            and (s not in self._phases or PHASES.index(self._phases[s].phase) < PHASES.index(phase))]
+                keys = {r: self.dropped[r] for r in ("unsigned", "bad signature", "signed (no --share-key here)")
+                        if self.dropped.get(r)}
+                hint = (" (dropped: " + ", ".join(f"{n} {r}" for r, n in keys.items())
+                        + ": give every process the same --share-key)") if keys else ""
                 raise FlightError(f"{self.label}: phase {phase} not reached by "
-                                  f"{', '.join(missing) or 'all (they have not heard us)'} within {timeout_s:g} s")
+                                  f"{', '.join(missing) or 'all (they have not heard us)'} within {timeout_s:g} s{hint}")
             await asyncio.sleep(poll_s)
         return time.monotonic() - start
 

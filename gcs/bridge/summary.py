@@ -148,6 +148,7 @@ def shard_block(f) -> dict:
         "own_vehicles": [v.name for v in f.vehicles],
         "needs": sorted(f.needs),
         "listen": list(so.listen), "connect": list(so.connect), "batch": so.batch,
+        "signed": so.key is not None,                  # --share-key (the key itself is never written)
         "barrier_timeout_s": so.barrier_timeout_s,
         "share_latency_certified_s": so.share_latency_s,
         "barriers_s": dict(f.barriers),

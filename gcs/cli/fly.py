@@ -120,10 +120,14 @@ def add_arguments(p: argparse.ArgumentParser, agent: bool = False) -> argparse.A
                          "shard named coordinates the common formation start t0; FOLLOWER=@onboard: that follower "
                          "flies in its own process (tvgf agent). The same in every process")
     sh.add_argument("--share-listen", action="append", default=[], metavar="tcp/127.0.0.1:PORT",
-                    help="Zenoh endpoint this shard listens on (repeatable; loopback only: the shared data is "
-                         "not signed yet)")
+                    help="Zenoh endpoint this shard listens on (repeatable; loopback only unless --share-key)")
     sh.add_argument("--share-connect", action="append", default=[], metavar="tcp/127.0.0.1:PORT",
-                    help="Zenoh endpoint of another shard to connect to (repeatable; loopback only)")
+                    help="Zenoh endpoint of another shard to connect to (repeatable; loopback only unless "
+                         "--share-key)")
+    sh.add_argument("--share-key", metavar="HEX|@FILE",
+                    help="32-byte key every process of the flight shares: each shared sample is signed "
+                         "(HMAC-SHA256) and every unsigned or wrongly signed one dropped; allows endpoints "
+                         "other than 127.0.0.1 (never printed)")
     sh.add_argument("--barrier-timeout", type=float, default=None, metavar="S",
                     help="s a phase barrier waits for the other shards before this shard lands its vehicles and "
                          "exits 1 (default 60)")
@@ -211,12 +215,13 @@ def shard_options(args, mission) -> ShardOptions | None:
     timeout = getattr(args, "barrier_timeout", None)
     batch = bool(getattr(args, "share_batch", False))
     latency_ms = getattr(args, "share_latency_ms", None)
+    key_text = getattr(args, "share_key", None)
     onboard = bool(getattr(args, "onboard", False))       # tvgf agent: --agent NAME
     opt = "--agent" if onboard else "--shard"
     if name is None:
         given = [o for o, v in (("--shards", spec), ("--share-listen", listen), ("--share-connect", connect),
                                 ("--barrier-timeout", timeout), ("--share-batch", batch),
-                                ("--share-latency-ms", latency_ms is not None)) if v]
+                                ("--share-latency-ms", latency_ms is not None), ("--share-key", key_text)) if v]
         if given:
             raise InputError(f"{given[0]}: only with --shard NAME")
         return None
@@ -233,8 +238,10 @@ def shard_options(args, mission) -> ShardOptions | None:
                          f"tvgf agent MISSION --agent {name}")
     if name not in part.shards:
         raise InputError(f"--shard {name}: not one of the shards of --shards ({', '.join(part.shards)})")
-    _endpoints("--share-listen", listen)
-    _endpoints("--share-connect", connect)
+    from gcs.mavlink.signing import parse_key
+    key = None if key_text is None else parse_key(key_text, "--share-key")
+    _endpoints("--share-listen", listen, signed=key is not None)
+    _endpoints("--share-connect", connect, signed=key is not None)
     if len(part.shards) > 1 and not (listen or connect):
         raise InputError(f"{opt}: needs --share-listen or --share-connect tcp/127.0.0.1:PORT to reach the other "
                          "shards")
@@ -245,7 +252,7 @@ def shard_options(args, mission) -> ShardOptions | None:
         raise InputError(f"--assignment auto: not with {opt} (a shard flies the vehicles of its own groups)")
     return ShardOptions(name=name, spec=spec, listen=tuple(listen), connect=tuple(connect),
                         barrier_timeout_s=60.0 if timeout is None else float(timeout), batch=batch,
-                        share_latency_s=0.05 if latency_ms is None else float(latency_ms) / 1000.0)
+                        share_latency_s=0.05 if latency_ms is None else float(latency_ms) / 1000.0, key=key)
 
 
 def options_from_args(args, mission) -> FlyOptions:
