@@ -892,9 +892,10 @@ def get(d: dict, path: str):
 #: "eq" equal; "le" |persona| <= tol (a bound, not a comparison; each element of a list); "range" tol = (lo, hi) for the persona.
 PX4_CHECKS = [
     ("boot.first_lpn_s", "abs", 0.35, "streams start ~0.9 s before the first heartbeat"),
-    ("boot.first_heartbeat_s", "abs", 0.35, "first vehicle HEARTBEAT ~1.2 s of boot clock (1.42 s after start)"),
+    ("boot.first_heartbeat_s", "abs", 0.5, "first vehicle HEARTBEAT ~1.2 s of boot clock (1.42 s after start); "
+     "real 1.17-1.23 s on a quiet machine, 1.60 s next to CI's other worker"),
     ("boot.origin_unrequested_count", "eq", None, "GPS_GLOBAL_ORIGIN once, unrequested"),
-    ("boot.origin_unrequested_s", "abs", 0.35, "... with the first heartbeat"),
+    ("boot.origin_unrequested_s", "abs", 0.5, "... with the first heartbeat (so the same spread)"),
     ("boot.request_origin_accepted_first_s", "abs", 0.5, "REQUEST_MESSAGE(origin) DENIED until the origin exists"),
     ("boot.first_home_s", "abs", 0.5, "HOME_POSITION from ~2.2 s"),
     ("boot.first_global_position_s", "abs", 0.6, "GLOBAL_POSITION_INT from ~2.8 s"),
