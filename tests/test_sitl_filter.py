@@ -28,7 +28,10 @@ pytestmark = pytest.mark.sitl
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _fly(mission: Path, urls: list, out: Path, *extra) -> dict:
+def _fly(mission: Path, urls: list, out: Path, *extra, codes=(1,)) -> dict:
+    """One flight of the crossing mission; exit status in ``codes`` (1: the formation not reached, the
+    filter keeping the pair apart or the r_min hold holding it; 0: reached, which a flight without
+    the filter can be when PX4's own errors make the pair miss r_min)."""
     ms = load_mission(mission)
     args = []
     for v in ms.vehicles:
@@ -39,7 +42,7 @@ def _fly(mission: Path, urls: list, out: Path, *extra) -> dict:
                        cwd=str(ROOT), env=env, capture_output=True, text=True, timeout=400)
     assert (out / "summary.json").exists(), r.stderr[-1500:]
     s = json.loads((out / "summary.json").read_text())
-    assert r.returncode == 1 and s["status"] == "completed", (r.returncode, s.get("error"), r.stderr[-800:])
+    assert r.returncode in codes and s["status"] == "completed", (r.returncode, s.get("error"), r.stderr[-800:])
     assert s["armed_at_end"] == [] and all(s["landed_at_end"].values()), s["landed_at_end"]
     return s
 
@@ -49,7 +52,7 @@ def test_px4_crossing_slots_kept_apart_by_the_filter_and_breached_without(tmp_pa
     homes = off_slot_homes(mission, seed=3, lo=0.0, hi=0.01)          # on their slots for t = 0
     with S.px4_sitl(len(load_mission(mission).vehicles), homes, run_dir=tmp_path) as r:
         on = _fly(mission, r.urls, tmp_path / "filter")
-        off = _fly(mission, r.urls, tmp_path / "no-filter", "--no-filter")
+        off = _fly(mission, r.urls, tmp_path / "no-filter", "--no-filter", codes=(0, 1))
     r_min = on["r_min"]
     sf = on["safety_filter"]
     assert sf["enabled"] and sf["ticks_active"] > 0 and sf["ticks_with_slack"] == 0, sf
