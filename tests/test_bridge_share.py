@@ -339,30 +339,50 @@ def test_real_leaders_are_shared_on_their_leader_keys_by_the_shard_that_flies_th
         b.close()
 
 
+def _until(a, want: set, t: float) -> dict:
+    """A's shared states drained at formation time t until exactly ``want`` (follower indices) are
+    there (2 s at most); what it has then."""
+    got = {}
+    for _ in range(200):
+        got = a.drain(t).shared
+        if set(got) == want:
+            break
+        time.sleep(0.01)
+    return got
+
+
+def _pair(**kw):
+    """Shards A (listening) and B (connecting) on a free 127.0.0.1 port, A needing F5, F6 and B
+    F1, F2, both through the `connected` barrier; ``kw`` goes to both sessions."""
+    port = _free_port()
+    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], needs={"F5", "F6"}, **kw)
+    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], needs={"F1", "F2"}, **kw)
+
+    async def both():
+        return await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
+    try:
+        asyncio.run(both())
+    except BaseException:
+        a.close()
+        b.close()
+        raise
+    return a, b
+
+
 @pytest.mark.parametrize("batch", [False, True])
 def test_two_sessions_exchange_states_and_pass_a_barrier(batch):
     """Over tcp/127.0.0.1: B's published states reach A (per agent: only A's needs are routed; in a
     batch, F4 comes too and is set aside), and the phase barrier lets both through; a barrier with a
     shard that never comes raises FlightError at its timeout."""
-    port = _free_port()
-    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], needs={"F5", "F6"}, batch=batch)
-    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], needs={"F1", "F2"}, batch=batch)
+    a, b = _pair(batch=batch)
     try:
-        async def both():
-            return await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
-        asyncio.run(both())
         assert a.phases() == {"B": "connected"} and b.phases() == {"A": "connected"}
         P = np.arange(30, dtype=float).reshape(10, 3)
         V = np.full((10, 3), 0.5)
         shared = {i: sh.Shared(np.full(4, float(i)), 2.0) for i in range(10)}
         assert b.publish(shared, P, V) == 3              # only its own agents
         assert a.publish(shared, P, V) == 7
-        got = {}
-        for _ in range(200):
-            got = a.drain(2.0).shared
-            if set(got) == {4, 5}:
-                break
-            time.sleep(0.01)
+        got = _until(a, {4, 5}, 2.0)
         assert set(got) == {4, 5} and got[4].stamp == 2.0
         np.testing.assert_array_equal(got[5].z, np.full(4, 5.0))
         assert a.lost == 0 and dict(a.dropped) == ({"not needed": 1} if batch else {})
@@ -621,22 +641,11 @@ def test_a_keyed_session_takes_only_samples_signed_with_its_key():
     """With --share-key: B's signed states reach A, an unsigned or wrongly signed sample is dropped
     and counted; a session without a key drops signed samples (naming why), and a barrier that
     times out on such drops says to give every process the same key."""
-    port = _free_port()
-    a = Share("demo-uav", "A", PART, NAMES, 4, listen=[f"tcp/127.0.0.1:{port}"], needs={"F5", "F6"}, key=KEY)
-    b = Share("demo-uav", "B", PART, NAMES, 4, connect=[f"tcp/127.0.0.1:{port}"], needs={"F1", "F2"}, key=KEY)
+    a, b = _pair(key=KEY)
     try:
-        async def both():
-            return await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
-        asyncio.run(both())
         P, V = np.zeros((10, 3)), np.zeros((10, 3))
         assert b.publish({i: sh.Shared(np.full(4, float(i)), 2.0) for i in range(10)}, P, V) == 3
-        got = {}
-        for _ in range(200):
-            got = a.drain(2.0).shared
-            if set(got) == {4, 5}:
-                break
-            time.sleep(0.01)
-        assert set(got) == {4, 5}
+        assert set(_until(a, {4, 5}, 2.0)) == {4, 5}
         k = sh.key_agent("demo-uav", "F5")
         plain = encode_agent("B", b.epoch, 99, 2.1, np.ones(4), np.zeros(3), np.zeros(3))
         a.feed(k, plain, 2.1)
