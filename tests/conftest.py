@@ -143,6 +143,8 @@ def pytest_collection_modifyitems(config, items):
 #: this 2-core machine a property test must not take the CPU from them (a 1.3-s stall of a fleet
 #: flight next to a CPU-bound test made all 13 vehicles go stale once)
 COMPUTE_NICENESS = 10
+#: how much higher than the worker's own priority the real-SITL group runs (where allowed)
+SITL_PRIORITY_BOOST = 5
 
 
 def _can_renice() -> bool:
@@ -172,4 +174,13 @@ def pytest_runtest_setup(item):
     if base is None:
         return
     flight = any(item.get_closest_marker(m) is not None for m in ("e2e", "sitl"))
-    os.setpriority(os.PRIO_PROCESS, 0, base if flight else base + COMPUTE_NICENESS)
+    want = base if flight else base + COMPUTE_NICENESS
+    if _xdist_group(item) == "sitl":
+        # real SITL (and the persona probes against it) runs on the autopilots' own clocks: ahead
+        # of the other worker's fleet flights, where the niceness may go below the worker's own
+        # (the probe's 20-Hz stream paused 1.08 s twice next to them once)
+        want = base - SITL_PRIORITY_BOOST
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, want)
+    except OSError:
+        os.setpriority(os.PRIO_PROCESS, 0, base if flight else base + COMPUTE_NICENESS)
