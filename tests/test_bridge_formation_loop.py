@@ -149,3 +149,47 @@ def test_pva_lead_is_the_one_measured_with_the_drag_fed_forward():
     nodrag = dataclasses.replace(PX4_SIH, drag_per_s=0.0)
     assert FormationLoop(ms, K, ms.x0_leaders, setpoint="pva", response=nodrag, **kw).lead_s == 0.3
     assert FormationLoop(ms, K, ms.x0_leaders, setpoint="accel", response=PX4_SIH, **kw).lead_s == 0.2
+
+
+def _perfect_tracking(ms, K, periods_s):
+    """Step the reference loop (pva) of demo-uav at formation times spaced by ``periods_s``, every
+    vehicle exactly on its reference (the measured state = x^_i at the tick); the tracking errors (m)."""
+    from gcs.bridge.formation_loop import FormationLoop
+    M, N, n = ms.top.M, ms.top.N, ms.dyn.n
+    loop = FormationLoop(ms, K, ms.x0_leaders, rate_hz=20, duration_s=30, stale_after_s=5.0, altitude_m=3.0,
+                         setpoint="pva", loop="reference", max_velocity_m_s=5.0, max_acceleration_m_s2=4.0)
+    X = loop.leader_ref(0.0)[ms.top.group_of] + ms.formation.h(0.0)
+    pi, vi = list(ms.dyn.position_index), list(ms.dyn.velocity_index)
+    t, errs = 0.0, []
+    for dt in periods_s:
+        loop.advance_to(t)
+        Xf = X if loop.Xref is None else loop.Xref.copy()
+        P = np.zeros((M, 3))
+        P[:, :2], P[:, 2] = Xf[:, pi], -3.0
+        V = np.zeros((M, 3))
+        V[:, :2] = Xf[:, vi]
+        res = loop.step(t, Xf, np.full(M, t), np.zeros(N, bool), np.full((N, n), np.nan), np.full(N, np.nan),
+                        np.ones(M, bool), P, V, np.full(M, 1.8))
+        errs.append(np.nanmax(res.err_m))
+        t += dt
+    assert loop.anchored.sum() == 0 and loop.long_steps == 0
+    return np.array(errs)
+
+
+def test_the_reference_is_integrated_over_the_time_that_elapsed_not_the_nominal_period():
+    """A tick that stretches (an overloaded ground station: 75-188 ms periods at 50 ms in the 200-vehicle
+    shard benchmark) must not slow the references against the formation clock h_i(t), x_0k(t) run on.
+    With the nominal period integrated per tick, demo-uav's references lagged their slots by 2.1 m
+    (periods x1.5), 3.0 m (x2) and 4.0 m (x3) with perfect tracking; integrated over the real time
+    they stay within the sampled loop's own error (0.018 m at the nominal period, 0.056 m at x3)."""
+    from gcs.preflight.check import run_check
+    ms = load_mission(DEMO)
+    K = run_check(ms).design.K
+    nominal = _perfect_tracking(ms, K, np.full(400, 0.05))          # 20 s
+    assert nominal[-200:].max() < 0.03
+    for rho in (1.5, 3.0):
+        e = _perfect_tracking(ms, K, np.full(int(20 / (0.05 * rho)), 0.05 * rho))
+        assert e[-int(10 / (0.05 * rho)):].max() < 0.1, (rho, e.max())
+    jitter = np.random.default_rng(5).uniform(0.03, 0.12, 300)      # periods 30-120 ms, mean 75 ms
+    e = _perfect_tracking(ms, K, jitter)
+    assert e[-130:].max() < 0.1

@@ -252,11 +252,22 @@ def test_apply_filter_sends_the_filters_acceleration_and_reanchors_the_reference
     np.testing.assert_array_equal(res.setpoint[2], A[2])
     assert res.filtered[2] and res.filtered.sum() == 1
     np.testing.assert_array_equal(np.delete(res.setpoint, 2, 0), np.delete(before, 2, 0))
-    dt = 0.05
+    assert lp.filter_anchored[2] == 1 and lp.filter_anchored.sum() == 1
+    # the re-anchoring is applied at the next tick, over the time that elapsed (here a stretched
+    # tick of 80 ms, not the nominal 50 ms): where the vehicle is expected then
+    others = np.delete(np.arange(M), 2)
+    X_before = lp.Xref.copy()
+    dt = 0.08
+    lp.advance_to(dt)
     x = lp.Xref[2]
     np.testing.assert_allclose(x[list(ms.dyn.position_index)], (P[2] + V[2] * dt + 0.5 * A[2] * dt * dt)[:2])
     np.testing.assert_allclose(x[list(ms.dyn.velocity_index)], (V[2] + A[2] * dt)[:2])
-    assert lp.filter_anchored[2] == 1 and lp.filter_anchored.sum() == 1
+    from gcs.core.sampled import zoh
+    Ad, Bd = zoh(ms.dyn.A, ms.dyn.B, dt)
+    np.testing.assert_allclose(lp.Xref[others], X_before[others] @ Ad.T + res.U[others] @ Bd.T, atol=1e-12)
+    X1 = lp.Xref.copy()
+    lp.advance_to(dt)                           # idempotent within the tick
+    np.testing.assert_array_equal(lp.Xref, X1)
 
 
 def test_measured_velocity_mode_sends_v_plus_a_over_kv():

@@ -51,9 +51,12 @@ from gcs.core.protocol import Shared, controllers_for
 from gcs.core.sampled import zoh
 from gcs.mavlink.modes import VehicleResponse
 
-__all__ = ["AXIS", "model_states", "FormationLoop", "TickResult"]
+__all__ = ["AXIS", "model_states", "FormationLoop", "TickResult", "MAX_ADVANCE_S"]
 
 AXIS = {"north": 0, "east": 1, "down": 2}
+#: s: the longest time one advance of the reference states integrates (a stalled loop: its vehicles
+#: have failsafed or gone stale long before; the reference does not run off over the stall)
+MAX_ADVANCE_S = 1.0
 
 
 def model_states(dyn, axes: list[int], altitude_m: float, P: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -123,6 +126,12 @@ class FormationLoop:
         self.anchored = np.zeros(ms.top.M, dtype=int)
         self.filter_anchored = np.zeros(ms.top.M, dtype=int)   # re-anchors after the safety filter flew i
         self._Ad, self._Bd = zoh(ms.dyn.A, ms.dyn.B, self.period_s)
+        self._step_zoh: dict[float, tuple] = {round(self.period_s, 4): (self._Ad, self._Bd)}
+        #: the reference's advance still to apply: (t of the tick that computed it (s), u (M, m), flown (M,),
+        #: the safety filter's (rows, P, V, A) or None); applied by :meth:`advance_to` over the time that
+        #: actually elapsed (a stretched tick is integrated over its real length, not the nominal period)
+        self._pending: tuple | None = None
+        self.long_steps = 0             # advances longer than MAX_ADVANCE_S (integrated over MAX_ADVANCE_S only)
         self._lead_zoh: dict[float, tuple] = {}
         self._Al, self._Bl = zoh(ms.dyn.A, ms.dyn.B, self.lead_s) if self.lead_s > 0 else (np.eye(ms.dyn.n), np.zeros_like(ms.dyn.B))
         if adaptive_lead and not (loop == "reference" and setpoint == "pva"):
@@ -172,6 +181,8 @@ class FormationLoop:
         (measured loop: x_i measured, h_i at its stamp; reference loop: the reference state x^_i,
         re-anchored as :meth:`step` does, h_i at t; the re-anchoring is idempotent within a tick)."""
         reference = self.loop == "reference"
+        if reference:
+            self.advance_to(t)
         Xown = self._reference(Xf, stamp_f) if reference else Xf
         out: dict[int, Shared] = {}
         for i in np.flatnonzero(~np.isnan(stamp_f)):
@@ -205,6 +216,8 @@ class FormationLoop:
                 leaders[k] = Shared(Xl[k], float(stamp_l[k]))
                 x_leader[k] = Xl[k]
         reference = self.loop == "reference"
+        if reference:
+            self.advance_to(t)
         Xown = self._reference(Xf, stamp_f) if reference else Xf
         shared: dict[int, Shared] = dict(remote or {})      # agents flown elsewhere (another shard, onboard)
         for i in range(M):
@@ -240,7 +253,7 @@ class FormationLoop:
         ref = None
         ACC = np.full((M, 3), np.nan)
         if reference:
-            ref = self._advance(U, flown)
+            ref = self._advance(t, U, flown)
             if self.lag is not None:            # what is sent (flown followers) against where they are
                 ok = flown & np.isfinite(Pf[:, :2]).all(axis=1)
                 self.lag.observe(np.where(ok[:, None], ref[0][:, :2], np.nan),
@@ -328,14 +341,12 @@ class FormationLoop:
         res.setpoint[fi] = sp
         res.horizontal[fi] = sp[:, :2]
         res.filtered[fi] = True
-        if self.loop == "reference" and self.Xref is not None:
-            dt = self.period_s
+        if self.loop == "reference" and self.Xref is not None and self._pending is not None:
             ok = np.isfinite(P).all(axis=1) & np.isfinite(V).all(axis=1) & np.isfinite(Af).all(axis=1)
             g = fi[ok]
-            if g.size:
-                Pn = P[ok] + V[ok] * dt + 0.5 * Af[ok] * dt * dt
-                Vn = V[ok] + Af[ok] * dt
-                self.Xref[g] = self.states_from(Pn, Vn)
+            if g.size:                          # re-anchored at the next advance, over the time that elapsed
+                t0, Uf, flown, _ = self._pending
+                self._pending = (t0, Uf, flown, (g, P[ok].copy(), V[ok].copy(), Af[ok].copy()))
                 self.filter_anchored[g] += 1
         return fi
 
@@ -353,9 +364,48 @@ class FormationLoop:
             self.anchored[far] += 1
         return self.Xref
 
-    def _advance(self, U: np.ndarray, flown: np.ndarray):
-        """x^_i(t + dt) = Ad x^_i + Bd u_i (exact ZOH, model (1)); returns the setpoint (p, v, a) in the
-        mission frame (M, 3) each, ``lead_s`` ahead: the autopilot's own lag, measured on PX4 SIH."""
+    def _zoh_step(self, dt: float):
+        """(Ad, Bd) of model (1) over dt s with u held, cached per 0.1 ms (at most 512 kept)."""
+        key = round(float(dt), 4)
+        got = self._step_zoh.get(key)
+        if got is None:
+            if len(self._step_zoh) >= 512:
+                self._step_zoh = {round(self.period_s, 4): (self._Ad, self._Bd)}
+            n = self.dyn.n
+            got = zoh(self.dyn.A, self.dyn.B, key) if key > 0 else (np.eye(n), np.zeros_like(self.dyn.B))
+            self._step_zoh[key] = got
+        return got
+
+    def advance_to(self, t: float) -> None:
+        """Reference loop: apply the last tick's advance, x^_i(t) = Ad(dt) x^_i + Bd(dt) u_i (exact ZOH of
+        model (1) with u_i held since that tick, dt = t - its time, at most MAX_ADVANCE_S), for the
+        followers flown then; a follower the safety filter flew is re-anchored to its measured state
+        propagated with the filter's acceleration A over dt (p + v dt + A dt^2 / 2, v + A dt).
+        Idempotent within a tick. The time is the formation clock's, the one h_i(t) and x_0k(t) are read
+        on: with the nominal period instead, a loop whose ticks stretched to 1.5-3 periods integrated its
+        references 1.5-3 times slower than its formation moved and lagged it by 2.1-4.0 m on demo-uav
+        (perfect tracking; tests/test_bridge_formation_loop.py)."""
+        if self._pending is None or self.Xref is None:
+            return
+        t0, Uf, flown, filt = self._pending
+        dt = float(t) - t0
+        if dt <= 0.0:
+            return
+        self._pending = None
+        if dt > MAX_ADVANCE_S:
+            self.long_steps += 1
+            dt = MAX_ADVANCE_S
+        Ad, Bd = self._zoh_step(dt)
+        X = self.Xref
+        self.Xref = np.where(flown[:, None], X @ Ad.T + Uf @ Bd.T, X)
+        if filt is not None:
+            g, P, V, A = filt
+            self.Xref[g] = self.states_from(P + V * dt + 0.5 * A * dt * dt, V + A * dt)
+
+    def _advance(self, t: float, U: np.ndarray, flown: np.ndarray):
+        """The setpoint (p, v, a) in the mission frame (M, 3) each, ``lead_s`` ahead of the reference
+        at t (the autopilot's own lag, measured on PX4 SIH), and the advance x^_i <- Ad x^_i + Bd u_i
+        (exact ZOH, model (1)) held for :meth:`advance_to` at the next tick."""
         Uf = np.where(np.isnan(U), 0.0, U)
         X = self.Xref
         if self.lag is None:
@@ -377,7 +427,7 @@ class FormationLoop:
             a3[:, k] = acc[:, c]
         if self.hold_altitude:
             p3[:, 2] = -self.altitude_m
-        self.Xref = np.where(flown[:, None], X @ self._Ad.T + Uf @ self._Bd.T, X)
+        self._pending = (float(t), Uf, flown.copy(), None)
         return p3, v3, a3
 
     def _tracking(self, ref, fi: np.ndarray, P: np.ndarray, V: np.ndarray):
