@@ -186,6 +186,7 @@ class Flight:
         self.failsafes: list[dict] = []
         self.forced: list[str] = []
         self.preflight: dict = {}
+        self.largest_stable_period_s = None     # from the hover preflight (gcs.bridge.period_monitor)
         self.formation_started = False
         self.formation_end_t = None
         self.formation_modes: dict = {}
@@ -301,6 +302,8 @@ class Flight:
             raise FlightError("no gain K: Algorithm 1 did not run (topology or (A, B) fails the preflight)")
         _, xL = measured_initial(self, ground=False)
         opt = self.opt
+        # the largest constant period at which the certified loop is stable (gcs.bridge.period_monitor)
+        self.largest_stable_period_s = (rep.json.get("sampled_loop") or {}).get("largest_stable_period_s")
         self.formation_loop = FormationLoop(
             self.ms, rep.K, xL, rate_hz=opt.rate_hz, duration_s=opt.duration_s, stale_after_s=opt.stale_after_s,
             altitude_m=opt.altitude_m, setpoint=opt.setpoint.value, max_velocity_m_s=opt.max_velocity_m_s,

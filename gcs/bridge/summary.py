@@ -3,7 +3,9 @@
 Criterion: the formation is *reached* when the flight completed its formation phase, every
 follower's final position tracking error ||p_i - h_i,p - p_0k|| (its mean over the last
 ``FINAL_WINDOW_S`` of the formation: one tick's error on a real vehicle is mostly its autopilot's
-hold noise) is at most ``tolerance_m`` and no distance between followers went below r_min. Units: m, s, m/s^2; times are formation time.
+hold noise) is at most ``tolerance_m``, no distance between followers went below r_min, and no
+group was held by a safety policy (:class:`gcs.bridge.supervisor.Supervisor`, the loop's period
+:mod:`gcs.bridge.period_monitor`). Units: m, s, m/s^2; times are formation time.
 """
 from __future__ import annotations
 
@@ -46,8 +48,11 @@ def build_summary(f, status: str, exit_code: int) -> dict:
     if len(own) < M:
         fe, fx, last = (np.where(np.isin(np.arange(M), own), a, np.nan) for a in (fe, fx, last))
     fmax = _nanmax(fe[own]) if len(own) else None
+    # a group a safety policy held (a stale leader or vehicle, r_min, the geofence, the loop's period)
+    # did not fly its formation to the end, wherever it stands
+    held = bool(sup.held_groups) if sup is not None else False
     reached = bool(f.formation_started and f.formation_end_t is not None and fmax is not None
-                   and not np.isnan(fe[own]).any() and fmax <= opt.tolerance_m and not below)
+                   and not np.isnan(fe[own]).any() and fmax <= opt.tolerance_m and not below and not held)
     link = f.transport.stats(f.vehicles) if f.transport is not None else {}
     link.update({
         "setpoints_sent": sum(v.setpoints_sent for v in f.vehicles),
@@ -71,8 +76,9 @@ def build_summary(f, status: str, exit_code: int) -> dict:
         "formation_reached": reached,
         "tolerance": opt.tolerance_m,
         "r_min": ms.r_min,
-        "criterion": "formation reached: final_position_error_max <= tolerance (m) and no follower "
-                     f"distance below r_min; final = mean over the last {FINAL_WINDOW_S:g} s of the formation",
+        "criterion": "formation reached: final_position_error_max <= tolerance (m), no follower "
+                     "distance below r_min and no group held by a safety policy; "
+                     f"final = mean over the last {FINAL_WINDOW_S:g} s of the formation",
         "final_window_s": FINAL_WINDOW_S,
         "final_position_error_max": fmax,
         "final_position_error": {ms.top.follower_names[i]: _f(fe[i]) for i in own},

@@ -39,6 +39,7 @@ from collections import deque
 
 import numpy as np
 
+from gcs.bridge.period_monitor import PeriodMonitor
 from gcs.bridge.transport import LocalSetpoint, SetpointType
 from gcs.bridge.vehicle import SetpointKind
 from gcs.core.safety_filter import SafetyFilter
@@ -89,6 +90,7 @@ class Ticker:
         self.remote_over_certified = 0             # needed remote z_j (per agent and tick) older than that
         self.stale_drops: dict[int, dict] = {}     # follower -> {groups, first_t, ticks}: the stale rule acted
         self.silent_peers: dict[str, float] = {}   # shard -> formation t when it was found silent
+        self.period_monitor: PeriodMonitor | None = None   # made at the first formation tick
 
     # ------------------------------------------------------------------ loop
     async def run(self) -> None:
@@ -273,9 +275,27 @@ class Ticker:
                                 f"(an in-neighbour's shared state older than {f.opt.stale_after_s:g} s; Assumption 6)",
                         f.followers.get(int(i)))
 
+    def _watch_period(self, t: float, dt: float) -> None:
+        """The measured period against the certified one (:mod:`gcs.bridge.period_monitor`): warn once
+        above it, hold every group this process flies at the largest stable period."""
+        f = self.f
+        pm = self.period_monitor
+        if pm is None:
+            pm = self.period_monitor = PeriodMonitor(f.opt.period_s, getattr(f, "largest_stable_period_s", None))
+        act = pm.observe(t, dt)
+        if act is None:
+            return
+        if pm.warned_t == t:
+            f.event("warn", pm.warning())
+        if act == "hold":
+            ours = {int(f.ms.top.group_of[i]) for i in f.followers} | {int(k) for k in f.leaders}
+            for k in sorted(ours):
+                f.supervisor.hold_group(k, pm.hold_reason())
+
     def _formation(self, t, now, dt, P, V, has, X, tb):
         f = self.f
         ms, loop_ = f.ms, f.formation_loop
+        self._watch_period(t, dt)
         M, N, n = ms.top.M, ms.top.N, ms.dyn.n
         row = self._row
         rows_f, Xf, Pf, Vf, stamp_f = self._follower_arrays(P, V, has, X)
@@ -399,6 +419,7 @@ class Ticker:
         return {"ticks": self.ticks, "failed_ticks": self.failed_ticks, "invalid_setpoints": self.invalid_setpoints,
                 "period_p50": q(50), "period_p99": q(99), "period_max": q(100),
                 "nominal": self.f.opt.period_s, "overruns": self.overruns,
+                "period_monitor": None if self.period_monitor is None else self.period_monitor.figures(),
                 "tick_work_p50": _f(np.percentile(self.work_s, 50)) if self.work_s else None,
                 "tick_work_p99": _f(np.percentile(self.work_s, 99)) if self.work_s else None,
                 # the same ticks without their safety filter call (equal to tick_work_* with --no-filter)
