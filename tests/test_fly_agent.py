@@ -410,24 +410,31 @@ def test_the_groups_shard_holds_the_group_when_its_onboard_member_goes_silent_or
 
 
 # ------------------------------------------------------------------------------ flights against the fleet
-def _process(name: str, fleet, out: Path, endpoint: list[str], *extra) -> subprocess.Popen:
-    """Shard A or B (tvgf fly --shard) or the agent F6 (tvgf agent --agent F6, its one vehicle's URL)."""
+#: F4 onboard instead of F6: F4 is G2's pinned follower, and G2's leader is the real vehicle L2 (shard B's)
+SPEC_F4 = "A=G1,G3;B=G2;F4=@onboard"
+OWN_F4 = {"A": OWN["A"], "B": {"F5", "F6", "L2"}, "F4": {"F4"}}
+
+
+def _process(name: str, fleet, out: Path, endpoint: list[str], *extra, spec=SPEC, own=OWN) -> subprocess.Popen:
+    """Shard A or B (tvgf fly --shard) or the onboard agent (tvgf agent --agent NAME, its one vehicle's URL)."""
     ms = load_mission(DEMO)
     urls = fleet.urls_by_name()
     if name in ("A", "B"):
-        con = [a for v in ms.vehicles if v.agent in OWN[name] for a in ("--connect", f"{v.agent}={urls[v.agent]}")]
+        con = [a for v in ms.vehicles if v.agent in own[name] for a in ("--connect", f"{v.agent}={urls[v.agent]}")]
         head = ["fly", DEMO, *con, "--shard", name]
     else:
         head = ["agent", DEMO, "--agent", name, "--connect", urls[name]]
-    cmd = [sys.executable, "-m", "gcs.cli", *head, "--shards", SPEC, *endpoint, "--altitude", "3", "--no-entry",
+    cmd = [sys.executable, "-m", "gcs.cli", *head, "--shards", spec, *endpoint, "--altitude", "3", "--no-entry",
            "--out", str(out), *extra]
     return subprocess.Popen(cmd, cwd=str(ROOT), env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _start_three(fleet, tmp_path, *extra):
-    mesh = _mesh(("A", "B", "F6"))
+def _start_three(fleet, tmp_path, *extra, agent="F6"):
+    spec, own = (SPEC, OWN) if agent == "F6" else (SPEC_F4, OWN_F4)
+    mesh = _mesh(("A", "B", agent))
     return {n: _process(n, fleet, tmp_path / n, [*(a for e in lis for a in ("--share-listen", e)),
-                                                 *(a for e in con for a in ("--share-connect", e))], *extra)
+                                                 *(a for e in con for a in ("--share-connect", e))], *extra,
+                        spec=spec, own=own)
             for n, (lis, con) in mesh.items()}
 
 
@@ -542,3 +549,28 @@ def test_a_killed_shard_leaves_the_agent_on_the_stale_rule_and_on_stale(tmp_path
           f"F9 dropped G2 at t = {sa['shard']['stale_rule']['F9']['first_t']:.2f} s; A and F6 exited "
           f"{time.monotonic() - t_kill:.1f} s after the kill")
     assert wall < 120
+
+
+@pytest.mark.e2e
+def test_an_onboard_agent_pinned_to_a_real_leader_flies_on_its_leader_key(tmp_path):
+    """F4 onboard (SPEC_F4): G2's pinned follower, whose leader is the real vehicle L2 that shard B
+    flies. The agent has no L2 of its own: its protocol (6) takes L2's measured state from B's leader
+    key (tvgf/demo-uav/leader/L2). Without it the leader stale rule would hold G2 (a failsafe, exit 1):
+    the flight reaching its formation with no hold anywhere is the evidence that it was used."""
+    with _fleet() as fleet:
+        ps = _start_three(fleet, tmp_path, "--duration", "12", "--barrier-timeout", "40", agent="F4")
+        outs = {n: p.communicate(timeout=150) for n, p in ps.items()}
+    for n, p in ps.items():
+        assert p.returncode == 0, (n, outs[n][1][-3000:] + outs[n][0][-3000:])
+    s = {n: _summary(tmp_path / n) for n in ps}
+    assert s["F4"]["shard"]["own_vehicles"] == ["F4"] and s["F4"]["shard"]["pinned_real_leaders"] == ["L2"]
+    assert sorted(s["B"]["shard"]["own_vehicles"]) == ["F5", "F6", "L2"]
+    for n, x in s.items():
+        assert x["formation_reached"] and x["failsafes"] == [] and x["held_groups"] == {}, (n, x["failsafes"])
+        assert x["shard"]["counters"]["dropped"] == {}, (n, x["shard"]["counters"])
+    e4 = s["F4"]["final_position_error"]["F4"]
+    assert e4 is not None and e4 <= s["F4"]["tolerance"]
+    # F4 tracked the slot h_F4 around the real L2: its distance monitor saw L2 (the leader key's position)
+    assert s["F4"]["min_distance"]["groups"]["G2"]["value"] is not None
+    print(f"\nagent F4 pinned to the real L2: final error {e4:.3f} m, age p99 "
+          + ", ".join(f"{n} {s[n]['shard']['remote_age_s']['p99']:.4f} s" for n in ps))
