@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import multiprocessing
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,22 @@ class Verdict:
 
 
 _MISSION = {}
+PARENT_POLL_S = 0.5      # s: how often the worker looks for its flight process
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """(worker process, its initializer) exit when the flight process that started it is gone: a
+    flight killed with SIGKILL runs no cleanup, and its worker (with multiprocessing's resource
+    tracker, which lives as long as the worker holds its pipe) stayed behind, orphaned, for good."""
+    import os
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(0)
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _load(path: str) -> bool:
@@ -66,12 +83,14 @@ def _check(path: str, x_init: np.ndarray, x0_leaders: np.ndarray, loop: dict) ->
 
 class PreflightWorker:
     """One worker process for the flight's preflights (spawned, so no thread of this process is
-    copied into it), warmed up with the mission at the start of the flight."""
+    copied into it), warmed up with the mission at the start of the flight; it exits by itself
+    within PARENT_POLL_S of its flight process's death (:func:`_watch_parent`)."""
 
     def __init__(self, mission_path: str):
         self.path = mission_path
         self.pool = concurrent.futures.ProcessPoolExecutor(max_workers=1,
-                                                           mp_context=multiprocessing.get_context("spawn"))
+                                                           mp_context=multiprocessing.get_context("spawn"),
+                                                           initializer=_watch_parent, initargs=(os.getpid(),))
         self.warm = self.pool.submit(_load, mission_path)
         self.broken = False
 
