@@ -2,7 +2,7 @@
 over Zenoh, then the same mission by one `tvgf fly` process, on this machine, in the same run.
 
     python3 benchmarks/bench_shards.py                       # 500 vehicles, 2 fleets, 4 shards, 20 Hz, 20 s
-    python3 benchmarks/bench_shards.py --quick               # 40 vehicles in groups of 5, 2 fleets, 2 shards, 5 s (the test's)
+    python3 benchmarks/bench_shards.py --quick               # 40 vehicles in groups of 5, 2 fleets, 2 shards, 12 s (the test's)
     python3 benchmarks/bench_shards.py --vehicles 200 --shards 2 --rate 20 --duration 10 --keep /tmp/b
 
 The mission is generated in a temporary folder (or ``--keep DIR``): ``vehicles / group_size`` groups
@@ -490,7 +490,7 @@ def main(argv=None) -> int:
     ap.add_argument("--shards", type=int, default=4)
     ap.add_argument("--rate", type=float, default=20.0)
     ap.add_argument("--duration", type=float, default=20.0, help="s of formation flight")
-    ap.add_argument("--quick", action="store_true", help="40 vehicles in groups of 5, 2 fleets, 2 shards, 5 s (options given override)")
+    ap.add_argument("--quick", action="store_true", help="40 vehicles in groups of 5, 2 fleets, 2 shards, 12 s (options given override)")
     ap.add_argument("--per-agent", action="store_true", help="per-agent Zenoh keys instead of --share-batch")
     ap.add_argument("--force", action="store_true", help="tvgf fly --force (fly even if the preflight fails; recorded)")
     ap.add_argument("--no-single", action="store_true", help="skip the single-process flight (no ratio)")
@@ -507,7 +507,11 @@ def main(argv=None) -> int:
         # groups of 5 (a square of 4 followers, sides 11.3 m): with 10 (sides 5.5 m against the 4.65 m the
         # reference loop's margin asks) the hover preflight on the persona's wandering hover states
         # failed now and then (sampled_loop, collision_predicted)
-        for opt, val in (("--vehicles", 40), ("--shards", 2), ("--duration", 5.0), ("--fleets", 2), ("--group-size", 5)):
+        # 12 s of formation: the final error is the mean over the last 10 s (gcs.bridge.ticker.FINAL_WINDOW_S);
+        # over a 5-s formation it was the whole formation, and the followers start it from their hover
+        # (0.7 m mean, 1.2-1.5 m worst in its first 2 s, 0.42 m mean at 5 s): 0.77-1.07 m against the 1-m
+        # tolerance, reached or not by chance (2026-12-25)
+        for opt, val in (("--vehicles", 40), ("--shards", 2), ("--duration", 12.0), ("--fleets", 2), ("--group-size", 5)):
             if opt not in given:
                 setattr(a, opt[2:].replace("-", "_"), val)
     if not (0 < a.rate <= 50) or not (0 < a.duration <= 600):

@@ -42,10 +42,6 @@ def test_layout_splits_groups_into_fleets_of_at_most_250_and_contiguous_shards(t
 
 @pytest.mark.e2e
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 12: the quick benchmark's single-process flight of the same 40 vehicles "
-                   "failed in both runs of 2026-12-22 after the shards passed: once its hover preflight "
-                   "(sampled_loop, collision_predicted), once 'formation NOT reached' after 5 s (1.12 m) with no "
-                   "vehicle confirmed landed; not yet understood")
 def test_quick_benchmark_flies_two_shards_on_two_fleets_and_one_process(tmp_path):
     t = time.monotonic()
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
