@@ -269,3 +269,35 @@ def test_cli_bad_shard_options():
         out, err = p.communicate(timeout=300)
         assert p.returncode == 2 and out == "", (args, out, err)
         assert len(err.strip().splitlines()) == 1 and must in err and "Traceback" not in err, (args, err)
+
+
+# ------------------------------------------------------------------- certify_groups (a shard's own groups)
+def test_certify_groups_computes_those_groups_certificates_exactly_and_names_the_others():
+    """run_check(certify_groups=): the chosen groups' collision certificates equal the whole check's
+    (each carries its upstream groups' errors); the others are not computed here and are named so;
+    a large initial error in G3 (no group downstream of it) fails the whole check and the check of
+    G3, not the check of G1 and G2 (G1 -> G2 -> G3 in demo-uav)."""
+    ms = load_mission(DEMO)
+    x = ms.x_init.copy()
+    g3 = ms.top.members(2)
+    x[g3, 0] += 3.0                                      # 3 m off in north: G3's radius is ~1-2 m
+    full = run_check(ms, x_init=x)
+    assert not full.check("collision_certified").ok and "fails for G3" in full.check("collision_certified").detail
+    part = run_check(ms, x_init=x, certify_groups=[1, 0])
+    c = part.check("collision_certified")
+    assert c.ok and "not certified here (the processes that fly them certify them): G3" in c.detail, c.detail
+    for k in (0, 1):
+        a, b = full.groups[k], part.groups[k]
+        for key in ("guaranteed_min_distance", "guarantee_method", "tolerable_radius", "e0_norm_upstream",
+                    "level_set", "exact_norm", "min_distance_predicted"):
+            assert a[key] == b[key], (k, key)
+    g = part.groups[2]
+    assert g["guaranteed_min_distance"] is None and g["guarantee_method"] == "not certified here"
+    assert g["min_distance_predicted"] == full.groups[2]["min_distance_predicted"]    # whole-mission checks stay
+    only3 = run_check(ms, x_init=x, certify_groups=[2])
+    assert not only3.check("collision_certified").ok and "fails for G3" in only3.check("collision_certified").detail
+    from gcs.preflight.text import format_report
+    assert "not certified here" in format_report(part)
+    from gcs.errors import InputError
+    with pytest.raises(InputError, match="certify_groups: expected group indices 0..2"):
+        run_check(ms, certify_groups=[3])

@@ -351,6 +351,7 @@ def test_an_agent_flight_flies_its_one_vehicle_and_sees_the_others_as_its_groups
         assert f.shard_record["partition_canonical"] == SPEC
         cl = certified_loop(f)              # F6's edges are certified with the shared data's age
         assert cl["shard_of"] == ["A"] * 3 + ["B", "B", "F6"] + ["A"] * 4
+        assert cl["certify_groups"] == [1]          # G2, its one vehicle's group (B certifies it too)
         # the distance monitor: the other 9 followers after F6, labelled with their groups (F4, F5: G2),
         # then the three real leader vehicles (the leader keys of shards A and B)
         mon = f.supervisor.monitor_all

@@ -197,6 +197,7 @@ def test_a_shard_flight_holds_only_its_own_vehicles_and_its_barrier_gives_up(dem
         from gcs.bridge.preflight import certified_loop
         cl = certified_loop(f)                 # the preflight certifies the loop with the shared data's age
         assert cl["shard_of"] == ["A"] * 3 + ["B"] * 3 + ["A"] * 4 and cl["share_latency_s"] == 0.05
+        assert cl["certify_groups"] == [0, 2]           # G1, G3: the groups A flies (G2 is certified by B)
         assert sorted(v.name for v in f.vehicles) == sorted(OWN_A)
         assert sorted(f.followers) == [0, 1, 2, 6, 7, 8, 9] and sorted(f.leaders) == [0, 2]
         assert [demo.top.follower_names[i] for i in f.remote_followers] == ["F4", "F5", "F6"]

@@ -26,7 +26,7 @@ import numpy as np
 from gcs.errors import PreflightFailed
 from gcs.mavlink.modes import loop_to_certify
 
-__all__ = ["measured_initial", "slot_initial", "run_preflight", "PreflightWorker", "Verdict"]
+__all__ = ["measured_initial", "slot_initial", "run_preflight", "PreflightWorker", "Verdict", "own_groups"]
 
 
 @dataclass(frozen=True)
@@ -174,9 +174,20 @@ def certified_loop(f) -> dict:
     so, part = getattr(f.opt, "shard", None), getattr(f, "partition", None)
     if so is None or part is None:
         return loop_to_certify(f.opt.loop.value, f.opt.rate_hz, f.response(), f.ms.r_min)
-    return loop_to_certify(f.opt.loop.value, f.opt.rate_hz, f.response(), f.ms.r_min,
-                           shard_of=[part.owner[a] for a in f.ms.top.follower_names],
-                           share_latency_s=so.share_latency_s)
+    out = loop_to_certify(f.opt.loop.value, f.opt.rate_hz, f.response(), f.ms.r_min,
+                          shard_of=[part.owner[a] for a in f.ms.top.follower_names],
+                          share_latency_s=so.share_latency_s)
+    out["certify_groups"] = own_groups(f)
+    return out
+
+
+def own_groups(f) -> list[int]:
+    """The groups a sharded flight's process certifies (run_check's ``certify_groups``): those it flies
+    a vehicle of (a follower or the leader). Every group is so certified by each process that flies
+    one of its members, and each group's certificate carries its upstream groups' errors; the
+    whole-mission checks (the sampled loop, the prediction between groups) stay in every process."""
+    top = f.ms.top
+    return sorted({int(top.group_of[i]) for i in f.followers} | {int(k) for k in f.leaders})
 
 
 def _ground_separation(f) -> None:

@@ -594,14 +594,19 @@ def _pair_rho(top: Topology, design: Design, U: np.ndarray, mem: np.ndarray, CPC
 
 
 def level_set_certificates(design: Design, top: Topology, e0: np.ndarray, gamma_k: list[float], r_min: float,
-                           dist_index) -> list[PairCertificate]:
-    """The level-set projection certificate of every group (see above). e0 (M, n)."""
+                           dist_index, groups=None) -> list[PairCertificate | None]:
+    """The level-set projection certificate of every group (see above), or of the groups in ``groups``
+    (indices; None for the others). e0 (M, n)."""
     P = design.P
     C = np.eye(P.shape[0])[list(dist_index)]
     CPC = float(np.linalg.eigvalsh(C @ np.linalg.solve(P, C.T)).max())
     lamP = float(np.linalg.eigvalsh(P).max())
     out = []
+    wanted = None if groups is None else {int(k) for k in groups}
     for k in range(top.N):
+        if wanted is not None and k not in wanted:
+            out.append(None)
+            continue
         mem = top.members(k)
         U = _upstream(top, k)
         eU = e0[U]
@@ -696,10 +701,15 @@ def exact_norm_constants(design: Design, A: np.ndarray, B: np.ndarray, top: Topo
 
 
 def exact_norm_certificates(design: Design, A, B, top: Topology, e0: np.ndarray, gamma_k: list[float],
-                            r_min: float, dist_index) -> list[PairCertificate | None]:
-    """The exact-norm certificate of every group (None for a group too large for it)."""
+                            r_min: float, dist_index, groups=None) -> list[PairCertificate | None]:
+    """The exact-norm certificate of every group, or of the groups in ``groups`` (indices); None for a
+    group too large for it or not asked for."""
     out = []
+    wanted = None if groups is None else {int(k) for k in groups}
     for k in range(top.N):
+        if wanted is not None and k not in wanted:
+            out.append(None)
+            continue
         c = exact_norm_constants(design, A, B, top, k, dist_index)
         if c is None:
             out.append(None)

@@ -121,6 +121,7 @@ class _Context:
     margin_m: float
     shard_of: tuple | None = None    # (M,) the shard of each follower (None: one process)
     cross: np.ndarray | None = None  # (M, M) bool, the cross-shard edges j -> i
+    certify_groups: tuple | None = None   # group indices whose collision certificates are computed (None: all)
     checks: list[Check] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     gamma_k: list[float] = field(default_factory=list)          # certified lower bounds (A2)
@@ -142,7 +143,7 @@ class _Context:
 def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np.ndarray | None = None,
               horizon: float | None = None, rate_hz: float | None = None, delay_ticks: float = BRIDGE_DELAY_TICKS,
               latency_s: float = 0.0, margin_m: float | None = None, shard_of=None,
-              share_latency_s: float = 0.0) -> Report:
+              share_latency_s: float = 0.0, certify_groups=None) -> Report:
     """Run the whole preflight on ``mission`` (optionally with measured initial states).
 
     x_init (M, n) follower states and x0_leaders (N, n) leader states at t = 0 override the mission's;
@@ -158,6 +159,13 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
     ceil((share_latency_s + period) / period) ticks old (``share_latency_s``: the worst-case transport
     latency of shared states, s), :func:`gcs.core.sampled.sharded_lifted_matrix`; the sampled_loop check
     states that age and certifies the loop with it.
+
+    ``certify_groups``: group indices whose collision certificates (collision_certified: the exact norm
+    and the level set, each group's own with its upstream groups' errors) this check computes; None:
+    every group. A sharded flight's process certifies the groups it flies a vehicle of (every group
+    is then certified by each process that flies one of its members); the others are listed as not
+    certified here. Everything else (structure, design, the sampled loop, the prediction between
+    groups) stays whole-mission. At 500 vehicles the certificates were 43 s of a 51-s check.
     """
     ms = mission
     H_s = ms.horizon if horizon is None else float(horizon)
@@ -177,7 +185,7 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
                    loop_gates=bool(ms.flight_given or rate_hz is not None),
                    margin_m=MODEL_MARGIN_FRACTION * ms.r_min if margin_m is None else float(margin_m),
                    shard_of=shard_of, cross=None if shard_of is None else cross_shard_edges(ms.top.W, shard_of),
-                   notes=list(ms.notes))
+                   notes=list(ms.notes), certify_groups=_groups_arg(certify_groups, ms.top.N))
     _structure_checks(ctx)
     _time_checks(ctx)
     ctx.checks.sort(key=lambda c: CHECK_ORDER.index(c.id))
@@ -190,6 +198,15 @@ def run_check(mission: Mission, x_init: np.ndarray | None = None, x0_leaders: np
         _skip_design(ctx, groups)
     return Report(mission=ms, checks=ctx.checks, design=ctx.design, groups=groups, prediction=ctx.prediction,
                   notes=ctx.notes, horizon=H_s, sampled=ctx.sampled, margin_m=ctx.margin_m)
+
+
+def _groups_arg(groups, N: int) -> tuple | None:
+    if groups is None:
+        return None
+    out = tuple(sorted({int(k) for k in groups}))
+    if any(not 0 <= k < N for k in out):
+        raise InputError(f"certify_groups: expected group indices 0..{N - 1}, got {list(groups)}")
+    return out
 
 
 # ----------------------------------------------------------------------------- structure
@@ -481,28 +498,36 @@ def _collision_certificates(ctx: _Context, groups: list[dict]) -> None:
     rb = rigorous_bound(des, top, e0, ctx.gamma_k, ms.r_min) if top.M <= DENSE_MAX else None
     if rb is None:
         ctx.notes.append(f"collision_rigorous not computed above {DENSE_MAX} followers (a reported figure only)")
-    ls = level_set_certificates(des, top, e0, ctx.gamma_k, ms.r_min, ms.dist_index)
-    en = exact_norm_certificates(des, ms.dyn.A, ms.dyn.B, top, e0, ctx.gamma_k, ms.r_min, ms.dist_index)
-    best = [max((c for c in (a, b) if c is not None), key=lambda c: c.guaranteed_min_distance) for a, b in zip(ls, en)]
+    sel = ctx.certify_groups
+    ls = level_set_certificates(des, top, e0, ctx.gamma_k, ms.r_min, ms.dist_index, groups=sel)
+    en = exact_norm_certificates(des, ms.dyn.A, ms.dyn.B, top, e0, ctx.gamma_k, ms.r_min, ms.dist_index, groups=sel)
+    best = [None if a is None else max((c for c in (a, b) if c is not None), key=lambda c: c.guaranteed_min_distance)
+            for a, b in zip(ls, en)]
     pred = ctx.prediction = _predict(ctx)
     for k, g in enumerate(groups):
-        mem = top.members(k)
         pr = pred.intra[k]
         g.update({
-            "e0_norm": pb[k].e0_norm, "e0_norm_upstream": best[k].e0_norm_upstream,
-            "bound_paper": pb[k].bound, "margin_paper": pb[k].margin, "k_e_paper": pb[k].extra["k_e"],
-            "tolerable_radius_paper": pb[k].bound,
-            **_rigorous_columns(ctx, rb, k),
-            "upstream_groups": [top.group_names[s_] for s_ in sorted(top.ancestors(k))],
-            "level_set": ls[k].as_dict(), "exact_norm": None if en[k] is None else en[k].as_dict(),
-            "guaranteed_min_distance": best[k].guaranteed_min_distance, "guarantee_method": best[k].method,
-            "tolerable_radius": max(c.tolerable_radius for c in (ls[k], en[k]) if c is not None),
             "min_distance_predicted": _value(pr),
             "min_distance_predicted_upper": _upper(pr),
             "min_distance_predicted_pair": _pair_names(pr, top.follower_names),
             "min_distance_predicted_t": _time(pr),
             "min_distance_sampled": (None if not ctx.sampled or not ctx.sampled.get("intra") else
                                      ctx.sampled["intra"][k]["value"]),
+            "upstream_groups": [top.group_names[s_] for s_ in sorted(top.ancestors(k))],
+            "e0_norm": pb[k].e0_norm, "bound_paper": pb[k].bound, "margin_paper": pb[k].margin,
+            "k_e_paper": pb[k].extra["k_e"], "tolerable_radius_paper": pb[k].bound,
+            **_rigorous_columns(ctx, rb, k),
+        })
+        if best[k] is None:             # another process certifies this group (certify_groups)
+            g.update({"e0_norm_upstream": None, "level_set": None, "exact_norm": None,
+                      "guaranteed_min_distance": None, "guarantee_method": "not certified here",
+                      "tolerable_radius": None})
+            continue
+        g.update({
+            "e0_norm_upstream": best[k].e0_norm_upstream,
+            "level_set": ls[k].as_dict(), "exact_norm": None if en[k] is None else en[k].as_dict(),
+            "guaranteed_min_distance": best[k].guaranteed_min_distance, "guarantee_method": best[k].method,
+            "tolerable_radius": max(c.tolerable_radius for c in (ls[k], en[k]) if c is not None),
         })
     ctx.checks.append(_bound_check("collision_paper", pb, "paper's (10): ||e_k(0)|| < (gamma_k - r_min)/(k_e sqrt(g_k))",
                                    lambda b: f"{b.group} {b.e0_norm:.4g} vs {b.bound:.4g}", gating=False))
@@ -512,7 +537,7 @@ def _collision_certificates(ctx: _Context, groups: list[dict]) -> None:
     else:
         ctx.checks.append(_bound_check("collision_rigorous", rb, "Lyapunov (14) bound gamma_k - sqrt(2) E_k > r_min",
                                        lambda b: f"{b.group} {b.extra['guaranteed_min_distance']:.4g} m", gating=False))
-    ctx.checks.append(_certified_check(best))
+    ctx.checks.append(_certified_check(best, top.group_names))
     ctx.checks.append(_prediction_check(ctx, pred))
     upstream = [g["name"] for g in groups if g["upstream_groups"]]
     if upstream:
@@ -592,9 +617,14 @@ def _prediction_check(ctx: _Context, pred) -> Check:
                  {"inter": inter.as_dict()})
 
 
-def _certified_check(best: list[PairCertificate]) -> Check:
-    bad = [c for c in best if not c.ok]
-    body = ", ".join(f"{c.group} {c.guaranteed_min_distance:.4g} m ({c.method}, radius {c.tolerable_radius:.3g})" for c in best)
+def _certified_check(best: list[PairCertificate | None], names) -> Check:
+    done = [c for c in best if c is not None]
+    bad = [c for c in done if not c.ok]
+    body = ", ".join(f"{c.group} {c.guaranteed_min_distance:.4g} m ({c.method}, radius {c.tolerable_radius:.3g})" for c in done)
+    others = [names[k] for k, c in enumerate(best) if c is None]
+    if others:
+        body += ("; not certified here (the processes that fly them certify them): " + ", ".join(others[:8])
+                 + (f" +{len(others) - 8} more" if len(others) > 8 else ""))
     what = "guaranteed for every t >= 0 and every initial error within the radius: gamma_k - c ||e_U(0)|| > r_min"
     return Check("collision_certified", not bad, (what + ": " + body) if not bad else
                  "fails for " + ", ".join(c.group for c in bad) + "; " + what + ": " + body)
