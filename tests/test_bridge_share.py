@@ -679,3 +679,60 @@ def test_endpoints_off_the_machine_need_a_key():
     for bad in ("udp/10.0.0.2:7447", "tcp/10.0.0.2:0", "tcp/:7447", "tcp/10.0.0.2"):
         with pytest.raises(InputError):
             sh._endpoints("--share-connect", [bad], signed=True)
+
+
+# ------------------------------------------------------------------ measured states for the preflights
+finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+
+
+@settings(deadline=None)
+@given(states=st.dictionaries(names, st.lists(finite, min_size=4, max_size=4), max_size=20))
+def test_phase_states_round_trip(states):
+    """Property: the followers' measured states in a phase sample come back as sent (to 1e-6)."""
+    got = decode(encode_phase("A", 1, 2, "entry", ["B"], states=states), 4)
+    assert set(got.states or {}) == set(states)
+    for k, x in states.items():
+        np.testing.assert_allclose(got.states[k], x, atol=1e-6)
+
+
+@pytest.mark.parametrize("states, why", [
+    ({"F1": [0.0, 1.0, 2.0]}, "3 numbers for n = 4"),
+    ({"F1": [0.0, 1.0, 2.0, float("nan")]}, "NaN"),
+    ({"F1": [0.0, 1.0, 2.0, float("inf")]}, "inf"),
+    ({"F1": [0.0, 1.0, 2.0, 2e7]}, "beyond 1e7"),
+    ({"F1": [0.0, 1.0, 2.0, "3"]}, "a string"),
+    ({"F 1": [0.0, 1.0, 2.0, 3.0]}, "a bad name"),
+    ({f"F{i}": [0.0] * 4 for i in range(2049)}, "too many"),
+])
+def test_bad_phase_states_make_the_sample_garbage(states, why):
+    body = json.dumps({"phase": "entry", "seen": [], "states": states}).encode()
+    head = sh._HEAD.pack(sh.MAGIC, sh.SCHEMA, sh.KIND_PHASE, 0, 1, 1, 1, math.nan) + b"A"
+    with pytest.raises(Rejected) as e:
+        decode(head + body, 4)
+    assert e.value.reason in ("garbage", "size"), why
+
+
+def test_offered_states_reach_the_other_shard_only_for_its_own_followers():
+    """A offers its followers' measured states (and, wrongly, one of B's): after a barrier B holds
+    A's, drops the other (not owner), and A never takes its own; withdrawn, the samples shrink."""
+    a, b = _pair()
+    try:
+        x = {"F1": np.array([1.0, 2.0, 0.5, -0.5]), "F2": np.array([3.0, 4.0, 0.0, 0.0]),
+             "F5": np.array([9.0, 9.0, 9.0, 9.0])}            # F5 is B's
+        a.offer_states(x)
+        b.offer_states({"F5": np.array([5.0, 5.0, 0.0, 0.0])})
+
+        async def both():
+            return await asyncio.gather(a.barrier("armed", 20.0), b.barrier("armed", 20.0))
+        asyncio.run(both())
+        assert set(b.remote_states) == {"F1", "F2"}
+        np.testing.assert_array_equal(b.remote_states["F1"], x["F1"])
+        assert b.dropped["not owner"] >= 1
+        assert set(a.remote_states) == {"F5"} and a.remote_states["F5"][0] == 5.0
+        with pytest.raises(ValueError, match="F1: expected 4 finite numbers"):
+            a.offer_states({"F1": np.array([1.0, np.nan, 0.0, 0.0])})
+        a.offer_states(None)
+        assert a.offered_states is None
+    finally:
+        a.close()
+        b.close()

@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gcs.bridge import share as sh
@@ -427,6 +428,17 @@ def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
     assert all(e is not None and e <= sa["tolerance"] for e in errs.values()), errs
     assert sa["formation_reached"] and sb["formation_reached"]
     assert sa["shard"]["needs"] == ["F5", "F6"] and sb["shard"]["needs"] == ["F1", "F2"]
+    # each hover preflight had the other shard's followers as measured (their hover states, offered at
+    # the entry barrier), not as slot states, and certified its own groups (A: G1, G3; B: G2)
+    for n, own_g, theirs in (("A", {"G1", "G3"}, {"F4", "F5", "F6"}), ("B", {"G2"}, {"F1", "F2", "F3", "F7", "F8", "F9", "F10"})):
+        hv = json.loads((tmp_path / n / "preflight-hover.json").read_text())
+        assert set(hv["measured"]["remote_measured"]) == theirs and hv["measured"]["remote_at_slot"] == [], hv["measured"]
+        xs = np.array(hv["measured"]["x_init"])
+        idx = [ms.top.follower_names.index(a) for a in theirs]
+        slot = ms.x0_leaders[ms.top.group_of] + ms.formation.h(0.0)
+        assert np.abs(xs[idx] - slot[idx]).max() > 1e-6          # measured, so not exactly on the slots
+        done = {g["name"] for g in hv["groups"] if g["guarantee_method"] != "not certified here"}
+        assert done == own_g, (n, done)
     # one t0 for both (the coordinator A's), both formation clocks started within one tick of it
     period = 1.0 / sa["rate"]
     assert sa["shard"]["t0_wall"] == sb["shard"]["t0_wall"]
@@ -577,7 +589,7 @@ def test_a_clock_known_worse_than_the_certified_latency_refuses_the_formation():
     from gcs.bridge.options import ShardOptions
     from gcs.errors import FlightError
     proposed = []
-    share = _Stub(label="shard A", propose_t0=proposed.append,
+    share = _Stub(label="shard A", propose_t0=proposed.append, offer_states=lambda states: None,
                   clock_check=lambda bound: {"B": {"uncertainty_s": 0.08, "two_way": True, "ok": 0.08 <= bound}})
 
     async def barrier(phase):

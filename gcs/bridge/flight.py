@@ -47,7 +47,7 @@ from gcs.bridge.formation_loop import AXIS, FormationLoop, model_states
 from gcs.bridge.geodesy import MissionFrame
 from gcs.bridge.link import TlogWriter
 from gcs.bridge.options import Backend, FinishAction, FlyOptions, LoopKind
-from gcs.bridge.preflight import PreflightWorker, measured_initial, run_preflight
+from gcs.bridge.preflight import PreflightWorker, measured_initial, own_states, run_preflight
 from gcs.bridge.realtime import freeze_heap, realtime_priority, single_thread_blas
 from gcs.bridge.records import RunRecorder, TickTable
 from gcs.bridge.streams import StreamRequests
@@ -370,6 +370,12 @@ class Flight:
             elif k % 5 == 0:
                 print(self.status_line(), file=out, flush=True)
 
+    def _offer_states(self, ground: bool) -> None:
+        """Sharded flights: our followers' measured states, for the other processes' preflights
+        (:meth:`gcs.bridge.share.Share.offer_states`; :func:`gcs.bridge.preflight.measured_initial`)."""
+        if self.share is not None:
+            self.share.offer_states(own_states(self, ground))
+
     async def _barrier(self, phase: str) -> None:
         """Sharded flights: wait until every shard has reached ``phase`` (FlightError naming the missing
         shards after ``barrier_timeout_s``: the finish then lands our vehicles, exit 1)."""
@@ -387,6 +393,7 @@ class Flight:
         if self.share is None:
             return None
         await self._barrier("formation")
+        self.share.offer_states(None)            # the preflights are done: the phase samples shrink again
         so = self.opt.shard
         coord = self.partition.shards[0]
         # the skew checked: every peer's clock known to within the certified latency of shared
@@ -478,6 +485,7 @@ class Flight:
         self.transport.attach(loop)
         tasks.append(loop.create_task(self._heartbeat()))
         await connect(self)
+        self._offer_states(ground=True)          # the others' ground preflights see our followers as they stand
         await self._barrier("connected")
         self.phase = "preflight"
         tasks.append(loop.create_task(self._watchdog(asyncio.current_task())))
@@ -500,6 +508,7 @@ class Flight:
         if plan is not None:
             await entry.fly_entry(self, plan)
         self.phase = "hover"
+        self._offer_states(ground=False)         # ... and their hover preflights as they hover
         await self._barrier("entry")
         rep = await run_preflight(self, "hover")        # in a worker thread: the stream goes on
         await asyncio.to_thread(self._setup_formation, rep)   # its tables take ~0.1 s: off the loop too

@@ -124,12 +124,32 @@ def slot_initial(f) -> tuple[np.ndarray, np.ndarray]:
     return f.x0_leaders[ms.top.group_of] + ms.formation.h(0.0), f.x0_leaders.copy()
 
 
+def own_states(f, ground: bool) -> dict:
+    """Follower name -> mission state x (n,) of the followers flight f flies that have a position
+    (for the other processes of a sharded flight, :meth:`gcs.bridge.share.Share.offer_states`)."""
+    names = f.ms.top.follower_names
+    out = {}
+    for i, v in f.followers.items():
+        if v.frame is not None and v.position_time_s is not None:
+            x = _state(f, v, ground)
+            if np.isfinite(x).all():
+                out[names[i]] = x
+    return out
+
+
 def measured_initial(f, ground: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(x_init (M, n), x0_leaders (N, n)) from the vehicles' latest telemetry (a sharded flight's
-    other followers, which have no vehicle here: their slot state for t = 0)."""
+    """(x_init (M, n), x0_leaders (N, n)) from the vehicles' latest telemetry. A sharded flight's
+    other followers, which have no vehicle here: the measured states their processes offered at the
+    last barrier (``connected``: ground, ``entry``: hover; :meth:`gcs.bridge.share.Share.offer_states`),
+    or, for any not received, their slot state for t = 0 (which takes that follower's error as zero in
+    the certificates of the groups downstream of it: named in the report, ``measured.remote_at_slot``)."""
     ms = f.ms
     slot = f.x0_leaders[ms.top.group_of] + ms.formation.h(0.0)
-    xi = np.array([_state(f, f.followers[i], ground) if i in f.followers else slot[i] for i in range(ms.top.M)])
+    share = getattr(f, "share", None)
+    remote = share.remote_states if share is not None else {}
+    names = ms.top.follower_names
+    xi = np.array([_state(f, f.followers[i], ground) if i in f.followers else
+                   (remote[names[i]] if names[i] in remote else slot[i]) for i in range(ms.top.M)])
     xL = ms.x0_leaders.copy()
     for k, v in f.leaders.items():
         s = _state(f, v, True)
@@ -151,6 +171,17 @@ async def run_preflight(f, which: str) -> Verdict:
     f.preflight[which] = {"ok": rep.ok, "failed": rep.failed}
     js = dict(rep.json)
     js["measured"] = {"x_init": xi.tolist(), "x0_leaders": xL.tolist(), "which": which}
+    if getattr(f, "share", None) is not None and not (ground and f.opt.entry):
+        names = f.ms.top.follower_names
+        others = [names[i] for i in range(f.ms.top.M) if i not in f.followers]
+        got = f.share.remote_states
+        js["measured"]["remote_measured"] = [a for a in others if a in got]
+        js["measured"]["remote_at_slot"] = [a for a in others if a not in got]
+        if js["measured"]["remote_at_slot"]:
+            f.event("warn", f"preflight ({which}): no measured state from the other processes for "
+                            + ", ".join(js["measured"]["remote_at_slot"][:8])
+                            + ("" if len(js["measured"]["remote_at_slot"]) <= 8 else " ...")
+                            + ": their slot states are used (their errors taken as zero downstream)")
     f.rec.write_json(f"preflight-{which}.json", js)
     f.log(f"\npreflight on the measured {which} states:")
     f.log(rep.text)

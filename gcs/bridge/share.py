@@ -104,7 +104,9 @@ _HEAD = struct.Struct("<4sBBBBQQd")          # magic, schema, kind, n, sender le
 _COUNT = struct.Struct("<H")                 # records in a batch
 _MAX_RECORDS = 4096                          # per batch (a shard of a few hundred vehicles)
 _MAX_N = 32                                  # state sizes a mission can have (limits.md keeps them far smaller)
-_MAX_PHASE_JSON = 4096
+_MAX_PHASE_JSON = 131072     # bytes: a phase sample's JSON body (measured states of up to ~1,000 followers)
+_MAX_PHASE_STATES = 2048     # followers in one phase sample's ``states``
+_MAX_STATE_VALUE = 1.0e7     # |x| of a shared measured state (m, m/s)
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _DIGEST = re.compile(r"^[0-9a-f]{16}$")
 ONBOARD = "@onboard"                         # NAME=@onboard in a partition: follower NAME flies its own process
@@ -164,7 +166,9 @@ class PhaseSample(NamedTuple):
     every process of a flight must be given the same one); ``held`` the groups the sender holds
     (a group hold, :meth:`Share.hold`, for the members of that group flown by other processes);
     ``opts`` the mission digest and flight options every process must share (:class:`Share`'s
-    ``agree``: option name -> a string, a finite number or a bool)."""
+    ``agree``: option name -> a string, a finite number or a bool); ``states`` the measured states x_i
+    (mission states, n floats) of the sender's followers for the preflight of the other processes
+    (:meth:`Share.offer_states`: ground states at ``connected``, hover states at ``entry``)."""
 
     sender: str
     epoch: int
@@ -177,6 +181,7 @@ class PhaseSample(NamedTuple):
     part: str | None = None
     held: tuple[str, ...] | None = None
     opts: dict | None = None
+    states: dict | None = None
 
 
 # ---------------------------------------------------------------------------------------- keys
@@ -236,7 +241,8 @@ def encode_batch(sender: str, epoch: int, seq: int, n: int, records: Iterable[tu
 
 def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[str], *, wall: float | None = None,
                  t0: float | None = None, off: dict | None = None, part: str | None = None,
-                 held: Iterable[str] | None = None, opts: dict | None = None) -> bytes:
+                 held: Iterable[str] | None = None, opts: dict | None = None,
+                 states: dict | None = None) -> bytes:
     """The payload of one phase sample: the sender has reached ``phase`` and heard ``seen`` there;
     optionally its wall clock (UNIX s), a proposed formation start t0 (UNIX s) and the one-way
     offsets it measured (shard -> s); see :class:`PhaseSample`."""
@@ -254,6 +260,8 @@ def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[s
         obj["held"] = sorted(held)
     if opts:
         obj["opts"] = dict(sorted(opts.items()))
+    if states:
+        obj["states"] = {k: [round(float(x), 6) for x in v] for k, v in sorted(states.items())}
     body = json.dumps(obj, separators=(",", ":")).encode()
     return _HEAD.pack(MAGIC, SCHEMA, KIND_PHASE, 0, len(s), epoch, seq, math.nan) + s + body
 
@@ -388,7 +396,15 @@ def decode(payload: bytes, n: int, keep: set | None = None) -> AgentSample | Pha
         if opts is not None and not (isinstance(opts, dict) and len(opts) <= 32 and all(
                 isinstance(k, str) and _NAME.match(k) and _option_value(x) for k, x in opts.items())):
             raise Rejected("garbage", "phase options")
-        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]), wall, t0, off, part, held, opts)
+        states = obj.get("states")
+        if states is not None:
+            if not (isinstance(states, dict) and len(states) <= _MAX_PHASE_STATES and all(
+                    isinstance(k, str) and _NAME.match(k) and isinstance(x, list) and len(x) == n
+                    and all(_finite_number(q) and abs(q) < _MAX_STATE_VALUE for q in x) for k, x in states.items())):
+                raise Rejected("garbage", "phase states")
+            states = {k: tuple(float(q) for q in x) for k, x in states.items()}
+        return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]), wall, t0, off, part, held, opts,
+                           states)
     raise Rejected("garbage", f"kind {kind}")
 
 
@@ -624,6 +640,10 @@ class Share:
         #: how this process is named in messages: an onboard agent (tvgf agent) or a shard
         self.label = f"{'agent' if shard in partition.onboard else 'shard'} {shard}"
         self.held_groups: set[str] = set()        # the groups we hold (announced in our phase samples)
+        #: our followers' measured states offered to the others' preflights (name -> x (n,)), in every
+        #: phase sample until withdrawn (:meth:`offer_states`); theirs, as received (name -> x (n,))
+        self.offered_states: dict | None = None
+        self.remote_states: dict[str, np.ndarray] = {}
         self.mismatched: dict[str, str] = {}      # process -> the partition digest it was given (not ours)
         #: what every process of the flight must share (the mission's digest, the options the loop and
         #: the certificate rest on), in every phase sample; a process that differs is refused
@@ -767,7 +787,24 @@ class Share:
         self._phase_pub.put(self._seal(key_phase(self.mission, self.shard), encode_phase(
                                 self.shard, self.epoch, self.phase_seq, phase, seen, wall=time.time(),
                                          t0=self.t0_proposed, off=off, part=self.partition.digest,
-                                         held=self.held_groups, opts=self.agree or None)))
+                                         held=self.held_groups, opts=self.agree or None,
+                                         states=self.offered_states)))
+
+    def offer_states(self, states: dict | None) -> None:
+        """Carry our followers' measured states (follower name -> mission state x (n,)) in our phase
+        samples from now on (None: withdraw them), so that the other processes' preflights certify
+        their groups with our members' measured errors instead of slot states (the upstream errors
+        e_U(0) of :mod:`gcs.core.certificate`). Values must be finite."""
+        if states is None:
+            self.offered_states = None
+            return
+        out = {}
+        for k, x in states.items():
+            x = np.asarray(x, dtype=float)
+            if x.shape != (self.n,) or not np.isfinite(x).all():
+                raise ValueError(f"offer_states: {k}: expected {self.n} finite numbers")
+            out[k] = x.tolist()
+        self.offered_states = out
 
     def _seal(self, key_expr: str, payload: bytes) -> bytes:
         """``payload`` signed for ``key_expr`` when this session has a key (:func:`seal`), else as it is."""
@@ -820,6 +857,12 @@ class Share:
                 self.dropped["old sequence"] += 1
             else:
                 self._phases[got.sender] = got
+                if got.states:
+                    for name, x in got.states.items():
+                        if self.partition.owner.get(name) == got.sender and name in self.index:
+                            self.remote_states[name] = np.array(x)
+                        else:                                  # not a follower that sender flies
+                            self.dropped["not owner"] += 1
                 self.accepted += 1
                 self._heard[got.sender] = time.monotonic()
                 if arrived is not None and got.wall is not None:
