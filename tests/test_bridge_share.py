@@ -682,11 +682,11 @@ def test_endpoints_off_the_machine_need_a_key():
 
 
 # ------------------------------------------------------------------ measured states for the preflights
-finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+state_value = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 
 
 @settings(deadline=None)
-@given(states=st.dictionaries(names, st.lists(finite, min_size=4, max_size=4), max_size=20))
+@given(states=st.dictionaries(names, st.lists(state_value, min_size=4, max_size=4), max_size=20))
 def test_phase_states_round_trip(states):
     """Property: the followers' measured states in a phase sample come back as sent (to 1e-6)."""
     got = decode(encode_phase("A", 1, 2, "entry", ["B"], states=states), 4)
