@@ -97,14 +97,22 @@ def demo_run(tmp_path_factory):
 #: Modules that fly real SITL (fixed ports 14540+i, 5760+10i; one set of instances at a time) or
 #: share one real-SITL run between their tests: one xdist group, run by one worker, first.
 SITL_MODULES = {"test_persona_calibration", "test_sitl_filter", "test_sitl_flights", "test_sitl_launcher"}
+#: Modules whose end-to-end flights run three to six flight processes at once (shards, onboard agents,
+#: the shard benchmark): they join the real-SITL group, after it, so that they never run beside a
+#: real-SITL flight. Beside one (CI, 2026-12-25) the mixed flight's three processes ran at mean
+#: periods of 74-97 ms for 50 ms (their period monitors warned), and one shard missed the tolerance.
+MULTI_PROCESS_MODULES = {"test_fly_shards", "test_fly_agent", "test_bench_shards"}
 
 
 def _xdist_group(item) -> str:
-    """The unit of work one xdist worker runs whole: "sitl" for every real-SITL test, "demo_run"
-    for the tests that share the session's demo flight (:func:`demo_run`), else the test's module
-    (its module-scoped fixtures are then built once)."""
+    """The unit of work one xdist worker runs whole: "sitl" for every real-SITL test and the
+    multi-process flights (:data:`MULTI_PROCESS_MODULES`, e2e only), "demo_run" for the tests that
+    share the session's demo flight (:func:`demo_run`), else the test's module (its module-scoped
+    fixtures are then built once)."""
     module = item.module.__name__.rsplit(".", 1)[-1] if item.module is not None else item.path.stem
     if module in SITL_MODULES or item.get_closest_marker("sitl") is not None:
+        return "sitl"
+    if module in MULTI_PROCESS_MODULES and item.get_closest_marker("e2e") is not None:
         return "sitl"
     if "demo_run" in getattr(item, "fixturenames", ()):
         return "demo_run"

@@ -713,22 +713,25 @@ def test_bad_phase_states_make_the_sample_garbage(states, why):
 
 
 def test_offered_states_reach_the_other_shard_only_for_its_own_followers():
-    """A offers its followers' measured states (and, wrongly, one of B's): after a barrier B holds
-    A's, drops the other (not owner), and A never takes its own; withdrawn, the samples shrink."""
-    a, b = _pair()
+    """A offers its followers' and its real leader L1's measured states (and, wrongly, one of B's
+    followers): after a barrier B holds A's, drops the other (not owner), and A never takes its own;
+    B's offer of A's L1 is dropped too; withdrawn, the samples shrink."""
+    a, b = _pair(leaders=[("L1", "G1"), ("L2", "G2"), ("L3", "G3")])
     try:
         x = {"F1": np.array([1.0, 2.0, 0.5, -0.5]), "F2": np.array([3.0, 4.0, 0.0, 0.0]),
-             "F5": np.array([9.0, 9.0, 9.0, 9.0])}            # F5 is B's
+             "L1": np.array([0.2, -0.1, 0.0, 0.0]), "F5": np.array([9.0, 9.0, 9.0, 9.0])}   # F5 is B's
         a.offer_states(x)
-        b.offer_states({"F5": np.array([5.0, 5.0, 0.0, 0.0])})
+        b.offer_states({"F5": np.array([5.0, 5.0, 0.0, 0.0]), "L2": np.array([1.0, 0.0, 0.0, 0.0]),
+                        "L1": np.array([7.0, 7.0, 0.0, 0.0])})           # L1 is A's
 
         async def both():
             return await asyncio.gather(a.barrier("armed", 20.0), b.barrier("armed", 20.0))
         asyncio.run(both())
-        assert set(b.remote_states) == {"F1", "F2"}
+        assert set(b.remote_states) == {"F1", "F2", "L1"}
         np.testing.assert_array_equal(b.remote_states["F1"], x["F1"])
-        assert b.dropped["not owner"] >= 1
-        assert set(a.remote_states) == {"F5"} and a.remote_states["F5"][0] == 5.0
+        np.testing.assert_array_equal(b.remote_states["L1"], x["L1"])
+        assert b.dropped["not owner"] >= 1 and a.dropped["not owner"] >= 1
+        assert set(a.remote_states) == {"F5", "L2"} and a.remote_states["F5"][0] == 5.0
         with pytest.raises(ValueError, match="F1: expected 4 finite numbers"):
             a.offer_states({"F1": np.array([1.0, np.nan, 0.0, 0.0])})
         a.offer_states(None)

@@ -430,11 +430,12 @@ def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
     assert sa["shard"]["needs"] == ["F5", "F6"] and sb["shard"]["needs"] == ["F1", "F2"]
     # each hover preflight had the other shard's followers as measured (their hover states, offered at
     # the entry barrier), not as slot states, and certified its own groups (A: G1, G3; B: G2)
-    for n, own_g, theirs in (("A", {"G1", "G3"}, {"F4", "F5", "F6"}), ("B", {"G2"}, {"F1", "F2", "F3", "F7", "F8", "F9", "F10"})):
+    for n, own_g, theirs in (("A", {"G1", "G3"}, {"F4", "F5", "F6", "L2"}),
+                             ("B", {"G2"}, {"F1", "F2", "F3", "F7", "F8", "F9", "F10", "L1", "L3"})):
         hv = json.loads((tmp_path / n / "preflight-hover.json").read_text())
         assert set(hv["measured"]["remote_measured"]) == theirs and hv["measured"]["remote_at_slot"] == [], hv["measured"]
         xs = np.array(hv["measured"]["x_init"])
-        idx = [ms.top.follower_names.index(a) for a in theirs]
+        idx = [ms.top.follower_names.index(a) for a in theirs if a.startswith("F")]
         slot = ms.x0_leaders[ms.top.group_of] + ms.formation.h(0.0)
         assert np.abs(xs[idx] - slot[idx]).max() > 1e-6          # measured, so not exactly on the slots
         done = {g["name"] for g in hv["groups"] if g["guarantee_method"] != "not certified here"}

@@ -175,11 +175,14 @@ def _dump(d) -> str:
 
 
 def _run(argv):
+    """main(argv) in this process: (rc, stdout, stderr, CPU seconds it took). CPU time, not wall time:
+    the bound is on the refusal's work, and under two workers a compute-only test runs niced next to
+    the flights (CI, 2026-12-25: the 20,000-follower refusal took 29.9 s of wall time at niceness +10)."""
     out, err = io.StringIO(), io.StringIO()
-    t0 = time.monotonic()
+    t0 = time.process_time()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         rc = main(argv)
-    return rc, out.getvalue(), err.getvalue(), time.monotonic() - t0
+    return rc, out.getvalue(), err.getvalue(), time.process_time() - t0
 
 
 def _assert_refused(result, path, field, must, command="check"):

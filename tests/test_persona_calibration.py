@@ -1057,7 +1057,33 @@ def persona_process(autopilot: str, api_port: int, gcs_port: Optional[int]):
         p.stdout_text, p.stderr_text = p.communicate(timeout=10)
 
 
+@contextlib.contextmanager
+def no_gc_pauses():
+    """The probe without the cyclic garbage collector's pauses: the heap so far frozen (never walked
+    again), the collector off while the probe streams, on again after. A probe keeps every message
+    it receives (tens of thousands from PX4), and a full collection over them and the test
+    session's objects pauses every thread of the process; in CI the probe's 20-Hz stream paused
+    0.59 s and 0.91 s at niceness -5 beside compute-only tests at +10 (2026-12-25), which CPU
+    priority does not explain. The flight processes do the same (gcs.bridge.realtime.freeze_heap)."""
+    import gc
+    was = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+        gc.unfreeze()
+
+
 def run_persona(autopilot: str) -> dict:
+    with no_gc_pauses():
+        return _run_persona(autopilot)
+
+
+def _run_persona(autopilot: str) -> dict:
     api = Mav.udp(0)
     gcs = Mav.udp(0, GCS_LINK_COMPID) if autopilot == "px4" else None
     try:
@@ -1075,6 +1101,11 @@ def run_persona(autopilot: str) -> dict:
 
 
 def run_sitl(autopilot: str, run_dir: Path) -> dict:
+    with no_gc_pauses():
+        return _run_sitl(autopilot, run_dir)
+
+
+def _run_sitl(autopilot: str, run_dir: Path) -> dict:
     import sitl as S
     if autopilot == "px4":
         # S.px4_sitl, with our GCS-link socket bound once this process holds the PX4 lock (before it,

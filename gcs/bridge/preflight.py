@@ -125,15 +125,21 @@ def slot_initial(f) -> tuple[np.ndarray, np.ndarray]:
 
 
 def own_states(f, ground: bool) -> dict:
-    """Follower name -> mission state x (n,) of the followers flight f flies that have a position
-    (for the other processes of a sharded flight, :meth:`gcs.bridge.share.Share.offer_states`)."""
-    names = f.ms.top.follower_names
+    """Vehicle name -> mission state x (n,) of the followers (``ground``: on the formation plane, at
+    rest) and the real leaders (on the plane, at rest: only their positions are used) flight f flies
+    that have a position (for the other processes of a sharded flight,
+    :meth:`gcs.bridge.share.Share.offer_states`)."""
     out = {}
     for i, v in f.followers.items():
         if v.frame is not None and v.position_time_s is not None:
             x = _state(f, v, ground)
             if np.isfinite(x).all():
-                out[names[i]] = x
+                out[f.ms.top.follower_names[i]] = x
+    for k, v in f.leaders.items():
+        if v.frame is not None and v.position_time_s is not None:
+            x = _state(f, v, True)
+            if np.isfinite(x).all():
+                out[f.ms.leader_names[k]] = x
     return out
 
 
@@ -155,7 +161,19 @@ def measured_initial(f, ground: bool) -> tuple[np.ndarray, np.ndarray]:
         s = _state(f, v, True)
         for pi in ms.dyn.position_index:
             xL[k, pi] = s[pi]
+    for k in _remote_real_leaders(f):               # another process's real leader vehicle, as it offered
+        s = remote.get(ms.leader_names[k])
+        if s is not None:
+            for pi in ms.dyn.position_index:
+                xL[k, pi] = s[pi]
     return xi, xL
+
+
+def _remote_real_leaders(f) -> list[int]:
+    """Groups whose real leader vehicle another process of a sharded flight flies."""
+    if getattr(f, "share", None) is None:
+        return []
+    return [k for k in getattr(f, "real_leader_groups", ()) if k not in f.leaders]
 
 
 async def run_preflight(f, which: str) -> Verdict:
@@ -175,6 +193,7 @@ async def run_preflight(f, which: str) -> Verdict:
         names = f.ms.top.follower_names
         others = [names[i] for i in range(f.ms.top.M) if i not in f.followers]
         got = f.share.remote_states
+        others += [f.ms.leader_names[k] for k in _remote_real_leaders(f)]
         js["measured"]["remote_measured"] = [a for a in others if a in got]
         js["measured"]["remote_at_slot"] = [a for a in others if a not in got]
         if js["measured"]["remote_at_slot"]:

@@ -791,10 +791,10 @@ class Share:
                                          states=self.offered_states)))
 
     def offer_states(self, states: dict | None) -> None:
-        """Carry our followers' measured states (follower name -> mission state x (n,)) in our phase
-        samples from now on (None: withdraw them), so that the other processes' preflights certify
-        their groups with our members' measured errors instead of slot states (the upstream errors
-        e_U(0) of :mod:`gcs.core.certificate`). Values must be finite."""
+        """Carry our followers' and real leaders' measured states (vehicle name -> mission state x (n,))
+        in our phase samples from now on (None: withdraw them), so that the other processes' preflights
+        certify with our vehicles' measured errors instead of slot states (the upstream errors e_U(0) of
+        :mod:`gcs.core.certificate`, the leaders' x_0k(0)). Values must be finite."""
         if states is None:
             self.offered_states = None
             return
@@ -859,9 +859,10 @@ class Share:
                 self._phases[got.sender] = got
                 if got.states:
                     for name, x in got.states.items():
-                        if self.partition.owner.get(name) == got.sender and name in self.index:
+                        if (self.partition.owner.get(name) == got.sender and name in self.index) or \
+                                (name in self._lindex and self.leader_owner[name] == got.sender):
                             self.remote_states[name] = np.array(x)
-                        else:                                  # not a follower that sender flies
+                        else:                                  # not a follower or leader that sender flies
                             self.dropped["not owner"] += 1
                 self.accepted += 1
                 self._heard[got.sender] = time.monotonic()
