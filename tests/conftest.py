@@ -170,7 +170,7 @@ def _can_renice() -> bool:
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
     """Under pytest-xdist (two workers), a compute-only test runs at :data:`COMPUTE_NICENESS` and a
-    flight (e2e or sitl) at the worker's own niceness; its subprocesses inherit it. Only where the
+    flight (e2e, sitl, or a realtime in-process one) at the worker's own niceness; its subprocesses inherit it. Only where the
     niceness can be lowered again (root or CAP_SYS_NICE); elsewhere nothing changes."""
     import os
     cfg = item.config
@@ -181,7 +181,7 @@ def pytest_runtest_setup(item):
     base = cfg._tvgf_nice
     if base is None:
         return
-    flight = any(item.get_closest_marker(m) is not None for m in ("e2e", "sitl"))
+    flight = any(item.get_closest_marker(m) is not None for m in ("e2e", "sitl", "realtime"))
     want = base if flight else base + COMPUTE_NICENESS
     if _xdist_group(item) == "sitl":
         # real SITL (and the persona probes against it) runs on the autopilots' own clocks: ahead

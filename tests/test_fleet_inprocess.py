@@ -11,6 +11,10 @@ from mavclient import Client
 from sim.fleet import Fleet
 from sim.spec import DynamicsModel, FleetOptions, grid_specs
 
+#: an in-process fleet runs on the wall clock (3-s runs, 3-s waits): not niced next to the other
+#: worker's flights (CI, 2026-12-25: at niceness +10 beside the real-SITL group it missed its waits)
+pytestmark = pytest.mark.realtime
+
 
 def start(fleet, seconds):
     t = threading.Thread(target=fleet.run, args=(seconds,), daemon=True)
