@@ -19,6 +19,8 @@ import asyncio
 import concurrent.futures
 import multiprocessing
 import os
+import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,10 +50,6 @@ def _watch_parent(parent_pid: int) -> None:
     """(worker process, its initializer) exit when the flight process that started it is gone: a
     flight killed with SIGKILL runs no cleanup, and its worker (with multiprocessing's resource
     tracker, which lives as long as the worker holds its pipe) stayed behind, orphaned, for good."""
-    import os
-    import threading
-    import time
-
     def watch():
         while os.getppid() == parent_pid:
             time.sleep(PARENT_POLL_S)
