@@ -337,7 +337,7 @@ def test_fleet_crossing_slots_with_and_without_the_filter(tmp_path, filter_on, l
     check refuses it). With the filter: zero time below r_min and the interventions logged in
     ticks.csv, events.jsonl and summary.json, also with 100 ms of added latency each way on every
     link (the fleet's latency_ms fault; the filter's default latency margin, 0.2 s); with
-    --no-filter: a breach, and the choice recorded. About 47 s each."""
+    --no-filter: a breach or a near miss (within r_min + 0.5 m), and the choice recorded. About 47 s each."""
     import csv
     import json
     from test_fly_e2e import connect_args, running_fleet, summary, tvgf
@@ -367,7 +367,14 @@ def test_fleet_crossing_slots_with_and_without_the_filter(tmp_path, filter_on, l
         assert max(float(x["F1.fcorr"]) for x in rows) == pytest.approx(
             sf["max_correction_per_follower_m_s2"]["F1"], rel=1e-3)
     else:
-        assert below > 0.0 or md < s["r_min"], (md, below)
+        # the slots pass through each other (nominal distance 0); the persona's hold wander (calibrated to
+        # PX4 SIH's, tests/test_persona_calibration.py) decides by how much the pair misses: a breach in
+        # most runs, 0.503 m against r_min 0.5 once (CI, 2026-12-25), as real PX4 missed by 0.62 m once
+        # (tests/test_sitl_filter.py). So: within r_min + 0.5 m (with the filter: 2.6-2.8 m), and held
+        # whenever it breached
+        assert md < s["r_min"] + 0.5, (md, below)
+        assert (below == 0.0 and md >= s["r_min"]) or any("< r_min" in f["reason"] for f in s["failsafes"]), \
+            (md, below, s["failsafes"])
         assert sf == {"enabled": False, "unsafe": True, "note": sf["note"]}
         assert any(e["kind"] == "override" and "--no-filter" in e["text"] for e in events)
         assert "safety filter off" in s["forced"]
