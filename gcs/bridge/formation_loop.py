@@ -149,13 +149,21 @@ class FormationLoop:
         self._XL = leader_states(ms.dyn.A, self.x0_leaders, times)      # (T, N, n)
         self._XLd = self._XL @ ms.dyn.A.T
 
+    def _zoh_cached(self, cache: dict, dt: float, digits: int, limit: int = 512):
+        """(Ad, Bd) of model (1) over dt s with u held (identity for dt <= 0), dt rounded to ``digits``
+        decimals, from ``cache`` (emptied when it holds ``limit`` entries)."""
+        key = round(float(dt), digits)
+        got = cache.get(key)
+        if got is None:
+            if len(cache) >= limit:
+                cache.clear()
+            n = self.dyn.n
+            got = cache[key] = zoh(self.dyn.A, self.dyn.B, key) if key > 0 else (np.eye(n), np.zeros_like(self.dyn.B))
+        return got
+
     def _zoh_lead(self, lead_s: float):
         """(A_l, B_l) of x(t + lead_s) = A_l x(t) + B_l u with u held (model (1)); cached per 10 ms."""
-        key = round(float(lead_s), 2)
-        if key not in self._lead_zoh:
-            n = self.dyn.n
-            self._lead_zoh[key] = zoh(self.dyn.A, self.dyn.B, key) if key > 0 else (np.eye(n), np.zeros_like(self.dyn.B))
-        return self._lead_zoh[key]
+        return self._zoh_cached(self._lead_zoh, lead_s, 2)
 
     # ------------------------------------------------------------------ states
     def states_from(self, P: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -366,15 +374,7 @@ class FormationLoop:
 
     def _zoh_step(self, dt: float):
         """(Ad, Bd) of model (1) over dt s with u held, cached per 0.1 ms (at most 512 kept)."""
-        key = round(float(dt), 4)
-        got = self._step_zoh.get(key)
-        if got is None:
-            if len(self._step_zoh) >= 512:
-                self._step_zoh = {round(self.period_s, 4): (self._Ad, self._Bd)}
-            n = self.dyn.n
-            got = zoh(self.dyn.A, self.dyn.B, key) if key > 0 else (np.eye(n), np.zeros_like(self.dyn.B))
-            self._step_zoh[key] = got
-        return got
+        return self._zoh_cached(self._step_zoh, dt, 4)
 
     def advance_to(self, t: float) -> None:
         """Reference loop: apply the last tick's advance, x^_i(t) = Ad(dt) x^_i + Bd(dt) u_i (exact ZOH of
