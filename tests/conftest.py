@@ -110,13 +110,19 @@ def _xdist_group(item) -> str:
     share the session's demo flight (:func:`demo_run`), else the test's module (its module-scoped
     fixtures are then built once)."""
     module = item.module.__name__.rsplit(".", 1)[-1] if item.module is not None else item.path.stem
-    if module in SITL_MODULES or item.get_closest_marker("sitl") is not None:
+    if _is_real_sitl(item):
         return "sitl"
     if module in MULTI_PROCESS_MODULES and item.get_closest_marker("e2e") is not None:
         return "sitl"
     if "demo_run" in getattr(item, "fixturenames", ()):
         return "demo_run"
     return module
+
+
+def _is_real_sitl(item) -> bool:
+    """Does this test fly (or probe) a real autopilot, i.e. a real-SITL module or the sitl marker?"""
+    module = item.module.__name__.rsplit(".", 1)[-1] if item.module is not None else item.path.stem
+    return module in SITL_MODULES or item.get_closest_marker("sitl") is not None
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -183,10 +189,13 @@ def pytest_runtest_setup(item):
         return
     flight = any(item.get_closest_marker(m) is not None for m in ("e2e", "sitl", "realtime"))
     want = base if flight else base + COMPUTE_NICENESS
-    if _xdist_group(item) == "sitl":
+    if _is_real_sitl(item):
         # real SITL (and the persona probes against it) runs on the autopilots' own clocks: ahead
         # of the other worker's fleet flights, where the niceness may go below the worker's own
-        # (the probe's 20-Hz stream paused 1.08 s twice next to them once)
+        # (the probe's 20-Hz stream paused 1.08 s twice next to them once). Not the multi-process
+        # flights that share its xdist group: their three to six processes at -5 starved the other
+        # worker's fleet flights (CI 2026-12-25, stop 17: four test_fly_e2e flights at 55-60 ms
+        # periods, errors of 5-10 m, one formation started after its fault's cut)
         want = base - SITL_PRIORITY_BOOST
     try:
         os.setpriority(os.PRIO_PROCESS, 0, want)
