@@ -246,10 +246,22 @@ def test_cli_passes_unsharded_and_fails_with_a_large_share_latency(tmp_path):
     assert out.startswith("PREFLIGHT FAILED: sampled_loop")
     assert "at most 2050 ms old (latency 2000 ms + one period, used 41 ticks old)" in out
     assert "below r_min + margin" in out
+    # a mission that names its shards (flight.shards) is certified sharded without --shards: with its
+    # flight.share_latency_ms, and by default 50 ms, what `tvgf fly --shard` certifies
+    shards = ("  shards:\n    - {name: A, groups: [G1, G3], listen: ['tcp/127.0.0.1:7447']}\n"
+              "    - {name: B, groups: [G2]}\n")
+    named = tmp_path / "named.yaml"
+    named.write_text(path.read_text().replace("flight:\n", "flight:\n" + shards, 1))
+    rc, out, err = _cli(named)
+    assert rc == 0 and "at most 100 ms old (latency 50 ms + one period" in out, out + err
+    slow = tmp_path / "slow.yaml"
+    slow.write_text(named.read_text().replace("flight:\n", "flight:\n  share_latency_ms: 2000\n", 1))
+    rc, out, err = _cli(slow)
+    assert rc == 1 and "at most 2050 ms old (latency 2000 ms" in out, out + err
 
 
 BAD = [
-    (["--share-latency-ms", "20"], "--share-latency-ms: only with --shards"),
+    (["--share-latency-ms", "20"], "--share-latency-ms: only with --shards NAME=GROUP,GROUP;NAME=GROUP (or a mission"),
     (["--shards", "A=G1,G3;B=G2", "--share-latency-ms", "abc"], "--share-latency-ms 'abc'"),
     (["--shards", "A=G1,G3;B=G2", "--share-latency-ms", "-5"], "--share-latency-ms '-5'"),
     (["--shards", "A=G1,G3;B=G2", "--share-latency-ms", "inf"], "--share-latency-ms 'inf'"),

@@ -110,6 +110,57 @@ def test_bad_shard_options_are_one_line_input_errors(demo, argv, words):
     assert "\n" not in msg and all(w in msg for w in words), msg
 
 
+def _sharded_mission(path: Path, shards: list, **flight) -> str:
+    """demo-uav with a ``flight.shards`` section (and other flight fields): the file's path."""
+    import yaml
+    d = yaml.safe_load(Path(DEMO).read_text())
+    d["flight"].update(shards=shards, **flight)
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    return str(path)
+
+
+def _mission_args(mission: str, *argv):
+    return cli_fly.add_arguments(argparse.ArgumentParser()).parse_args([mission, *argv])
+
+
+def test_the_mission_names_the_partition_and_each_shards_endpoints(tmp_path):
+    path = _sharded_mission(tmp_path / "m.yaml", [
+        {"name": "A", "groups": ["G1", "G3"], "listen": ["tcp/127.0.0.1:7447"]},
+        {"name": "B", "groups": ["G2"]}], share_latency_ms=30)
+    ms = load_mission(path)
+    a = cli_fly.options_from_args(_mission_args(path, "--shard", "A", "--out", "/tmp/x"), ms).shard
+    b = cli_fly.options_from_args(_mission_args(path, "--shard", "B", "--out", "/tmp/x"), ms).shard
+    assert a.spec == b.spec == "A=G1,G3;B=G2" and a.source == b.source == "flight.shards"
+    assert (a.listen, a.connect) == (("tcp/127.0.0.1:7447",), ())
+    assert (b.listen, b.connect) == ((), ("tcp/127.0.0.1:7447",))       # B dials the shard listed before it
+    assert a.share_latency_s == pytest.approx(0.03)                      # flight.share_latency_ms
+    # the command line replaces the mission's endpoints, the partition, the latency
+    o = cli_fly.options_from_args(_mission_args(path, "--shard", "B", "--share-connect", "tcp/127.0.0.1:9000",
+                                                "--share-latency-ms", "10", "--out", "/tmp/x"), ms).shard
+    assert o.connect == ("tcp/127.0.0.1:9000",) and o.listen == () and o.share_latency_s == pytest.approx(0.01)
+    c = cli_fly.options_from_args(_mission_args(path, "--shard", "C", "--shards", "C=G1,G2,G3", "--out", "/tmp/x"),
+                                  ms).shard
+    assert c.spec == "C=G1,G2,G3" and c.source == "--shards"
+    # without --shard the process flies the whole mission, as before
+    assert cli_fly.options_from_args(_mission_args(path, "--out", "/tmp/x"), ms).shard is None
+
+
+@pytest.mark.parametrize("shards, argv, words", [
+    ([{"name": "A", "groups": ["G1", "G3"], "listen": ["tcp/127.0.0.1:7447"]}, {"name": "B", "groups": ["G2"]}],
+     ("--shard", "C"), ["--shard C: not one of the mission's shards (flight.shards: A, B)"]),
+    ([{"name": "A", "groups": ["G1", "G3"], "listen": ["tcp/10.0.0.2:7447"]}, {"name": "B", "groups": ["G2"]}],
+     ("--shard", "B"), ["flight.shards: B's connect", "loopback only unless --share-key"]),
+    ([{"name": "A", "groups": ["G1", "G2", "G3"], "listen": ["tcp/127.0.0.1:7447"]}, {"name": "F6", "onboard": True}],
+     ("--shard", "F6"), ["an onboard agent in flight.shards", "tvgf agent MISSION --agent F6"]),
+])
+def test_bad_shard_of_the_mission_is_one_line(tmp_path, shards, argv, words):
+    path = _sharded_mission(tmp_path / "m.yaml", shards)
+    with pytest.raises(InputError) as e:
+        cli_fly.options_from_args(_mission_args(path, *argv, "--out", "/tmp/x"), load_mission(path))
+    msg = str(e.value)
+    assert "\n" not in msg and all(w in msg for w in words), msg
+
+
 @pytest.mark.e2e
 def test_bad_endpoint_exits_2_with_one_line_and_no_traceback(tmp_path):
     r = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", DEMO, "--shard", "A", "--shards", SPEC,
@@ -356,12 +407,15 @@ def _fleet():
     return FleetProcess(fleet_arguments(DEMO, "px4", 0.0, None, None, []))
 
 
-def _shard(name: str, fleet, out: Path, endpoint: list[str], *extra) -> subprocess.Popen:
-    ms = load_mission(DEMO)
+def _shard(name: str, fleet, out: Path, endpoint: list[str], *extra, mission: str = DEMO) -> subprocess.Popen:
+    """``tvgf fly MISSION --shard NAME`` of demo-uav's split A = G1, G3, B = G2: with ``--shards`` and
+    ``endpoint``, or, for a ``mission`` that names its shards (flight.shards), with neither."""
+    ms = load_mission(mission)
     urls = fleet.urls_by_name()
     own = OWN_A if name == "A" else set(urls) - OWN_A
     con = [a for v in ms.vehicles if v.agent in own for a in ("--connect", f"{v.agent}={urls[v.agent]}")]
-    cmd = [sys.executable, "-m", "gcs.cli", "fly", DEMO, *con, "--shard", name, "--shards", SPEC, *endpoint,
+    part = [] if ms.shards else ["--shards", SPEC]
+    cmd = [sys.executable, "-m", "gcs.cli", "fly", mission, *con, "--shard", name, *part, *endpoint,
            "--altitude", "3", "--out", str(out), *extra]
     return subprocess.Popen(cmd, cwd=str(ROOT), env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -504,13 +558,16 @@ def _main_mode(url: str, sysid: int, timeout: float) -> int | None:
 
 @pytest.mark.e2e
 def test_a_killed_shard_leaves_the_other_on_the_stale_rule_and_its_vehicles_to_their_failsafe(tmp_path):
+    """Flown from a mission that names its shards and their endpoints (flight.shards): each process
+    is given only --shard NAME."""
     t_start = time.monotonic()
     port = _port()
+    mission = _sharded_mission(tmp_path / "demo-uav-shards.yaml", [
+        {"name": "A", "groups": ["G1", "G3"], "listen": [f"tcp/127.0.0.1:{port}"]}, {"name": "B", "groups": ["G2"]}])
     with _fleet() as fleet:
-        a = _shard("A", fleet, tmp_path / "A", ["--share-listen", f"tcp/127.0.0.1:{port}"], "--duration", "14",
-                   "--barrier-timeout", "40", "--land-timeout", "20")
-        b = _shard("B", fleet, tmp_path / "B", ["--share-connect", f"tcp/127.0.0.1:{port}"], "--duration", "14",
-                   "--barrier-timeout", "40")
+        a = _shard("A", fleet, tmp_path / "A", [], "--duration", "14", "--barrier-timeout", "40",
+                   "--land-timeout", "20", mission=mission)
+        b = _shard("B", fleet, tmp_path / "B", [], "--duration", "14", "--barrier-timeout", "40", mission=mission)
         try:
             assert _wait_event(tmp_path / "B", "formation started", 90), "B never started its formation"
             time.sleep(4.0)
@@ -542,6 +599,8 @@ def test_a_killed_shard_leaves_the_other_on_the_stale_rule_and_its_vehicles_to_t
     assert time.monotonic() - t_kill < 40
     s = _summary(tmp_path / "A")
     assert s["status"] == "aborted" and "not reached by B" in s["error"]
+    assert s["shard"]["partition_from"] == "flight.shards" and s["shard"]["partition"] == SPEC
+    assert s["shard"]["listen"] == [f"tcp/127.0.0.1:{port}"] and s["shard"]["connect"] == []
     # the stale rule: F9 (G3) listens to F5, F6 (G2, shard B): it dropped G2's zero-sum set whole
     rule = s["shard"]["stale_rule"]
     assert rule.get("F9", {}).get("groups") == ["G2"], rule

@@ -77,6 +77,7 @@ class ShardOptions:
     batch: bool = False
     share_latency_s: float = 0.05
     key: bytes | None = field(default=None, repr=False)   # --share-key: every shared sample signed (HMAC-SHA256)
+    source: str = "--shards"        # where the partition came from: "--shards" or "flight.shards" (the mission)
 
 
 @dataclass

@@ -90,6 +90,7 @@ import numpy as np
 from gcs.core.protocol import Shared
 from gcs.errors import FlightError, InputError
 from gcs.mavlink.validate import LIMITS
+from gcs.mission.model import ONBOARD        # NAME=@onboard in a partition: follower NAME flies its own process
 
 __all__ = ["SCHEMA", "PHASES", "Partition", "AgentSample", "PhaseSample", "BatchSample", "Rejected", "encode_agent",
            "encode_phase", "encode_batch", "decode", "key_agent", "key_phase", "key_batch", "zenoh_config", "Share",
@@ -109,7 +110,6 @@ _MAX_PHASE_STATES = 2048     # followers in one phase sample's ``states``
 _MAX_STATE_VALUE = 1.0e7     # |x| of a shared measured state (m, m/s)
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _DIGEST = re.compile(r"^[0-9a-f]{16}$")
-ONBOARD = "@onboard"                         # NAME=@onboard in a partition: follower NAME flies its own process
 _ENDPOINT = re.compile(r"^tcp/127\.0\.0\.1:(\d{1,5})$")
 #: any TCP endpoint (an IPv4 address or a host name): only with a --share-key, the data then signed
 _ENDPOINT_ANY = re.compile(r"^tcp/([A-Za-z0-9](?:[A-Za-z0-9.-]{0,252})):(\d{1,5})$")

@@ -149,6 +149,7 @@ def shard_block(f) -> dict:
     return {
         "name": so.name,
         "partition": so.spec,
+        "partition_from": so.source,
         "shards": list(f.partition.shards),
         "own_followers": [names[i] for i in f.own_followers],
         "own_vehicles": [v.name for v in f.vehicles],

@@ -1,7 +1,8 @@
 """``tvgf check MISSION``: the preflight certificate of a mission (report or ``--json``); exit 0 when
 every gating check passes, 1 when one fails, 2 for an unusable file. ``--rate``, ``--delay-ticks`` and
 ``--latency`` describe the loop that flies; ``--shards A=G1,G3;B=G2`` (the partition of ``tvgf fly
---shards``, parsed by :class:`gcs.bridge.share.Partition`) with ``--share-latency-ms`` certifies it with the
+--shards``, parsed by :class:`gcs.bridge.share.Partition`; default the mission's ``flight.shards``) with
+``--share-latency-ms`` (default the mission's ``flight.share_latency_ms``, 50) certifies it with the
 neighbour terms across shards using shared data up to latency + one period old; by default it is the one `tvgf fly`'s preflight certifies
 (:func:`gcs.mavlink.modes.loop_to_certify`: the mission's flight.loop and flight.rate with the
 ``--autopilot``'s measured response; a mission without a flight section: one tick of delay). The
@@ -37,11 +38,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--latency", type=float, default=None,
                    help="extra latency in s (default: the autopilot's response delay for the measured loop)")
     p.add_argument("--shards", metavar="A=G1,G2;B=G3", default=None,
-                   help="certify the loop of a sharded flight (`tvgf fly --shards`, the same partition by groups): "
-                        "the neighbour terms across shards use shared data up to --share-latency-ms + one period old")
+                   help="certify the loop of a sharded flight (`tvgf fly --shards`, the same partition by groups; "
+                        "default the mission's flight.shards): the neighbour terms across shards use shared data "
+                        "up to --share-latency-ms + one period old")
     p.add_argument("--share-latency-ms", metavar="MS", default=None,
-                   help="worst-case transport latency of the shared states between shards, ms (default 0: "
-                        "data one period old); only with --shards")
+                   help="worst-case transport latency of the shared states between shards, ms (default the "
+                        "mission's flight.share_latency_ms, 50, as tvgf fly --shard); only with --shards or a "
+                        "mission with flight.shards")
     p.add_argument("--verbose", "-v", action="store_true",
                    help="also print the design (P, K, gamma, D of Algorithm 1) and the group columns' legend")
 
@@ -56,16 +59,17 @@ def run(args) -> int:
     for name, v in (("--delay-ticks", args.delay_ticks), ("--latency", args.latency)):
         if v is not None and not 0 <= v <= 1000:
             raise InputError(f"{name}: expected a non-negative number (at most 1000)")
-    share_latency_s = _share_latency(args)
     ms = load_mission(args.mission)
+    share_latency_s = _share_latency(args, ms)
     if args.horizon is not None and args.horizon != ms.horizon:
         check_horizon(ms, args.horizon, "--horizon")
     # the loop `tvgf fly` would certify for this mission (gcs.mavlink.modes.loop_to_certify)
     response = Autopilot(args.autopilot).response if ms.flight_given else None
     shard_of = None
-    if args.shards is not None:      # the partition parser of `tvgf fly --shards` (gcs.bridge.share.Partition)
+    spec = args.shards if args.shards is not None else ms.shards_spec     # --shards, else flight.shards
+    if spec is not None:             # the partition parser of `tvgf fly --shards` (gcs.bridge.share.Partition)
         from gcs.bridge.share import Partition
-        part = Partition.of_mission(args.shards, ms)
+        part = Partition.of_mission(spec, ms)
         shard_of = [part.owner[a] for a in ms.top.follower_names]
     loop = loop_to_certify(ms.flight.loop, float(ms.flight.rate), response, ms.r_min, shard_of=shard_of,
                            share_latency_s=share_latency_s)
@@ -82,13 +86,17 @@ def run(args) -> int:
     return EXIT_OK if rep.ok else EXIT_FAIL
 
 
-def _share_latency(args) -> float:
-    """--share-latency-ms as seconds (0 when not given); InputError naming the option."""
+def _share_latency(args, ms) -> float:
+    """--share-latency-ms as seconds; not given: the mission's flight.share_latency_ms (default 50 ms,
+    what `tvgf fly --shard` certifies), 0 for a mission flown in one process. InputError naming the
+    option."""
     raw = args.share_latency_ms
+    sharded = args.shards is not None or bool(ms.shards)
     if raw is None:
-        return 0.0
-    if args.shards is None:
-        raise InputError("--share-latency-ms: only with --shards NAME=GROUP,GROUP;NAME=GROUP")
+        return float(ms.flight.share_latency_ms) / 1e3 if sharded else 0.0
+    if not sharded:
+        raise InputError("--share-latency-ms: only with --shards NAME=GROUP,GROUP;NAME=GROUP (or a mission "
+                         "with flight.shards)")
     try:
         ms = float(raw)
     except ValueError:

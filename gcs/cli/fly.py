@@ -10,7 +10,9 @@ Sharded (issue 12, docs/sharding.md): ``tvgf fly MISSION --shard A --shards "A=G
 --share-listen tcp/127.0.0.1:7447`` (and ``--share-connect`` in the other shard) flies only shard
 A's groups and exchanges the agents' shared states and the phases with the other shards over Zenoh.
 A shard that misses a phase barrier for ``--barrier-timeout`` s ends this one: exit 1, its vehicles
-landed, the reason naming the missing shard.
+landed, the reason naming the missing shard. A mission with a ``flight.shards`` section names the
+partition and the endpoints itself: ``tvgf fly MISSION --shard A`` then needs nothing else (each
+shard listens on its own ``listen`` endpoints and connects to those of the shards listed before it).
 """
 from __future__ import annotations
 
@@ -114,11 +116,13 @@ def add_arguments(p: argparse.ArgumentParser, agent: bool = False) -> argparse.A
                         help="the follower this process flies (named FOLLOWER=@onboard in --shards)")
         p.set_defaults(onboard=True)
     else:
-        sh.add_argument("--shard", metavar="NAME", help="fly only this shard's groups (needs --shards and an endpoint)")
+        sh.add_argument("--shard", metavar="NAME", help="fly only this shard's groups (the mission's flight.shards, "
+                        "or --shards and an endpoint)")
     sh.add_argument("--shards", metavar="A=G1,G2;B=G3",
                     help="the partition by groups: every group of the mission in exactly one shard; the first "
                          "shard named coordinates the common formation start t0; FOLLOWER=@onboard: that follower "
-                         "flies in its own process (tvgf agent). The same in every process")
+                         "flies in its own process (tvgf agent). The same in every process. Default: the "
+                         "mission's flight.shards (with their endpoints); given, it replaces them")
     sh.add_argument("--share-listen", action="append", default=[], metavar="tcp/127.0.0.1:PORT",
                     help="Zenoh endpoint this shard listens on (repeatable; loopback only unless --share-key)")
     sh.add_argument("--share-connect", action="append", default=[], metavar="tcp/127.0.0.1:PORT",
@@ -133,7 +137,8 @@ def add_arguments(p: argparse.ArgumentParser, agent: bool = False) -> argparse.A
                          "exits 1 (default 60)")
     sh.add_argument("--share-latency-ms", type=float, default=None, metavar="MS",
                     help="worst-case latency of shared states the preflight certifies the loop with (cross-shard "
-                         "z_j up to this + one period old; default 50, as tvgf check --share-latency-ms)")
+                         "z_j up to this + one period old; default the mission's flight.share_latency_ms, 50, "
+                         "as tvgf check)")
     sh.add_argument("--share-batch", action="store_true",
                     help="one Zenoh sample per shard and tick with all its agents (every shard must say the same)")
     o = p.add_argument_group("output")
@@ -225,23 +230,35 @@ def shard_options(args, mission) -> ShardOptions | None:
         if given:
             raise InputError(f"{given[0]}: only with --shard NAME")
         return None
+    source, where = "--shards", None          # where: the endpoints came from the mission
+    if not spec and mission.shards:          # the mission's flight.shards: the partition and the endpoints
+        spec, source = mission.shards_spec, "flight.shards"
+        me = mission.shard(name)
+        if me is None:
+            raise InputError(f"{opt} {name}: not one of the mission's shards (flight.shards: "
+                             f"{', '.join(s.name for s in mission.shards)})")
+        if not (listen or connect):          # given on the command line, they replace the mission's
+            listen, connect = list(me.listen), list(me.connect)
+            where = f"flight.shards: {name}'s"
     if not spec:
-        raise InputError(f"{opt} {name}: needs --shards NAME=GROUP,GROUP;NAME=GROUP (the partition by groups)")
+        raise InputError(f"{opt} {name}: needs --shards NAME=GROUP,GROUP;NAME=GROUP (the partition by groups) "
+                         "or a flight.shards section in the mission")
     from gcs.bridge.share import ONBOARD, Partition, _check_name, _endpoints
     _check_name(opt, name)
     part = Partition.of_mission(spec, mission)
     if onboard and name not in part.onboard:
-        raise InputError(f"--agent {name}: --shards does not name it an onboard agent (add ;{name}={ONBOARD}, "
-                         "the same in every process)")
+        add = (f"give its shard onboard: true" if source == "flight.shards"
+               else f"add ;{name}={ONBOARD}, the same in every process")
+        raise InputError(f"--agent {name}: {source} does not name it an onboard agent ({add})")
     if not onboard and name in part.onboard:
-        raise InputError(f"--shard {name}: an onboard agent in --shards ({name}={ONBOARD}): run it with "
+        raise InputError(f"--shard {name}: an onboard agent in {source} ({name}={ONBOARD}): run it with "
                          f"tvgf agent MISSION --agent {name}")
     if name not in part.shards:
-        raise InputError(f"--shard {name}: not one of the shards of --shards ({', '.join(part.shards)})")
+        raise InputError(f"--shard {name}: not one of the shards of {source} ({', '.join(part.shards)})")
     from gcs.mavlink.signing import parse_key
     key = None if key_text is None else parse_key(key_text, "--share-key")
-    _endpoints("--share-listen", listen, signed=key is not None)
-    _endpoints("--share-connect", connect, signed=key is not None)
+    _endpoints(f"{where} listen" if where else "--share-listen", listen, signed=key is not None)
+    _endpoints(f"{where} connect" if where else "--share-connect", connect, signed=key is not None)
     if len(part.shards) > 1 and not (listen or connect):
         raise InputError(f"{opt}: needs --share-listen or --share-connect tcp/127.0.0.1:PORT to reach the other "
                          "shards")
@@ -252,7 +269,8 @@ def shard_options(args, mission) -> ShardOptions | None:
         raise InputError(f"--assignment auto: not with {opt} (a shard flies the vehicles of its own groups)")
     return ShardOptions(name=name, spec=spec, listen=tuple(listen), connect=tuple(connect),
                         barrier_timeout_s=60.0 if timeout is None else float(timeout), batch=batch,
-                        share_latency_s=0.05 if latency_ms is None else float(latency_ms) / 1000.0, key=key)
+                        share_latency_s=(float(mission.flight.share_latency_ms) if latency_ms is None
+                                         else float(latency_ms)) / 1000.0, key=key, source=source)
 
 
 def options_from_args(args, mission) -> FlyOptions:

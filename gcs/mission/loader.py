@@ -40,8 +40,8 @@ from gcs.errors import MissionError
 from gcs.mission.horizon import check_horizon, formula_cost
 from gcs.mission.limits import (MAX_DESIGN_ENTRY, MAX_FOLLOWERS, MAX_GROUP_SIZE, MAX_GROUPS, MAX_MISSION_DERIVATIVE_NODES,
                                 MAX_NAME_CHARS, MAX_STATES, MAX_WEIGHT, MIN_DESIGN_EIG, MIN_WEIGHT)
-from gcs.mission.model import Mission, Placement, VehicleSpec
-from gcs.mission.schema import (NAME_PATTERN, DynamicsModel, EdgeModel, FlightModel, FollowerModel, GroupModel,
+from gcs.mission.model import Mission, Placement, ShardSpec, VehicleSpec
+from gcs.mission.schema import (ENDPOINT_PATTERN, NAME_PATTERN, SHARD_NAME_PATTERN, DynamicsModel, EdgeModel, FlightModel, FollowerModel, GroupModel,
                                 MissionModel, RandomInitModel, as_number)
 from gcs.mission.source import parse_yaml, read_mission_text
 
@@ -230,7 +230,8 @@ def mission_from_dict(data: Any, path: str = "<mission>") -> Mission:
                  formation=formation, leader_names=tuple(agents.leader_names), x0_leaders=x0L, x_init=xi,
                  r_min=mm.r_min, horizon=mm.horizon, full_state_distance=(DistanceNorm(mm.distance) is DistanceNorm.FULL_STATE),
                  Q=Q, R=R, vehicles=vehicles, flight=mm.flight, notes=notes, flight_given="flight" in data,
-                 formation_fields=tuple(_formula_field(f, k, loc) for (k, q, f), loc in zip(agents.followers, agents.locations)))
+                 formation_fields=tuple(_formula_field(f, k, loc) for (k, q, f), loc in zip(agents.followers, agents.locations)),
+                 shards=_shards(p, mm, agents))
     check_horizon(ms, ms.horizon, "horizon")
     return ms
 
@@ -250,6 +251,10 @@ def _validate(p: str, data: Any) -> MissionModel:
             msg = "required field is missing"
         elif err["type"] == "value_error":
             msg = msg.removeprefix("Value error, ")
+        elif err["type"] == "string_pattern_mismatch" and (err.get("ctx") or {}).get("pattern") == ENDPOINT_PATTERN:
+            msg = f"expected a Zenoh endpoint tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447), got {err.get('input')!r:.80}"
+        elif err["type"] == "string_pattern_mismatch" and (err.get("ctx") or {}).get("pattern") == SHARD_NAME_PATTERN:
+            msg = f"expected a shard name of 1 to 64 letters, digits and _ . -, got {err.get('input')!r:.80}"
         elif err["type"] == "string_pattern_mismatch":
             msg = (f"expected a name of 1 to {MAX_NAME_CHARS} letters, digits and _ . + - (not starting with . + -), "
                    f"got {err.get('input')!r:.80}")
@@ -488,6 +493,61 @@ def _vehicles(p: str, mm: MissionModel, agents: _Agents) -> list[VehicleSpec]:
         on_url[(url, sid)] = nm
         vehicles.append(VehicleSpec(nm, role, idx, sid, cid, url))
     return vehicles
+
+
+def _shards(p: str, mm: MissionModel, agents: _Agents) -> tuple[ShardSpec, ...]:
+    """``flight.shards`` (issue 12) as :class:`ShardSpec` s, in file order: every group in exactly
+    one shard; an onboard shard named after a follower of the mission and owning no group; at least
+    one shard that is not onboard; no endpoint listened on twice; and every shard but the last with a
+    ``listen`` endpoint, since each connects to the ones listed before it (peers do not forward)."""
+    if mm.flight.shards is None:
+        return ()
+    gnames = [g.name for g in mm.groups]
+    followers = set(agents.follower_names)
+    seen: dict[str, str] = {}
+    taken: dict[str, str] = {}
+    listened: dict[str, str] = {}
+    out: list[ShardSpec] = []
+    for k, sm in enumerate(mm.flight.shards):
+        loc = f"flight.shards[{k}]"
+        if sm.name in seen:
+            raise MissionError(p, f"{loc}.name", f"shard name '{sm.name}' is used twice (also at {seen[sm.name]})")
+        seen[sm.name] = f"{loc}.name"
+        if sm.onboard:
+            if sm.name not in followers:
+                raise MissionError(p, f"{loc}.name", f"an onboard shard is named after the follower it flies; "
+                                                      f"'{sm.name}' is not a follower of the mission")
+            if sm.groups:
+                raise MissionError(p, f"{loc}.groups", "an onboard shard flies only its follower: no groups "
+                                                        "(the follower's group stays with the shard that owns it)")
+        elif not sm.groups:
+            raise MissionError(p, f"{loc}.groups", "expected the names of the groups this shard flies "
+                                                    "(or onboard: true for a follower's own process)")
+        for q, g in enumerate(sm.groups):
+            if g not in gnames:
+                raise MissionError(p, f"{loc}.groups[{q}]", f"unknown group '{g}' (groups: {', '.join(gnames)})")
+            if g in taken:
+                raise MissionError(p, f"{loc}.groups[{q}]", f"group {g} is already flown by shard {taken[g]}")
+            taken[g] = sm.name
+        for q, e in enumerate(sm.listen):
+            if not 0 < int(e.rsplit(":", 1)[1]) < 65536:
+                raise MissionError(p, f"{loc}.listen[{q}]", f"expected a TCP port in 1..65535, got {e}")
+            if e in listened:
+                raise MissionError(p, f"{loc}.listen[{q}]", f"endpoint {e} is already listened on by shard "
+                                                             f"{listened[e]}")
+            listened[e] = sm.name
+        if not sm.listen and k < len(mm.flight.shards) - 1:
+            raise MissionError(p, f"{loc}.listen", "expected an endpoint (tcp/127.0.0.1:PORT): the shards "
+                                                    "listed after this one connect to it (only the last may omit it)")
+        connect = tuple(e for prev in out for e in prev.listen)
+        out.append(ShardSpec(sm.name, tuple(sm.groups), sm.onboard, tuple(sm.listen), connect))
+    missing = [g for g in gnames if g not in taken]
+    if missing:
+        raise MissionError(p, "flight.shards", f"groups {', '.join(missing)} are in no shard (every group in "
+                                               "exactly one)")
+    if all(s.onboard for s in out):
+        raise MissionError(p, "flight.shards", "only onboard shards; a shard must fly the groups (their leaders)")
+    return tuple(out)
 
 
 def _check_formula(p: str, fld: str, text) -> None:

@@ -17,7 +17,10 @@ from gcs.core.formation import Formation
 from gcs.core.topology import Topology
 from gcs.mission.schema import FlightModel
 
-__all__ = ["Mission", "VehicleSpec", "Placement"]
+__all__ = ["Mission", "VehicleSpec", "Placement", "ShardSpec", "ONBOARD"]
+
+#: ``NAME=@onboard`` in a partition spec: follower NAME flies in its own process (``tvgf agent``)
+ONBOARD = "@onboard"
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,24 @@ class Placement:
     name: str
     sysid: int
     ned: np.ndarray
+
+
+@dataclass(frozen=True)
+class ShardSpec:
+    """One process of the mission's ``flight.shards`` (issue 12): the groups it flies (none for an
+    onboard agent, which flies the follower it is named after), the Zenoh endpoints it listens on,
+    and the ones it connects to: the ``listen`` endpoints of every shard listed before it."""
+
+    name: str
+    groups: tuple[str, ...]
+    onboard: bool
+    listen: tuple[str, ...]
+    connect: tuple[str, ...]
+
+    @property
+    def part(self) -> str:
+        """This shard in the partition spec of ``tvgf fly --shards``: ``A=G1,G3`` or ``F6=@onboard``."""
+        return f"{self.name}={ONBOARD if self.onboard else ','.join(self.groups)}"
 
 
 @dataclass
@@ -67,6 +88,15 @@ class Mission:
     notes: list[str] = field(default_factory=list)
     flight_given: bool = False       # the file has a flight section: it says at which rate it flies
     formation_fields: tuple[str, ...] = ()   # the file's field of each follower's formation (for messages)
+    shards: tuple[ShardSpec, ...] = ()       # flight.shards, in file order (the first coordinates t0)
+
+    @property
+    def shards_spec(self) -> str | None:
+        """flight.shards as the partition spec of ``tvgf fly --shards`` (None: no shards named)."""
+        return ";".join(s.part for s in self.shards) if self.shards else None
+
+    def shard(self, name: str) -> ShardSpec | None:
+        return next((s for s in self.shards if s.name == name), None)
 
     @property
     def origin(self) -> tuple[float, float, float]:

@@ -23,7 +23,7 @@ from gcs.mission.limits import MAX_ABS, MAX_HORIZON_S, MAX_MATRIX_ENTRY, MAX_NAM
 
 __all__ = ["MissionModel", "DynamicsModel", "GroupModel", "FollowerModel", "LeaderModel", "ShapeModel",
            "VehicleModel", "EdgeModel", "PinModel", "TopologyModel", "RandomInitModel", "InitialModel",
-           "DesignModel", "OriginModel", "FlightModel", "as_number", "NAME_PATTERN"]
+           "DesignModel", "OriginModel", "ShardModel", "FlightModel", "as_number", "NAME_PATTERN"]
 
 NAME_PATTERN = rf"^[A-Za-z0-9_][A-Za-z0-9_.+-]{{0,{MAX_NAME_CHARS - 1}}}$"
 
@@ -160,6 +160,26 @@ class OriginModel(_Strict):
     alt: Number = Field(default=0.0, ge=-1000, le=100_000)   # metres AMSL
 
 
+#: a shard's name: as the Zenoh key expressions and run folders take it (gcs.bridge.share), no '+'
+SHARD_NAME_PATTERN = r"^[A-Za-z0-9_.-]{1,64}$"
+#: a Zenoh TCP endpoint; ``tvgf fly`` accepts only 127.0.0.1 unless the flight is signed (--share-key)
+ENDPOINT_PATTERN = r"^tcp/[A-Za-z0-9](?:[A-Za-z0-9.-]{0,252}):[0-9]{1,5}$"
+MAX_SHARDS = 64
+
+
+class ShardModel(_Strict):
+    """One process of a sharded flight (issue 12, docs/sharding.md): the groups it flies, or
+    ``onboard: true`` for a follower flown by its own ``tvgf agent`` (the shard is then named after
+    the follower). ``listen``: the Zenoh endpoints it listens on; every shard connects to the
+    ``listen`` endpoints of the shards listed before it (one link per pair)."""
+
+    name: Annotated[str, Field(pattern=SHARD_NAME_PATTERN)]
+    groups: list[Name] = Field(default_factory=list, max_length=200)
+    onboard: bool = False
+    listen: list[Annotated[str, Field(pattern=ENDPOINT_PATTERN, max_length=270)]] = Field(
+        default_factory=list, max_length=8)
+
+
 class FlightModel(_Strict):
     """How `tvgf fly` flies the mission (ignored by `check` and `simulate`)."""
 
@@ -185,6 +205,10 @@ class FlightModel(_Strict):
     on_finish: Literal["land", "hold"] = "land"
     tolerance: Number = Field(default=1.0, gt=0)      # m of final tracking error for "formation reached"
     signing_key: str | None = Field(default=None, max_length=4096)   # hex key or @file; never printed
+    # the partition of a sharded flight (tvgf fly --shard NAME); the first shard coordinates t0
+    shards: list[ShardModel] | None = Field(default=None, min_length=1, max_length=MAX_SHARDS)
+    # worst-case latency of shared states between shards that tvgf fly --shard and tvgf check certify
+    share_latency_ms: Number = Field(default=50.0, ge=0, le=10_000)
 
 
 class MissionModel(_Strict):
