@@ -225,6 +225,60 @@ def test_two_sessions_agree_on_t0_and_measure_their_clock_offsets(demo):
         assert "shard B" in str(e.value) and "t0" in str(e.value)
 
 
+def test_phase_sample_carries_the_formation_clock_and_its_offsets():
+    got = decode(encode_phase("A", 3, 9, "formation", ["B"], ft=12.5, foff={"B": 0.0021}), 4)
+    assert got.ft == 12.5 and got.foff == {"B": 0.0021}
+    assert decode(encode_phase("A", 3, 9, "formation", []), 4).ft is None          # optional
+    for body in (b'{"phase":"armed","seen":[],"ft":NaN}', b'{"phase":"armed","seen":[],"ft":1e9}',
+                 b'{"phase":"armed","seen":[],"ft":"now"}', b'{"phase":"armed","seen":[],"foff":{"B":1e9}}',
+                 b'{"phase":"armed","seen":[],"foff":{"B/x":0.1}}', b'{"phase":"armed","seen":[],"ft":true}'):
+        head = encode_phase("A", 3, 9, "armed", [])
+        raw = head[:len(head) - len(b'{"phase":"armed","seen":[]}')] + body
+        with pytest.raises(sh.Rejected) as e:
+            decode(raw, 4)
+        assert e.value.reason == "garbage", body
+
+
+def test_two_sessions_follow_each_others_formation_clock(demo, monkeypatch):
+    """B's formation clock runs 40 ms ahead of A's: from their keepalives each estimates the skew
+    (A: ours - B's = -40 ms, B: +40 ms) within the half round trip; then B's clock jumps another
+    30 ms and, once the old samples leave the window, the estimates follow (the drift)."""
+    monkeypatch.setattr(sh, "DRIFT_WINDOW_S", 0.6)
+    a, b = _pair(demo)
+    with a, b:
+        async def run():
+            await asyncio.gather(a.barrier("connected", 20.0), b.barrier("connected", 20.0))
+            now = time.monotonic()
+            a.start_formation_clock(now)
+            b.start_formation_clock(now - 0.040)               # B's t is 40 ms more than A's
+            for k in range(30):
+                if k == 15:
+                    b.start_formation_clock(now - 0.070)
+                a.keepalive(), b.keepalive()
+                await asyncio.sleep(0.05)
+                a.drain(0.0), b.drain(0.0)
+                if k == 14:
+                    mid = a.formation_clock(), b.formation_clock()
+            return mid, (a.formation_clock(), b.formation_clock())
+        (ma, mb), (ea, eb) = asyncio.run(run())
+    for (ca, cb), want in (((ma, mb), 0.040), ((ea, eb), 0.070)):
+        assert "skew" in ca["B"] and "skew" in cb["A"], (ca, cb)
+        for c, sign in ((ca["B"], -1.0), (cb["A"], 1.0)):
+            assert 0.0 <= c["uncertainty"] < 0.02 and c["n"] >= 3, c
+            assert abs(c["skew"] - sign * want) <= c["uncertainty"] + 0.002, (c, want)
+    from gcs.bridge.drift_monitor import DriftMonitor
+    mon = DriftMonitor(0.05, demo.top.follower_names, Partition.of_mission(SPEC, demo).owner, "A")
+    assert mon.update(1.0, ma) == []                                       # 40 ms + u < 50 ms
+    warn = mon.update(2.0, ea)                                             # 70 ms > 50 ms: said once
+    assert len(warn) == 1 and "B's formation clock is -7" in warn[0] and "50 ms" in warn[0], warn
+    assert mon.update(3.0, ea) == []
+    f4 = demo.top.follower_names.index("F4")                              # B's: stamps up to 70 + u ms old more
+    assert mon.correction_s[f4] == pytest.approx(0.070 + ea["B"]["uncertainty"], abs=0.003)
+    assert mon.correction_s[demo.top.follower_names.index("F1")] == 0.0   # ours
+    s = mon.summary()
+    assert s["over_bound_t"] == {"B": 2.0} and s["peers"]["B"]["drift_s"] == pytest.approx(-0.030, abs=0.004)
+
+
 # ------------------------------------------------------------------------------ the flight's side, in process
 class _NoVehicles:
     """A transport stand-in: a Flight is built, its phases are not flown (only its barrier is called)."""
@@ -677,7 +731,7 @@ def test_remote_data_older_than_certified_is_counted_and_said_once():
                   drain=lambda t: _Stub(stamp=next(stamps), shared={}))
     f = _Stub(share=share, formation_loop=_Stub(own_shared=lambda *a: {}), vehicles=[],
               opt=_Stub(rate_hz=20.0, period_s=0.05, stale_after_s=1.0, shard=ShardOptions("A", SPEC, share_latency_s=0.05)),
-              ms=_Stub(top=_Stub(follower_names=("F1", "F2"))), needs={"F1", "F2"},
+              ms=_Stub(top=_Stub(follower_names=("F1", "F2"))), needs={"F1", "F2"}, drift=None,
               event=lambda kind, text, *a: events.append((kind, text)))
     tk = Ticker(f)
     assert tk.remote_age_certified_s == pytest.approx(0.1)
@@ -686,3 +740,11 @@ def test_remote_data_older_than_certified_is_counted_and_said_once():
     assert tk.remote_over_certified == 2
     warns = [t for k, t in events if k == "warn"]
     assert len(warns) == 1 and "120 ms old at t=1.00 s, older than the certified 100 ms" in warns[0], warns
+    # a peer whose formation clock has drifted 30 ms behind ours (+-5 ms): its 90-ms-old stamps may be
+    # 125 ms old; the count adds the drift monitor's age correction (gcs.bridge.drift_monitor)
+    from gcs.bridge.drift_monitor import DriftMonitor
+    f.drift = DriftMonitor(0.05, ("F1", "F2"), {"F1": "B", "F2": "A"}, "A")
+    f.drift.update(2.0, {"B": {"skew": -0.030, "uncertainty": 0.005}})
+    share.drain = lambda t: _Stub(stamp=np.array([0.91, 0.91]), shared={})
+    tk._share(1.0, None, None, None, None)
+    assert tk.remote_over_certified == 3                  # F1 (B's): 90 + 35 ms > 100; F2 (ours): 90 ms

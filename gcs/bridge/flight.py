@@ -177,6 +177,7 @@ class Flight:
         self.x0_leaders = np.asarray(mission.x0_leaders, dtype=float)   # x_0k(0): the leaders' slots
         self.t0_mono = time.monotonic()
         self.t_form = None                   # monotonic s at formation t = 0
+        self.drift = None                    # sharded: the peers' formation clocks (DriftMonitor), from t0
         self.phase = "connect"
         self.formation_loop: FormationLoop | None = None
         self.supervisor = Supervisor(self)
@@ -250,6 +251,9 @@ class Flight:
             self.transport.flush()
             if self.share is not None:
                 self.share.keepalive()      # the other shards' barriers tell us alive from gone
+                if self.drift is not None and self.phase == "formation":
+                    for text in self.drift.update(self.t(), self.share.formation_clock()):
+                        self.event("warn", text)
             now = self.now()
             for v in self.vehicles:
                 if v.heartbeat_time_s is not None:
@@ -429,6 +433,11 @@ class Flight:
 
     async def _formation(self, t_form: float | None = None) -> None:
         self.t_form = self.now() if t_form is None else t_form
+        if self.share is not None:          # the peers' formation clocks are followed from now
+            from gcs.bridge.drift_monitor import DriftMonitor
+            self.share.start_formation_clock(self.t_form)
+            self.drift = DriftMonitor(self.opt.shard.share_latency_s, self.ms.top.follower_names,
+                                      self.partition.owner, self.opt.shard.name)
         if t_form is not None:              # sharded: the ticker shares our states from now; t < 0 until t0
             await asyncio.sleep(max(0.0, t_form - self.now()))
         self.formation_start_wall = time.time()

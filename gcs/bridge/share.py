@@ -107,6 +107,9 @@ _MAX_RECORDS = 4096                          # per batch (a shard of a few hundr
 _MAX_N = 32                                  # state sizes a mission can have (limits.md keeps them far smaller)
 _MAX_PHASE_JSON = 131072     # bytes: a phase sample's JSON body (measured states of up to ~1,000 followers)
 _MAX_PHASE_STATES = 2048     # followers in one phase sample's ``states``
+#: s of phase samples (1-Hz keepalives) over which the formation clocks' offsets are taken: the skew
+#: drift during the formation is followed at this resolution (:meth:`Share.formation_clock`)
+DRIFT_WINDOW_S = 10.0
 _MAX_STATE_VALUE = 1.0e7     # |x| of a shared measured state (m, m/s)
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _DIGEST = re.compile(r"^[0-9a-f]{16}$")
@@ -168,7 +171,11 @@ class PhaseSample(NamedTuple):
     ``opts`` the mission digest and flight options every process must share (:class:`Share`'s
     ``agree``: option name -> a string, a finite number or a bool); ``states`` the measured states x_i
     (mission states, n floats) of the sender's followers for the preflight of the other processes
-    (:meth:`Share.offer_states`: ground states at ``connected``, hover states at ``entry``)."""
+    (:meth:`Share.offer_states`: ground states at ``connected``, hover states at ``entry``);
+    ``ft`` the sender's formation time at sending (s, once its formation clock runs) and ``foff``
+    the smallest one-way formation-clock offsets it measured over the last :data:`DRIFT_WINDOW_S`
+    (shard -> s: our formation t at arrival minus the sender's at sending), for the skew drift
+    during the formation (:meth:`Share.formation_clock`)."""
 
     sender: str
     epoch: int
@@ -182,6 +189,8 @@ class PhaseSample(NamedTuple):
     held: tuple[str, ...] | None = None
     opts: dict | None = None
     states: dict | None = None
+    ft: float | None = None
+    foff: dict | None = None
 
 
 # ---------------------------------------------------------------------------------------- keys
@@ -242,7 +251,7 @@ def encode_batch(sender: str, epoch: int, seq: int, n: int, records: Iterable[tu
 def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[str], *, wall: float | None = None,
                  t0: float | None = None, off: dict | None = None, part: str | None = None,
                  held: Iterable[str] | None = None, opts: dict | None = None,
-                 states: dict | None = None) -> bytes:
+                 states: dict | None = None, ft: float | None = None, foff: dict | None = None) -> bytes:
     """The payload of one phase sample: the sender has reached ``phase`` and heard ``seen`` there;
     optionally its wall clock (UNIX s), a proposed formation start t0 (UNIX s) and the one-way
     offsets it measured (shard -> s); see :class:`PhaseSample`."""
@@ -262,6 +271,10 @@ def encode_phase(sender: str, epoch: int, seq: int, phase: str, seen: Iterable[s
         obj["opts"] = dict(sorted(opts.items()))
     if states:
         obj["states"] = {k: [round(float(x), 6) for x in v] for k, v in sorted(states.items())}
+    if ft is not None:
+        obj["ft"] = float(ft)
+    if foff:
+        obj["foff"] = {k: float(v) for k, v in sorted(foff.items())}
     body = json.dumps(obj, separators=(",", ":")).encode()
     return _HEAD.pack(MAGIC, SCHEMA, KIND_PHASE, 0, len(s), epoch, seq, math.nan) + s + body
 
@@ -377,13 +390,11 @@ def decode(payload: bytes, n: int, keep: set | None = None) -> AgentSample | Pha
         if not isinstance(obj, dict) or obj.get("phase") not in PHASES or not isinstance(obj.get("seen"), list) \
                 or not all(isinstance(x, str) and _NAME.match(x) for x in obj["seen"]):
             raise Rejected("garbage", "phase body")
-        wall, t0, off = _clock_value(obj.get("wall")), _clock_value(obj.get("t0")), obj.get("off")
-        if off is not None:
-            if not isinstance(off, dict) or len(off) > 256 or not all(
-                    isinstance(k, str) and _NAME.match(k) and _finite_number(x) and abs(x) < _MAX_OFFSET_S
-                    for k, x in off.items()):
-                raise Rejected("garbage", "phase offsets")
-            off = {k: float(x) for k, x in off.items()}
+        wall, t0 = _clock_value(obj.get("wall")), _clock_value(obj.get("t0"))
+        off, foff = _offsets(obj.get("off"), "phase offsets"), _offsets(obj.get("foff"), "phase formation offsets")
+        ft = obj.get("ft")
+        if ft is not None and not (_finite_number(ft) and abs(ft) < MAX_FORMATION_T_S):
+            raise Rejected("garbage", "phase formation time")
         part, held = obj.get("part"), obj.get("held")
         if part is not None and not (isinstance(part, str) and _DIGEST.match(part)):
             raise Rejected("garbage", "phase partition digest")
@@ -404,11 +415,23 @@ def decode(payload: bytes, n: int, keep: set | None = None) -> AgentSample | Pha
                 raise Rejected("garbage", "phase states")
             states = {k: tuple(float(q) for q in x) for k, x in states.items()}
         return PhaseSample(sender, epoch, seq, obj["phase"], tuple(obj["seen"]), wall, t0, off, part, held, opts,
-                           states)
+                           states, None if ft is None else float(ft), foff)
     raise Rejected("garbage", f"kind {kind}")
 
 
 _MAX_OFFSET_S = 3600.0        # a clock offset beyond an hour is a broken clock, not skew
+MAX_FORMATION_T_S = 1.0e6     # |formation time| in a phase sample (s): longer than any flight
+
+
+def _offsets(off, what: str) -> dict | None:
+    """A phase sample's offsets (shard -> s, at most 256, finite, below an hour), or Rejected."""
+    if off is None:
+        return None
+    if not isinstance(off, dict) or len(off) > 256 or not all(
+            isinstance(k, str) and _NAME.match(k) and _finite_number(x) and abs(x) < _MAX_OFFSET_S
+            for k, x in off.items()):
+        raise Rejected("garbage", what)
+    return {k: float(x) for k, x in off.items()}
 _WALL_RANGE = (1.0e9, 1.0e10)    # UNIX s: 2001 to 2286
 
 
@@ -676,6 +699,10 @@ class Share:
         self._stamp = np.full(M, np.nan)
         self._phases: dict[str, PhaseSample] = {}
         self._offsets: dict[str, list] = {}       # shard -> receive wall - send wall of its phase samples (s)
+        # shard -> (our monotonic s at arrival, our formation t at arrival - its ft at sending) of its
+        # phase samples over the last DRIFT_WINDOW_S, once our formation clock runs
+        self._foffsets: dict[str, collections.deque] = {}
+        self.formation_origin: float | None = None   # monotonic s of our formation t = 0
         self._heard: dict[str, float] = {}        # shard -> monotonic s of its last accepted sample
         self.t0_proposed: float | None = None     # the formation start we propose (UNIX s), in our phase samples
         self.published = 0
@@ -707,9 +734,10 @@ class Share:
         # phase samples are stamped with our wall clock on arrival (a few a second: one tuple built on
         # Zenoh's thread), for the clock offsets (:meth:`clock`); the agent samples are not
         self._phase_inbox: collections.deque = collections.deque(maxlen=4096)
-        put, wall = self._phase_inbox.append, time.time
+        put, wall, mono = self._phase_inbox.append, time.time, time.monotonic
         self._subs.append(self.session.declare_subscriber(f"tvgf/{mission}/shard/*/phase",
-                                                          lambda smp: put((wall(), smp)), allowed_origin=remote))
+                                                          lambda smp: put((wall(), mono(), smp)),
+                                                          allowed_origin=remote))
         drop, block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
         self.batch = bool(batch)
         per_agent = not batch or shard in partition.onboard
@@ -784,11 +812,13 @@ class Share:
             raise ValueError(f"unknown phase {phase!r}")
         self.phase_seq += 1
         off = {p: min(v) for p, v in self._offsets.items() if v}
+        ft = None if self.formation_origin is None else time.monotonic() - self.formation_origin
+        foff = {p: d["one_way_min"] for p, d in self._formation_offsets().items()}
         self._phase_pub.put(self._seal(key_phase(self.mission, self.shard), encode_phase(
                                 self.shard, self.epoch, self.phase_seq, phase, seen, wall=time.time(),
                                          t0=self.t0_proposed, off=off, part=self.partition.digest,
                                          held=self.held_groups, opts=self.agree or None,
-                                         states=self.offered_states)))
+                                         states=self.offered_states, ft=ft, foff=foff)))
 
     def offer_states(self, states: dict | None) -> None:
         """Carry our followers' and real leaders' measured states (vehicle name -> mission state x (n,))
@@ -820,7 +850,8 @@ class Share:
         self._last[who] = (epoch, seq)
         return True
 
-    def _take(self, key: str, payload: bytes, t: float, arrived: float | None = None) -> None:
+    def _take(self, key: str, payload: bytes, t: float, arrived: float | None = None,
+              arrived_mono: float | None = None) -> None:
         signed = len(payload) > _KIND_AT and bool(payload[_KIND_AT] & SIGNED)
         if signed and self.key is None:
             self.dropped["signed (no --share-key here)"] += 1
@@ -870,6 +901,9 @@ class Share:
                     off = self._offsets.setdefault(got.sender, [])
                     if len(off) < 10000:
                         off.append(arrived - got.wall)
+                if arrived_mono is not None and got.ft is not None and self.formation_origin is not None:
+                    w = self._foffsets.setdefault(got.sender, collections.deque())
+                    w.append((arrived_mono, arrived_mono - self.formation_origin - got.ft))
             return
         if isinstance(got, BatchSample):
             if key != key_batch(self.mission, got.sender) or got.sender not in self.partition.shards \
@@ -957,10 +991,10 @@ class Share:
         q = self._phase_inbox
         for _ in range(len(q)):
             try:
-                arrived, sample = q.popleft()
+                arrived, arrived_mono, sample = q.popleft()
             except IndexError:
                 break
-            self._take_sample(sample, t, arrived)
+            self._take_sample(sample, t, arrived, arrived_mono)
         for sample in self._arrived():
             self._take_sample(sample, t)
         return RemoteStates(dict(self._shared), self._P.copy(), self._V.copy(), self._stamp.copy(),
@@ -1116,6 +1150,39 @@ class Share:
                 d["skew"] = (d["one_way_min"] - back) / 2.0
                 d["latency"] = (d["one_way_min"] + back) / 2.0
             out[peer] = d
+        return out
+
+    def start_formation_clock(self, origin_mono: float) -> None:
+        """Our formation clock runs from now: t = time.monotonic() - ``origin_mono`` (s). Our phase
+        samples carry it (``ft``) and the other shards' are compared with it, for the skew drift
+        during the formation (:meth:`formation_clock`)."""
+        self.formation_origin = float(origin_mono)
+
+    def _formation_offsets(self) -> dict[str, dict]:
+        """Per other shard over the last :data:`DRIFT_WINDOW_S`: ``one_way_min`` (s, our formation
+        t at arrival minus its ft at sending: latency + our formation clock minus its) and ``n``."""
+        out, old = {}, time.monotonic() - DRIFT_WINDOW_S
+        for peer, w in self._foffsets.items():
+            while w and w[0][0] < old:
+                w.popleft()
+            if w:
+                out[peer] = {"one_way_min": min(v for _, v in w), "n": len(w)}
+        return out
+
+    def formation_clock(self) -> dict[str, dict]:
+        """How far each other shard's formation clock has drifted from ours since t0 (issue 12):
+        over the last :data:`DRIFT_WINDOW_S` of phase samples (the 1-Hz keepalives), ``one_way_min``
+        and ``n`` (:meth:`_formation_offsets`) and, once the peer reports its own direction
+        (``foff``), the two-way estimates ``skew`` = (ours - theirs) / 2 (our formation clock minus
+        its, s; 0 at t0 up to the t0 check's uncertainty) and ``uncertainty`` = (ours + theirs) / 2,
+        half the round trip: the bound on the estimate's error (NTP's rule, as :meth:`clock`). A
+        stamp of that peer read on our clock is ``skew`` too old, give or take ``uncertainty``."""
+        out = self._formation_offsets()
+        for peer, d in out.items():
+            back = (self._phases[peer].foff or {}).get(self.shard) if peer in self._phases else None
+            if back is not None:
+                d["skew"] = (d["one_way_min"] - back) / 2.0
+                d["uncertainty"] = max(0.0, (d["one_way_min"] + back) / 2.0)
         return out
 
     def clock_check(self, bound_s: float) -> dict[str, dict]:

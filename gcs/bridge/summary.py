@@ -162,6 +162,7 @@ def shard_block(f) -> dict:
         **f.shard_record,
         "formation_start_wall": f.formation_start_wall,
         "clock": sh.clock(),
+        "formation_clock": None if f.drift is None else f.drift.summary(),
         "remote_age_s": {"p50": _q(ages, 50), "p99": _q(ages, 99), "max": _q(ages, 100), "n": int(ages.size),
                          "never": int(np.isinf(ages).sum()), "certified": tk.remote_age_certified_s,
                          "over_certified": tk.remote_over_certified},

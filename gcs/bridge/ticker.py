@@ -247,12 +247,15 @@ class Ticker:
             # measured against certified: the preflight certified the loop with cross-shard z_j up to
             # the share latency + one period old (gcs.bridge.preflight.certified_loop); older data
             # (short of stale_after, where the stale rule takes over) is outside that certificate
-            over = np.isfinite(age) & (age > self.remote_age_certified_s)
+            # plus the clock drift since t0: a true age is at most the measured one + the peer's
+            # age correction (gcs.bridge.drift_monitor; 0 until the first two-way estimate)
+            bound = age if f.drift is None else age + f.drift.correction_s[idx]
+            over = np.isfinite(bound) & (bound > self.remote_age_certified_s)
             if over.any():
                 self.remote_over_certified += int(over.sum())
                 if self.remote_over_certified == int(over.sum()):     # the first time: said once
-                    k = int(np.argmax(np.where(over, age, -np.inf)))
-                    f.event("warn", f"shared data: {f.ms.top.follower_names[idx[k]]}'s z is {age[k] * 1e3:.0f} ms old "
+                    k = int(np.argmax(np.where(over, bound, -np.inf)))
+                    f.event("warn", f"shared data: {f.ms.top.follower_names[idx[k]]}'s z is {bound[k] * 1e3:.0f} ms old "
                                     f"at t={t:.2f} s, older than the certified {self.remote_age_certified_s * 1e3:.0f} ms "
                                     "(--share-latency-ms + one period, in ticks): the loop's certificate does not cover that "
                                     "tick; the safety filter still applies (summary: remote_age_s.over_certified)")
