@@ -524,6 +524,11 @@ def test_two_shards_fly_demo_uav_over_zenoh(tmp_path):
     sa, sb = _summary(tmp_path / "A"), _summary(tmp_path / "B")
     ms = load_mission(DEMO)
     assert sa["shard"]["signed"] and sb["shard"]["signed"] and sa["shard"]["agreed"]["signed"]
+    # the formation clocks followed through the formation (1-Hz keepalives): one machine, no drift
+    for me, peer in (("A", "B"), ("B", "A")):
+        fc = _summary(tmp_path / me)["shard"]["formation_clock"]
+        assert fc["over_bound_t"] == {} and fc["peers"][peer]["n"] >= 5, fc
+        assert fc["peers"][peer]["max_abs_skew_s"] < 0.005 and fc["peers"][peer]["max_uncertainty_s"] < 0.02, fc
     for n in ("A", "B"):                             # every sample checked, none failed; the key nowhere
         dropped = _summary(tmp_path / n)["shard"]["counters"]["dropped"]
         assert not dropped.get("bad signature") and not dropped.get("unsigned"), dropped
