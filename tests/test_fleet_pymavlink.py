@@ -203,7 +203,14 @@ def test_duplicates_component0_params_and_requests():
         c.stream_for(0.3, go)
         assert ack_result(c.set_mode(1, pm.OFFBOARD)) == M.MAV_RESULT_ACCEPTED
         c.stream_for(3.0, go)
-        assert c.last[(1, "LOCAL_POSITION_NED")].vx == pytest.approx(1.0, abs=0.15)
+        vx = []
+        c.stream_for(1.0, go, on_msg=lambda m: m.get_type() == "LOCAL_POSITION_NED" and vx.append(m.vx))
+        # the reported velocity carries PX4's estimate wander (sim/autopilots/px4_params.py: 0.15 m/s
+        # std per axis plus 0.6 m/s settling over 8 s of flight, correlation 3 s: ~0.3 m/s here), so
+        # one sample is not the cap (CI once read 0.85); the mean over 1 s within 0.5 m/s of it is,
+        # and the uncapped 5 m/s request would read > 3 m/s by now
+        assert len(vx) >= 20 and sum(vx) / len(vx) == pytest.approx(1.0, abs=0.5), vx
+        assert max(vx) < 2.0, vx
         # back to Hold via SET_MODE message (acked as DO_SET_MODE)
         c.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, pm.HOLD.custom_mode)
         ack = c.wait(lambda m: m.command == M.MAV_CMD_DO_SET_MODE, 2.0, ("COMMAND_ACK",))
