@@ -109,7 +109,13 @@ def test_offboard_rules_disarmed_and_either_order():
         assert c0.last[(1, "LOCAL_POSITION_NED")].z < -1.0
         # vehicle 2: arm in Hold, then armed offboard without stream -> rejected
         assert ack_result(c1.command(2, ARM, 1)) == M.MAV_RESULT_ACCEPTED
-        assert ack_result(c1.set_mode(2, pm.OFFBOARD)) == M.MAV_RESULT_TEMPORARILY_REJECTED
+        # as PX4 SIH answers it (tests/test_persona_calibration.py, offboard_after_pause): two ACKs,
+        # ACCEPTED and then TEMPORARILY_REJECTED, and the mode stays Hold
+        assert ack_result(c1.set_mode(2, pm.OFFBOARD)) == M.MAV_RESULT_ACCEPTED
+        second = c1.wait(lambda m: m.command == M.MAV_CMD_DO_SET_MODE, 1.0, ("COMMAND_ACK",))
+        assert ack_result(second) == M.MAV_RESULT_TEMPORARILY_REJECTED
+        assert c1.wait_text(lambda t: t.startswith("Switching to Offboard is currently not available"), 1.0)
+        assert c1.wait_mode(2, pm.HOLD, 1.5) and not c1.wait_mode(2, pm.OFFBOARD, 1.2)
         climb2 = lambda: c1.velocity_setpoint(2, 0.0, 0.0, -1.0)
         c1.stream_for(0.3, climb2)
         assert ack_result(c1.set_mode(2, pm.OFFBOARD)) == M.MAV_RESULT_ACCEPTED

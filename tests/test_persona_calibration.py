@@ -733,6 +733,38 @@ def probe_px4(api: Mav, gcs: Mav, started: float) -> dict:
             "all_nan_failsafe_s": r3(fs[0] - last_valid) if fs else None,
             "all_nan_mode": pm.RTL.custom_mode if rtl else (heartbeat_mode(api) or (None,))[0],
         }
+        # ---------------------------------------------------------------- OFFBOARD after a pause in the stream
+        # PX4's commander (offboardCheck.cpp): available while the last setpoint is younger than
+        # COM_OF_LOSS_T (1 s). From Hold, with the stream stopped: 0.65 s after the last setpoint,
+        # then 1.5 s after it (the stream resumes at once after each request: an accepted switch
+        # without it would end in the offboard-loss failsafe). Last, so that it shifts none of the
+        # figures above (the wander and the thrust direction's error are random processes in time);
+        # from the RTL of the failsafe above, with a valid stream again, Hold first
+        here = api.last("LOCAL_POSITION_NED")[1]
+        target = (here.x, here.y, here.z)
+        sps.set(hold(target))
+        time.sleep(1.0)
+        out["offboard_after_pause"] = {}
+        for pause_s in (0.65, 1.5):
+            api.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, pm.HOLD.main, pm.HOLD.sub)
+            time.sleep(0.5)
+            sps.set(None)
+            time.sleep(0.1)
+            time.sleep(max(0.0, sps.last_sent + pause_s - time.monotonic()))
+            age = time.monotonic() - sps.last_sent
+            res_p, acks_p = api.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                        pm.OFFBOARD.main, pm.OFFBOARD.sub)
+            sps.set(hold(target))
+            t_req = time.monotonic()
+            time.sleep(1.5)
+            # the mode the heartbeats showed after the request (PX4 acks DO_SET_MODE twice: every result kept)
+            modes = sorted({m.custom_mode for _, m in api.msgs(("HEARTBEAT",), since=t_req + 0.2)})
+            out["offboard_after_pause"][f"pause_{round(pause_s * 1000)}ms"] = {
+                "result": res_p, "results": [a.result for a in acks_p], "age_s": r3(age),
+                "offboard_after": pm.OFFBOARD.custom_mode in modes, "modes_after": modes}
+        res, _ = api.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, pm.OFFBOARD.main, pm.OFFBOARD.sub)
+        out["offboard_after_pause"]["back_result"] = res
+        time.sleep(1.0)
         out["setpoint_gap_max_s"] = r3(sps.gap_max)
         return out
     finally:
@@ -929,6 +961,12 @@ PX4_CHECKS = [
     ("takeoff_5m.landed_states", "eq", None, "ON_GROUND -> TAKEOFF -> IN_AIR"),
     ("hold.err_mean_m", "range", (0.15, 0.9), "position hold against the estimate: real 0.35-0.57 m mean (random)"),
     ("hold.err_max_m", "range", (0.3, 2.0), "... max 1.1-1.3 m"),
+    ("offboard_after_pause.pause_650ms.result", "eq", None, "OFFBOARD accepted 0.65 s after the last setpoint "
+     "(offboardCheck.cpp: younger than COM_OF_LOSS_T, 1 s; the persona refused it past 0.5 s until 2026-12-25)"),
+    ("offboard_after_pause.pause_650ms.offboard_after", "eq", None, "... and flown"),
+    ("offboard_after_pause.pause_1500ms.results", "eq", None, "1.5 s after it: what PX4 answers"),
+    ("offboard_after_pause.pause_1500ms.offboard_after", "eq", None, "... and whether it flies OFFBOARD then"),
+    ("offboard_after_pause.back_result", "eq", None, "... and accepted again once the stream is back"),
     ("velocity_step.t10_s", "abs", 0.2, "10 % of the reported velocity's own rise: dead time ~0.2-0.3 s"),
     ("velocity_step.t50_s", "abs", 0.25, "50 % of it"),
     ("velocity_step.v_3_to_4_s", "abs", 0.2, "only ~0.8-0.9 of the 1 m/s step reported after 3-4 s (the integrator "

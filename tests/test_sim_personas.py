@@ -118,6 +118,33 @@ def test_px4_offboard_non_finite_field_is_not_set_and_an_empty_target_is_invalid
     assert px4.fleet.refused_inputs == 2
 
 
+def test_px4_offboard_available_while_the_last_setpoint_is_younger_than_com_of_loss_t(px4):
+    """PX4's commander (HealthAndArmingChecks/checks/offboardCheck.cpp): armed, OFFBOARD is available
+    while the last setpoint is younger than COM_OF_LOSS_T (1 s): 0.7 s is a live stream (the persona
+    once refused it past 0.5 s, stricter than PX4), 1.1 s is not: the mode stays, the STATUSTEXT says
+    so, and of the two ACKs only the second says TEMPORARILY_REJECTED."""
+    v = px4.v
+    assert v.params["COM_OF_LOSS_T"] == 1.0
+    assert px4.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    vel = M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0)
+    offboard = lambda: px4.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, pm.MAIN_OFFBOARD)
+    hold = lambda: px4.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, pm.MAIN_AUTO,
+                               pm.SUB_AUTO_LOITER)
+    px4(vel)
+    px4.fly(0.7)
+    assert offboard() == M.MAV_RESULT_ACCEPTED and v.mode == pm.OFFBOARD
+    px4(vel)
+    assert hold() == M.MAV_RESULT_ACCEPTED and v.mode == pm.HOLD
+    px4.fly(1.1)
+    n = len(px4.of("COMMAND_ACK"))
+    assert offboard() == M.MAV_RESULT_TEMPORARILY_REJECTED and v.mode == pm.HOLD
+    assert px4.of("STATUSTEXT")[-1].text == "Switching to Offboard is currently not available"
+    # as PX4 SIH answers it (calibration probe, offboard_after_pause): ACCEPTED first, then the refusal
+    assert [a.result for a in px4.of("COMMAND_ACK")[n:]] == [M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED]
+    assert [a.result for a in px4.of("COMMAND_ACK")[n - 2:n]] == [M.MAV_RESULT_ACCEPTED] * 2     # the Hold before
+
+
 def test_px4_param_set_refused_with_the_unchanged_value(px4):
     px4(M.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", -1e30, M.MAV_PARAM_TYPE_REAL32))
     (pv,) = px4.of("PARAM_VALUE")

@@ -362,10 +362,14 @@ class Persona:
             result, after = handler(p, self.fleet.now())
         except (ValueError, ArithmeticError):   # a valid command whose execution failed
             result, after = mavlink.MAV_RESULT_FAILED, None
-        for _ in range(self.ACK_COPIES.get(cmd, 1)):
-            self.ack(cmd, result, msg)
+        for res in self._ack_results(cmd, result):
+            self.ack(cmd, res, msg)
         if after is not None:
             after()
+
+    def _ack_results(self, cmd: int, result: int) -> list:
+        """The results of the COMMAND_ACKs one command gets, in order (:data:`ACK_COPIES` copies)."""
+        return [result] * self.ACK_COPIES.get(cmd, 1)
 
     def _cmd_arm_disarm(self, p, now):
         if p[0] == 1.0:

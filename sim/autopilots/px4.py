@@ -5,7 +5,8 @@
 * Modes Hold, Takeoff, Land, RTL, Position (holds, no RC), Offboard; Mission is refused (no
   mission); manual modes are refused (no RC). MAV_CMD_DO_SET_MODE and SET_MODE (acked as
   DO_SET_MODE). Measured on PX4 SITL: OFFBOARD is accepted while disarmed even without setpoints
-  (arming is then refused); armed, it needs a live stream (> 2 Hz, younger than COM_OF_LOSS_T).
+  (arming is then refused); armed, it needs a live stream (the last setpoint younger than
+  COM_OF_LOSS_T, offboardCheck.cpp).
 * Arming refused (TEMPORARILY_REJECTED, "Arming denied: ...") until healthy, with an injected
   refuse_arm, in OFFBOARD without a stream, in LAND/RTL on the ground. Disarm in the air is
   DENIED unless forced (21196). Auto disarm COM_DISARM_LAND s after landing in LAND/RTL, and
@@ -42,7 +43,8 @@ Calibrated against PX4 SIH (tests/test_persona_calibration.py, tests/fixtures/px
   PX4's events interface (arming checks, flight events) end in a tab, as PX4 marks them.
 * MAVLink routing: a COMMAND_ACK goes out only on the links where its addressee (sysid, compid) was
   heard; HEARTBEATs heard on one link are forwarded to the others (PX4's ``mavlink -f``);
-  DO_SET_MODE is acknowledged twice.
+  DO_SET_MODE is acknowledged twice (an OFFBOARD refused for want of a stream: ACCEPTED, then
+  TEMPORARILY_REJECTED, as PX4 SIH answers it).
 * Takeoff (navigator/FlightTaskAuto's TakeoffHandling): motors spool up for COM_SPOOLUP_TIME after
   arming, the takeoff starts :data:`TAKEOFF_READY_S` later ("Takeoff detected", landed_state
   TAKEOFF), the climb-rate setpoint ramps over MPC_TKO_RAMP_T from the zero-thrust value
@@ -77,7 +79,6 @@ from sim.spec import AutopilotKind
 
 __all__ = ["Px4Persona"]
 
-STREAM_ACTIVE_MAX_AGE_S = 0.5     # setpoints count as "streaming" (> 2 Hz) if the last is younger
 # the boot timeline, s of boot clock (measured on PX4 SIH: tests/fixtures/px4_sitl_probe.json)
 STREAMS_BOOT_S = 0.4              # telemetry starts (before the first heartbeat)
 HEARTBEAT_BOOT_S = 1.2            # first HEARTBEAT (and GPS_GLOBAL_ORIGIN, once)
@@ -140,6 +141,7 @@ class Px4Persona(Persona):
     def boot(self, now: float) -> None:
         self.landed_since: Optional[float] = now
         self.offboard_sp = (NAN3, NAN3, NAN3, math.nan, math.nan)   # (pos, vel, acc, yaw, yaw_rate)
+        self._first_ack_accepted = False   # the next DO_SET_MODE's first ACK says ACCEPTED (_ack_results)
         self.text_queue = []                     # STATUSTEXTs held back during the boot
         self.text_id = 0                         # the id of the last chunked STATUSTEXT
         self.tko_ready_at = math.inf             # s, when the takeoff ramp starts
@@ -348,6 +350,7 @@ class Px4Persona(Persona):
 
     def _request_mode(self, mode: pm.Px4Mode, now: float) -> int:
         main, sub = mode.main, mode.sub
+        self._first_ack_accepted = False
         if main == pm.MAIN_AUTO:
             if sub == pm.SUB_AUTO_MISSION:
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Mission mode not available: no mission (sim)")
@@ -361,6 +364,7 @@ class Px4Persona(Persona):
             target = pm.OFFBOARD
             if self.armed and not self.offboard_available(now):
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
+                self._first_ack_accepted = True
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         elif main in _NEED_RC:
             self.statustext(mavlink.MAV_SEVERITY_CRITICAL,
@@ -377,11 +381,23 @@ class Px4Persona(Persona):
         return mavlink.MAV_RESULT_ACCEPTED
 
     # ================================================================ targets
+    def _ack_results(self, cmd: int, result: int) -> list:
+        """DO_SET_MODE is acked twice; refused for OFFBOARD (no live stream), PX4 SIH's first ACK
+        says ACCEPTED and only the second TEMPORARILY_REJECTED, the mode unchanged (measured:
+        tests/test_persona_calibration.py, offboard_after_pause). Other refusals: not measured,
+        both copies carry the result."""
+        results = super()._ack_results(cmd, result)
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE and self._first_ack_accepted:
+            results[0] = mavlink.MAV_RESULT_ACCEPTED
+        self._first_ack_accepted = False
+        return results
+
     def offboard_available(self, now: float) -> bool:
-        """True while setpoints stream (> 2 Hz: the last one younger than 0.5 s, and younger than
-        COM_OF_LOSS_T)."""
-        age = now - self.last_sp_time
-        return age < STREAM_ACTIVE_MAX_AGE_S and age <= self.params["COM_OF_LOSS_T"]
+        """True while setpoints stream: the last one younger than COM_OF_LOSS_T (s), as PX4's
+        commander decides it (HealthAndArmingChecks/checks/offboardCheck.cpp: ``data_is_recent =
+        now < offboard_control_mode.timestamp + COM_OF_LOSS_T``; the docs' "> 2 Hz" is that
+        rule at the default 1 s with margin, not a second threshold)."""
+        return now - self.last_sp_time < self.params["COM_OF_LOSS_T"]
 
     def _accept_target(self, target: Target, now: float, global_frame: bool) -> None:
         if (target.mask & VECTOR_BITS) == VECTOR_BITS:
