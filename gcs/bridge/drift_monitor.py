@@ -48,12 +48,12 @@ class DriftMonitor:
         self.bound_s = float(bound_s)
         self.shard = shard
         self.correction_s = np.zeros(len(names))
-        self._rows: dict[str, np.ndarray] = {}
+        rows: dict[str, list[int]] = {}
         for i, a in enumerate(names):
             o = owner.get(a)
             if o is not None and o != shard:
-                self._rows.setdefault(o, []).append(i)
-        self._rows = {p: np.array(r, dtype=int) for p, r in self._rows.items()}
+                rows.setdefault(o, []).append(i)
+        self._rows = {p: np.array(r, dtype=int) for p, r in rows.items()}   # peer -> its followers' rows
         self.peers: dict[str, dict] = {}          # peer -> figures (summary)
         self.over_t: dict[str, float] = {}        # peer -> formation t of the warning
 

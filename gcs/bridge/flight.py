@@ -42,6 +42,7 @@ import numpy as np
 
 from gcs.bridge import actions, entry
 from gcs.bridge.connect import ask, connect
+from gcs.bridge.drift_monitor import DriftMonitor
 from gcs.bridge.finish import finish
 from gcs.bridge.formation_loop import AXIS, FormationLoop, model_states
 from gcs.bridge.geodesy import MissionFrame
@@ -434,7 +435,6 @@ class Flight:
     async def _formation(self, t_form: float | None = None) -> None:
         self.t_form = self.now() if t_form is None else t_form
         if self.share is not None:          # the peers' formation clocks are followed from now
-            from gcs.bridge.drift_monitor import DriftMonitor
             self.share.start_formation_clock(self.t_form)
             self.drift = DriftMonitor(self.opt.shard.share_latency_s, self.ms.top.follower_names,
                                       self.partition.owner, self.opt.shard.name)

@@ -421,6 +421,7 @@ def decode(payload: bytes, n: int, keep: set | None = None) -> AgentSample | Pha
 
 _MAX_OFFSET_S = 3600.0        # a clock offset beyond an hour is a broken clock, not skew
 MAX_FORMATION_T_S = 1.0e6     # |formation time| in a phase sample (s): longer than any flight
+_WALL_RANGE = (1.0e9, 1.0e10)    # UNIX s: 2001 to 2286
 
 
 def _offsets(off, what: str) -> dict | None:
@@ -432,7 +433,6 @@ def _offsets(off, what: str) -> dict | None:
             for k, x in off.items()):
         raise Rejected("garbage", what)
     return {k: float(x) for k, x in off.items()}
-_WALL_RANGE = (1.0e9, 1.0e10)    # UNIX s: 2001 to 2286
 
 
 def _option_value(x) -> bool:

@@ -247,7 +247,7 @@ def shard_options(args, mission) -> ShardOptions | None:
     _check_name(opt, name)
     part = Partition.of_mission(spec, mission)
     if onboard and name not in part.onboard:
-        add = (f"give its shard onboard: true" if source == "flight.shards"
+        add = ("give its shard onboard: true" if source == "flight.shards"
                else f"add ;{name}={ONBOARD}, the same in every process")
         raise InputError(f"--agent {name}: {source} does not name it an onboard agent ({add})")
     if not onboard and name in part.onboard:

@@ -41,8 +41,8 @@ from gcs.mission.horizon import check_horizon, formula_cost
 from gcs.mission.limits import (MAX_DESIGN_ENTRY, MAX_FOLLOWERS, MAX_GROUP_SIZE, MAX_GROUPS, MAX_MISSION_DERIVATIVE_NODES,
                                 MAX_NAME_CHARS, MAX_STATES, MAX_WEIGHT, MIN_DESIGN_EIG, MIN_WEIGHT)
 from gcs.mission.model import Mission, Placement, ShardSpec, VehicleSpec
-from gcs.mission.schema import (ENDPOINT_PATTERN, NAME_PATTERN, SHARD_NAME_PATTERN, DynamicsModel, EdgeModel, FlightModel, FollowerModel, GroupModel,
-                                MissionModel, RandomInitModel, as_number)
+from gcs.mission.schema import (ENDPOINT_PATTERN, NAME_PATTERN, SHARD_NAME_PATTERN, DynamicsModel, EdgeModel,
+                                FlightModel, FollowerModel, GroupModel, MissionModel, RandomInitModel, as_number)
 from gcs.mission.source import parse_yaml, read_mission_text
 
 __all__ = ["MissionError", "Mission", "VehicleSpec", "Placement", "FlightModel", "load_mission", "mission_from_dict",
