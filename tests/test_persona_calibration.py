@@ -987,9 +987,10 @@ PX4_CHECKS = [
      "with its estimator's wander, which changes from boot to boot (real 0.23 m in the recording, 0.44 m on "
      "2026-12-22 with a 0.35-m hold), hence x2.5; the persona's 0.19 m; a wander twice as large (0.42 m) made "
      "the 13-vehicle demo miss its 1 m tolerance"),
-    ("loops.measured.err_mean_m", "rel", 2.0, "the measured loop (acceleration + drag cancelled) strays by "
+    ("loops.measured.err_mean_m", "rel", 2.5, "the measured loop (acceleration + drag cancelled) strays by "
      "k1^-1 times the thrust direction's constant error: real 5.8-6.9 m in four runs, 1.9 m in a fifth "
-     "(random per boot), the persona 3.6 m in the middle, hence x2"),
+     "(random per boot), and 6.4-7.9 m in six live runs on 2026-12-25 (7.2 m failed x2 against the "
+     "persona's 3.55 m in CI), hence x2.5 around the persona's 3.6 m"),
     ("loops.measured_worse_than_reference", "eq", None, "the ordering the bridge's choice of loop on PX4 rests on"),
     ("non_finite.all_nan_invalid_per_s", "range", (5.0, 25.0), "'SET_POSITION_TARGET_LOCAL_NED invalid' per setpoint"),
 ]

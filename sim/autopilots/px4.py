@@ -80,7 +80,10 @@ from sim.spec import AutopilotKind
 __all__ = ["Px4Persona"]
 
 # the boot timeline, s of boot clock (measured on PX4 SIH: tests/fixtures/px4_sitl_probe.json)
-STREAMS_BOOT_S = 0.4              # telemetry starts (before the first heartbeat)
+#: telemetry starts (before the first heartbeat): PX4 SIH's first LOCAL_POSITION_NED comes at
+#: 0.14-0.35 s of boot clock (recording 0.25; 11 live runs on 2026-12-25), the persona's at this
+#: + ~0.1 s (0.4 gave 0.50, at the edge of the calibration's 0.35-s check under CI load)
+STREAMS_BOOT_S = 0.15
 HEARTBEAT_BOOT_S = 1.2            # first HEARTBEAT (and GPS_GLOBAL_ORIGIN, once)
 HOME_BOOT_S = 2.2                 # HOME_POSITION set
 TEXT_BOOT_S = 2.5                 # STATUSTEXT held back until
