@@ -207,10 +207,36 @@ def test_sigint_and_sigterm_at_every_phase_exit_130_with_a_run_folder_and_nothin
     assert not problems, "\n".join(problems)
 
 
+def _free_udp_port_base(n: int = 6) -> int:
+    """A base port with n free UDP ports on 127.0.0.1 after it: the start-up cases must not reach the
+    PX4 SITL ports (14540...) that a real-SITL test on the other pytest-xdist worker may be using."""
+    import random
+    import socket
+    for _ in range(200):
+        base = random.randrange(20000, 60000 - n)
+        socks = []
+        try:
+            for k in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range on 127.0.0.1")
+
+
+def _start_up_command(out: Path) -> list[str]:
+    return ["fly", MISSION, "--out", str(out), "--port-base", str(_free_udp_port_base()), "--connect-timeout", "20"]
+
+
 def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path):
     """Before gcs.cli.main has installed anything (Python still importing): one line, exit 130."""
     for sig in (signal.SIGINT, signal.SIGTERM):
-        p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "fly", MISSION, "--out", str(tmp_path / sig.name)],
+        p = subprocess.Popen([sys.executable, "-m", "gcs.cli", *_start_up_command(tmp_path / sig.name)],
                              cwd=str(ROOT), env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         time.sleep(0.3)                 # Python is importing the sub-commands (1-2 s)
         p.send_signal(sig)
@@ -218,3 +244,41 @@ def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path):
         assert p.returncode == 130, (sig.name, p.returncode, err[-2000:])
         assert "Traceback" not in err, err[-2000:]
         assert err.strip().splitlines()[-1].endswith("interrupted"), err[-500:]
+
+
+#: the console script, with an import that swallows the interrupt raised in it (as matplotlib's
+#: ``except Exception`` around its 3-D axes did in CI: Python 3.11 turns a KeyboardInterrupt inside
+#: ``__set_name__`` into a RuntimeError); the signal is sent from inside that import
+SWALLOWING_IMPORT = """
+import importlib, os, signal, sys
+cli = importlib.import_module("gcs.cli.main")
+real = cli.build_parser
+sig = getattr(signal, sys.argv[1])
+
+def build_parser():
+    try:
+        os.kill(os.getpid(), sig)
+        for _ in range(100000):          # the handler runs here, at the next bytecode boundary
+            pass
+    except BaseException:                # noqa: BLE001 - the library under import swallows it
+        pass
+    return real()
+
+if __name__ == "__main__":
+    cli.build_parser = build_parser
+    sys.argv = ["tvgf"] + sys.argv[2:]
+    sys.exit(cli.main())
+"""
+
+
+def test_a_signal_swallowed_by_an_import_still_exits_130_at_once(tmp_path):
+    """CI, 2026-12-25: a SIGTERM while the sub-commands imported was lost inside an import, and the
+    flight went on (connecting for 60 s). During start-up a signal now exits at once: exit 130, the
+    one-line message, no run folder (nothing had started)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        out = tmp_path / sig.name
+        p = subprocess.run([sys.executable, "-c", SWALLOWING_IMPORT, sig.name, *_start_up_command(out)],
+                           cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=60)
+        assert p.returncode == 130, (sig.name, p.returncode, p.stderr[-2000:])
+        assert p.stderr.strip().splitlines() == ["tvgf fly: interrupted"], p.stderr[-2000:]
+        assert not out.exists()

@@ -325,6 +325,11 @@ def options_from_args(args, mission) -> FlyOptions:
 def format_summary(s: dict) -> str:
     def f(x, unit=""):
         return "-" if x is None else (f"{x:.3g}{unit}" if isinstance(x, float) else f"{x}{unit}")
+    if "final_position_error_max" not in s:     # interrupted before the flight's handlers (:func:`fly`)
+        armed = s.get("armed_at_end") or []
+        return (f"flight {s['mission']}: {s['status']} in the {s.get('phase', 'startup')} phase, before the "
+                f"flight started; {'armed: ' + ', '.join(armed) if armed else 'nothing armed'}\n"
+                f"  run folder: {s['run_folder']}")
     lines = [f"flight {s['mission']}: {s['status']}; formation {'REACHED' if s['formation_reached'] else 'NOT reached'} "
              f"(final position error max {f(s['final_position_error_max'], ' m')} vs tolerance {s['tolerance']:g} m; "
              f"r_min {s['r_min']:g} m)"]
