@@ -12,7 +12,8 @@ checks it is the intended one. Afterwards: exit status 130, the summary line and
 summary.json (status interrupted), events.jsonl (one JSON object a line) and ticks.csv (rows as long
 as the header) parse, summary.json says nothing is armed, and the fleet itself, asked over MAVLink,
 reports every vehicle disarmed. A last case signals the process while Python is still importing
-(before any handler of the flight exists).
+(before any handler of the flight exists); two more send the signal from inside code that swallows
+it (an import, the mission's loading), as an imported library once did in CI.
 
 The table of outcomes is printed at the end of each case (``-s``).
 """
@@ -271,6 +272,21 @@ if __name__ == "__main__":
 """
 
 
+#: the same, swallowed while ``tvgf fly`` loads its mission (after start-up, before the flight's loop)
+SWALLOWING_LOAD = SWALLOWING_IMPORT.replace('cli.build_parser = build_parser', """import gcs.cli.fly as fly_cli
+    real_load = fly_cli.load_mission
+
+    def load_mission(path):
+        try:
+            os.kill(os.getpid(), sig)
+            for _ in range(100000):
+                pass
+        except BaseException:            # noqa: BLE001
+            pass
+        return real_load(path)
+    fly_cli.load_mission = load_mission""")
+
+
 def test_a_signal_swallowed_by_an_import_still_exits_130_at_once(tmp_path):
     """CI, 2026-12-25: a SIGTERM while the sub-commands imported was lost inside an import, and the
     flight went on (connecting for 60 s). During start-up a signal now exits at once: exit 130, the
@@ -282,3 +298,22 @@ def test_a_signal_swallowed_by_an_import_still_exits_130_at_once(tmp_path):
         assert p.returncode == 130, (sig.name, p.returncode, p.stderr[-2000:])
         assert p.stderr.strip().splitlines() == ["tvgf fly: interrupted"], p.stderr[-2000:]
         assert not out.exists()
+
+
+def test_a_signal_swallowed_before_the_flight_loop_is_handled_by_the_flight(tmp_path):
+    """After start-up a signal raises KeyboardInterrupt and is remembered (gcs.cli.interrupts): one
+    swallowed while the mission loads reaches the flight, which stops at once (exit 130, run folder
+    with summary.json interrupted and the signal in events.jsonl), instead of connecting and arming."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        out = tmp_path / sig.name
+        t0 = time.monotonic()
+        p = subprocess.run([sys.executable, "-c", SWALLOWING_LOAD, sig.name, *_start_up_command(out)],
+                           cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=60)
+        assert p.returncode == 130, (sig.name, p.returncode, p.stderr[-2000:])
+        assert time.monotonic() - t0 < 15, "the flight waited for its vehicles before stopping"
+        assert "Traceback" not in p.stderr, p.stderr[-2000:]
+        summ = json.loads((out / "summary.json").read_text())
+        assert summ["status"] == "interrupted" and summ["exit_code"] == 130
+        events = [json.loads(ln) for ln in (out / "events.jsonl").read_text().splitlines()]
+        assert any(e["text"].startswith(f"{sig.name} during the connect phase") for e in events), events
+        assert summ["link"]["setpoints_sent"] == 0

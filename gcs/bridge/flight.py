@@ -524,7 +524,11 @@ class Flight:
         await self._formation(await self._agree_t0())
 
     # ================================================================ main
-    async def fly(self) -> int:
+    async def fly(self, early_signal=None) -> int:
+        """The flight, start to finish; returns the exit status. ``early_signal``: a callable giving the
+        number of a SIGINT/SIGTERM that arrived before this loop's handlers and did not reach the caller
+        as KeyboardInterrupt (swallowed on the way), or None: it is handled here as if it had just
+        arrived. The process's previous handlers of both signals are put back at the end."""
         loop = asyncio.get_running_loop()
         main = asyncio.current_task()
         status, code, err = "completed", 0, None
@@ -553,11 +557,15 @@ class Flight:
                     os._exit(130)
             else:
                 self.log("landing in progress; Ctrl-C once more exits without waiting")
+        previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
                 loop.add_signal_handler(sig, on_signal, sig)
             except (NotImplementedError, RuntimeError):
-                pass
+                previous.pop(sig)
+        sig = early_signal() if early_signal is not None else None
+        if sig is not None:
+            on_signal(sig)
         self.rec.write_mission(self.ms.path)
         if self.opt.realtime:
             self.scheduling = realtime_priority()
@@ -629,10 +637,12 @@ class Flight:
                 self.share.close()
             if self.preflight_worker is not None:
                 self.preflight_worker.close()
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig, handler in previous.items():
                 try:
                     loop.remove_signal_handler(sig)
-                except (NotImplementedError, RuntimeError):
+                    if handler is not None:      # asyncio leaves SIG_DFL / default_int_handler
+                        signal.signal(sig, handler)
+                except (NotImplementedError, RuntimeError, ValueError):
                     pass
         return code
 

@@ -1,6 +1,7 @@
 """The command line (the top layer): ``tvgf check | simulate | fleet | fly | demo | report``.
 
 * :mod:`.main`      the parser and the one error handler (exit statuses of :mod:`gcs.errors`);
+* :mod:`.interrupts`  SIGINT/SIGTERM in each stretch of a run (start-up, command, flight);
 * :mod:`.check`     ``tvgf check``: the preflight report or JSON;
 * :mod:`.simulate`  ``tvgf simulate``: one run, ``--compare``, ``--runs`` (Monte Carlo);
 * :mod:`.fleet`     ``tvgf fleet``: the built-in simulated fleet from options or a mission;

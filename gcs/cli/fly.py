@@ -27,6 +27,7 @@ import sys
 from gcs.bridge.flight import Flight
 from gcs.bridge.link import LinkError, check_url
 from gcs.bridge.options import FlyOptions, ShardOptions
+from gcs.cli import interrupts
 from gcs.errors import InputError
 from gcs.mavlink.signing import parse_key
 from gcs.mission.loader import load_mission
@@ -383,11 +384,12 @@ def format_summary(s: dict) -> str:
 
 def fly(mission, opt: FlyOptions) -> tuple[int, dict]:
     """Fly ``mission`` with ``opt``; returns (exit code, summary dict). A signal before the flight's
-    own handlers are in place still leaves a run folder with a summary (status interrupted, 130)."""
+    own handlers are in place still leaves a run folder with a summary (status interrupted, 130), and
+    one that was swallowed on the way (:mod:`gcs.cli.interrupts`) is handled by the flight at once."""
     flight = None
     try:
         flight = Flight(mission, opt)
-        code = asyncio.run(flight.fly())
+        code = asyncio.run(flight.fly(early_signal=interrupts.received))
         return code, flight.status
     except KeyboardInterrupt:
         os.makedirs(opt.out_dir, exist_ok=True)

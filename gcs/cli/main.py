@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
-import signal
 import sys
 
+from gcs.cli import interrupts
 from gcs.errors import EXIT_INTERRUPTED, TvgfError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
@@ -43,56 +43,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _sigterm(signum, frame):
-    raise KeyboardInterrupt        # SIGTERM is an interrupt too: exit 130, run folders written
-
-
 def _command_name(argv: list[str]) -> str:
     return f"tvgf {argv[0]}" if argv and argv[0] in COMMANDS else "tvgf"
 
 
-def _exit_at_once(name: str):
-    """The signal handler while the sub-commands import (1-2 s; 3-5 s on a loaded machine): print one
-    line and exit 130 at once. Nothing is open yet, and an exception raised from a handler at that
-    moment is not sure to arrive: code being imported may swallow it (in Python 3.11 a
-    KeyboardInterrupt inside a descriptor's ``__set_name__`` becomes a RuntimeError, which
-    matplotlib's ``except Exception`` around its 3-D axes import catches; one raised in a finalizer is
-    only printed), and the flight then went on as if nothing had been asked (CI, 2026-12-25)."""
-    line = f"{name}: interrupted\n".encode()
-
-    def handler(signum, frame):
-        os.write(2, line)
-        os._exit(EXIT_INTERRUPTED)
-    return handler
-
-
-def _startup_signals(name: str, console: bool):
-    """Install the start-up handlers; returns the function that installs the command's (SIGTERM
-    raises KeyboardInterrupt like SIGINT: exit 130, run folders written). ``console``: the console
-    script (exit at once while importing, :func:`_exit_at_once`); else called in-process (tests),
-    where an interrupt is an exception throughout and SIGINT is left alone."""
-    try:
-        old_int = signal.getsignal(signal.SIGINT)
-        if console:
-            early = _exit_at_once(name)
-            if old_int != signal.SIG_IGN:      # started with SIGINT ignored (a background job): kept
-                signal.signal(signal.SIGINT, early)
-            signal.signal(signal.SIGTERM, early)
-        else:
-            signal.signal(signal.SIGTERM, _sigterm)
-    except ValueError:             # not the main thread (tests calling main in a thread)
-        return lambda: None
-
-    def command():
-        signal.signal(signal.SIGTERM, _sigterm)
-        if console and old_int != signal.SIG_IGN:
-            signal.signal(signal.SIGINT, signal.default_int_handler if old_int is None else old_int)
-    return command
-
-
 def main(argv: list[str] | None = None) -> int:
     name = _command_name(sys.argv[1:] if argv is None else argv)
-    command_signals = _startup_signals(name, console=argv is None)
+    command_signals = interrupts.start(name, console=argv is None)   # SIGINT/SIGTERM: see .interrupts
     try:                           # (in-process) a signal while the sub-commands import: no traceback either
         parser = build_parser()
         args = parser.parse_args(argv)
