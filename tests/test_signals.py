@@ -5,7 +5,7 @@ For each phase (connect, preflight, arm, takeoff, entry, formation, landing) and
 of missions/sitl-px4.yaml (6 vehicles; its horizon cut to 10 s so that the preflights take a second)
 against its own built-in fleet, at 3 m with 2 s of formation and without the entry except in the entry
 case; the 14 flights run WORKERS at a time. The moment is found from the flight's own output (the line
-that starts the phase, then a short wait well inside it); in the connect case the fleet boots 6 s late
+that starts the phase, then a short wait well inside it); in the connect case the fleet boots 20 s late
 so that the phase lasts, and in the entry case the polygons are turned so that the vehicles are off
 their slots (on them the entry is skipped). The flight's events.jsonl names the phase the signal arrived in, and the test
 checks it is the intended one. Afterwards: exit status 130, the summary line and no traceback,
@@ -46,6 +46,8 @@ MISSION = str(ROOT / "missions" / "sitl-px4.yaml")
 #: flights at a time (each: a fleet and a bridge, mostly waiting); 4 when another pytest-xdist worker
 #: flies real SITL next to this one (the README's ``-n 2``)
 WORKERS = 4 if os.environ.get("PYTEST_XDIST_WORKER") else 7
+
+CONNECT_BOOT_DELAY_S = 20.0
 
 # phase -> (what in the flight's output starts it, seconds to wait after it, the flight's phase name)
 PHASES = {
@@ -88,10 +90,13 @@ def armed_vehicles(fleet: FleetProcess, seconds: float = 2.0) -> dict[int, bool]
 def _fly_and_signal(phase: str, sig: signal.Signals, tmp: Path) -> dict:
     marker, wait_s, _ = PHASES[phase]
     out = tmp / f"{phase}-{sig.name}"
-    # the connect case: vehicles boot 6 s late (the flight itself starts in 2-3 s), so that the phase lasts
-    fleet = FleetProcess(fleet_arguments(MISSION, "px4", 0.0, None, None, []),
-                         boot_delay=6.0 if phase == "connect" else 0.5)
+    # the connect case: vehicles boot 20 s late, so that the phase lasts (the flight itself starts in
+    # 2-3 s, but 6-7 s while real SITL flies on the other worker: with a 6-s boot delay the vehicles
+    # were up and the signal came in the preflight, CI-like run of 2026-12-25)
+    boot_delay = CONNECT_BOOT_DELAY_S if phase == "connect" else 0.5
+    fleet = FleetProcess(fleet_arguments(MISSION, "px4", 0.0, None, None, []), boot_delay=boot_delay)
     fleet.start()
+    booted = time.monotonic() + boot_delay
     res = {"phase": phase, "signal": sig.name, "out": out}
     try:
         urls = fleet.urls_by_name()
@@ -129,7 +134,8 @@ def _fly_and_signal(phase: str, sig: signal.Signals, tmp: Path) -> dict:
         errf.seek(0)
         err = errf.read()
         errf.close()
-        res.update(rc=p.returncode, stderr=err, stdout="".join(lines), armed=armed_vehicles(fleet))
+        res.update(rc=p.returncode, stderr=err, stdout="".join(lines),
+                   armed=armed_vehicles(fleet, max(2.0, booted + 3.0 - time.monotonic())))
     finally:
         fleet.stop()
     return res
