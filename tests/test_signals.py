@@ -253,44 +253,31 @@ def test_a_signal_during_start_up_exits_130_without_a_traceback(tmp_path):
         assert err.strip().splitlines()[-1].endswith("interrupted"), err[-500:]
 
 
-#: the console script, with an import that swallows the interrupt raised in it (as matplotlib's
-#: ``except Exception`` around its 3-D axes did in CI: Python 3.11 turns a KeyboardInterrupt inside
-#: ``__set_name__`` into a RuntimeError); the signal is sent from inside that import
-SWALLOWING_IMPORT = """
+#: the console script with one function wrapped so that the signal is sent from inside code that
+#: swallows it (as matplotlib's ``except Exception`` around its 3-D axes did in CI: Python 3.11 turns a
+#: KeyboardInterrupt inside ``__set_name__`` into a RuntimeError). Arguments: the signal, the module
+#: and function to wrap (gcs.cli.main build_parser: while importing; gcs.cli.fly load_mission: after
+#: start-up, before the flight's loop), then tvgf's own arguments.
+SWALLOWING = """
 import importlib, os, signal, sys
-cli = importlib.import_module("gcs.cli.main")
-real = cli.build_parser
 sig = getattr(signal, sys.argv[1])
+module, name = importlib.import_module(sys.argv[2]), sys.argv[3]
+real = getattr(module, name)
 
-def build_parser():
+def swallowing(*args):
     try:
         os.kill(os.getpid(), sig)
         for _ in range(100000):          # the handler runs here, at the next bytecode boundary
             pass
-    except BaseException:                # noqa: BLE001 - the library under import swallows it
+    except BaseException:                # noqa: BLE001 - the code on the way swallows it
         pass
-    return real()
+    return real(*args)
 
 if __name__ == "__main__":
-    cli.build_parser = build_parser
-    sys.argv = ["tvgf"] + sys.argv[2:]
-    sys.exit(cli.main())
+    setattr(module, name, swallowing)
+    sys.argv = ["tvgf"] + sys.argv[4:]
+    sys.exit(importlib.import_module("gcs.cli.main").main())
 """
-
-
-#: the same, swallowed while ``tvgf fly`` loads its mission (after start-up, before the flight's loop)
-SWALLOWING_LOAD = SWALLOWING_IMPORT.replace('cli.build_parser = build_parser', """import gcs.cli.fly as fly_cli
-    real_load = fly_cli.load_mission
-
-    def load_mission(path):
-        try:
-            os.kill(os.getpid(), sig)
-            for _ in range(100000):
-                pass
-        except BaseException:            # noqa: BLE001
-            pass
-        return real_load(path)
-    fly_cli.load_mission = load_mission""")
 
 
 def test_a_signal_swallowed_by_an_import_still_exits_130_at_once(tmp_path):
@@ -299,7 +286,7 @@ def test_a_signal_swallowed_by_an_import_still_exits_130_at_once(tmp_path):
     one-line message, no run folder (nothing had started)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         out = tmp_path / sig.name
-        p = subprocess.run([sys.executable, "-c", SWALLOWING_IMPORT, sig.name, *_start_up_command(out)],
+        p = subprocess.run([sys.executable, "-c", SWALLOWING, sig.name, "gcs.cli.main", "build_parser", *_start_up_command(out)],
                            cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=60)
         assert p.returncode == 130, (sig.name, p.returncode, p.stderr[-2000:])
         assert p.stderr.strip().splitlines() == ["tvgf fly: interrupted"], p.stderr[-2000:]
@@ -313,7 +300,7 @@ def test_a_signal_swallowed_before_the_flight_loop_is_handled_by_the_flight(tmp_
     for sig in (signal.SIGINT, signal.SIGTERM):
         out = tmp_path / sig.name
         t0 = time.monotonic()
-        p = subprocess.run([sys.executable, "-c", SWALLOWING_LOAD, sig.name, *_start_up_command(out)],
+        p = subprocess.run([sys.executable, "-c", SWALLOWING, sig.name, "gcs.cli.fly", "load_mission", *_start_up_command(out)],
                            cwd=str(ROOT), env=_env(), capture_output=True, text=True, timeout=60)
         assert p.returncode == 130, (sig.name, p.returncode, p.stderr[-2000:])
         assert time.monotonic() - t0 < 15, "the flight waited for its vehicles before stopping"
